@@ -1,0 +1,222 @@
+"""Scenario configuration: frozen pydantic models, loaded from TOML.
+
+Every model forbids unknown fields, so a typo in a scenario file is an error
+that names the field. Positions are 2-D (north, east) in metres, local NED.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from swarm.errors import ConfigError
+
+Vec2 = Annotated[list[float], Field(min_length=2, max_length=2)]
+
+
+class _Frozen(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
+
+class GraphConfig(_Frozen):
+    """Directed communication graph: a_ij > 0 means agent i hears agent j."""
+
+    adjacency: list[list[float]]
+    pinning: list[float] = Field(description="b_i > 0: agent i is pinned to the virtual leader")
+
+
+class GainsConfig(_Frozen):
+    """Decision and control gains; defaults are the paper's Table 1."""
+
+    c1: float = Field(0.5, gt=0.0, lt=1.0, description="weight of the PSO centre in psi")
+    omega_max: float = Field(2.0, gt=0.0, description="rad/s, bound on mean-wind turn rate")
+    alpha1: float = Field(0.25, gt=0.0)
+    alpha2: float = Field(0.25, gt=0.0)
+    lambda1: float = Field(1.774, gt=0.0)
+    lambda2: float = Field(2.85, gt=0.0)
+    mu: float = Field(5.0, gt=0.0)
+    m: float = Field(1e-3, gt=0.0)
+    w: float = Field(2.0, gt=0.0)
+    gamma_floor: float = Field(
+        1e-3, ge=0.0, lt=1.0, description="floor on Gamma = 1 - tanh^2; 0 is paper-exact"
+    )
+    max_speed: float | None = Field(
+        5.0, gt=0.0, description="m/s, saturation of the commanded velocity (keeps direction)"
+    )
+    inverse: Literal["centralised", "local", "distributed"] = Field(
+        "distributed", description="how (Lambda H)^-1 is applied"
+    )
+    jacobi_sweeps: int = Field(1, ge=1, description="sweeps per control tick (distributed form)")
+
+
+class DynamicsConfig(_Frozen):
+    """x_dot = f(x, t) + u + disturbance, with the paper's f and disturbance by default."""
+
+    drift: Literal["paper", "zero"] = "paper"
+    drift_gain: float = Field(0.1, description="f = drift_gain sin(x) + forcing cos(2 pi nu t)")
+    forcing_amplitude: float = 1.0
+    forcing_frequency_hz: float = 1.0
+    disturbance: Literal["paper", "zero"] = "paper"
+    disturbance_amplitude: float = Field(0.3, ge=0.0, description="m/s, 0.3 sin(pi^2 t^2)")
+    controller_drift: Literal["exact", "zero"] = Field(
+        "exact", description="the controller's model of f: exact, or zero to test robustness"
+    )
+    velocity_lag_s: float = Field(0.0, ge=0.0, description="first-order lag of the vehicle")
+    vehicle_max_speed: float | None = Field(None, gt=0.0, description="m/s")
+    vehicle_max_accel: float | None = Field(None, gt=0.0, description="m/s^2")
+
+
+class WindConfig(_Frozen):
+    """Spatially uniform wind: a mean that turns slowly plus coloured gusts."""
+
+    speed: float = Field(1.0, gt=0.0, le=5.0, description="m/s, mean airflow (paper: <= 1)")
+    direction_deg: float = Field(0.0, description="direction the wind blows TOWARD, from north")
+    meander: bool = True
+    meander_std_deg: float = Field(10.0, ge=0.0, description="std of direction wander")
+    meander_tau_s: float = Field(10.0, gt=0.0, description="correlation time of the wander")
+    gust_std: float = Field(0.1, ge=0.0, description="m/s, std of coloured gust velocity")
+    gust_tau_s: float = Field(2.0, gt=0.0)
+
+
+class PlumeConfig(_Frozen):
+    """Filament (puff) plume after Farrell et al. 2002."""
+
+    source: Vec2 = Field(default_factory=lambda: [0.0, 0.0], description="m, ground truth")
+    source_height: float = Field(0.0, description="m; sensors sample at this height")
+    release_rate: float = Field(1.0, gt=0.0, description="q: mass units per second")
+    filaments_per_second: float = Field(10.0, gt=0.0)
+    initial_radius: float = Field(0.2, gt=0.0, description="r0, m")
+    growth_rate: float = Field(0.02, ge=0.0, description="gamma, m^2/s, puff radius growth")
+    diffusivity: float = Field(0.05, ge=0.0, description="K, m^2/s, centre random walk")
+    max_age_s: float = Field(120.0, gt=0.0)
+    dt: float = Field(0.1, gt=0.0, description="s, plume step")
+
+
+class SensorConfig(_Frozen):
+    threshold: float = Field(0.01, ge=0.0, description="detection threshold, mass/m^3")
+    additive_noise_std: float = Field(0.001, ge=0.0)
+    multiplicative_noise_std: float = Field(0.1, ge=0.0)
+    wind_noise_std: float = Field(0.05, ge=0.0, description="m/s, anemometer noise")
+
+
+class PlanningConfig(_Frozen):
+    """Surge / cast / search-and-exploration (paper section IV-B)."""
+
+    delta0_s: float = Field(10.0, gt=0.0, description="no-detection timeout before searching")
+    search_sigma: float = Field(5.0, ge=0.0, description="m, std of the exploration step")
+    search_mean: Vec2 = Field(default_factory=lambda: [0.0, 0.0], description="phi, m")
+    wind_horizon_s: float = Field(
+        5.0, gt=0.0, description="longest filament travel time considered by q_i"
+    )
+    estimate_smoothing: float = Field(
+        0.3, gt=0.0, le=1.0, description="weight of a new detection in the running q_i"
+    )
+
+
+class RatesConfig(_Frozen):
+    sensing_hz: float = Field(2.0, gt=0.0, description="t_k: decision and planning rate")
+    control_hz: float = Field(50.0, gt=0.0)
+    physics_hz: float = Field(1000.0, gt=0.0)
+    record_hz: float = Field(20.0, gt=0.0)
+
+
+class Scenario(_Frozen):
+    """A whole run: graph, gains, dynamics, environment, starts, rates, duration."""
+
+    name: str = "custom"
+    description: str = ""
+    mode: Literal["fixed", "plume"] = Field(
+        "plume", description="fixed: control layer alone toward `reference`; plume: all layers"
+    )
+    reference: Vec2 = Field(default_factory=lambda: [0.0, 0.0], description="m, fixed mode")
+    initial_positions: list[Vec2]
+    formation_offsets: list[Vec2] | None = None
+    graph: GraphConfig
+    gains: GainsConfig = GainsConfig()
+    dynamics: DynamicsConfig = DynamicsConfig()
+    wind: WindConfig = WindConfig()
+    plume: PlumeConfig = PlumeConfig()
+    sensor: SensorConfig = SensorConfig()
+    planning: PlanningConfig = PlanningConfig()
+    rates: RatesConfig = RatesConfig()
+    duration_s: float = Field(30.0, gt=0.0)
+    seed: int = 0
+    success_radius_m: float = Field(2.0, gt=0.0)
+    theta: float = Field(1e-3, gt=0.0, description="m, consensus accuracy (paper)")
+
+    @property
+    def n_agents(self) -> int:
+        return len(self.initial_positions)
+
+    @model_validator(mode="after")
+    def _shapes_agree(self) -> Scenario:
+        n = self.n_agents
+        if n == 0:
+            raise ValueError("initial_positions: need at least one agent")
+        rows = self.graph.adjacency
+        if len(rows) != n or any(len(r) != n for r in rows):
+            raise ValueError(
+                f"graph.adjacency: must be {n}x{n} to match initial_positions, got "
+                f"{len(rows)} rows of lengths {[len(r) for r in rows]}"
+            )
+        if len(self.graph.pinning) != n:
+            raise ValueError(f"graph.pinning: need {n} entries, got {len(self.graph.pinning)}")
+        if self.formation_offsets is not None and len(self.formation_offsets) != n:
+            raise ValueError(
+                f"formation_offsets: need {n} entries, got {len(self.formation_offsets)}"
+            )
+        if self.rates.control_hz > self.rates.physics_hz:
+            raise ValueError(
+                f"rates.control_hz: {self.rates.control_hz} exceeds physics_hz "
+                f"{self.rates.physics_hz}"
+            )
+        return self
+
+    def offsets(self) -> list[list[float]]:
+        """Formation offsets, zeros for consensus."""
+        if self.formation_offsets is None:
+            return [[0.0, 0.0] for _ in range(self.n_agents)]
+        return [list(o) for o in self.formation_offsets]
+
+
+def format_validation_error(err: ValidationError, source: str) -> str:
+    """One line per problem: `source: field.path: message (got value)`."""
+    lines = []
+    for e in err.errors():
+        loc = ".".join(str(p) for p in e["loc"]) or "(top level)"
+        got = e.get("input")
+        shown = "" if isinstance(got, dict) else f" (got {got!r})"
+        lines.append(f"{source}: {loc}: {e['msg']}{shown}")
+    return "\n".join(lines)
+
+
+def scenario_from_dict(data: dict, source: str = "<scenario>") -> Scenario:
+    """Validate a plain dict; raise ConfigError naming each bad field and value."""
+    try:
+        return Scenario.model_validate(data)
+    except ValidationError as err:
+        raise ConfigError(format_validation_error(err, source)) from None
+
+
+def chirp_samples_per_period(physics_hz: float, duration_s: float) -> float:
+    """Samples per period of 0.3 sin(pi^2 t^2) at the end of the run (frequency 2 pi^2 t)."""
+    omega_end = 2.0 * math.pi**2 * duration_s
+    return physics_hz * 2.0 * math.pi / omega_end if omega_end > 0 else math.inf
+
+
+__all__ = [
+    "DynamicsConfig",
+    "GainsConfig",
+    "GraphConfig",
+    "PlanningConfig",
+    "PlumeConfig",
+    "RatesConfig",
+    "Scenario",
+    "SensorConfig",
+    "WindConfig",
+    "chirp_samples_per_period",
+    "format_validation_error",
+    "scenario_from_dict",
+]
