@@ -92,6 +92,7 @@ class PlumeConfig(_Frozen):
     diffusivity: float = Field(0.05, ge=0.0, description="K, m^2/s, centre random walk")
     max_age_s: float = Field(120.0, gt=0.0)
     dt: float = Field(0.1, gt=0.0, description="s, plume step")
+    warmup_s: float = Field(60.0, ge=0.0, description="s the plume develops before t = 0")
 
 
 class SensorConfig(_Frozen):

@@ -1,0 +1,180 @@
+"""Distributed sliding-mode consensus / formation control (paper section IV-C).
+
+Per agent i, in 2-D (each axis handled elementwise, as the paper writes it):
+
+    e_i   = x_i - psi_i - o_i                      tracking error (o_i: formation offset)
+    eps_i = sum_j H_ij e_j                         eq:topological error, H = L + B
+    s_i   = lambda1 tanh(lambda2 eps_i)            eq:surface
+    s_dot = -mu asinh(m + w |s_i|) sign(s_i)       eq:sdot (reaching law)
+    Gamma = 1 - tanh^2(lambda2 eps_i)              floored at gamma_floor
+    u_i   = -[(Lambda H)^-1 mu asinh(m + w|s|) sign(s) Gamma^-1 + f(x_i) - psi_dot]   eq:usm
+
+(Lambda H)^-1 acts on the stacked vector r = mu asinh(...) sign(s) / Gamma of
+all agents. Three forms:
+- "centralised": v = (Lambda H)^-1 r exactly (needs every agent's r: batch only);
+- "local":       v_i = r_i / (Lambda (d_i + b_i)), the diagonal of H alone;
+- "distributed": agent i solves (d_i + b_i) v_i - sum_j a_ij v_j = r_i / Lambda
+                 with its in-neighbours' last published v_j (one Jacobi sweep per
+                 tick; exact after depth-many ticks on a DAG).
+The command is then saturated to max_speed, keeping its direction.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+
+from swarm.config import GainsConfig
+from swarm.dynamics import limit_norm
+from swarm.graph import Graph
+
+
+@dataclass(frozen=True)
+class ControlOutput:
+    """Command and diagnostics; every array is (N, 2) except `saturated` (N,)."""
+
+    u: np.ndarray
+    eps: np.ndarray
+    s: np.ndarray
+    gamma: np.ndarray
+    jacobi_term: np.ndarray
+    saturated: np.ndarray
+
+
+def sliding_surface(eps: np.ndarray, gains: GainsConfig) -> np.ndarray:
+    """s = lambda1 tanh(lambda2 eps)."""
+    return gains.lambda1 * np.tanh(gains.lambda2 * eps)
+
+
+def reaching_law(s: np.ndarray, gains: GainsConfig) -> np.ndarray:
+    """Desired s_dot = -mu asinh(m + w |s|) sign(s)."""
+    return -gains.mu * np.arcsinh(gains.m + gains.w * np.abs(s)) * np.sign(s)
+
+
+def gamma(eps: np.ndarray, gains: GainsConfig) -> np.ndarray:
+    """Gamma = 1 - tanh^2(lambda2 eps), floored at gains.gamma_floor (0 = paper-exact)."""
+    g = 1.0 - np.tanh(gains.lambda2 * eps) ** 2
+    return np.maximum(g, gains.gamma_floor)
+
+
+def switching_term(eps: np.ndarray, gains: GainsConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """r = mu asinh(m + w|s|) sign(s) / Gamma, with s and Gamma. All (N, 2).
+
+    With gamma_floor = 0 and |eps| of a few metres, Gamma underflows to 0 and r
+    is inf (numpy warns); that is the paper-exact behaviour the floor exists for.
+    """
+    s = sliding_surface(eps, gains)
+    g = gamma(eps, gains)
+    with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
+        r = -reaching_law(s, gains) / g
+    return r, s, g
+
+
+class CentralisedInverse:
+    """Applies H^-1 with a factorisation computed once (batch simulator only)."""
+
+    def __init__(self, graph: Graph) -> None:
+        graph.require_leader_reaches_all()
+        self._lu = scipy.linalg.lu_factor(graph.h_matrix)
+
+    def solve(self, rhs: np.ndarray) -> np.ndarray:
+        return scipy.linalg.lu_solve(self._lu, rhs)
+
+
+def swarm_control(
+    graph: Graph,
+    gains: GainsConfig,
+    x: np.ndarray,
+    reference: np.ndarray,
+    offsets: np.ndarray,
+    drift_model: np.ndarray,
+    reference_rate: np.ndarray | None = None,
+    previous_jacobi: np.ndarray | None = None,
+    inverse: CentralisedInverse | None = None,
+) -> ControlOutput:
+    """Control of all N agents at once (batch simulator).
+
+    x, reference, offsets, drift_model (the controller's f(x, t)), reference_rate
+    (psi_dot), previous_jacobi (last published v): (N, 2). For the distributed
+    form each agent only uses its in-neighbours' previous_jacobi rows, exactly as
+    over the network (see `agent_control`).
+    """
+    e = x - reference - offsets
+    eps = graph.h_matrix @ e
+    r, s, g = switching_term(eps, gains)
+    lam = gains.lambda1 * gains.lambda2
+    diag = graph.h_diagonal[:, None]
+    if gains.inverse == "centralised":
+        inv = inverse or CentralisedInverse(graph)
+        v = inv.solve(r / lam)
+    elif gains.inverse == "local":
+        v = r / (lam * diag)
+    else:
+        prev = np.zeros_like(r) if previous_jacobi is None else previous_jacobi
+        v = prev
+        for _ in range(gains.jacobi_sweeps):
+            v = (r / lam + graph.adjacency @ v) / diag
+    return _finish(gains, v, drift_model, reference_rate, eps, s, g)
+
+
+def agent_control(
+    gains: GainsConfig,
+    h_ii: float,
+    own_error: np.ndarray,
+    neighbour_weights: np.ndarray,
+    neighbour_errors: np.ndarray,
+    neighbour_jacobi: np.ndarray,
+    drift_model: np.ndarray,
+    reference_rate: np.ndarray | None = None,
+) -> ControlOutput:
+    """Control of one agent from its own and its in-neighbours' published terms.
+
+    own_error e_i: (2,); neighbour_weights a_ij: (K,); neighbour_errors e_j and
+    neighbour_jacobi v_j: (K, 2); drift_model f(x_i, t): (2,). The "centralised"
+    form is not available to a single agent; "local" ignores neighbour_jacobi.
+    Returns a ControlOutput whose arrays are (1, 2).
+    """
+    w = np.asarray(neighbour_weights, dtype=float).reshape(-1)
+    ne = np.asarray(neighbour_errors, dtype=float).reshape(-1, 2)
+    nv = np.asarray(neighbour_jacobi, dtype=float).reshape(-1, 2)
+    eps = (h_ii * np.asarray(own_error, dtype=float) - w @ ne)[None, :]
+    r, s, g = switching_term(eps, gains)
+    lam = gains.lambda1 * gains.lambda2
+    if gains.inverse == "local":
+        v = r / (lam * h_ii)
+    else:
+        v = (r / lam + (w @ nv)[None, :]) / h_ii
+    rate = None if reference_rate is None else np.asarray(reference_rate)[None, :]
+    return _finish(gains, v, np.asarray(drift_model)[None, :], rate, eps, s, g)
+
+
+def _finish(gains, v, drift_model, reference_rate, eps, s, g) -> ControlOutput:
+    u = -(v + drift_model)
+    if reference_rate is not None:
+        u = u + reference_rate
+    # A non-finite command (paper-exact Gamma underflow) cannot be flown: with a
+    # speed bound, fly the direction of its infinite components at full speed.
+    if gains.max_speed is not None:
+        bad_rows = ~np.all(np.isfinite(u), axis=-1)
+        if np.any(bad_rows):
+            direction = np.where(np.isinf(u), np.sign(u), 0.0)
+            u = np.where(bad_rows[:, None], direction * 1e6, np.nan_to_num(u))
+        saturated = np.linalg.norm(u, axis=-1) > gains.max_speed * (1 + 1e-12)
+        u = limit_norm(u, gains.max_speed)
+    else:
+        saturated = np.zeros(u.shape[0], dtype=bool)
+    return ControlOutput(u=u, eps=eps, s=s, gamma=g, jacobi_term=v, saturated=saturated)
+
+
+__all__ = [
+    "CentralisedInverse",
+    "ControlOutput",
+    "agent_control",
+    "gamma",
+    "reaching_law",
+    "sliding_surface",
+    "swarm_control",
+    "switching_term",
+]

@@ -1,0 +1,74 @@
+"""The run directory: time series, summary.json, figures. Shell module: writes files.
+
+Layout (documented in the README):
+    timeseries.npz   arrays t (T,), x/ref/eps/s/u (T, N, 2), concentration (T, N),
+                     mode (T, N) int8 (0 idle, 1 surge, 2 cast, 3 search), source (2,),
+                     offsets (N, 2)
+    timeseries.csv   the same, long format: one row per (t, agent)
+    summary.json     metrics (swarm.metrics) + the scenario as run
+    *.png            figures (swarm.figures)
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+
+from swarm.metrics import summarize
+from swarm.planning import MODE_NAMES
+from swarm.simulator import RunResult
+
+
+def summary_of(result: RunResult, extra: dict | None = None) -> dict:
+    sc = result.scenario
+    summary = summarize(
+        result.times, result.positions, result.references, result.u, result.offsets,
+        result.source, sc.theta, sc.success_radius_m,
+    )
+    summary["n_agents"] = int(result.positions.shape[1])
+    summary["located"] = summary["time_to_locate_s"] is not None
+    summary["source"] = [float(v) for v in result.source]
+    summary.update(extra or {})
+    summary["scenario"] = sc.model_dump(mode="json")
+    return summary
+
+
+def write_run(result: RunResult, out_dir: Path, figures: bool = True,
+              extra: dict | None = None) -> dict:
+    """Write the whole run directory; returns the summary dict."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(
+        out_dir / "timeseries.npz", t=result.times, x=result.positions, ref=result.references,
+        eps=result.eps, s=result.s, u=result.u, concentration=result.concentration,
+        mode=result.modes, source=result.source, offsets=result.offsets,
+    )
+    with open(out_dir / "timeseries.csv", "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["t", "agent", "north", "east", "ref_north", "ref_east", "eps_north",
+                    "eps_east", "s_north", "s_east", "u_north", "u_east", "concentration",
+                    "mode"])
+        for k, t in enumerate(result.times):
+            for i in range(result.positions.shape[1]):
+                w.writerow([
+                    f"{t:.4f}", i + 1, *(f"{v:.6g}" for v in result.positions[k, i]),
+                    *(f"{v:.6g}" for v in result.references[k, i]),
+                    *(f"{v:.6g}" for v in result.eps[k, i]),
+                    *(f"{v:.6g}" for v in result.s[k, i]),
+                    *(f"{v:.6g}" for v in result.u[k, i]),
+                    f"{result.concentration[k, i]:.6g}",
+                    MODE_NAMES.get(int(result.modes[k, i]), "?"),
+                ])
+    summary = summary_of(result, extra)
+    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    if figures:
+        from swarm.figures import write_all
+
+        write_all(result, out_dir)
+    return summary
+
+
+__all__ = ["summary_of", "write_run"]

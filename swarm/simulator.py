@@ -1,0 +1,166 @@
+"""The batch simulator: every agent, vehicle and the plume in one process.
+
+Pure and deterministic for a scenario's seed: no I/O, no clock. Progress is
+reported through an optional callback. The same core functions run in the
+distributed agent processes.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from swarm import controller, decision, dynamics, planning, plume
+from swarm.config import Scenario
+from swarm.graph import Graph
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """Recorded series. T samples at rates.record_hz, N agents.
+
+    times (T,) s; positions, references, eps, s, u: (T, N, 2); concentration
+    (T, N) (last reading), modes (T, N) int (planning.MODE_NAMES);
+    source (2,) true source (fixed mode: the reference); final_filaments (M, 2).
+    """
+
+    scenario: Scenario
+    times: np.ndarray
+    positions: np.ndarray
+    references: np.ndarray
+    eps: np.ndarray
+    s: np.ndarray
+    u: np.ndarray
+    concentration: np.ndarray
+    modes: np.ndarray
+    source: np.ndarray
+    offsets: np.ndarray
+    final_filaments: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    wind_direction: float = 0.0
+
+
+def _every(rate_hz: float, physics_hz: float) -> int:
+    return max(1, int(round(physics_hz / rate_hz)))
+
+
+def simulate(
+    scenario: Scenario,
+    graph: Graph | None = None,
+    progress: Callable[[float, float], None] | None = None,
+    record: bool = True,
+) -> RunResult:
+    """Run a scenario to its duration. graph overrides scenario.graph (benchmarks)."""
+    sc = scenario
+    g = graph or Graph(np.array(sc.graph.adjacency), np.array(sc.graph.pinning))
+    g.require_leader_reaches_all()
+    n = g.n
+    gains, dyn = sc.gains, sc.dynamics
+    dt = 1.0 / sc.rates.physics_hz
+    steps = int(round(sc.duration_s * sc.rates.physics_hz))
+    ctrl_every = _every(sc.rates.control_hz, sc.rates.physics_hz)
+    sense_every = _every(sc.rates.sensing_hz, sc.rates.physics_hz)
+    rec_every = _every(sc.rates.record_hz, sc.rates.physics_hz)
+    plume_every = _every(1.0 / sc.plume.dt, sc.rates.physics_hz)
+    sensing_dt = sense_every * dt
+    plume_dt = plume_every * dt
+
+    seeds = np.random.SeedSequence(sc.seed).spawn(4)
+    wind_rng, plume_rng, sensor_rng, plan_rng = (np.random.default_rng(s) for s in seeds)
+
+    if graph is None:
+        x = np.array(sc.initial_positions, dtype=float)
+        offsets = np.array(sc.offsets(), dtype=float)
+    else:  # a benchmark graph of any size: starts spread on a ring
+        ang = np.linspace(0, 2 * np.pi, n, endpoint=False)
+        x = 40.0 * np.column_stack([np.cos(ang), np.sin(ang)]) + np.array(sc.reference)
+        offsets = np.zeros((n, 2))
+    v = np.zeros((n, 2))
+    u = np.zeros((n, 2))
+    jacobi = np.zeros((n, 2))
+    fixed = sc.mode == "fixed"
+    reference = np.tile(np.array(sc.reference, float), (n, 1)) if fixed else x.copy()
+    source = np.array(sc.reference if fixed else sc.plume.source, float)
+    inverse = controller.CentralisedInverse(g) if gains.inverse == "centralised" else None
+
+    wind_state = plume.initial_wind(sc.wind)
+    plume_state = plume.initial_plume(sc.plume)
+    dstate = decision.initial_decision(
+        n, decision.history_length(sc.planning.wind_horizon_s, sensing_dt)
+    )
+    if not fixed:
+        for _ in range(int(round(sc.plume.warmup_s / plume_dt))):
+            wind_state = plume.step_wind(wind_state, sc.wind, plume_dt, wind_rng, gains.omega_max)
+            plume_state = plume.step_plume(
+                plume_state, sc.plume, plume.wind_velocity(wind_state, sc.wind), plume_dt,
+                plume_rng,
+            )
+    neighbour_mask = g.adjacency > 0
+    reading = np.zeros(n)
+    modes = np.zeros(n, dtype=int)
+    eps = s_val = np.zeros((n, 2))
+
+    n_rec = steps // rec_every + 1 if record else 0
+    rec = {k: np.zeros((n_rec, n, 2)) for k in ("x", "ref", "eps", "s", "u")}
+    rec_t = np.zeros(n_rec)
+    rec_c = np.zeros((n_rec, n))
+    rec_m = np.zeros((n_rec, n), dtype=np.int8)
+    ri = 0
+    report_every = max(1, steps // 50)
+
+    for k in range(steps + 1):
+        t = k * dt
+        if not fixed and k % plume_every == 0:
+            wind_state = plume.step_wind(wind_state, sc.wind, plume_dt, wind_rng, gains.omega_max)
+            plume_state = plume.step_plume(
+                plume_state, sc.plume, plume.wind_velocity(wind_state, sc.wind), plume_dt,
+                plume_rng,
+            )
+        if not fixed and k % sense_every == 0:
+            true_c = plume.concentration(plume_state, sc.plume, x)
+            true_w = plume.wind_at(wind_state, sc.wind, x)
+            reading, detected, wind_meas = plume.sense(true_c, true_w, sc.sensor, sensor_rng)
+            # In-neighbours' published decision state from the previous instant.
+            cand_pos = np.broadcast_to(dstate.best_position[None, :, :], (n, n, 2))
+            cand_val = np.broadcast_to(dstate.best_value[None, :], (n, n))
+            heard_t = np.broadcast_to(dstate.last_detection_time[None, :], (n, n))
+            dstate, psi = decision.decide(
+                dstate, t=t, positions=x, readings=reading, detected=detected, wind=wind_meas,
+                sensing_dt=sensing_dt, c1=gains.c1, alpha1=gains.alpha1, alpha2=gains.alpha2,
+                estimate_smoothing=sc.planning.estimate_smoothing,
+                candidate_positions=cand_pos, candidate_values=cand_val,
+                candidate_mask=neighbour_mask, heard_detection_times=heard_t,
+            )
+            since = t - np.nan_to_num(dstate.last_detection_time, nan=0.0)
+            reference, modes = planning.plan(
+                x, psi, detected, since, sc.planning.delta0_s, sc.planning.search_sigma,
+                np.array(sc.planning.search_mean), plan_rng,
+            )
+        if k % ctrl_every == 0:
+            out = controller.swarm_control(
+                g, gains, x, reference, offsets, dynamics.controller_drift(dyn, x, t),
+                previous_jacobi=jacobi, inverse=inverse,
+            )
+            u, jacobi, eps, s_val = out.u, out.jacobi_term, out.eps, out.s
+        if record and k % rec_every == 0 and ri < n_rec:
+            rec_t[ri] = t
+            rec["x"][ri], rec["ref"][ri], rec["eps"][ri] = x, reference, eps
+            rec["s"][ri], rec["u"][ri] = s_val, u
+            rec_c[ri], rec_m[ri] = reading, modes
+            ri += 1
+        if progress is not None and k % report_every == 0:
+            progress(t, sc.duration_s)
+        if k < steps:
+            x, v = dynamics.step(dyn, x, v, u, t, dt)
+
+    filaments = plume_state.positions[plume_state.active, :2] if not fixed else np.zeros((0, 2))
+    return RunResult(
+        scenario=sc, times=rec_t[:ri], positions=rec["x"][:ri], references=rec["ref"][:ri],
+        eps=rec["eps"][:ri], s=rec["s"][:ri], u=rec["u"][:ri], concentration=rec_c[:ri],
+        modes=rec_m[:ri], source=source, offsets=offsets, final_filaments=filaments,
+        wind_direction=0.0 if fixed else float(wind_state.direction),
+    )
+
+
+__all__ = ["RunResult", "simulate"]
