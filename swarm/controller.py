@@ -104,6 +104,7 @@ def swarm_control(
     e = x - reference - offsets
     eps = graph.h_matrix @ e
     r, s, g = switching_term(eps, gains)
+    r = _finite(r)
     lam = gains.lambda1 * gains.lambda2
     diag = graph.h_diagonal[:, None]
     if gains.inverse == "centralised":
@@ -141,6 +142,7 @@ def agent_control(
     nv = np.asarray(neighbour_jacobi, dtype=float).reshape(-1, 2)
     eps = (h_ii * np.asarray(own_error, dtype=float) - w @ ne)[None, :]
     r, s, g = switching_term(eps, gains)
+    r = _finite(r)
     lam = gains.lambda1 * gains.lambda2
     if gains.inverse == "local":
         v = r / (lam * h_ii)
@@ -150,17 +152,21 @@ def agent_control(
     return _finish(gains, v, np.asarray(drift_model)[None, :], rate, eps, s, g)
 
 
+def _finite(r: np.ndarray) -> np.ndarray:
+    """Clamp an overflowed switching term to +-1e150: still astronomically large
+    (the paper-exact agents still fly off without a speed bound) but finite, so
+    the (Lambda H)^-1 solve keeps the direction and saturation can use it."""
+    return np.nan_to_num(r, nan=0.0, posinf=_HUGE, neginf=-_HUGE)
+
+
+_HUGE = 1e150
+
+
 def _finish(gains, v, drift_model, reference_rate, eps, s, g) -> ControlOutput:
     u = -(v + drift_model)
     if reference_rate is not None:
         u = u + reference_rate
-    # A non-finite command (paper-exact Gamma underflow) cannot be flown: with a
-    # speed bound, fly the direction of its infinite components at full speed.
     if gains.max_speed is not None:
-        bad_rows = ~np.all(np.isfinite(u), axis=-1)
-        if np.any(bad_rows):
-            direction = np.where(np.isinf(u), np.sign(u), 0.0)
-            u = np.where(bad_rows[:, None], direction * 1e6, np.nan_to_num(u))
         saturated = np.linalg.norm(u, axis=-1) > gains.max_speed * (1 + 1e-12)
         u = limit_norm(u, gains.max_speed)
     else:

@@ -1,0 +1,106 @@
+import numpy as np
+import pytest
+
+from swarm import controller
+from swarm.config import GainsConfig
+from swarm.graph import paper_graph, spanning_tree_graph
+
+TABLE1 = GainsConfig(inverse="centralised", max_speed=None, gamma_floor=0.0)
+
+
+def test_s_times_sdot_negative_off_manifold():
+    """Closed loop with exact f and no disturbance: s * s_dot < 0 for every agent and axis."""
+    g = paper_graph()
+    rng = np.random.default_rng(3)
+    ref = np.zeros((4, 2))
+    for _ in range(20):
+        x = rng.uniform(-0.5, 0.5, size=(4, 2))
+        f = 0.1 * np.sin(x)  # the true drift, compensated exactly
+        out = controller.swarm_control(g, TABLE1, x, ref, np.zeros((4, 2)), f)
+        h = 1e-6
+        x2 = x + h * (f + out.u)
+        s2 = controller.sliding_surface(g.h_matrix @ (x2 - ref), TABLE1)
+        sdot = (s2 - out.s) / h
+        mask = np.abs(out.s) > 1e-6
+        assert np.all(out.s[mask] * sdot[mask] < 0)
+        # and s_dot matches the reaching law
+        np.testing.assert_allclose(sdot[mask], controller.reaching_law(out.s, TABLE1)[mask],
+                                   rtol=5e-3)  # forward difference, h = 1e-6
+
+
+def test_gamma_underflows_without_floor_and_is_floored_with_it():
+    eps = np.array([[10.0, -10.0]])
+    assert np.all(controller.gamma(eps, TABLE1) == 0.0)
+    floored = GainsConfig(gamma_floor=1e-3)
+    assert np.all(controller.gamma(eps, floored) == 1e-3)
+
+
+def test_saturation_keeps_direction():
+    g = paper_graph()
+    x = np.array([[-40.0, 35.0], [45.0, 50.0], [30.0, -45.0], [-50.0, -30.0]])
+    zero = np.zeros((4, 2))
+    free = controller.swarm_control(g, GainsConfig(inverse="centralised", max_speed=None), x,
+                                    zero, zero, zero)
+    bounded = controller.swarm_control(g, GainsConfig(inverse="centralised", max_speed=3.0), x,
+                                       zero, zero, zero)
+    norms = np.linalg.norm(free.u, axis=1)
+    # Gamma floored at 1e-3: a huge raw command. (Agent 3's is 0 here: with every
+    # tanh saturated, H^-1 cancels its term against agent 2's; it waits for 2.)
+    moving = norms > 1e3
+    assert moving.sum() == 3
+    np.testing.assert_allclose(np.linalg.norm(bounded.u[moving], axis=1), 3.0)
+    unit = free.u[moving] / norms[moving, None]
+    np.testing.assert_allclose(bounded.u[moving] / 3.0, unit, atol=1e-12)
+    assert bounded.saturated[moving].all()
+
+
+def test_distributed_jacobi_matches_centralised_after_depth_ticks():
+    g = spanning_tree_graph(12, np.random.default_rng(1))
+    rng = np.random.default_rng(2)
+    x = rng.normal(size=(12, 2))
+    zero = np.zeros((12, 2))
+    cen = controller.swarm_control(g, GainsConfig(inverse="centralised", max_speed=None), x,
+                                   zero, zero, zero)
+    dist_gains = GainsConfig(inverse="distributed", max_speed=None)
+    v = None
+    for _ in range(12):  # depth of a 12-node tree is at most 11
+        out = controller.swarm_control(g, dist_gains, x, zero, zero, zero, previous_jacobi=v)
+        v = out.jacobi_term
+    np.testing.assert_allclose(out.u, cen.u, rtol=1e-9, atol=1e-12)
+    local = controller.swarm_control(g, GainsConfig(inverse="local", max_speed=None), x, zero,
+                                     zero, zero)
+    assert not np.allclose(local.u, cen.u)
+
+
+def test_agent_control_equals_the_batch_row():
+    g = paper_graph()
+    gains = GainsConfig(inverse="distributed")
+    rng = np.random.default_rng(5)
+    x = rng.normal(size=(4, 2))
+    ref = rng.normal(size=(4, 2))
+    off = rng.normal(size=(4, 2))
+    f = rng.normal(size=(4, 2))
+    prev = rng.normal(size=(4, 2))
+    batch = controller.swarm_control(g, gains, x, ref, off, f, previous_jacobi=prev)
+    e = x - ref - off
+    for i in range(4):
+        nbrs = g.in_neighbours(i)
+        one = controller.agent_control(
+            gains, g.h_diagonal[i], e[i], g.adjacency[i, nbrs], e[nbrs], prev[nbrs], f[i]
+        )
+        np.testing.assert_allclose(one.u[0], batch.u[i])
+        np.testing.assert_allclose(one.eps[0], batch.eps[i])
+
+
+@pytest.mark.parametrize("inverse", ["local", "distributed"])
+def test_distributed_forms_also_drive_eps_down(inverse):
+    g = paper_graph()
+    gains = GainsConfig(inverse=inverse, max_speed=5.0)
+    x = np.array([[1.0, -0.5], [0.3, 0.8], [-0.7, 0.2], [0.5, 0.5]])
+    v = None
+    for _ in range(2000):
+        out = controller.swarm_control(g, gains, x, np.zeros((4, 2)), np.zeros((4, 2)),
+                                       np.zeros((4, 2)), previous_jacobi=v)
+        v = out.jacobi_term
+        x = x + 0.002 * out.u
+    assert np.abs(x).max() < 1e-3
