@@ -96,8 +96,8 @@ class PlumeConfig(_Frozen):
 
 
 class SensorConfig(_Frozen):
-    threshold: float = Field(0.01, ge=0.0, description="detection threshold, mass/m^3")
-    additive_noise_std: float = Field(0.001, ge=0.0)
+    threshold: float = Field(0.003, ge=0.0, description="detection threshold, mass/m^3")
+    additive_noise_std: float = Field(0.0003, ge=0.0)
     multiplicative_noise_std: float = Field(0.1, ge=0.0)
     wind_noise_std: float = Field(0.05, ge=0.0, description="m/s, anemometer noise")
 

@@ -75,12 +75,24 @@ def switching_term(eps: np.ndarray, gains: GainsConfig) -> tuple[np.ndarray, np.
 class CentralisedInverse:
     """Applies H^-1 with a factorisation computed once (batch simulator only)."""
 
+    # Below this size an explicit inverse and one matmul beat an LU solve per
+    # tick (LAPACK call overhead dominates for the paper's 4x4).
+    _DENSE_MAX = 256
+
     def __init__(self, graph: Graph) -> None:
         graph.require_leader_reaches_all()
-        self._lu = scipy.linalg.lu_factor(graph.h_matrix)
+        if graph.n <= self._DENSE_MAX:
+            self._inverse = np.linalg.inv(graph.h_matrix)
+            self._lu = None
+        else:
+            self._inverse = None
+            self._lu = scipy.linalg.lu_factor(graph.h_matrix)
 
     def solve(self, rhs: np.ndarray) -> np.ndarray:
-        return scipy.linalg.lu_solve(self._lu, rhs)
+        """H^-1 rhs for rhs (N, 2)."""
+        if self._inverse is not None:
+            return self._inverse @ rhs
+        return scipy.linalg.lu_solve(self._lu, rhs, check_finite=False)
 
 
 def swarm_control(

@@ -46,10 +46,16 @@ class DecisionState:
     last_detection_time: np.ndarray  # (N,) s, latest detection known (own or heard), NaN if none
 
 
-def initial_decision(n: int, history_len: int) -> DecisionState:
+def initial_decision(
+    n: int, history_len: int, start_positions: np.ndarray | None = None
+) -> DecisionState:
+    """Empty memory. The paper's x_l(t_k) = argmax{g(x_l(t_{k-1})), g(x_i(t_k))} starts
+    from the agent's own start position: pass start_positions (N, 2) for that (its value
+    stays -inf, so any detection replaces it and neighbours never adopt it)."""
     nan2 = np.full((n, 2), np.nan)
+    start = nan2 if start_positions is None else np.array(start_positions, dtype=float)
     return DecisionState(
-        best_position=nan2.copy(),
+        best_position=start.copy(),
         best_value=np.full(n, -np.inf),
         neighbourhood_best_position=nan2.copy(),
         neighbourhood_best_value=np.full(n, -np.inf),

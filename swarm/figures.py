@@ -31,7 +31,7 @@ def _plume_field(result: RunResult, extent):
     pts = np.column_stack([gx.ravel(), gy.ravel()])
     # Rebuild a state from the saved filament centres (ages unknown: use the
     # analytic plume for a smooth, honest time-averaged background instead).
-    c = plume.gaussian_plume(pts, sc.plume, sc.wind.speed, result.wind_direction)
+    c = plume.gaussian_plume(pts, sc.plume, sc.wind.speed, np.deg2rad(sc.wind.direction_deg))
     return xs, ys, c.reshape(gx.shape)
 
 
@@ -61,6 +61,8 @@ def trajectories(result: RunResult, path: Path) -> None:
         circ = plt.Circle((result.source[1], result.source[0]),
                           result.scenario.success_radius_m, color="red", fill=False, ls="--")
         ax.add_patch(circ)
+    ax.set_xlim(lo[1], hi[1])
+    ax.set_ylim(lo[0], hi[0])
     ax.set_xlabel("east (m)")
     ax.set_ylabel("north (m)")
     ax.set_aspect("equal")

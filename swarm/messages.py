@@ -186,7 +186,7 @@ class SampleReply(_FromServer):
     concentrations: list[Annotated[float, Field(ge=0.0)]] = Field(max_length=MAX_SAMPLE_POINTS)
 
 
-M = TypeVar("M", bound=Message)
+_M = TypeVar("_M", bound=Message)
 
 
 def _error(kind: type[Message], reason: str, detail: str) -> MessageError:
@@ -238,13 +238,13 @@ def encode(msg: Message) -> bytes:
 
 
 def decode(
-    kind: type[M],
+    kind: type[_M],
     payload: bytes,
     key_sender: int | None = None,
     max_bytes: int | None = None,
     *,
     key_agent_id: int | None = None,
-) -> M:
+) -> _M:
     """Validate a received payload into a ``kind`` message, or raise MessageError.
 
     key_sender: the sender id the key implies (``{swarm}/agent/{id}/state`` -> id;
@@ -276,9 +276,7 @@ def decode(
         )
     sender = obj.get("sender")
     if key_sender is not None and isinstance(sender, int) and sender != key_sender:
-        raise _error(
-            kind, "spoofed", f"sender: {sender} does not match id {key_sender} in the key"
-        )
+        raise _error(kind, "spoofed", f"sender: {sender} does not match id {key_sender} in the key")
     if "agent_id" in kind.model_fields and isinstance(obj.get("agent_id"), int):
         agent_id = obj["agent_id"]
         if key_agent_id is not None and agent_id != key_agent_id:

@@ -7,7 +7,7 @@ like consensus):
 - time to consensus: earliest recorded t after which every agent's tracking
   error stays <= theta to the end (None if never);
 - time to locate: earliest t after which every ||x_i - o_i - source|| stays
-  <= success radius to the end;
+  <= success radius to the end (first_time_all_within_radius_s: first entry);
 - control effort: integral of ||u_i||^2 dt per agent, (m/s)^2 s;
 - chattering: total variation of u per second, sum_k ||u_{k+1} - u_k|| / T.
 """
@@ -23,6 +23,11 @@ def settle_time(times: np.ndarray, ok: np.ndarray) -> float | None:
         return None
     bad = np.flatnonzero(~ok)
     return float(times[0] if bad.size == 0 else times[bad[-1] + 1])
+
+
+def _first(times: np.ndarray, ok: np.ndarray) -> float | None:
+    hit = np.flatnonzero(ok)
+    return float(times[hit[0]]) if hit.size else None
 
 
 def summarize(
@@ -57,6 +62,7 @@ def summarize(
         "time_to_consensus_s": settle_time(times, worst <= theta),
         "time_to_within_s": {f"{tol:g}": settle_time(times, worst <= tol) for tol in tolerances},
         "time_to_locate_s": settle_time(times, to_source.max(axis=1) <= success_radius),
+        "first_time_all_within_radius_s": _first(times, to_source.max(axis=1) <= success_radius),
         "control_effort": [float(e) for e in effort],
         "chattering_per_s": [float(c) for c in chatter],
         "theta_m": theta,

@@ -276,7 +276,9 @@ def step_plume(
     positions = rng.standard_normal((m, 3))
     positions *= math.sqrt(2.0 * k * dt)
     positions += state.positions
-    positions[:, :2] += w * dt
+    # Column by column: numpy's broadcast over a length-2 inner axis is ~10x slower.
+    positions[:, 0] += w[0] * dt
+    positions[:, 1] += w[1] * dt
     ages = state.ages + dt
 
     owed = state.release_debt + rate * dt
@@ -290,7 +292,8 @@ def step_plume(
         new_pos = rng.standard_normal((n.size, 3))
         new_pos *= np.sqrt(2.0 * k * new_ages)[:, None]
         new_pos += _source3(cfg)
-        new_pos[:, :2] += new_ages[:, None] * w
+        new_pos[:, 0] += w[0] * new_ages
+        new_pos[:, 1] += w[1] * new_ages
         slots = (state.next_slot + np.arange(n.size)) % m
         positions[slots] = new_pos
         ages[slots] = new_ages
@@ -340,31 +343,47 @@ def concentration(
 
     # -d^2/(2 r^2) = (2 p.f - |p|^2 - |f|^2) / (2 r^2) as one (P, 5) @ (5, M)
     # product. Coordinates are taken relative to the source to keep the
-    # expansion's cancellation error negligible (~1e-12 at 100 m).
+    # expansion's cancellation error negligible (~1e-12 at 100 m). The filament
+    # side is built row-wise as (5, M): operations over a length-3 inner axis
+    # are several times slower in numpy.
     ref = _source3(cfg)
-    f = state.positions[idx] - ref
-    inv_r2 = 1.0 / filament_radius_sq(state.ages[idx], cfg)
-    weights = puff_mass(cfg) * (inv_r2 / (2.0 * math.pi)) ** 1.5
-    f_aug = np.empty((idx.size, 5))
-    f_aug[:, :3] = f * inv_r2[:, None]
-    f_aug[:, 3] = -0.5 * inv_r2
-    f_aug[:, 4] = -0.5 * np.einsum("ij,ij->i", f, f) * inv_r2
+    n_f = idx.size
+    if n_f == state.capacity:
+        rel, ages = state.positions, state.ages
+    else:
+        rel, ages = np.take(state.positions, idx, axis=0), np.take(state.ages, idx)
+    inv_r2 = 1.0 / filament_radius_sq(ages, cfg)
+    weights = inv_r2 * np.sqrt(inv_r2)
+    weights *= puff_mass(cfg) / (2.0 * math.pi) ** 1.5
+    f_t = np.empty((5, n_f))
+    f_t[:3] = rel.T
+    for axis in range(3):
+        f_t[axis] -= ref[axis]
+    np.einsum("ij,ij->j", f_t[:3], f_t[:3], out=f_t[4])
+    f_t[4] *= -0.5
+    f_t[4] *= inv_r2
+    f_t[:3] *= inv_r2
+    np.multiply(inv_r2, -0.5, out=f_t[3])
     p_aug = np.empty((p.shape[0], 5))
     p_aug[:, :2] = p - ref[:2]
     p_aug[:, 2] = z - ref[2]
     p_aug[:, 3] = np.einsum("ij,ij->i", p_aug[:, :3], p_aug[:, :3])
     p_aug[:, 4] = 1.0
 
-    n_f = idx.size
+    n_p = p.shape[0]
     f_step = min(n_f, chunk_elements)
-    p_step = max(1, chunk_elements // f_step)
+    p_step = min(n_p, max(1, chunk_elements // f_step))
+    # One work buffer reused by every chunk: a fresh multi-megabyte array per
+    # chunk costs page faults comparable to the arithmetic.
+    work = np.empty(p_step * f_step)
     for j0 in range(0, n_f, f_step):
-        f_t = np.ascontiguousarray(f_aug[j0 : j0 + f_step].T)
+        f_j = f_t[:, j0 : j0 + f_step]
         w_j = weights[j0 : j0 + f_step]
-        for i0 in range(0, p.shape[0], p_step):
-            arg = p_aug[i0 : i0 + p_step] @ f_t
-            # Rounding can leave a tiny positive exponent at d = 0; clamp it.
-            np.minimum(arg, 0.0, out=arg)
+        for i0 in range(0, n_p, p_step):
+            p_i = p_aug[i0 : i0 + p_step]
+            arg = work[: p_i.shape[0] * f_j.shape[1]].reshape(p_i.shape[0], f_j.shape[1])
+            np.matmul(p_i, f_j, out=arg)
+            # Rounding can leave an exponent of ~+1e-12 at d = 0: harmless, not clamped.
             np.exp(arg, out=arg)
             out[i0 : i0 + p_step] += arg @ w_j
     return out

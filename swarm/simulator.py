@@ -87,7 +87,8 @@ def simulate(
     wind_state = plume.initial_wind(sc.wind)
     plume_state = plume.initial_plume(sc.plume)
     dstate = decision.initial_decision(
-        n, decision.history_length(sc.planning.wind_horizon_s, sensing_dt)
+        n, decision.history_length(sc.planning.wind_horizon_s, sensing_dt),
+        start_positions=x - offsets,
     )
     if not fixed:
         for _ in range(int(round(sc.plume.warmup_s / plume_dt))):
@@ -125,8 +126,11 @@ def simulate(
             cand_pos = np.broadcast_to(dstate.best_position[None, :, :], (n, n, 2))
             cand_val = np.broadcast_to(dstate.best_value[None, :], (n, n))
             heard_t = np.broadcast_to(dstate.last_detection_time[None, :], (n, n))
+            # Decide and plan in the formation frame (x_i - o_i): the formation's
+            # centre seeks the source, each agent keeps its offset from it.
+            centred = x - offsets
             dstate, psi = decision.decide(
-                dstate, t=t, positions=x, readings=reading, detected=detected, wind=wind_meas,
+                dstate, t=t, positions=centred, readings=reading, detected=detected, wind=wind_meas,
                 sensing_dt=sensing_dt, c1=gains.c1, alpha1=gains.alpha1, alpha2=gains.alpha2,
                 estimate_smoothing=sc.planning.estimate_smoothing,
                 candidate_positions=cand_pos, candidate_values=cand_val,
@@ -134,7 +138,7 @@ def simulate(
             )
             since = t - np.nan_to_num(dstate.last_detection_time, nan=0.0)
             reference, modes = planning.plan(
-                x, psi, detected, since, sc.planning.delta0_s, sc.planning.search_sigma,
+                centred, psi, detected, since, sc.planning.delta0_s, sc.planning.search_sigma,
                 np.array(sc.planning.search_mean), plan_rng,
             )
         if k % ctrl_every == 0:

@@ -1,0 +1,1039 @@
+"""The agent's side of the vehicle link: MAVLink 2, PX4 offboard conventions (an edge module).
+
+An agent flies its vehicle through the small `VehicleLink` interface. Two
+implementations ship together (STYLE habit 3):
+
+- `MavlinkVehicleLink`: pymavlink's MAVLink 2 codec over a UDP socket. Like an
+  offboard program on PX4 SITL it binds udp 14540 + i (i = agent id - 1 by
+  default) and talks to the vehicle at the address the vehicle's packets come
+  from (PX4 SITL: 14580 + i), or at an explicit `vehicle=` address. A reader
+  thread keeps the latest heartbeat, position, acks and status texts; every
+  public method is thread-safe.
+- `InMemoryVehicleLink`: the same protocol code wired to an in-process
+  simulated vehicle (`agents.vehicle.VehicleEndpoint`, same state machine and
+  dynamics as the UDP vehicle). Sim time passes only in `step()` / `advance_to()`
+  or while a call waits, so agent-logic tests are deterministic and instant.
+
+Protocol facts (common.xml / PX4, checked against pymavlink 2.4.50):
+- PX4 HEARTBEAT.custom_mode = main_mode << 16 | sub_mode << 24
+  (px4_custom_mode.h: POSCTL 3, AUTO 4 with LOITER 3, OFFBOARD 6).
+- SET_POSITION_TARGET_LOCAL_NED with frame MAV_FRAME_LOCAL_NED (1) and a
+  velocity-only type_mask 3527 (2503 with yaw) is PX4's velocity setpoint.
+- OFFBOARD is only accepted while setpoints stream at > 2 Hz, so
+  `set_offboard()` streams zero-velocity setpoints first, then sends
+  MAV_CMD_DO_SET_MODE and checks both the COMMAND_ACK and the heartbeat. After
+  it returns the caller must keep sending setpoints (> 2 Hz) or the vehicle
+  falls back to AUTO.LOITER after COM_OF_LOSS_T.
+
+Times: waits and timeouts of `MavlinkVehicleLink` are wall seconds; stamps are
+the link's `clock()` (pass `SimClock(...).now` for the launch's sim time).
+`InMemoryVehicleLink` uses its own sim time for both.
+"""
+
+from __future__ import annotations
+
+import math
+import select
+import socket
+import threading
+import time
+from abc import ABC, abstractmethod
+from collections import Counter, deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, NamedTuple, Protocol, runtime_checkable
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from swarm.errors import ConfigError, LinkError
+
+DEFAULT_PORT_BASE = 14540  # PX4 SITL: offboard API of instance i at 14540 + i
+VEHICLE_PORT_OFFSET = 40  # ... and the vehicle itself at 14580 + i
+
+# PX4 main modes (px4_custom_mode.h) and the AUTO sub modes.
+PX4_MAIN_MODES = {
+    1: "MANUAL",
+    2: "ALTCTL",
+    3: "POSCTL",
+    4: "AUTO",
+    5: "ACRO",
+    6: "OFFBOARD",
+    7: "STABILIZED",
+    8: "RATTITUDE",
+    9: "TERMINATION",
+}
+PX4_AUTO_SUB_MODES = {
+    1: "READY",
+    2: "TAKEOFF",
+    3: "LOITER",
+    4: "MISSION",
+    5: "RTL",
+    6: "LAND",
+    8: "FOLLOW_TARGET",
+    9: "PRECLAND",
+    10: "VTOL_TAKEOFF",
+}
+
+# type_mask values of SET_POSITION_TARGET_LOCAL_NED (POSITION_TARGET_TYPEMASK bits).
+TYPE_MASK_VELOCITY = 3527  # ignore position, acceleration, yaw, yaw rate
+TYPE_MASK_VELOCITY_YAW = 2503  # ... but use yaw
+TYPE_MASK_VELOCITY_YAW_RATE = 1479  # ... but use yaw rate
+
+_SIGNING_EPOCH = 1420070400  # MAVLink signing timestamps count from 2015-01-01 UTC
+
+
+# --------------------------------------------------------------------------- PX4 modes
+
+
+def encode_px4_custom_mode(main: int, sub: int = 0) -> int:
+    """HEARTBEAT / SET_MODE custom_mode for a PX4 (main, sub) mode: main << 16 | sub << 24."""
+    if not (0 <= main <= 255 and 0 <= sub <= 255):
+        raise ValueError(f"PX4 main and sub modes are bytes, got main={main!r} sub={sub!r}")
+    return (main << 16) | (sub << 24)
+
+
+def decode_px4_custom_mode(custom_mode: int) -> tuple[int, int]:
+    """(main, sub) from a PX4 custom_mode; the low 16 bits are reserved."""
+    return (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
+
+
+def px4_mode_name(main: int, sub: int = 0) -> str:
+    """PX4's name of a mode: 'OFFBOARD', 'POSCTL', 'AUTO.LOITER', or 'UNKNOWN(m.s)'."""
+    name = PX4_MAIN_MODES.get(main)
+    if name is None:
+        return f"UNKNOWN({main}.{sub})"
+    if name == "AUTO":
+        sub_name = PX4_AUTO_SUB_MODES.get(sub)
+        return f"AUTO.{sub_name}" if sub_name else f"UNKNOWN({main}.{sub})"
+    return name if sub == 0 else f"{name}.{sub}"
+
+
+@dataclass(frozen=True)
+class Px4Mode:
+    """A PX4 flight mode as (main mode, sub mode)."""
+
+    main: int
+    sub: int = 0
+
+    @property
+    def custom_mode(self) -> int:
+        return encode_px4_custom_mode(self.main, self.sub)
+
+    @property
+    def name(self) -> str:
+        return px4_mode_name(self.main, self.sub)
+
+    @classmethod
+    def from_custom_mode(cls, custom_mode: int) -> Px4Mode:
+        return cls(*decode_px4_custom_mode(custom_mode))
+
+
+PX4_POSCTL = Px4Mode(3, 0)
+PX4_AUTO_LOITER = Px4Mode(4, 3)
+PX4_OFFBOARD = Px4Mode(6, 0)
+
+
+# --------------------------------------------------------------------------- addresses
+
+
+def px4_sitl_ports(instance: int, port_base: int = DEFAULT_PORT_BASE) -> tuple[int, int]:
+    """(offboard port, vehicle port) of PX4 SITL instance i: (base + i, base + 40 + i)."""
+    offboard, vehicle = port_base + instance, port_base + VEHICLE_PORT_OFFSET + instance
+    if instance < 0 or not (1 <= offboard <= 65535 and 1 <= vehicle <= 65535):
+        raise ConfigError(
+            f"instance {instance} with port base {port_base} gives ports {offboard}/{vehicle}, "
+            "outside 1..65535"
+        )
+    return offboard, vehicle
+
+
+def parse_udp_address(text: str | tuple[str, int]) -> tuple[str, int]:
+    """'HOST:PORT' (or a (host, port) pair) -> (host, port); port 0..65535. Raises ConfigError."""
+    if isinstance(text, tuple):
+        host, port_text = text[0], str(text[1])
+    else:
+        host, sep, port_text = str(text).rpartition(":")
+        if not sep:
+            raise ConfigError(f"udp address must be HOST:PORT, got {text!r}")
+    try:
+        port = int(port_text)
+    except ValueError:
+        raise ConfigError(f"udp address {text!r}: port {port_text!r} is not a number") from None
+    if not host or not 0 <= port <= 65535:
+        raise ConfigError(f"udp address {text!r}: need a host and a port in 0..65535")
+    return host, port
+
+
+def signing_timestamp_now() -> int:
+    """A MAVLink 2 signing timestamp for now: 10 us units since 2015-01-01 (reads the clock)."""
+    return int(max(time.time() - _SIGNING_EPOCH, 0.0) * 100_000)
+
+
+# --------------------------------------------------------------------------- codec helpers
+
+
+class PacketBuffer:
+    """The 'file' a pymavlink MAVLink object writes packed packets to."""
+
+    def __init__(self) -> None:
+        self.packets: list[bytes] = []
+
+    def write(self, buf: bytes) -> None:
+        self.packets.append(bytes(buf))
+
+    def take(self) -> list[bytes]:
+        out, self.packets = self.packets, []
+        return out
+
+
+def _reject_unsigned(mav: Any, msg_id: int) -> bool:
+    return False
+
+
+def new_codec(src_system: int, src_component: int, signing_key: bytes | None = None) -> Any:
+    """A MAVLink 2 codec (robust parsing) writing into a PacketBuffer at `.file`.
+
+    With a 32-byte signing key it signs what it sends and rejects every unsigned
+    or wrongly signed message it parses.
+    """
+    mav = mavlink.MAVLink(PacketBuffer(), srcSystem=src_system, srcComponent=src_component)
+    mav.robust_parsing = True
+    if signing_key is not None:
+        if len(signing_key) != 32:
+            raise ConfigError(f"signing key must be 32 bytes, got {len(signing_key)}")
+        mav.signing.secret_key = bytes(signing_key)
+        mav.signing.sign_outgoing = True
+        mav.signing.allow_unsigned_callback = _reject_unsigned
+        mav.signing.link_id = 0
+        mav.signing.timestamp = signing_timestamp_now()
+    return mav
+
+
+def decode_datagram(mav: Any, data: bytes) -> tuple[list[Any], Counter[str]]:
+    """Parse one UDP datagram; return its valid messages and counts of what was dropped.
+
+    Drop reasons: 'malformed' (bad CRC, garbage, truncated), 'signature_rejected'
+    (unsigned or badly signed when the codec has a key), 'unknown_message'.
+    The parser is reset afterwards: a packet never spans datagrams, so leftover
+    bytes are a truncated packet, not the start of the next one.
+    """
+    dropped: Counter[str] = Counter()
+    rejected_before = mav.signing.reject_count + mav.signing.badsig_count
+    try:
+        msgs = mav.parse_buffer(data) or []
+    except (mavlink.MAVError, ValueError, IndexError):  # robust parsing should not raise
+        msgs = [mavlink.MAVLink_bad_data(bytearray(data), "undecodable")]
+    if mav.buf_len() > 0:
+        msgs.append(mavlink.MAVLink_bad_data(mav.buf[mav.buf_index :], "truncated"))
+    mav.buf = bytearray()
+    mav.buf_index = 0
+    mav.expected_length = mavlink.HEADER_LEN_V1 + 2
+    mav.have_prefix_error = False
+    rejected = mav.signing.reject_count + mav.signing.badsig_count - rejected_before
+    good = []
+    for msg in msgs:
+        kind = msg.get_type()
+        if kind == "BAD_DATA":
+            if rejected > 0 and "signature" in str(getattr(msg, "reason", "")).lower():
+                rejected -= 1
+                dropped["signature_rejected"] += 1
+            else:
+                dropped["malformed"] += 1
+        elif kind.startswith("UNKNOWN_"):
+            dropped["unknown_message"] += 1
+        else:
+            good.append(msg)
+    return good, dropped
+
+
+# --------------------------------------------------------------------------- snapshots
+
+
+@dataclass(frozen=True)
+class Heartbeat:
+    """The vehicle's last HEARTBEAT; stamp is the link's clock at receipt, s."""
+
+    system: int
+    component: int
+    mav_type: int
+    autopilot: int
+    base_mode: int
+    custom_mode: int
+    system_status: int
+    stamp: float
+
+    @property
+    def armed(self) -> bool:
+        return bool(self.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+
+    @property
+    def px4_mode(self) -> Px4Mode:
+        return Px4Mode.from_custom_mode(self.custom_mode)
+
+    @property
+    def mode(self) -> str:
+        """PX4 mode name ('OFFBOARD', 'AUTO.LOITER', ...); custom_mode is PX4-encoded."""
+        return self.px4_mode.name
+
+
+class PositionFix(NamedTuple):
+    """Horizontal position, m local NED, and the link's clock at receipt, s."""
+
+    north: float
+    east: float
+    stamp: float
+
+
+@dataclass(frozen=True)
+class LocalPosition:
+    """A whole LOCAL_POSITION_NED: m and m/s local NED, vehicle time_boot_ms, link stamp s."""
+
+    north: float
+    east: float
+    down: float
+    vn: float
+    ve: float
+    vd: float
+    time_boot_ms: int
+    stamp: float
+
+
+@dataclass(frozen=True)
+class CommandAck:
+    command: int
+    result: int
+    stamp: float
+    heartbeats_before: int  # heartbeats received before this ack: "the next one" follows it
+
+    @property
+    def result_name(self) -> str:
+        return _result_name(self.result)
+
+
+def _result_name(result: int) -> str:
+    entry = mavlink.enums["MAV_RESULT"].get(result)
+    return entry.name if entry is not None else f"MAV_RESULT({result})"
+
+
+def _command_name(command: int) -> str:
+    entry = mavlink.enums["MAV_CMD"].get(command)
+    return entry.name if entry is not None else f"MAV_CMD({command})"
+
+
+# --------------------------------------------------------------------------- the interface
+
+
+@runtime_checkable
+class VehicleLink(Protocol):
+    """What an agent needs from its vehicle. Positions m local NED, velocities m/s."""
+
+    agent_id: int
+
+    def open(self) -> VehicleLink: ...
+    def close(self) -> None: ...
+    def __enter__(self) -> VehicleLink: ...
+    def __exit__(self, *exc: object) -> None: ...
+    def wait_heartbeat(self, timeout: float = 5.0) -> Heartbeat: ...
+    def arm(self) -> None: ...
+    def disarm(self, force: bool = False) -> None: ...
+    def set_offboard(self, prestream_s: float = 1.0) -> None: ...
+    def hold(self) -> None: ...
+    def send_velocity(self, vn: float, ve: float, yaw: float | None = None) -> None: ...
+    def latest_position(self) -> PositionFix | None: ...
+    def latest_heartbeat(self) -> Heartbeat | None: ...
+    @property
+    def mode(self) -> str | None: ...
+    @property
+    def armed(self) -> bool: ...
+
+
+class _LinkBase(ABC):
+    """Protocol logic shared by both links; subclasses supply transport and waiting."""
+
+    def __init__(
+        self,
+        agent_id: int,
+        *,
+        source_system: int | None,
+        source_component: int,
+        signing_key: bytes | None,
+        clock: Callable[[], float],
+        command_timeout_s: float,
+        command_retries: int,
+        setpoint_hz: float,
+        heartbeat_timeout_s: float,
+    ) -> None:
+        if not 1 <= int(agent_id) <= 255:
+            raise ConfigError(f"agent_id must be a MAVLink system id 1..255, got {agent_id!r}")
+        if setpoint_hz <= 2.0:
+            raise ConfigError(f"setpoint_hz must exceed PX4's 2 Hz minimum, got {setpoint_hz!r}")
+        self.agent_id = int(agent_id)
+        # An onboard computer shares its vehicle's system id (MAVLink convention).
+        self.source_system = self.agent_id if source_system is None else int(source_system)
+        self.source_component = int(source_component)
+        self._clock = clock
+        self._signing_key = signing_key
+        self._rx = new_codec(self.source_system, self.source_component, signing_key)
+        self._tx = new_codec(self.source_system, self.source_component, signing_key)
+        self._tx_lock = threading.Lock()
+        self._cond = threading.Condition(threading.RLock())
+        self._heartbeat: Heartbeat | None = None
+        self._heartbeats = 0
+        self._local: LocalPosition | None = None
+        self._acks: dict[int, CommandAck] = {}
+        self._ack_counts: Counter[int] = Counter()
+        self._texts: deque[tuple[float, int, str]] = deque(maxlen=64)
+        self.counters: Counter[str] = Counter()
+        self.command_timeout_s = command_timeout_s
+        self.command_retries = command_retries
+        self.setpoint_period_s = 1.0 / setpoint_hz
+        self.heartbeat_timeout_s = heartbeat_timeout_s
+        self._boot = clock()
+
+    # -- transport hooks ------------------------------------------------------------
+
+    @abstractmethod
+    def _transmit(self, packet: bytes) -> None:
+        """Deliver one packed packet to the vehicle."""
+
+    @abstractmethod
+    def _wait_until(
+        self,
+        predicate: Callable[[], bool],
+        timeout: float,
+        keepalive: Callable[[], None] | None = None,
+    ) -> bool:
+        """Wait until predicate() (called with the state lock held) or timeout; call
+        keepalive every setpoint period meanwhile. True if the predicate came true."""
+
+    @abstractmethod
+    def open(self) -> _LinkBase: ...
+
+    @abstractmethod
+    def close(self) -> None: ...
+
+    def __enter__(self) -> _LinkBase:
+        return self.open()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- receiving --------------------------------------------------------------------
+
+    def _ingest(self, data: bytes) -> bool:
+        """Decode a datagram from the vehicle and update the state; True if it held a
+        valid message from the vehicle's autopilot."""
+        msgs, dropped = decode_datagram(self._rx, data)
+        from_vehicle = False
+        with self._cond:
+            self.counters.update(dropped)
+            for msg in msgs:
+                if (
+                    msg.get_srcSystem() != self.agent_id
+                    or msg.get_srcComponent() != mavlink.MAV_COMP_ID_AUTOPILOT1
+                ):
+                    self.counters["not_from_vehicle"] += 1
+                    continue
+                from_vehicle = True
+                self._on_message(msg)
+            self._cond.notify_all()
+        return from_vehicle
+
+    def _on_message(self, msg: Any) -> None:
+        kind = msg.get_type()
+        now = self._clock()
+        if kind == "HEARTBEAT":
+            self._heartbeat = Heartbeat(
+                msg.get_srcSystem(),
+                msg.get_srcComponent(),
+                msg.type,
+                msg.autopilot,
+                msg.base_mode,
+                msg.custom_mode,
+                msg.system_status,
+                now,
+            )
+            self._heartbeats += 1
+        elif kind == "LOCAL_POSITION_NED":
+            values = (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz)
+            if all(math.isfinite(v) for v in values):
+                self._local = LocalPosition(*values, msg.time_boot_ms, now)
+            else:
+                self.counters["position_nonfinite"] += 1
+        elif kind == "COMMAND_ACK":
+            # The vehicle copies every ack to every peer; take only those for us.
+            target_system = getattr(msg, "target_system", 0)
+            target_component = getattr(msg, "target_component", 0)
+            if target_system not in (0, self.source_system) or target_component not in (
+                0,
+                self.source_component,
+            ):
+                return
+            self._acks[msg.command] = CommandAck(msg.command, msg.result, now, self._heartbeats)
+            self._ack_counts[msg.command] += 1
+        elif kind == "STATUSTEXT":
+            text = msg.text
+            if isinstance(text, bytes):
+                text = text.decode("ascii", "replace")
+            self._texts.append((now, msg.severity, str(text).rstrip("\x00")))
+
+    # -- sending ----------------------------------------------------------------------
+
+    def _send(self, msg: Any) -> None:
+        with self._tx_lock:
+            self._tx.send(msg)
+            packets = self._tx.file.take()
+        for packet in packets:
+            self._transmit(packet)
+
+    def _time_boot_ms(self) -> int:
+        return int(max(self._clock() - self._boot, 0.0) * 1000.0) % (1 << 32)
+
+    def send_velocity(self, vn: float, ve: float, yaw: float | None = None) -> None:
+        """One velocity setpoint, m/s north and east (yaw rad, optional); z is not flown."""
+        values = (vn, ve) if yaw is None else (vn, ve, yaw)
+        if not all(isinstance(v, int | float) and math.isfinite(v) for v in values):
+            raise ValueError(f"send_velocity: vn={vn!r} ve={ve!r} yaw={yaw!r} must be finite")
+        mask = TYPE_MASK_VELOCITY if yaw is None else TYPE_MASK_VELOCITY_YAW
+        self._send(
+            mavlink.MAVLink_set_position_target_local_ned_message(
+                self._time_boot_ms(),
+                self.agent_id,
+                mavlink.MAV_COMP_ID_AUTOPILOT1,
+                mavlink.MAV_FRAME_LOCAL_NED,
+                mask,
+                0.0,
+                0.0,
+                0.0,
+                float(vn),
+                float(ve),
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0 if yaw is None else float(yaw),
+                0.0,
+            )
+        )
+
+    def _command(
+        self,
+        what: str,
+        command: int,
+        params: tuple[float, ...],
+        keepalive: Callable[[], None] | None = None,
+    ) -> CommandAck:
+        """COMMAND_LONG with retries (confirmation 0, 1, ...); return the final ack or raise."""
+        p = tuple(float(x) for x in params) + (0.0,) * (7 - len(params))
+        for attempt in range(self.command_retries):
+            with self._cond:
+                seen = self._ack_counts[command]
+
+            def answered(seen: int = seen) -> bool:
+                ack = self._acks.get(command)
+                return (
+                    self._ack_counts[command] > seen
+                    and ack is not None
+                    and ack.result != mavlink.MAV_RESULT_IN_PROGRESS
+                )
+
+            self._send(
+                mavlink.MAVLink_command_long_message(
+                    self.agent_id, mavlink.MAV_COMP_ID_AUTOPILOT1, command, attempt % 256, *p
+                )
+            )
+            if self._wait_until(answered, self.command_timeout_s, keepalive):
+                with self._cond:
+                    return self._acks[command]
+        raise LinkError(
+            f"{what}: no COMMAND_ACK for {_command_name(command)} from vehicle {self.agent_id} "
+            f"after {self.command_retries} tries of {self.command_timeout_s:g} s"
+        )
+
+    def _accepted(self, what: str, ack: CommandAck) -> None:
+        if ack.result != mavlink.MAV_RESULT_ACCEPTED:
+            raise LinkError(
+                f"{what}: vehicle {self.agent_id} answered {_command_name(ack.command)} "
+                f"with {ack.result_name}{self._recent_text_suffix()}"
+            )
+
+    def _recent_text_suffix(self) -> str:
+        with self._cond:
+            if not self._texts:
+                return ""
+            return f" (last status text: {self._texts[-1][2]!r})"
+
+    def _confirm_heartbeat(
+        self,
+        what: str,
+        ack: CommandAck,
+        check: Callable[[Heartbeat], bool],
+        expected: str,
+        keepalive: Callable[[], None] | None = None,
+    ) -> Heartbeat:
+        """Wait for a heartbeat after `ack` that passes `check`; raise LinkError naming both."""
+
+        def confirmed() -> bool:
+            hb = self._heartbeat
+            return self._heartbeats > ack.heartbeats_before and hb is not None and check(hb)
+
+        if not self._wait_until(confirmed, self.heartbeat_timeout_s, keepalive):
+            hb = self.latest_heartbeat()
+            seen = "no heartbeat" if hb is None else f"mode {hb.mode}, armed={hb.armed}"
+            raise LinkError(
+                f"{what}: vehicle {self.agent_id} accepted {_command_name(ack.command)} but no "
+                f"heartbeat within {self.heartbeat_timeout_s:g} s reported {expected} "
+                f"(last: {seen})"
+            )
+        hb = self.latest_heartbeat()
+        assert hb is not None
+        return hb
+
+    # -- the interface ---------------------------------------------------------------------
+
+    def wait_heartbeat(self, timeout: float = 5.0) -> Heartbeat:
+        """Wait for the vehicle's next heartbeat; raise LinkError if none comes in time."""
+        with self._cond:
+            seen = self._heartbeats
+        if not self._wait_until(lambda: self._heartbeats > seen, timeout):
+            raise LinkError(
+                f"wait_heartbeat: no heartbeat from vehicle {self.agent_id} within {timeout:g} s"
+                f"{self._where()}"
+            )
+        hb = self.latest_heartbeat()
+        assert hb is not None
+        return hb
+
+    def _where(self) -> str:
+        return ""
+
+    def arm(self) -> None:
+        """Arm; check the ACK and that a following heartbeat has SAFETY_ARMED."""
+        ack = self._command("arm", mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1.0, 0.0))
+        self._accepted("arm", ack)
+        self._confirm_heartbeat("arm", ack, lambda hb: hb.armed, "armed")
+
+    def disarm(self, force: bool = False) -> None:
+        """Disarm (force: param2 = 21196); check the ACK and the heartbeat."""
+        ack = self._command(
+            "disarm", mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (0.0, 21196.0 if force else 0.0)
+        )
+        self._accepted("disarm", ack)
+        self._confirm_heartbeat("disarm", ack, lambda hb: not hb.armed, "disarmed")
+
+    def _set_mode(
+        self, what: str, mode: Px4Mode, keepalive: Callable[[], None] | None = None
+    ) -> None:
+        ack = self._command(
+            what,
+            mavlink.MAV_CMD_DO_SET_MODE,
+            (float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(mode.main), float(mode.sub)),
+            keepalive,
+        )
+        self._accepted(what, ack)
+        self._confirm_heartbeat(
+            what, ack, lambda hb: hb.px4_mode == mode, f"mode {mode.name}", keepalive
+        )
+
+    def set_offboard(self, prestream_s: float = 1.0) -> None:
+        """Enter OFFBOARD as PX4 requires: stream zero-velocity setpoints for prestream_s
+        (PX4 wants a live > 2 Hz stream; recent PX4 wants about 1 s of it), then
+        MAV_CMD_DO_SET_MODE, checking the ACK and the next heartbeats' mode. Streaming
+        continues throughout; afterwards the caller must keep sending setpoints."""
+        if not (math.isfinite(prestream_s) and prestream_s >= 0.0):
+            raise ValueError(f"set_offboard: prestream_s must be >= 0, got {prestream_s!r}")
+
+        def keepalive() -> None:
+            self.send_velocity(0.0, 0.0)
+
+        keepalive()
+        if prestream_s > 0.0:
+            self._wait_until(lambda: False, prestream_s, keepalive)
+        self._set_mode("set_offboard", PX4_OFFBOARD, keepalive)
+
+    def hold(self) -> None:
+        """Switch to AUTO.LOITER (hold position); check the ACK and the heartbeat."""
+        self._set_mode("hold", PX4_AUTO_LOITER)
+
+    def latest_heartbeat(self) -> Heartbeat | None:
+        with self._cond:
+            return self._heartbeat
+
+    def latest_position(self) -> PositionFix | None:
+        """(north, east, stamp) from the last LOCAL_POSITION_NED, or None before the first."""
+        with self._cond:
+            lp = self._local
+        return None if lp is None else PositionFix(lp.north, lp.east, lp.stamp)
+
+    def latest_local_position(self) -> LocalPosition | None:
+        with self._cond:
+            return self._local
+
+    def status_texts(self) -> list[tuple[float, int, str]]:
+        """Recent STATUSTEXTs from the vehicle as (stamp, severity, text), oldest first."""
+        with self._cond:
+            return list(self._texts)
+
+    @property
+    def mode(self) -> str | None:
+        hb = self.latest_heartbeat()
+        return None if hb is None else hb.mode
+
+    @property
+    def armed(self) -> bool:
+        hb = self.latest_heartbeat()
+        return hb is not None and hb.armed
+
+
+# --------------------------------------------------------------------------- UDP
+
+
+class MavlinkVehicleLink(_LinkBase):
+    """The vehicle over MAVLink 2 / UDP, PX4 SITL style.
+
+    listen: 'HOST:PORT' to bind (default 0.0.0.0:14540 + instance; port 0 picks a
+    free one, see `local_address`). vehicle: where to send; default None = learn it
+    from the vehicle's own packets (as an offboard program on PX4 SITL does). A
+    signing_key (32 bytes) signs every message sent and drops unsigned ones received.
+    Source ids default to (agent id, MAV_COMP_ID_ONBOARD_COMPUTER = 191).
+    """
+
+    def __init__(
+        self,
+        agent_id: int,
+        *,
+        listen: str | tuple[str, int] | None = None,
+        vehicle: str | tuple[str, int] | None = None,
+        instance: int | None = None,
+        port_base: int = DEFAULT_PORT_BASE,
+        signing_key: bytes | None = None,
+        source_system: int | None = None,
+        source_component: int = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER,
+        clock: Callable[[], float] = time.monotonic,
+        command_timeout_s: float = 1.0,
+        command_retries: int = 3,
+        setpoint_hz: float = 20.0,
+        heartbeat_timeout_s: float = 2.5,
+        heartbeat_hz: float = 1.0,
+    ) -> None:
+        super().__init__(
+            agent_id,
+            source_system=source_system,
+            source_component=source_component,
+            signing_key=signing_key,
+            clock=clock,
+            command_timeout_s=command_timeout_s,
+            command_retries=command_retries,
+            setpoint_hz=setpoint_hz,
+            heartbeat_timeout_s=heartbeat_timeout_s,
+        )
+        inst = self.agent_id - 1 if instance is None else int(instance)
+        if listen is None:
+            self._listen = ("0.0.0.0", px4_sitl_ports(inst, port_base)[0])
+        else:
+            self._listen = parse_udp_address(listen)
+        self._explicit_vehicle = None if vehicle is None else parse_udp_address(vehicle)
+        self._vehicle_addr: tuple[str, int] | None = None
+        self._heartbeat_period = 1.0 / heartbeat_hz if heartbeat_hz > 0 else None
+        self._sock: socket.socket | None = None
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._local_address: tuple[str, int] | None = None
+
+    def _where(self) -> str:
+        return f" (listening on {self._local_address or self._listen})"
+
+    @property
+    def local_address(self) -> tuple[str, int] | None:
+        """The bound (host, port) once open."""
+        return self._local_address
+
+    @property
+    def vehicle_address(self) -> tuple[str, int] | None:
+        with self._cond:
+            return self._vehicle_addr
+
+    def open(self) -> MavlinkVehicleLink:
+        if self._sock is not None:
+            return self
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            host, port = self._listen
+            sock.bind((_resolve(host), port))
+            if self._explicit_vehicle is not None:
+                self._vehicle_addr = (
+                    _resolve(self._explicit_vehicle[0]),
+                    self._explicit_vehicle[1],
+                )
+        except (OSError, LinkError) as err:
+            sock.close()
+            detail = err.strerror if isinstance(err, OSError) and err.strerror else err
+            raise LinkError(
+                f"vehicle link {self.agent_id}: cannot open udp {self._listen[0]}:"
+                f"{self._listen[1]}: {detail}"
+            ) from None
+        sock.setblocking(False)
+        self._sock = sock
+        self._local_address = sock.getsockname()
+        self._stop.clear()
+        self._thread = threading.Thread(
+            target=self._reader, name=f"mavlink-link-{self.agent_id}", daemon=True
+        )
+        self._thread.start()
+        return self
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+            self._thread = None
+        if self._sock is not None:
+            self._sock.close()
+            self._sock = None
+
+    def _transmit(self, packet: bytes) -> None:
+        sock = self._sock
+        if sock is None:
+            raise LinkError(f"vehicle link {self.agent_id} is not open")
+        with self._cond:
+            addr = self._vehicle_addr
+        if addr is None:
+            raise LinkError(
+                f"vehicle link {self.agent_id}: vehicle address unknown; wait_heartbeat() first "
+                "or pass vehicle='HOST:PORT'"
+            )
+        try:
+            sock.sendto(packet, addr)
+        except OSError as err:
+            raise LinkError(f"vehicle link {self.agent_id}: send to {addr} failed: {err}") from None
+
+    def _reader(self) -> None:
+        sock = self._sock
+        assert sock is not None
+        next_heartbeat = time.monotonic()
+        while not self._stop.is_set():
+            try:
+                readable, _, _ = select.select([sock], [], [], 0.05)
+            except (OSError, ValueError):  # socket closed under us
+                return
+            if readable:
+                self._drain(sock)
+            if self._heartbeat_period is not None and time.monotonic() >= next_heartbeat:
+                next_heartbeat = time.monotonic() + self._heartbeat_period
+                self._send_own_heartbeat()
+
+    def _drain(self, sock: socket.socket) -> None:
+        for _ in range(256):
+            try:
+                data, addr = sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:  # ICMP port-unreachable echoes, or closed
+                self.counters["receive_errors"] += 1
+                continue
+            if self._ingest(data) and self._explicit_vehicle is None:
+                with self._cond:
+                    self._vehicle_addr = addr
+
+    def _send_own_heartbeat(self) -> None:
+        # Companion computers announce themselves; PX4 uses it for data-link loss.
+        with self._cond:
+            if self._vehicle_addr is None:
+                return
+        try:
+            self._send(
+                mavlink.MAVLink_heartbeat_message(
+                    mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
+                    mavlink.MAV_AUTOPILOT_INVALID,
+                    0,
+                    0,
+                    mavlink.MAV_STATE_ACTIVE,
+                    3,
+                )
+            )
+        except LinkError:
+            self.counters["send_errors"] += 1
+
+    def _wait_until(
+        self,
+        predicate: Callable[[], bool],
+        timeout: float,
+        keepalive: Callable[[], None] | None = None,
+    ) -> bool:
+        deadline = time.monotonic() + timeout
+        next_keepalive = time.monotonic() + self.setpoint_period_s
+        while True:
+            with self._cond:
+                if predicate():
+                    return True
+                now = time.monotonic()
+                if now >= deadline:
+                    return False
+                wake = deadline if keepalive is None else min(deadline, next_keepalive)
+                self._cond.wait(max(wake - now, 0.0))
+            if keepalive is not None and time.monotonic() >= next_keepalive:
+                next_keepalive += self.setpoint_period_s
+                keepalive()
+
+
+def _resolve(host: str) -> str:
+    try:
+        return socket.getaddrinfo(host, None, socket.AF_INET, socket.SOCK_DGRAM)[0][4][0]
+    except socket.gaierror as err:
+        raise LinkError(f"cannot resolve host {host!r}: {err}") from None
+
+
+# --------------------------------------------------------------------------- in-memory fake
+
+
+class InMemoryVehicleLink(_LinkBase):
+    """The same link code wired to an in-process simulated vehicle (a test fake).
+
+    The vehicle is `agents.vehicle.VehicleEndpoint` (imported when opened): the UDP
+    vehicle's state machine and dynamics, fed the very bytes the link packs. Sim
+    time starts at t0 and advances only through step(dt) / advance_to(t) or while a
+    call waits (a wait of 1 s is 1 s of sim time). `vehicle_model` exposes the
+    simulated truth for assertions. Not thread-safe beyond the base's locking:
+    drive it from one thread.
+    """
+
+    def __init__(
+        self,
+        agent_id: int = 1,
+        *,
+        start: tuple[float, float] = (0.0, 0.0),
+        dynamics: Any = None,
+        t0: float = 0.0,
+        altitude_m: float = 10.0,
+        offboard_loss_timeout_s: float = 1.0,
+        physics_hz: float = 200.0,
+        position_hz: float = 50.0,
+        hold_gain: float = 1.0,
+        signing_key: bytes | None = None,
+        command_timeout_s: float = 1.0,
+        command_retries: int = 3,
+        setpoint_hz: float = 20.0,
+        heartbeat_timeout_s: float = 2.5,
+    ) -> None:
+        self._t = float(t0)
+        super().__init__(
+            agent_id,
+            source_system=None,
+            source_component=mavlink.MAV_COMP_ID_ONBOARD_COMPUTER,
+            signing_key=signing_key,
+            clock=lambda: self._t,
+            command_timeout_s=command_timeout_s,
+            command_retries=command_retries,
+            setpoint_hz=setpoint_hz,
+            heartbeat_timeout_s=heartbeat_timeout_s,
+        )
+        self._vehicle_options: dict[str, Any] = {
+            "agent_id": self.agent_id,
+            "start": tuple(start),
+            "altitude_m": altitude_m,
+            "offboard_loss_timeout_s": offboard_loss_timeout_s,
+            "physics_hz": physics_hz,
+            "hold_gain": hold_gain,
+            "rates": {"local_position_hz": position_hz},
+            "signing_key": None if signing_key is None else bytes(signing_key).hex(),
+        }
+        if dynamics is not None:
+            self._vehicle_options["dynamics"] = dynamics
+        self._endpoint: Any = None
+
+    def open(self) -> InMemoryVehicleLink:
+        if self._endpoint is None:
+            # Lazy: the simulated vehicle lives with the vehicle process (agents/).
+            from agents.vehicle import VehicleConfig, VehicleEndpoint
+
+            config = VehicleConfig.model_validate(self._vehicle_options)
+            self._endpoint = VehicleEndpoint(config, self._t)
+            self._deliver(self._endpoint.tick(self._t))
+        return self
+
+    def close(self) -> None:
+        self._endpoint = None
+
+    @property
+    def vehicle_model(self) -> Any:
+        """The simulated vehicle's VehicleModel (ground truth for tests)."""
+        if self._endpoint is None:
+            raise LinkError(f"in-memory vehicle link {self.agent_id} is not open")
+        return self._endpoint.model
+
+    def now(self) -> float:
+        """Sim time, s."""
+        return self._t
+
+    def step(self, dt: float) -> None:
+        """Let dt sim seconds pass: vehicle physics, heartbeats and telemetry."""
+        if not (math.isfinite(dt) and dt >= 0.0):
+            raise ValueError(f"step: dt must be finite and >= 0, got {dt!r}")
+        self.advance_to(self._t + dt)
+
+    def advance_to(self, t: float) -> None:
+        if self._endpoint is None:
+            raise LinkError(f"in-memory vehicle link {self.agent_id} is not open")
+        if t > self._t:
+            self._t = t
+        self._deliver(self._endpoint.tick(self._t))
+
+    def _deliver(self, packets: list[bytes]) -> None:
+        for packet in packets:
+            self._ingest(packet)
+
+    def _transmit(self, packet: bytes) -> None:
+        if self._endpoint is None:
+            raise LinkError(f"in-memory vehicle link {self.agent_id} is not open")
+        self._deliver(self._endpoint.receive(packet, self._t).replies)
+
+    def _wait_until(
+        self,
+        predicate: Callable[[], bool],
+        timeout: float,
+        keepalive: Callable[[], None] | None = None,
+    ) -> bool:
+        deadline = self._t + timeout
+        next_keepalive = self._t + self.setpoint_period_s
+        while True:
+            with self._cond:
+                if predicate():
+                    return True
+            if self._t >= deadline - 1e-12:
+                return False
+            target = deadline if keepalive is None else min(deadline, next_keepalive)
+            self.advance_to(min(target, self._t + self.setpoint_period_s))
+            if keepalive is not None and self._t >= next_keepalive - 1e-12:
+                next_keepalive += self.setpoint_period_s
+                keepalive()
+
+
+__all__ = [
+    "DEFAULT_PORT_BASE",
+    "PX4_AUTO_LOITER",
+    "PX4_AUTO_SUB_MODES",
+    "PX4_MAIN_MODES",
+    "PX4_OFFBOARD",
+    "PX4_POSCTL",
+    "TYPE_MASK_VELOCITY",
+    "TYPE_MASK_VELOCITY_YAW",
+    "TYPE_MASK_VELOCITY_YAW_RATE",
+    "VEHICLE_PORT_OFFSET",
+    "CommandAck",
+    "Heartbeat",
+    "InMemoryVehicleLink",
+    "LocalPosition",
+    "MavlinkVehicleLink",
+    "PacketBuffer",
+    "PositionFix",
+    "Px4Mode",
+    "VehicleLink",
+    "decode_datagram",
+    "decode_px4_custom_mode",
+    "encode_px4_custom_mode",
+    "new_codec",
+    "parse_udp_address",
+    "px4_mode_name",
+    "px4_sitl_ports",
+    "signing_timestamp_now",
+]

@@ -1,0 +1,1147 @@
+"""The message transport: Eclipse Zenoh, and an in-memory fake beside it (a shell module).
+
+This module and ``swarm.router`` are the only ones that import zenoh. Agents,
+the plume server and tools talk through the ``Transport`` interface; unit tests
+use ``InMemoryTransport`` on a shared ``InMemoryBus``, integration tests use
+``ZenohTransport`` on real sessions.
+
+Key space (``{swarm}`` is ``NetworkConfig.swarm``, default ``swarm``; ids are
+decimal, no leading zeros; payloads are the compact JSON of ``swarm.messages``;
+writers 0 are the plume server and the launcher):
+
+| Key                         | Payload                        | Writer       | Readers            |
+|-----------------------------|--------------------------------|--------------|--------------------|
+| `{swarm}/agent/{id}/state`  | `AgentState`, sender = id      | agent id     | out-neighbours (1) |
+| `{swarm}/agent/{id}/sensor` | `SensorReading`, agent_id = id | plume server | agent id           |
+| `{swarm}/plume/truth`       | `PlumeTruth`                   | plume server | recorder (2)       |
+| `{swarm}/plume/sample`      | queryable (3)                  | plume server | tools, tests       |
+| `{swarm}/launcher/command`  | `LauncherCommand`              | launcher     | every process      |
+| `{swarm}/alive/agent/{id}`  | liveliness token               | agent id     | launcher, recorder |
+| `{swarm}/alive/{role}`      | liveliness token (4)           | plume server | launcher, recorder |
+
+(1) Each agent subscribes to the exact keys of its in-neighbours (a_ij > 0), so
+    other agents' states never reach it; the plume server, the recorder and the
+    launcher read ``{swarm}/agent/*/state``.
+(2) Ground truth, for evaluation and display only: no agent subscribes to it.
+(3) ``get`` with a ``SampleRequest`` payload (points, metres); the reply is a
+    ``SampleReply`` (one concentration per point) or an error reply with a reason.
+(4) role: ``plume`` (plume server), ``launcher``, ``recorder``.
+
+A receiver drops (and counts in ``Transport.dropped``, by reason) any sample
+that fails ``swarm.messages.decode``: too large, not JSON, non-finite, wrong
+schema version, invalid field, sender not the id in the key (spoofed),
+agent_id not the sender or the key. It also drops a state or sensor reading
+older than the one it holds (``out_of_order``): a message is kept if its seq is
+higher, or its stamp is newer (a restarted sender counts from 0 again), or the
+held one arrived more than ``reset_after_s`` wall seconds ago.
+
+Zenoh facts respected here (DESIGN section 6): callbacks run on zenoh's threads,
+so they only decode, validate and store, and never raise; subscribers are
+undeclared before the session closes; multicast scouting is off unless asked;
+a put right after a remote subscribe can be lost (``wait_for_subscribers``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import itertools
+import json
+import logging
+import re
+import threading
+import time
+from abc import ABC, abstractmethod
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Generic, Literal, Protocol, Self, TypeVar
+
+import zenoh
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+
+from swarm.config import format_validation_error
+from swarm.errors import ConfigError, LinkError, MessageError
+from swarm.messages import (
+    AgentState,
+    Message,
+    SampleReply,
+    SampleRequest,
+    SensorReading,
+    decode,
+    drop_reason,
+    encode,
+)
+
+_log = logging.getLogger(__name__)
+
+ZENOH_DEFAULT_PORT = 7447
+"""The port zenohd listens on by default (its own default endpoint is tcp/[::]:7447)."""
+
+_ENDPOINT = re.compile(r"^[a-z][a-z0-9+-]*/\S+$")
+_SWARM_NAME = re.compile(r"^[A-Za-z0-9_.-]+(/[A-Za-z0-9_.-]+)*$")
+_ROLE = re.compile(r"^[A-Za-z][A-Za-z0-9_-]*$")
+_ZENOH_SOURCE = re.compile(r"\s+at\s+\S+\.rs:\d+\.?")
+
+_M = TypeVar("_M", bound=Message)
+
+
+def _zenoh_text(err: Exception) -> str:
+    # ZError texts end with the Rust source location, which says nothing to a user.
+    return _ZENOH_SOURCE.sub("", str(err)).strip()
+
+
+# --------------------------------------------------------------------------- network config
+
+
+class NetworkConfig(BaseModel):
+    """How a process joins the Zenoh network.
+
+    mode: zenoh session mode (agents: "client" or "peer"; the site router: "router").
+    connect / listen: endpoints such as "tcp/127.0.0.1:7447".
+    scouting_multicast: multicast discovery; off unless True (a config file cannot turn
+        it on by itself: the flag always wins, so tests and containers stay explicit).
+    config_file: a zenoh JSON5 config file loaded first; the fields set explicitly here
+        (and non-empty endpoint lists) override its values.
+    swarm: key prefix of every key this swarm uses (one or more chunks, no wildcards).
+    """
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    mode: Literal["peer", "client", "router"] = "peer"
+    connect: list[str] = Field(default_factory=list)
+    listen: list[str] = Field(default_factory=list)
+    scouting_multicast: bool = False
+    config_file: Path | None = None
+    swarm: str = "swarm"
+
+    @field_validator("connect", "listen")
+    @classmethod
+    def _endpoints(cls, value: list[str]) -> list[str]:
+        for ep in value:
+            if not _ENDPOINT.match(ep):
+                raise ValueError(
+                    f"endpoint {ep!r} is not <protocol>/<address>, e.g. tcp/127.0.0.1:7447"
+                )
+        return value
+
+    @field_validator("swarm")
+    @classmethod
+    def _swarm_name(cls, value: str) -> str:
+        if not _SWARM_NAME.match(value):
+            raise ValueError(
+                f"swarm name {value!r} must be key chunks of letters, digits, '_', '.', '-' "
+                "separated by '/' (no wildcards, no leading or trailing '/')"
+            )
+        return value
+
+
+def add_network_args(parser: argparse.ArgumentParser) -> None:
+    """Add the shared zenoh flags (--mode --connect --listen --cfg --multicast-scouting --swarm)."""
+    group = parser.add_argument_group("zenoh network")
+    group.add_argument(
+        "--mode",
+        choices=["peer", "client", "router"],
+        default=None,
+        help="zenoh session mode (default: peer, or the --cfg file's)",
+    )
+    group.add_argument(
+        "--connect",
+        metavar="ENDPOINT",
+        action="append",
+        default=None,
+        help="endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)",
+    )
+    group.add_argument(
+        "--listen",
+        metavar="ENDPOINT",
+        action="append",
+        default=None,
+        help="endpoint to listen on, e.g. tcp/0.0.0.0:7448 (repeatable)",
+    )
+    group.add_argument(
+        "--cfg",
+        metavar="FILE",
+        default=None,
+        help="zenoh JSON5 config file; the flags above override its values",
+    )
+    group.add_argument(
+        "--multicast-scouting",
+        action="store_true",
+        default=False,
+        help="enable multicast scouting (default: off; connect explicitly)",
+    )
+    group.add_argument(
+        "--swarm",
+        metavar="NAME",
+        default=None,
+        help="key prefix of this swarm (default: swarm)",
+    )
+
+
+def network_config_from_args(ns: argparse.Namespace) -> NetworkConfig:
+    """Validate the flags of ``add_network_args``; ConfigError names the bad flag and value."""
+    given: dict[str, Any] = {
+        "mode": ns.mode,
+        "connect": ns.connect,
+        "listen": ns.listen,
+        "config_file": ns.cfg,
+        "swarm": ns.swarm,
+    }
+    data = {k: v for k, v in given.items() if v is not None}
+    data["scouting_multicast"] = bool(ns.multicast_scouting)
+    try:
+        return NetworkConfig.model_validate(data)
+    except ValidationError as err:
+        raise ConfigError(format_validation_error(err, "network flags")) from None
+
+
+def to_zenoh_config(cfg: NetworkConfig) -> zenoh.Config:
+    """A zenoh.Config for ``cfg``: file first (if any), then the explicit fields on top."""
+    if cfg.config_file is not None:
+        try:
+            conf = zenoh.Config.from_file(str(cfg.config_file))
+        except zenoh.ZError as err:
+            raise ConfigError(
+                f"config_file: cannot load zenoh config {str(cfg.config_file)!r}: "
+                f"{_zenoh_text(err)}"
+            ) from None
+    else:
+        conf = zenoh.Config()
+    items: list[tuple[str, str, Any]] = []
+    if cfg.config_file is None or "mode" in cfg.model_fields_set:
+        items.append(("mode", "mode", cfg.mode))
+    if cfg.connect:
+        items.append(("connect", "connect/endpoints", cfg.connect))
+    if cfg.listen:
+        items.append(("listen", "listen/endpoints", cfg.listen))
+    items.append(("scouting_multicast", "scouting/multicast/enabled", cfg.scouting_multicast))
+    for field, key, value in items:
+        try:
+            conf.insert_json5(key, json.dumps(value))
+        except zenoh.ZError as err:
+            raise ConfigError(f"{field}: zenoh rejected {value!r}: {_zenoh_text(err)}") from None
+    return conf
+
+
+# --------------------------------------------------------------------------- key space
+
+
+@dataclass(frozen=True)
+class KeySpace:
+    """Builds and parses the keys of one swarm (see the module docstring's table)."""
+
+    swarm: str = "swarm"
+
+    def __post_init__(self) -> None:
+        if not _SWARM_NAME.match(self.swarm):
+            raise ConfigError(f"swarm: {self.swarm!r} is not a valid key prefix")
+
+    @staticmethod
+    def _id(agent_id: int) -> int:
+        if isinstance(agent_id, bool) or not isinstance(agent_id, int) or agent_id < 1:
+            raise ConfigError(f"agent id: expected an int >= 1, got {agent_id!r}")
+        return agent_id
+
+    def state(self, agent_id: int) -> str:
+        return f"{self.swarm}/agent/{self._id(agent_id)}/state"
+
+    def all_states(self) -> str:
+        """Key expression matching every agent's state (recorders, not agents)."""
+        return f"{self.swarm}/agent/*/state"
+
+    def sensor(self, agent_id: int) -> str:
+        return f"{self.swarm}/agent/{self._id(agent_id)}/sensor"
+
+    def truth(self) -> str:
+        return f"{self.swarm}/plume/truth"
+
+    def sample(self) -> str:
+        return f"{self.swarm}/plume/sample"
+
+    def command(self) -> str:
+        return f"{self.swarm}/launcher/command"
+
+    def alive_agent(self, agent_id: int) -> str:
+        return f"{self.swarm}/alive/agent/{self._id(agent_id)}"
+
+    def alive_role(self, role: str) -> str:
+        if not _ROLE.match(role) or role == "agent":
+            raise ConfigError(f"role: {role!r} is not a valid liveliness role (e.g. 'plume')")
+        return f"{self.swarm}/alive/{role}"
+
+    def alive_all(self) -> str:
+        return f"{self.swarm}/alive/**"
+
+    def _chunks(self, key: str) -> list[str] | None:
+        prefix = self.swarm + "/"
+        return key[len(prefix) :].split("/") if key.startswith(prefix) else None
+
+    @staticmethod
+    def _parse_int(text: str) -> int | None:
+        # Canonical decimal only: "02" or "+2" would be a different key than "2".
+        if text.isdigit() and text.isascii() and not text.startswith("0"):
+            return int(text)
+        return None
+
+    def parse_agent_id(self, key: str) -> int:
+        """The agent id in ``{swarm}/agent/{id}/...`` or ``{swarm}/alive/agent/{id}``.
+
+        Raises MessageError if the key is not such a key of this swarm.
+        """
+        chunks = self._chunks(key)
+        agent_id = None
+        if chunks and len(chunks) >= 3 and chunks[0] == "agent":
+            agent_id = self._parse_int(chunks[1])
+        elif chunks and len(chunks) == 3 and chunks[:2] == ["alive", "agent"]:
+            agent_id = self._parse_int(chunks[2])
+        if agent_id is None:
+            raise MessageError(f"key {key!r}: not an agent key of swarm {self.swarm!r}")
+        return agent_id
+
+    def expected_ids(self, key: str) -> tuple[int | None, int | None]:
+        """(sender, agent_id) a message on ``key`` must carry; None where the key says nothing.
+
+        ``agent/{id}/state`` -> (id, None); ``agent/{id}/sensor`` -> (0, id);
+        ``plume/...`` and ``launcher/...`` -> (0, None).
+        """
+        chunks = self._chunks(key)
+        if not chunks:
+            return None, None
+        if chunks[0] == "agent" and len(chunks) == 3:
+            agent_id = self._parse_int(chunks[1])
+            if agent_id is None:
+                return None, None
+            if chunks[2] == "state":
+                return agent_id, None
+            if chunks[2] == "sensor":
+                return 0, agent_id
+            return None, None
+        if chunks[0] in ("plume", "launcher"):
+            return 0, None
+        return None, None
+
+
+# --------------------------------------------------------------------------- interface
+
+
+class _Handle(Protocol):
+    def undeclare(self) -> None: ...
+
+
+_RawCallback = Callable[[str, "bytes | None"], None]
+"""(key, payload) for a put, (key, None) for a delete."""
+_QueryHandler = Callable[["bytes | None"], "tuple[bool, bytes]"]
+"""query payload -> (ok, reply payload); not ok sends an error reply."""
+
+
+class Subscription(Generic[_M]):
+    """A generic subscription: delivers to a callback, or queues for ``drain()``."""
+
+    def __init__(self, owner: Transport, key_expr: str, maxlen: int) -> None:
+        self.key_expr = key_expr
+        self._owner = owner
+        self._queue: collections.deque[_M] = collections.deque(maxlen=maxlen)
+        self._handle: _Handle | None = None
+
+    def drain(self) -> list[_M]:
+        """Every queued message, oldest first (only without a callback)."""
+        out = []
+        while True:
+            try:
+                out.append(self._queue.popleft())
+            except IndexError:
+                return out
+
+    def close(self) -> None:
+        if self._handle is not None:
+            self._owner._release(self._handle)
+            self._handle = None
+
+
+@dataclass
+class _Held(Generic[_M]):
+    msg: _M
+    received_at: float  # time.monotonic()
+
+
+class Transport(ABC):
+    """What an agent (or the plume server, a recorder, the launcher) needs from the network.
+
+    Thread-safe: receive callbacks run on the transport's threads and only store.
+    All times passed in (``now``, stamps) are sim seconds; ``staleness_s`` too.
+    """
+
+    def __init__(self, swarm: str = "swarm", *, reset_after_s: float = 2.0) -> None:
+        self.keys = KeySpace(swarm)
+        self.reset_after_s = reset_after_s
+        self._lock = threading.Lock()
+        self._closed = False
+        self._handles: list[_Handle] = []
+        self._states: dict[int, _Held[AgentState]] = {}
+        self._state_subs: dict[int, _Handle] = {}
+        self._state_ids: set[int] = set()  # wanted; set before the subscribers are declared
+        self._sensor: _Held[SensorReading] | None = None
+        self._sensor_sub: _Handle | None = None
+        self._sensor_agent: int | None = None
+        self._alive_keys: set[str] = set()
+        self._tokens: dict[str, _Handle] = {}
+        self._dropped: collections.Counter[str] = collections.Counter()
+        self._received: collections.Counter[str] = collections.Counter()
+        self._warned: set[str] = set()
+        self._query_seq = itertools.count()
+
+    # -- raw hooks, implemented by each transport ----------------------------------------
+
+    @abstractmethod
+    def _raw_put(self, key: str, data: bytes) -> None: ...
+
+    @abstractmethod
+    def _raw_subscribe(self, key_expr: str, callback: _RawCallback) -> _Handle: ...
+
+    @abstractmethod
+    def _raw_token(self, key: str) -> _Handle: ...
+
+    @abstractmethod
+    def _raw_alive_subscribe(
+        self, key_expr: str, callback: Callable[[str, bool], None]
+    ) -> _Handle: ...
+
+    @abstractmethod
+    def _raw_queryable(self, key_expr: str, handler: _QueryHandler) -> _Handle: ...
+
+    @abstractmethod
+    def _raw_get(self, key: str, payload: bytes, timeout_s: float) -> list[tuple[bool, bytes]]: ...
+
+    @abstractmethod
+    def _raw_matching(self, key: str, timeout_s: float) -> bool: ...
+
+    @abstractmethod
+    def _raw_close(self) -> None: ...
+
+    # -- lifecycle -----------------------------------------------------------------------
+
+    def _start(self) -> None:
+        """Declare what every transport holds from the start (called by subclasses)."""
+        on_alive = self._guarded("alive", self._on_alive)
+        self._handles.append(self._raw_alive_subscribe(self.keys.alive_all(), on_alive))
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    def close(self) -> None:
+        """Undeclare everything (subscribers first), then close the link. Idempotent."""
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            handles = list(reversed(self._handles))
+            self._handles.clear()
+            self._state_subs.clear()
+            self._tokens.clear()
+            self._sensor_sub = None
+        for handle in handles:
+            self._undeclare(handle)
+        self._raw_close()
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise LinkError(f"{type(self).__name__} is closed")
+
+    def _undeclare(self, handle: _Handle) -> None:
+        try:
+            handle.undeclare()
+        except zenoh.ZError as err:  # the session may already be gone; nothing to undo
+            _log.debug("undeclare failed: %s", _zenoh_text(err))
+
+    def _keep(self, handle: _Handle) -> _Handle:
+        with self._lock:
+            if self._closed:
+                closed = True
+            else:
+                closed = False
+                self._handles.append(handle)
+        if closed:
+            self._undeclare(handle)
+            raise LinkError(f"{type(self).__name__} is closed")
+        return handle
+
+    def _release(self, handle: _Handle) -> None:
+        with self._lock:
+            if handle not in self._handles:
+                return
+            self._handles.remove(handle)
+        self._undeclare(handle)
+
+    # -- counters ------------------------------------------------------------------------
+
+    @property
+    def dropped(self) -> dict[str, int]:
+        """Samples dropped, by reason (``swarm.messages.DROP_REASONS``, ``out_of_order``,
+        ``delete``, ``callback_error``, ``queue_full``, ``bad_query``, ``handler_error``)."""
+        with self._lock:
+            return dict(self._dropped)
+
+    @property
+    def received(self) -> dict[str, int]:
+        """Messages accepted, by kind ("state", "sensor", ...)."""
+        with self._lock:
+            return dict(self._received)
+
+    def _drop(self, reason: str, detail: str) -> None:
+        with self._lock:
+            self._dropped[reason] += 1
+            first = reason not in self._warned
+            self._warned.add(reason)
+        # Warn once per reason: a flood of bad samples must not flood the log.
+        _log.log(logging.WARNING if first else logging.DEBUG, "dropped (%s): %s", reason, detail)
+
+    def _accept(self, kind: type[_M], key: str, data: bytes | None) -> _M | None:
+        """Decode a received sample or count why not; never raises."""
+        if data is None:
+            self._drop("delete", f"delete sample on {key}")
+            return None
+        key_sender, key_agent_id = self.keys.expected_ids(key)
+        try:
+            return decode(kind, data, key_sender, key_agent_id=key_agent_id)
+        except MessageError as err:
+            self._drop(drop_reason(err), f"{key}: {err}")
+            return None
+
+    def _guarded(self, name: str, fn: Callable[..., None]) -> Callable[..., None]:
+        """Wrap a receive callback so nothing is ever raised into the transport's thread."""
+
+        def run(*args: Any) -> None:
+            if self._closed:
+                return
+            try:
+                fn(*args)
+            except Exception as err:  # counted and logged, never re-raised
+                self._drop("callback_error", f"{name}: {err!r}")
+                _log.debug("callback %s failed", name, exc_info=True)
+
+        return run
+
+    def _is_newer(self, new: Message, held: _Held[Any] | None, now: float) -> bool:
+        if held is None:
+            return True
+        old = held.msg
+        return (
+            new.seq > old.seq
+            or new.stamp > old.stamp
+            or now - held.received_at > self.reset_after_s
+        )
+
+    # -- agent states --------------------------------------------------------------------
+
+    def publish_state(self, state: AgentState) -> None:
+        """Put ``state`` on ``{swarm}/agent/{agent_id}/state``."""
+        self._check_open()
+        self._raw_put(self.keys.state(state.agent_id), encode(state))
+
+    def subscribe_states(self, agent_ids: Iterable[int]) -> None:
+        """Hear exactly these agents (the in-neighbours, a_ij > 0); replaces the previous set.
+
+        One subscriber per neighbour key, so non-neighbours' states never reach this
+        process. States of agents no longer subscribed are forgotten.
+        """
+        self._check_open()
+        wanted = {KeySpace._id(i) for i in agent_ids}
+        with self._lock:
+            gone = {i: h for i, h in self._state_subs.items() if i not in wanted}
+            new = wanted - set(self._state_subs)
+            self._state_ids = set(wanted)
+            for i in gone:
+                del self._state_subs[i]
+                self._states.pop(i, None)
+        for handle in gone.values():
+            self._release(handle)
+        for i in sorted(new):
+            handle = self._keep(
+                self._raw_subscribe(self.keys.state(i), self._guarded("state", self._on_state))
+            )
+            with self._lock:
+                self._state_subs[i] = handle
+
+    def _on_state(self, key: str, data: bytes | None) -> None:
+        msg = self._accept(AgentState, key, data)
+        if msg is None:
+            return
+        now = time.monotonic()
+        with self._lock:
+            if msg.agent_id not in self._state_ids:
+                return  # unsubscribed while in flight
+            if not self._is_newer(msg, self._states.get(msg.agent_id), now):
+                stale = True
+            else:
+                stale = False
+                self._states[msg.agent_id] = _Held(msg, now)
+                self._received["state"] += 1
+        if stale:
+            self._drop("out_of_order", f"{key}: seq {msg.seq} stamp {msg.stamp}")
+
+    def latest_states(self, now: float, staleness_s: float) -> dict[int, AgentState]:
+        """Latest state of each subscribed agent whose stamp is within ``staleness_s`` of
+        ``now`` (sim s); older ones are left out (a hung process keeps its liveliness token
+        for the whole lease, so staleness is what protects the controller)."""
+        if not staleness_s > 0:
+            raise ConfigError(f"staleness_s: must be > 0, got {staleness_s!r}")
+        with self._lock:
+            return {
+                i: held.msg
+                for i, held in self._states.items()
+                if now - held.msg.stamp <= staleness_s
+            }
+
+    # -- sensor readings -----------------------------------------------------------------
+
+    def publish_sensor(self, reading: SensorReading) -> None:
+        """Put ``reading`` on ``{swarm}/agent/{agent_id}/sensor`` (plume server side)."""
+        self._check_open()
+        self._raw_put(self.keys.sensor(reading.agent_id), encode(reading))
+
+    def subscribe_sensor(self, agent_id: int) -> None:
+        """Receive this agent's own sensor readings (replaces a previous sensor subscription)."""
+        self._check_open()
+        key = self.keys.sensor(agent_id)
+        with self._lock:
+            old, self._sensor_sub = self._sensor_sub, None
+            self._sensor = None
+            self._sensor_agent = agent_id
+        if old is not None:
+            self._release(old)
+        handle = self._keep(self._raw_subscribe(key, self._guarded("sensor", self._on_sensor)))
+        with self._lock:
+            self._sensor_sub = handle
+
+    def _on_sensor(self, key: str, data: bytes | None) -> None:
+        msg = self._accept(SensorReading, key, data)
+        if msg is None:
+            return
+        now = time.monotonic()
+        with self._lock:
+            if msg.agent_id != self._sensor_agent:
+                return
+            stale = not self._is_newer(msg, self._sensor, now)
+            if not stale:
+                self._sensor = _Held(msg, now)
+                self._received["sensor"] += 1
+        if stale:
+            self._drop("out_of_order", f"{key}: seq {msg.seq} stamp {msg.stamp}")
+
+    def latest_sensor(self) -> SensorReading | None:
+        """The newest sensor reading received, or None before the first."""
+        with self._lock:
+            return None if self._sensor is None else self._sensor.msg
+
+    # -- liveliness ----------------------------------------------------------------------
+
+    def declare_alive(self, agent_id: int) -> None:
+        """Hold the liveliness token ``{swarm}/alive/agent/{id}`` until close."""
+        self._declare_token(self.keys.alive_agent(agent_id))
+
+    def declare_alive_role(self, role: str) -> None:
+        """Hold the liveliness token ``{swarm}/alive/{role}`` (e.g. "plume") until close."""
+        self._declare_token(self.keys.alive_role(role))
+
+    def _declare_token(self, key: str) -> None:
+        self._check_open()
+        with self._lock:
+            if key in self._tokens:
+                return
+        handle = self._keep(self._raw_token(key))
+        with self._lock:
+            self._tokens[key] = handle
+
+    def _on_alive(self, key: str, alive: bool) -> None:
+        with self._lock:
+            if alive:
+                self._alive_keys.add(key)
+            else:
+                self._alive_keys.discard(key)
+
+    def alive_members(self) -> set[int]:
+        """Ids of the agents whose liveliness token is currently seen (own included)."""
+        with self._lock:
+            keys = list(self._alive_keys)
+        ids = set()
+        for key in keys:
+            try:
+                ids.add(self.keys.parse_agent_id(key))
+            except MessageError:
+                continue  # a role token, not an agent
+        return ids
+
+    def alive_roles(self) -> set[str]:
+        """Roles (e.g. "plume") whose liveliness token is currently seen."""
+        prefix = f"{self.keys.swarm}/alive/"
+        with self._lock:
+            keys = list(self._alive_keys)
+        return {
+            k[len(prefix) :] for k in keys if k.startswith(prefix) and "/" not in k[len(prefix) :]
+        }
+
+    def wait_for_subscribers(self, key: str, timeout_s: float) -> bool:
+        """True once some subscriber matches ``key`` (a put before that may be lost)."""
+        self._check_open()
+        return self._raw_matching(key, timeout_s)
+
+    # -- generic -------------------------------------------------------------------------
+
+    def put(self, key: str, msg: Message) -> None:
+        """Encode and put ``msg`` on ``key`` (e.g. ``keys.truth()``, ``keys.command()``)."""
+        self._check_open()
+        self._raw_put(key, encode(msg))
+
+    def subscribe(
+        self,
+        key_expr: str,
+        kind: type[_M],
+        callback: Callable[[_M], None] | None = None,
+        *,
+        maxlen: int = 1024,
+    ) -> Subscription[_M]:
+        """Deliver every valid ``kind`` message on ``key_expr`` (no reordering filter).
+
+        callback runs on the transport's thread: keep it short, never block; an exception
+        in it is counted as ``callback_error``. Without a callback, messages queue (the
+        oldest are dropped beyond ``maxlen``, counted as ``queue_full``) for ``drain()``.
+        """
+        self._check_open()
+        sub: Subscription[_M] = Subscription(self, key_expr, maxlen)
+
+        def on_sample(key: str, data: bytes | None) -> None:
+            msg = self._accept(kind, key, data)
+            if msg is None:
+                return
+            with self._lock:
+                self._received[kind.kind] += 1
+            if callback is not None:
+                callback(msg)
+            else:
+                if len(sub._queue) == sub._queue.maxlen:
+                    self._drop("queue_full", f"{key_expr}: oldest queued message dropped")
+                sub._queue.append(msg)
+
+        sub._handle = self._keep(self._raw_subscribe(key_expr, self._guarded(key_expr, on_sample)))
+        return sub
+
+    # -- plume sampling (queryable) ------------------------------------------------------
+
+    def serve_samples(
+        self,
+        handler: Callable[[list[list[float]]], Sequence[float]],
+        *,
+        clock: Callable[[], float] | None = None,
+    ) -> None:
+        """Answer ``{swarm}/plume/sample`` queries (plume server side).
+
+        handler: points (P, 2) in metres -> P concentrations; runs on the transport's
+            thread, so it must be quick and thread-safe. Its failures become error replies.
+        clock: sim time for the reply's stamp (default: 0.0).
+        """
+        self._check_open()
+        seq = itertools.count()
+
+        def answer(payload: bytes | None) -> tuple[bool, bytes]:
+            if payload is None:
+                self._drop("bad_query", "sample query without payload")
+                return False, b"SampleRequest: query has no payload"
+            try:
+                request = decode(SampleRequest, payload)
+            except MessageError as err:
+                self._drop("bad_query", str(err))
+                return False, str(err).encode()
+            with self._lock:
+                self._received[SampleRequest.kind] += 1
+            try:
+                values = [float(c) for c in handler(request.points)]
+                if len(values) != len(request.points):
+                    raise ValueError(
+                        f"handler returned {len(values)} values for {len(request.points)} points"
+                    )
+                reply = SampleReply(
+                    sender=0,
+                    seq=next(seq),
+                    stamp=0.0 if clock is None else clock(),
+                    concentrations=values,
+                )
+                return True, encode(reply)
+            except Exception as err:  # becomes an error reply, never raised
+                self._drop("handler_error", f"sample handler: {err!r}")
+                return False, f"plume sample handler failed: {err}".encode()
+
+        self._keep(self._raw_queryable(self.keys.sample(), answer))
+
+    def query_samples(
+        self,
+        points: Sequence[Sequence[float]],
+        *,
+        timeout_s: float = 1.0,
+        sender: int = 0,
+        stamp: float = 0.0,
+    ) -> list[float]:
+        """Concentrations at ``points`` ((P, 2), metres) from the plume server's queryable.
+
+        Raises LinkError if nobody answers within ``timeout_s`` (wall s), MessageError if
+        the request is invalid or the answer is an error or malformed.
+        """
+        self._check_open()
+        try:
+            request = SampleRequest(
+                sender=sender,
+                seq=next(self._query_seq),
+                stamp=stamp,
+                points=[list(p) for p in points],
+            )
+        except ValidationError as err:
+            raise MessageError(format_validation_error(err, "SampleRequest")) from None
+        replies = self._raw_get(self.keys.sample(), encode(request), timeout_s)
+        if not replies:
+            raise LinkError(
+                f"no plume server answered on {self.keys.sample()} within {timeout_s} s"
+            )
+        ok, data = replies[0]
+        if not ok:
+            raise MessageError(f"plume server refused the query: {data.decode(errors='replace')}")
+        reply = decode(SampleReply, data, 0)
+        if len(reply.concentrations) != len(request.points):
+            raise MessageError(
+                f"SampleReply: {len(reply.concentrations)} values for {len(request.points)} points"
+            )
+        return list(reply.concentrations)
+
+
+# --------------------------------------------------------------------------- zenoh
+
+
+class _ZenohToken:
+    def __init__(self, token: Any) -> None:
+        self._token = token
+
+    def undeclare(self) -> None:
+        self._token.undeclare()
+
+
+class ZenohTransport(Transport):
+    """``Transport`` over an Eclipse Zenoh session.
+
+    network: how to join (see ``NetworkConfig``); its ``swarm`` is the key prefix.
+    session: an already open session to use instead (not closed by ``close()``).
+    express: send states and sensor readings without batching (lower latency).
+
+    Opening is all or nothing: if a declaration fails, the session is closed and
+    LinkError raised. Use as a context manager.
+    """
+
+    def __init__(
+        self,
+        network: NetworkConfig,
+        *,
+        session: zenoh.Session | None = None,
+        express: bool = True,
+        reset_after_s: float = 2.0,
+    ) -> None:
+        super().__init__(network.swarm, reset_after_s=reset_after_s)
+        self.network = network
+        self._express = express
+        self._publishers: dict[str, zenoh.Publisher] = {}
+        self._owns_session = session is None
+        if session is None:
+            conf = to_zenoh_config(network)
+            try:
+                session = zenoh.open(conf)
+            except zenoh.ZError as err:
+                raise LinkError(
+                    f"cannot open zenoh session (mode {network.mode}, connect "
+                    f"{network.connect}, listen {network.listen}): {_zenoh_text(err)}"
+                ) from None
+        self._session = session
+        try:
+            self._start()
+        except Exception:
+            self._closed = True
+            if self._owns_session:
+                self._session.close()
+            raise
+
+    @property
+    def session(self) -> zenoh.Session:
+        return self._session
+
+    def _publisher(self, key: str) -> zenoh.Publisher:
+        with self._lock:
+            pub = self._publishers.get(key)
+        if pub is None:
+            pub = self._session.declare_publisher(key, express=self._express)
+            with self._lock:
+                # Another thread may have declared it meanwhile; keep one.
+                existing = self._publishers.setdefault(key, pub)
+            if existing is not pub:
+                pub.undeclare()
+                pub = existing
+        return pub
+
+    def _raw_put(self, key: str, data: bytes) -> None:
+        try:
+            self._publisher(key).put(data)
+        except zenoh.ZError as err:
+            raise LinkError(f"put on {key} failed: {_zenoh_text(err)}") from None
+
+    def _raw_subscribe(self, key_expr: str, callback: _RawCallback) -> _Handle:
+        def on_sample(sample: zenoh.Sample) -> None:
+            if sample.kind == zenoh.SampleKind.DELETE:
+                callback(str(sample.key_expr), None)
+            else:
+                callback(str(sample.key_expr), sample.payload.to_bytes())
+
+        try:
+            return self._session.declare_subscriber(key_expr, on_sample)
+        except zenoh.ZError as err:
+            raise LinkError(f"cannot subscribe to {key_expr}: {_zenoh_text(err)}") from None
+
+    def _raw_token(self, key: str) -> _Handle:
+        try:
+            return _ZenohToken(self._session.liveliness().declare_token(key))
+        except zenoh.ZError as err:
+            raise LinkError(f"cannot declare liveliness token {key}: {_zenoh_text(err)}") from None
+
+    def _raw_alive_subscribe(self, key_expr: str, callback: Callable[[str, bool], None]) -> _Handle:
+        def on_sample(sample: zenoh.Sample) -> None:
+            callback(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
+
+        try:
+            return self._session.liveliness().declare_subscriber(key_expr, on_sample, history=True)
+        except zenoh.ZError as err:
+            raise LinkError(
+                f"cannot subscribe to liveliness {key_expr}: {_zenoh_text(err)}"
+            ) from None
+
+    def _raw_queryable(self, key_expr: str, handler: _QueryHandler) -> _Handle:
+        def on_query(query: zenoh.Query) -> None:
+            try:
+                payload = None if query.payload is None else query.payload.to_bytes()
+                ok, data = handler(payload)
+                if ok:
+                    query.reply(query.key_expr, data)
+                else:
+                    query.reply_err(data)
+            except zenoh.ZError as err:  # e.g. the querier is gone: nothing to answer
+                self._drop("reply_failed", f"{key_expr}: {_zenoh_text(err)}")
+
+        try:
+            return self._session.declare_queryable(key_expr, self._guarded(key_expr, on_query))
+        except zenoh.ZError as err:
+            raise LinkError(f"cannot declare queryable {key_expr}: {_zenoh_text(err)}") from None
+
+    def _raw_get(self, key: str, payload: bytes, timeout_s: float) -> list[tuple[bool, bytes]]:
+        out: list[tuple[bool, bytes]] = []
+        try:
+            for reply in self._session.get(key, payload=payload, timeout=timeout_s):
+                if reply.ok is not None:
+                    out.append((True, reply.ok.payload.to_bytes()))
+                elif reply.err is not None:
+                    out.append((False, reply.err.payload.to_bytes()))
+        except zenoh.ZError as err:
+            raise LinkError(f"query on {key} failed: {_zenoh_text(err)}") from None
+        return out
+
+    def _raw_matching(self, key: str, timeout_s: float) -> bool:
+        pub = self._publisher(key)
+        matched = threading.Event()
+
+        def on_status(status: zenoh.MatchingStatus) -> None:
+            if status.matching:
+                matched.set()
+
+        listener = pub.declare_matching_listener(on_status)
+        try:
+            # Publisher.matching_status is a MatchingStatus object (always truthy): read
+            # .matching. Checked after declaring the listener so no change is missed.
+            if pub.matching_status.matching:
+                return True
+            return matched.wait(timeout_s)
+        finally:
+            listener.undeclare()
+
+    def _raw_close(self) -> None:
+        with self._lock:
+            publishers = list(self._publishers.values())
+            self._publishers.clear()
+        for pub in publishers:
+            self._undeclare(pub)
+        if self._owns_session:
+            self._session.close()
+
+
+# --------------------------------------------------------------------------- in memory
+
+
+def key_expr_matches(key_expr: str, key: str) -> bool:
+    """Zenoh key-expression matching for a concrete key: ``*`` is one chunk, ``**`` any."""
+
+    def match(pattern: list[str], chunks: list[str]) -> bool:
+        if not pattern:
+            return not chunks
+        head = pattern[0]
+        if head == "**":
+            return any(match(pattern[1:], chunks[i:]) for i in range(len(chunks) + 1))
+        if not chunks:
+            return False
+        return (head == "*" or head == chunks[0]) and match(pattern[1:], chunks[1:])
+
+    return match(key_expr.split("/"), key.split("/"))
+
+
+class _BusHandle:
+    def __init__(self, release: Callable[[], None]) -> None:
+        self._release = release
+        self._done = False
+
+    def undeclare(self) -> None:
+        if not self._done:
+            self._done = True
+            self._release()
+
+
+class InMemoryBus:
+    """An in-process stand-in for a zenoh network, shared by ``InMemoryTransport`` s.
+
+    Delivery is synchronous, in the putting thread. ``put`` with raw bytes is how tests
+    inject malformed samples.
+    """
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._ids = itertools.count()
+        self._subs: dict[int, tuple[str, _RawCallback]] = {}
+        self._alive_subs: dict[int, tuple[str, Callable[[str, bool], None]]] = {}
+        self._tokens: collections.Counter[str] = collections.Counter()
+        self._queryables: dict[int, tuple[str, _QueryHandler]] = {}
+
+    def put(self, key: str, payload: bytes | None) -> None:
+        """Deliver ``payload`` (None: a delete) to every subscriber matching ``key``."""
+        with self._lock:
+            targets = [cb for expr, cb in self._subs.values() if key_expr_matches(expr, key)]
+        for cb in targets:
+            cb(key, payload)
+
+    def subscribe(self, key_expr: str, callback: _RawCallback) -> _BusHandle:
+        with self._lock:
+            n = next(self._ids)
+            self._subs[n] = (key_expr, callback)
+        return _BusHandle(lambda: self._remove(self._subs, n))
+
+    def has_subscribers(self, key: str) -> bool:
+        with self._lock:
+            return any(key_expr_matches(expr, key) for expr, _ in self._subs.values())
+
+    def _remove(self, table: dict[int, Any], n: int) -> None:
+        with self._lock:
+            table.pop(n, None)
+
+    def declare_token(self, key: str) -> _BusHandle:
+        with self._lock:
+            self._tokens[key] += 1
+            appeared = self._tokens[key] == 1
+        if appeared:
+            self._notify_alive(key, True)
+
+        def release() -> None:
+            with self._lock:
+                self._tokens[key] -= 1
+                gone = self._tokens[key] == 0
+                if gone:
+                    del self._tokens[key]
+            if gone:
+                self._notify_alive(key, False)
+
+        return _BusHandle(release)
+
+    def _notify_alive(self, key: str, alive: bool) -> None:
+        with self._lock:
+            targets = [cb for e, cb in self._alive_subs.values() if key_expr_matches(e, key)]
+        for cb in targets:
+            cb(key, alive)
+
+    def subscribe_alive(self, key_expr: str, callback: Callable[[str, bool], None]) -> _BusHandle:
+        """Liveliness changes on ``key_expr``; tokens already present are reported first."""
+        with self._lock:
+            n = next(self._ids)
+            self._alive_subs[n] = (key_expr, callback)
+            present = [k for k in self._tokens if key_expr_matches(key_expr, k)]
+        for key in present:
+            callback(key, True)
+        return _BusHandle(lambda: self._remove(self._alive_subs, n))
+
+    def declare_queryable(self, key_expr: str, handler: _QueryHandler) -> _BusHandle:
+        with self._lock:
+            n = next(self._ids)
+            self._queryables[n] = (key_expr, handler)
+        return _BusHandle(lambda: self._remove(self._queryables, n))
+
+    def get(self, key: str, payload: bytes | None) -> list[tuple[bool, bytes]]:
+        with self._lock:
+            handlers = [h for e, h in self._queryables.values() if key_expr_matches(e, key)]
+        return [h(payload) for h in handlers]
+
+
+class InMemoryTransport(Transport):
+    """``Transport`` over an ``InMemoryBus`` (unit tests, the in-process simulator).
+
+    It runs the same decode, drop and ordering code as ``ZenohTransport``.
+    """
+
+    def __init__(
+        self, bus: InMemoryBus | None = None, swarm: str = "swarm", *, reset_after_s: float = 2.0
+    ) -> None:
+        super().__init__(swarm, reset_after_s=reset_after_s)
+        self.bus = InMemoryBus() if bus is None else bus
+        self._start()
+
+    def _raw_put(self, key: str, data: bytes) -> None:
+        self.bus.put(key, data)
+
+    def _raw_subscribe(self, key_expr: str, callback: _RawCallback) -> _Handle:
+        return self.bus.subscribe(key_expr, callback)
+
+    def _raw_token(self, key: str) -> _Handle:
+        return self.bus.declare_token(key)
+
+    def _raw_alive_subscribe(self, key_expr: str, callback: Callable[[str, bool], None]) -> _Handle:
+        return self.bus.subscribe_alive(key_expr, callback)
+
+    def _raw_queryable(self, key_expr: str, handler: _QueryHandler) -> _Handle:
+        return self.bus.declare_queryable(key_expr, handler)
+
+    def _raw_get(self, key: str, payload: bytes, timeout_s: float) -> list[tuple[bool, bytes]]:
+        return self.bus.get(key, payload)
+
+    def _raw_matching(self, key: str, timeout_s: float) -> bool:
+        return self.bus.has_subscribers(key)
+
+    def _raw_close(self) -> None:
+        return None
+
+
+__all__ = [
+    "ZENOH_DEFAULT_PORT",
+    "InMemoryBus",
+    "InMemoryTransport",
+    "KeySpace",
+    "NetworkConfig",
+    "Subscription",
+    "Transport",
+    "ZenohTransport",
+    "add_network_args",
+    "key_expr_matches",
+    "network_config_from_args",
+    "to_zenoh_config",
+]
