@@ -1,0 +1,244 @@
+"""The agent process: `swarm agent --id N` (a thin shell over swarm.agent_logic).
+
+It connects to its vehicle over MAVLink (waits for the heartbeat, streams
+setpoints, arms, enters OFFBOARD, checks ACKs and the reported mode) and to
+Zenoh. Every sensing instant it runs decision and planning on its latest
+sensor reading; every control tick it runs the sliding-mode controller on its
+latest telemetry position and its in-neighbours' latest fresh states, sends the
+velocity setpoint and publishes its state. SIGINT/SIGTERM: hold, disarm, close,
+exit 0. Bad arguments or config: one clear line, exit 2. Link failure: exit 1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+import time
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from swarm import agent_logic
+from swarm.clock import SimClock
+from swarm.config import format_validation_error
+from swarm.errors import ConfigError, LinkError, SwarmError
+from swarm.transport import NetworkConfig, add_network_args, network_config_from_args
+
+log = logging.getLogger("swarm.agent")
+
+
+class AgentConfig(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    agent_id: int = Field(ge=1, le=255, description="1-based; also the MAVLink system id")
+    scenario: str = "plume-consensus"
+    network: NetworkConfig = NetworkConfig()
+    mavlink_listen: str | None = Field(None, description="HOST:PORT to bind (PX4: 14540+i)")
+    vehicle_address: str | None = Field(None, description="HOST:PORT of the vehicle")
+    port_base: int = 14540
+    signing_key: str | None = Field(None, description="64 hex chars, MAVLink 2 signing")
+    epoch: float | None = Field(None, description="UNIX time of sim t = 0 (shared clock)")
+    time_scale: float = Field(1.0, gt=0.0)
+    staleness_s: float = Field(1.0, gt=0.0, description="sim s after which neighbour data is ignored")
+    inverse: str | None = Field(None, pattern="^(local|distributed)$")
+    duration_s: float | None = Field(None, gt=0.0, description="stop after this sim time")
+    heartbeat_timeout_s: float = Field(15.0, gt=0.0)
+
+
+def _validated(config: AgentConfig):
+    from swarm.scenarios import load_scenario
+
+    sc = load_scenario(config.scenario)
+    if config.agent_id > sc.n_agents:
+        raise ConfigError(f"--id: agent {config.agent_id} does not exist in scenario "
+                          f"{sc.name!r} ({sc.n_agents} agents)")
+    if config.inverse is not None:
+        sc = sc.model_copy(update={"gains": sc.gains.model_copy(
+            update={"inverse": config.inverse})})
+    return sc
+
+
+def run(config: AgentConfig, stop_event: threading.Event | None = None,
+        transport=None, vehicle=None) -> int:
+    """Fly one agent until stop_event, the scenario's duration, or a signal. Returns 0."""
+    sc = _validated(config)
+    stop = stop_event or threading.Event()
+    clock = SimClock(config.epoch if config.epoch is not None else time.time(),
+                     config.time_scale)
+    aid = config.agent_id
+    if transport is None:
+        from swarm.transport import ZenohTransport
+
+        transport = ZenohTransport(config.network)
+    if vehicle is None:
+        from swarm.mavlink_link import MavlinkVehicleLink
+
+        key = bytes.fromhex(config.signing_key) if config.signing_key else None
+        vehicle = MavlinkVehicleLink(
+            aid, listen=config.mavlink_listen, vehicle=config.vehicle_address,
+            port_base=config.port_base, signing_key=key, clock=clock.now,
+        )
+    rng = np.random.default_rng(np.random.SeedSequence([sc.seed, aid]))
+    with transport:
+        with vehicle:
+            return _fly(sc, config, clock, transport, vehicle, stop, rng)
+
+
+def _fly(sc, config, clock, transport, vehicle, stop, rng) -> int:
+    aid = config.agent_id
+    nbr_ids = agent_logic.in_neighbour_ids(sc, aid)
+    transport.declare_alive(aid)
+    transport.subscribe_states(nbr_ids)
+    plume_mode = sc.mode == "plume"
+    if plume_mode:
+        transport.subscribe_sensor(aid)
+    log.info("agent %d: in-neighbours %s; waiting for vehicle heartbeat", aid, nbr_ids)
+    vehicle.wait_heartbeat(timeout=config.heartbeat_timeout_s)
+    deadline = time.monotonic() + config.heartbeat_timeout_s
+    while vehicle.latest_position() is None:
+        if time.monotonic() > deadline or stop.is_set():
+            raise LinkError(f"agent {aid}: vehicle sends no LOCAL_POSITION_NED")
+        time.sleep(0.02)
+    vehicle.arm()
+    vehicle.set_offboard()
+    log.info("agent %d: armed, OFFBOARD", aid)
+    fix = vehicle.latest_position()
+    memory = agent_logic.initial_memory(sc, aid, np.array([fix.north, fix.east]))
+    period = 1.0 / sc.rates.control_hz
+    sense_period = 1.0 / sc.rates.sensing_hz
+    t_next = max(clock.now(), 0.0)
+    if clock.now() < 0:  # wait for the launch's t = 0 while holding still
+        while clock.now() < 0 and not stop.is_set():
+            vehicle.send_velocity(0.0, 0.0)
+            time.sleep(min(0.1, -clock.wall_seconds(clock.now())))
+    t_sense = clock.now()
+    seq = 0
+    heard: set[int] = set()
+    sensor_ok: bool | None = None
+    overruns = 0
+    try:
+        while not stop.is_set():
+            clock.sleep_until(t_next)
+            t = clock.now()
+            if config.duration_s is not None and t >= config.duration_s:
+                break
+            fix = vehicle.latest_position()
+            position = np.array([fix.north, fix.east])
+            neighbours = transport.latest_states(t, config.staleness_s)
+            now_heard = set(neighbours)
+            if now_heard != heard:
+                for j in sorted(now_heard - heard):
+                    log.info("agent %d: neighbour %d is heard", aid, j)
+                for j in sorted(heard - now_heard):
+                    log.warning("agent %d: neighbour %d is silent (stale > %.1f s); "
+                                "treated as on target", aid, j, config.staleness_s)
+                heard = now_heard
+            if plume_mode and t >= t_sense:
+                t_sense += sense_period
+                if t_sense < t:
+                    t_sense = t + sense_period
+                msg = transport.latest_sensor()
+                fresh = msg is not None and t - msg.stamp <= 2.5 * sense_period
+                if fresh != sensor_ok:
+                    if fresh:
+                        log.info("agent %d: sensor readings arriving", aid)
+                    else:
+                        log.warning("agent %d: no fresh sensor reading; keeping reference",
+                                    aid)
+                    sensor_ok = fresh
+                reading = ((msg.concentration, msg.detected, np.array(msg.wind))
+                           if fresh else None)
+                memory = agent_logic.sensing_step(sc, aid, memory, t, position, reading,
+                                                  neighbours, rng)
+            memory, out = agent_logic.control_step(sc, aid, memory, t, position, neighbours)
+            vehicle.send_velocity(float(out.u[0, 0]), float(out.u[0, 1]))
+            transport.publish_state(
+                agent_logic.state_message(sc, aid, memory, seq, t, position))
+            seq += 1
+            t_next += period
+            if t_next < clock.now():
+                overruns += 1
+                t_next = clock.now() + period
+    finally:
+        log.info("agent %d: stopping (hold, disarm); %d overruns; drops %s", aid, overruns,
+                 transport.dropped)
+        for action in (vehicle.hold, lambda: vehicle.disarm(force=True)):
+            try:
+                action()
+            except SwarmError as err:
+                log.warning("agent %d: %s", aid, err)
+    return 0
+
+
+def build_parser(prog: str = "swarm agent") -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog=prog, description="Run one agent: decision, planning and sliding-mode control; "
+        "neighbour states over Zenoh, velocity setpoints to its vehicle over MAVLink.")
+    p.add_argument("--id", type=int, required=True, dest="agent_id",
+                   help="agent id, 1-based (also the MAVLink system id)")
+    p.add_argument("--scenario", default="plume-consensus",
+                   help="built-in scenario name or TOML file (default: plume-consensus)")
+    p.add_argument("--mavlink-listen", help="HOST:PORT this agent binds for MAVLink "
+                   "(default 0.0.0.0:14540+id-1, the PX4 SITL offboard port)")
+    p.add_argument("--vehicle", dest="vehicle_address",
+                   help="HOST:PORT of the vehicle (default: learned from its packets)")
+    p.add_argument("--port-base", type=int, default=14540,
+                   help="PX4 offboard port base (default 14540)")
+    p.add_argument("--signing-key", help="MAVLink 2 signing key, 64 hex characters")
+    p.add_argument("--epoch", type=float, help="UNIX time of sim t = 0 (default: now)")
+    p.add_argument("--time-scale", type=float, default=1.0,
+                   help="sim seconds per wall second (default 1.0; real vehicles need 1.0)")
+    p.add_argument("--staleness", type=float, default=1.0, dest="staleness_s",
+                   help="ignore neighbour data older than this, sim s (default 1.0)")
+    p.add_argument("--inverse", choices=["local", "distributed"],
+                   help="form of (Lambda H)^-1 (default: the scenario's; centralised "
+                   "becomes distributed)")
+    p.add_argument("--duration", type=float, dest="duration_s",
+                   help="stop after this sim time, s (default: run until signalled)")
+    p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    add_network_args(p)
+    return p
+
+
+def _install_signal_handlers(stop: threading.Event) -> None:
+    def handler(signum, _frame):
+        stop.set()
+
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    ns = parser.parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if ns.verbose else logging.INFO,
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s", stream=sys.stderr)
+    try:
+        network = network_config_from_args(ns)
+        fields = {k: getattr(ns, k) for k in (
+            "agent_id", "scenario", "mavlink_listen", "vehicle_address", "port_base",
+            "signing_key", "epoch", "time_scale", "staleness_s", "inverse", "duration_s")}
+        config = AgentConfig(network=network, **fields)
+        if config.signing_key is not None and len(bytes.fromhex(config.signing_key)) != 32:
+            raise ConfigError("--signing-key: need 32 bytes (64 hex characters)")
+        _validated(config)
+    except ValidationError as err:
+        print(format_validation_error(err, "swarm agent"), file=sys.stderr)
+        return 2
+    except (ConfigError, ValueError) as err:
+        print(f"swarm agent: error: {err}", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+    _install_signal_handlers(stop)
+    try:
+        return run(config, stop)
+    except LinkError as err:
+        print(f"swarm agent {config.agent_id}: link error: {err}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
