@@ -98,11 +98,12 @@ class ProcessGroup:
             self.exit_codes[n] = p.returncode
 
     def stop_all(self) -> None:
-        order = [n for n in self.procs if n.startswith("agent")]
-        order += [n for n in self.procs if n.startswith("vehicle")]
-        order += [n for n in self.procs if n not in order and n != "router"]
-        self.stop(order)
-        self.stop(["router"])
+        # Agents first (they hold and disarm their vehicles), then the rest.
+        agents = [n for n in self.procs if n.startswith("agent")]
+        vehicles = [n for n in self.procs if n.startswith("vehicle")]
+        others = [n for n in self.procs if n not in agents + vehicles and n != "router"]
+        for names in (agents, vehicles, others, ["router"]):
+            self.stop(names)
 
 
 def wait_for_line(path: Path, text: str, timeout_s: float, proc: subprocess.Popen) -> None:

@@ -334,8 +334,8 @@ def concentration(
     """
     p = _as_points(points)
     out = np.zeros(p.shape[0])
-    idx = np.flatnonzero(state.active)
-    if idx.size == 0 or p.shape[0] == 0:
+    n_live = state.n_active
+    if n_live == 0 or p.shape[0] == 0:
         return out
     if chunk_elements < 1:
         raise ValueError(f"chunk_elements: must be >= 1, got {chunk_elements!r}")
@@ -347,14 +347,22 @@ def concentration(
     # side is built row-wise as (5, M): operations over a length-3 inner axis
     # are several times slower in numpy.
     ref = _source3(cfg)
-    n_f = idx.size
-    if n_f == state.capacity:
+    dense = 8 * n_live >= 7 * state.capacity
+    if dense:
+        # A developed plume fills its buffer: computing the few dead slots with
+        # zero weight is cheaper than gathering the live ones.
         rel, ages = state.positions, state.ages
     else:
+        idx = np.flatnonzero(state.active)
         rel, ages = np.take(state.positions, idx, axis=0), np.take(state.ages, idx)
+    n_f = ages.shape[0]
+    # Dead slots have age inf, hence inv_r2 = 0 when growth_rate > 0: their rows
+    # of f_t are 0 and their exponent is 0, never NaN.
     inv_r2 = 1.0 / filament_radius_sq(ages, cfg)
     weights = inv_r2 * np.sqrt(inv_r2)
     weights *= puff_mass(cfg) / (2.0 * math.pi) ** 1.5
+    if dense:
+        weights *= state.active
     f_t = np.empty((5, n_f))
     f_t[:3] = rel.T
     for axis in range(3):
