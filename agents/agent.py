@@ -119,6 +119,8 @@ def _fly(sc, config, clock, transport, vehicle, stop, rng) -> int:
     heard: set[int] = set()
     sensor_ok: bool | None = None
     overruns = 0
+    t_report = 0.0
+    last_drops: dict[str, int] = {}
     try:
         while not stop.is_set():
             clock.sleep_until(t_next)
@@ -153,6 +155,12 @@ def _fly(sc, config, clock, transport, vehicle, stop, rng) -> int:
                            if fresh else None)
                 memory = agent_logic.sensing_step(sc, aid, memory, t, position, reading,
                                                   neighbours, rng)
+            if t >= t_report:
+                t_report = t + 5.0
+                drops = transport.dropped
+                if drops != last_drops:
+                    log.warning("agent %d: dropped messages so far: %s", aid, drops)
+                    last_drops = drops
             memory, out = agent_logic.control_step(sc, aid, memory, t, position, neighbours)
             vehicle.send_velocity(float(out.u[0, 0]), float(out.u[0, 1]))
             transport.publish_state(

@@ -1,0 +1,263 @@
+"""The distributed swarm over real processes, a real Zenoh router and real MAVLink/UDP."""
+
+from __future__ import annotations
+
+import json
+import socket
+import threading
+import time
+
+import numpy as np
+import pytest
+import zenoh
+
+from swarm import controller, dynamics
+from swarm.clock import SimClock
+from swarm.launcher import free_udp_base, launch
+from swarm.mavlink_link import decode_px4_custom_mode, new_codec
+from swarm.messages import AgentState
+from swarm.scenarios import load_scenario
+from swarm.transport import NetworkConfig, ZenohTransport, to_zenoh_config
+
+from conftest import free_tcp_port, wait_until
+
+pytestmark = [pytest.mark.integration, pytest.mark.system]
+
+
+def _check_launch(summary: dict, out) -> None:
+    assert all(code == 0 for code in summary["exit_codes"].values()), summary["exit_codes"]
+    for name in ("summary.json", "timeseries.npz", "timeseries.csv", "trajectories.png",
+                 "tracking_error.png", "control.png", "sliding_surface.png"):
+        assert (out / name).is_file(), name
+    on_disk = json.loads((out / "summary.json").read_text())
+    assert on_disk["located"] == summary["located"]
+
+
+def test_launch_paper_consensus_over_processes(tmp_path):
+    out = tmp_path / "run"
+    summary = launch("paper-consensus", out, time_scale=2.0)
+    _check_launch(summary, out)
+    sc = load_scenario("paper-consensus")
+    assert max(summary["final_distance_to_source_m"]) < sc.success_radius_m
+    assert summary["located"]
+
+
+def test_launch_plume_consensus_over_processes(tmp_path):
+    out = tmp_path / "run"
+    summary = launch("plume-consensus", out, time_scale=2.0)
+    _check_launch(summary, out)
+    sc = load_scenario("plume-consensus")
+    assert max(summary["final_distance_to_source_m"]) < sc.success_radius_m
+
+
+class Swarm:
+    """Router + vehicles + agents of one scenario, sharing one clock."""
+
+    def __init__(self, procs, scenario: str, ids, time_scale: float = 1.0) -> None:
+        self.procs, self.scenario, self.scale = procs, scenario, time_scale
+        self.port = free_tcp_port()
+        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self.base = free_udp_base(4)
+        procs.start("router", "swarm.router", "--listen", self.endpoint)
+        procs.wait_log("router", "listening")
+        self.clock = SimClock.starting_now(time_scale, delay_s=4.0)
+        self.clock_args = ["--epoch", repr(self.clock.epoch), "--time-scale", repr(time_scale)]
+        for i in ids:
+            procs.start(f"vehicle{i}", "agents.vehicle", "--id", str(i), "--scenario", scenario,
+                        "--port-base", str(self.base), *self.clock_args)
+        for i in ids:
+            self.start_agent(i)
+
+    def start_agent(self, i: int) -> None:
+        self.procs.start(f"agent{i}", "agents.agent", "--id", str(i), "--scenario",
+                         self.scenario, "--port-base", str(self.base), "--mode", "client",
+                         "--connect", self.endpoint, *self.clock_args)
+
+    def network(self) -> NetworkConfig:
+        return NetworkConfig(mode="client", connect=[self.endpoint])
+
+
+class StateLog:
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.by_agent: dict[int, list[AgentState]] = {}
+
+    def __call__(self, msg: AgentState) -> None:
+        with self.lock:
+            self.by_agent.setdefault(msg.agent_id, []).append(msg)
+
+    def of(self, i: int) -> list[AgentState]:
+        with self.lock:
+            return list(self.by_agent.get(i, []))
+
+    def last(self, i: int) -> AgentState | None:
+        states = self.of(i)
+        return states[-1] if states else None
+
+
+def _fake_state(agent_id: int, seq: int, t: float, error, jacobi) -> AgentState:
+    return AgentState(sender=agent_id, seq=seq, stamp=t, agent_id=agent_id, position=[0.0, 0.0],
+                      velocity=[0.0, 0.0], reference=[0.0, 0.0], tracking_error=list(error),
+                      jacobi_term=list(jacobi))
+
+
+def test_only_in_neighbours_affect_an_agent(procs):
+    """Agent 1 hears agent 3 only (a_13 = 1): eps_1 = 2 e_1 - e_3, whatever 2 and 4 say."""
+    swarm = Swarm(procs, "paper-consensus", [1])
+    sc = load_scenario("paper-consensus")
+    gains = sc.gains.model_copy(update={"inverse": "distributed"})
+    e3, v3 = np.array([1.0, -2.0]), np.array([0.3, 0.1])
+    phases: list[tuple[float, str]] = []
+    stop = threading.Event()
+    log = StateLog()
+    with ZenohTransport(swarm.network()) as tr:
+        tr.subscribe(tr.keys.state(1), AgentState, log)
+
+        def publish():
+            seq = 0
+            while not stop.is_set():
+                t = swarm.clock.now()
+                phase = phases[-1][1] if phases else "none"
+                if phase in ("three", "all"):
+                    tr.publish_state(_fake_state(3, seq, t, e3, v3))
+                if phase == "all":
+                    for j in (2, 4):
+                        tr.publish_state(_fake_state(j, seq, t, [100.0, 100.0], [50.0, 50.0]))
+                seq += 1
+                time.sleep(0.02)
+
+        worker = threading.Thread(target=publish, daemon=True)
+        worker.start()
+        assert wait_until(lambda: log.last(1) is not None, 30.0), procs.log("agent1")[-2000:]
+        for phase in ("three", "all", "none"):
+            phases.append((swarm.clock.now(), phase))
+            time.sleep(2.5)
+        stop.set()
+        worker.join()
+    starts = {name: t for t, name in phases}
+
+    def expected(state: AgentState, with_three: bool):
+        te = np.array(state.tracking_error)
+        pos = np.array(state.position)
+        f = dynamics.controller_drift(sc.dynamics, pos[None], state.stamp)[0]
+        w = [1.0] if with_three else []
+        ne = [e3] if with_three else []
+        nv = [v3] if with_three else []
+        return controller.agent_control(gains, 2.0, te, np.array(w), np.array(ne).reshape(-1, 2),
+                                        np.array(nv).reshape(-1, 2), f)
+
+    checked = {"three": 0, "all": 0, "none": 0}
+    for st in log.of(1):
+        for name, lo, hi, with_three in (
+            ("three", starts["three"] + 0.5, starts["all"], True),
+            ("all", starts["all"] + 0.5, starts["none"], True),
+            ("none", starts["none"] + 1.5, starts["none"] + 2.4, False),  # after staleness
+        ):
+            if lo <= st.stamp < hi:
+                exp = expected(st, with_three)
+                np.testing.assert_allclose(st.eps, exp.eps[0], atol=1e-9)
+                np.testing.assert_allclose(st.velocity, exp.u[0], atol=1e-9)
+                checked[name] += 1
+    assert all(n > 20 for n in checked.values()), checked
+    assert procs.interrupt("agent1") == 0
+    assert procs.interrupt("vehicle1") == 0
+    assert procs.interrupt("router") == 0
+
+
+def _heartbeat_modes(port: int, sysid: int, seconds: float) -> list[tuple[float, str, tuple]]:
+    """Listen where a (dead) agent listened and decode the vehicle's heartbeats and positions."""
+    mav = new_codec(255, 190)
+    seen = []
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.bind(("127.0.0.1", port))
+        sock.settimeout(0.2)
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            try:
+                data, _ = sock.recvfrom(4096)
+            except TimeoutError:
+                continue
+            for msg in mav.parse_buffer(data) or []:
+                if msg.get_srcSystem() != sysid:
+                    continue
+                if msg.get_type() == "HEARTBEAT":
+                    seen.append((time.monotonic(), "hb", decode_px4_custom_mode(msg.custom_mode)))
+                elif msg.get_type() == "LOCAL_POSITION_NED":
+                    seen.append((time.monotonic(), "pos", (msg.x, msg.y)))
+    return seen
+
+
+def test_kill_an_agent_vehicle_holds_rest_converge_and_it_rejoins(procs):
+    swarm = Swarm(procs, "paper-consensus", [1, 2, 3, 4], time_scale=2.0)
+    sc = load_scenario("paper-consensus")
+    ref = np.array(sc.reference)
+    log = StateLog()
+    with ZenohTransport(swarm.network()) as tr:
+        tr.subscribe(tr.keys.all_states(), AgentState, log)
+        assert wait_until(lambda: swarm.clock.now() > 6.0 and all(log.last(i) for i in
+                                                                  (1, 2, 3, 4)), 60.0)
+        procs.kill9("agent4")
+        killed_at = time.monotonic()
+        # The vehicle's setpoints stop: it must report AUTO.LOITER (PX4 hold) within
+        # COM_OF_LOSS_T = 1 s sim (0.5 s wall here) plus a margin, and stop moving.
+        seen = _heartbeat_modes(swarm.base + 3, 4, 3.0)
+        holds = [t for t, kind, mode in seen if kind == "hb" and mode == (4, 3)]
+        assert holds, f"no hold heartbeat: {seen[:5]}"
+        assert holds[0] - killed_at < 0.5 + 1.0
+        late = [p for t, kind, p in seen if kind == "pos" and t > holds[0] + 0.5]
+        # Holding against the paper's drift (cos(2 pi t), 1 m/s) leaves a ~0.16 m sway.
+        assert late and np.ptp(np.array(late), axis=0).max() < 0.6
+        # The others keep flying and converge (1, 2, 3 stay reachable from the leader).
+        n_before = {i: len(log.of(i)) for i in (1, 2, 3)}
+
+        def others_converged():
+            return all(np.linalg.norm(np.array(log.last(i).position) - ref) < sc.success_radius_m
+                       for i in (1, 2, 3))
+
+        assert wait_until(others_converged, 40.0), [log.last(i).position for i in (1, 2, 3)]
+        assert all(len(log.of(i)) > n_before[i] + 50 for i in (1, 2, 3))
+        assert all(procs.procs[f"agent{i}"].poll() is None for i in (1, 2, 3))
+        # Restart it: it re-arms, re-enters OFFBOARD and joins the consensus.
+        n4 = len(log.of(4))
+        swarm.start_agent(4)
+        assert wait_until(lambda: len(log.of(4)) > n4 + 20, 30.0), procs.log("agent4")[-3000:]
+        assert wait_until(lambda: np.linalg.norm(np.array(log.last(4).position) - ref)
+                          < sc.success_radius_m, 60.0), log.last(4).position
+    for name in ("agent1", "agent2", "agent3", "agent4", "vehicle1", "vehicle2", "vehicle3",
+                 "vehicle4", "router"):
+        assert procs.interrupt(name) == 0, procs.log(name)[-2000:]
+
+
+def test_garbage_on_every_agent_key_is_dropped_and_counted(procs):
+    swarm = Swarm(procs, "plume-consensus", [1])
+    log = StateLog()
+    state_key, sensor_key = "swarm/agent/3/state", "swarm/agent/1/sensor"
+    valid = _fake_state(3, 0, 0.0, [0.0, 0.0], [0.0, 0.0]).model_dump(mode="json")
+    bad_payloads = [
+        b"\xff\xfe not json",
+        json.dumps({**valid, "position": [float("nan"), 0.0]}).encode(),
+        b"{" + b" " * 200_000 + b"}",
+        json.dumps({**valid, "sender": 2, "agent_id": 2}).encode(),  # spoofed: key says 3
+        json.dumps({**valid, "schema_version": 99}).encode(),
+        json.dumps({k: v for k, v in valid.items() if k != "position"}).encode(),
+    ]
+    with ZenohTransport(swarm.network()) as tr:
+        tr.subscribe(tr.keys.state(1), AgentState, log)
+        assert wait_until(lambda: log.last(1) is not None, 30.0), procs.log("agent1")[-2000:]
+        with zenoh.open(to_zenoh_config(swarm.network())) as raw:
+            for _ in range(3):
+                for key in (state_key, sensor_key):
+                    for payload in bad_payloads:
+                        raw.put(key, payload)
+                time.sleep(0.2)
+        seq_after = log.last(1).seq
+        assert wait_until(lambda: log.last(1).seq > seq_after + 100, 20.0)
+    assert procs.procs["agent1"].poll() is None
+    assert procs.interrupt("agent1") == 0
+    text = procs.log("agent1")
+    final = [line for line in text.splitlines() if "stopping" in line][-1]
+    for reason in ("not_json", "non_finite", "too_large", "spoofed", "schema_version",
+                   "invalid"):
+        assert f"'{reason}'" in final, final
+    assert procs.interrupt("vehicle1") == 0
+    assert procs.interrupt("router") == 0
