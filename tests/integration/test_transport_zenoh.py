@@ -1,0 +1,386 @@
+"""ZenohTransport over a real zenoh router on 127.0.0.1, multicast scouting off.
+
+Every transport test runs twice: against a router in this process (``run_router`` on
+a thread; tier ``integration``) and against ``python -m swarm.router`` started as a
+real subprocess (tiers ``integration`` and ``system``), with two client sessions.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import queue
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+
+import pytest
+import zenoh
+
+from swarm.errors import LinkError, MessageError
+from swarm.messages import AgentState, SensorReading, encode
+from swarm.router import READY_PREFIX, run_router
+from swarm.transport import NetworkConfig, ZenohTransport, to_zenoh_config
+
+pytestmark = pytest.mark.integration
+
+DEADLINE_S = 5.0
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_until(predicate: Callable[[], bool], timeout_s: float = DEADLINE_S) -> bool:
+    """Poll ``predicate`` until true or the deadline passes."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.002)
+    return predicate()
+
+
+def make_state(agent_id: int = 2, seq: int = 0, **kw) -> AgentState:
+    fields = dict(
+        sender=agent_id,
+        agent_id=agent_id,
+        seq=seq,
+        stamp=seq * 0.02,
+        position=[float(seq), 1.0],
+        velocity=[0.0, 0.5],
+        reference=[0.0, 0.0],
+        tracking_error=[float(seq), 1.0],
+    )
+    fields.update(kw)
+    return AgentState(**fields)
+
+
+def make_reading(agent_id: int, seq: int) -> SensorReading:
+    return SensorReading(
+        sender=0,
+        seq=seq,
+        stamp=seq * 0.5,
+        agent_id=agent_id,
+        concentration=0.02,
+        detected=True,
+        wind=[1.0, 0.0],
+        sampled_at=[0.0, float(agent_id)],
+    )
+
+
+class RouterProcess:
+    """``python -m swarm.router`` in its own session, stdout read on a thread."""
+
+    def __init__(self, port: int) -> None:
+        self.endpoint = f"tcp/127.0.0.1:{port}"
+        self.lines: queue.Queue[str] = queue.Queue()
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "swarm.router", "--listen", self.endpoint],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            start_new_session=True,
+            env=os.environ | {"RUST_LOG": "error"},
+        )
+        self.err_text = ""
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            self.lines.put(line.rstrip("\n"))
+
+    def wait_ready(self, timeout_s: float = 10.0) -> str:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            try:
+                line = self.lines.get(timeout=0.1)
+            except queue.Empty:
+                if self.proc.poll() is not None:
+                    break
+                continue
+            if line.startswith(READY_PREFIX):
+                return line
+        self.kill()
+        raise AssertionError(f"router not ready; stderr: {self.err_text}")
+
+    def stop(self, timeout_s: float = 10.0) -> int:
+        """SIGINT, then the exit code."""
+        self.proc.send_signal(signal.SIGINT)
+        try:
+            return self.proc.wait(timeout=timeout_s)
+        finally:
+            self.kill()
+
+    def kill(self) -> None:
+        if self.proc.poll() is None:
+            os.killpg(self.proc.pid, signal.SIGKILL)
+            self.proc.wait()
+        self._reader.join(timeout=2.0)
+        if self.proc.stderr is not None and not self.proc.stderr.closed:
+            self.err_text += self.proc.stderr.read()
+        for stream in (self.proc.stdout, self.proc.stderr):
+            if stream is not None and not stream.closed:
+                stream.close()
+
+
+@pytest.fixture(
+    scope="module",
+    params=[
+        pytest.param("thread", id="router-thread"),
+        pytest.param("process", id="router-process", marks=pytest.mark.system),
+    ],
+)
+def router(request) -> Iterator[str]:
+    """Endpoint of a running zenoh router."""
+    port = free_port()
+    if request.param == "thread":
+        stop = threading.Event()
+        ready = threading.Event()
+
+        class _Ready:
+            def write(self, text: str) -> None:
+                if text.startswith(READY_PREFIX):
+                    ready.set()
+
+            def flush(self) -> None:
+                pass
+
+        endpoint = f"tcp/127.0.0.1:{port}"
+        errors: list[Exception] = []
+
+        def run() -> None:
+            try:
+                run_router([endpoint], stop, out=_Ready())
+            except Exception as err:  # surfaced by the assertion below
+                errors.append(err)
+                ready.set()
+
+        thread = threading.Thread(target=run, daemon=True)
+        thread.start()
+        assert ready.wait(10.0) and not errors, errors
+        yield endpoint
+        stop.set()
+        thread.join(timeout=10.0)
+        assert not thread.is_alive()
+    else:
+        proc = RouterProcess(port)
+        line = proc.wait_ready()
+        assert proc.endpoint in line
+        yield proc.endpoint
+        code = proc.stop()
+        assert code == 0, proc.err_text
+
+
+@pytest.fixture
+def client_config(router) -> NetworkConfig:
+    return NetworkConfig(mode="client", connect=[router])
+
+
+@pytest.fixture
+def pair(client_config) -> Iterator[tuple[ZenohTransport, ZenohTransport]]:
+    with ZenohTransport(client_config) as a, ZenohTransport(client_config) as b:
+        yield a, b
+
+
+@pytest.fixture
+def raw_session(client_config) -> Iterator[zenoh.Session]:
+    with zenoh.open(to_zenoh_config(client_config)) as session:
+        yield session
+
+
+def publish_until_heard(
+    publisher: ZenohTransport, listener: ZenohTransport, agent_id: int = 2
+) -> int:
+    """Put states with rising seq until the listener holds one; returns the next seq.
+
+    A put right after a remote subscribe can be lost (DESIGN section 6).
+    """
+    assert publisher.wait_for_subscribers(publisher.keys.state(agent_id), DEADLINE_S)
+    deadline = time.monotonic() + DEADLINE_S
+    seq = 0
+    while time.monotonic() < deadline:
+        publisher.publish_state(make_state(agent_id, seq))
+        seq += 1
+        if wait_until(lambda: agent_id in listener.latest_states(0.0, math.inf), 0.05):
+            return seq
+    raise AssertionError(f"no state of agent {agent_id} arrived within {DEADLINE_S} s")
+
+
+def test_state_reaches_the_subscriber_of_that_agent(pair):
+    a, b = pair
+    b.subscribe_states([2])
+    seq = publish_until_heard(a, b)
+    sent = make_state(2, seq, mode="cast", best_position=[3.0, 4.0], best_value=0.25)
+    a.publish_state(sent)
+    assert wait_until(lambda: b.latest_states(0.0, math.inf)[2].seq == seq)
+    assert b.latest_states(now=sent.stamp, staleness_s=0.5) == {2: sent}
+    assert b.dropped == {}
+
+
+def test_non_neighbour_does_not_receive(pair, client_config):
+    a, b = pair
+    with ZenohTransport(client_config) as c:
+        c.subscribe_states([3])  # hears agent 3 only
+        b.subscribe_states([2])  # control: proves agent 2's states were delivered
+        seq = publish_until_heard(a, b)
+        for s in range(seq, seq + 20):
+            a.publish_state(make_state(2, s))
+        assert wait_until(lambda: b.latest_states(0.0, math.inf)[2].seq == seq + 19)
+        assert c.latest_states(0.0, math.inf) == {}
+        assert c.received == {} and c.dropped == {}
+
+
+def test_sensor_reading_reaches_only_its_agent(pair):
+    plume, agent = pair
+    agent.subscribe_sensor(2)
+    assert plume.wait_for_subscribers(plume.keys.sensor(2), DEADLINE_S)
+    deadline = time.monotonic() + DEADLINE_S
+    seq = 0
+    while agent.latest_sensor() is None and time.monotonic() < deadline:
+        plume.publish_sensor(make_reading(3, seq))  # another agent's reading: never heard
+        plume.publish_sensor(make_reading(2, seq))
+        seq += 1
+        wait_until(lambda: agent.latest_sensor() is not None, 0.05)
+    reading = agent.latest_sensor()
+    assert reading is not None and reading.agent_id == 2
+    assert agent.dropped == {}
+
+
+def test_bad_puts_are_dropped_counted_and_the_next_valid_one_arrives(pair, raw_session):
+    _, b = pair
+    b.subscribe_states([2])
+    key = b.keys.state(2)
+    # Make sure the subscription is live before the bad puts (DESIGN section 6).
+    deadline = time.monotonic() + DEADLINE_S
+    while 2 not in b.latest_states(0.0, math.inf) and time.monotonic() < deadline:
+        raw_session.put(key, encode(make_state(2, 0)))
+        wait_until(lambda: 2 in b.latest_states(0.0, math.inf), 0.05)
+    assert 2 in b.latest_states(0.0, math.inf)
+    good = encode(make_state(2, 1))
+    bad = {
+        "not_json": b"\x00\x01 definitely not json",
+        "non_finite": good.replace(b'"stamp":0.02', b'"stamp":NaN'),
+        "too_large": good + b" " * 10_000,
+        "spoofed": encode(make_state(3, 1)),  # agent 3's state on agent 2's key
+        "agent_id_mismatch": json.dumps(json.loads(good) | {"agent_id": 4}).encode(),
+        "invalid": json.dumps(json.loads(good) | {"position": [1.0, "x"]}).encode(),
+        "schema_version": json.dumps(json.loads(good) | {"schema_version": 2}).encode(),
+    }
+    for payload in bad.values():
+        raw_session.put(key, payload)
+    raw_session.put(key, encode(make_state(2, 2)))
+    assert wait_until(lambda: b.latest_states(0.0, math.inf)[2].seq == 2)
+    assert b.dropped == {reason: 1 for reason in bad}
+    assert b.latest_states(0.0, math.inf)[2] == make_state(2, 2)
+
+
+def test_liveliness_member_appears_and_disappears_on_close(client_config, pair):
+    _, watcher = pair
+    agent = ZenohTransport(client_config)
+    try:
+        agent.declare_alive(2)
+        agent.declare_alive_role("plume")
+        assert wait_until(lambda: 2 in watcher.alive_members())
+        assert wait_until(lambda: "plume" in watcher.alive_roles())
+        with ZenohTransport(client_config) as late:  # history: sees the existing token
+            assert wait_until(lambda: late.alive_members() == {2})
+    finally:
+        agent.close()
+    assert wait_until(lambda: 2 not in watcher.alive_members(), 2.0)
+    assert "plume" not in watcher.alive_roles()
+
+
+def test_sample_queryable_roundtrip(pair):
+    server, client = pair
+
+    def concentrations(points):
+        if any(abs(n) > 1e3 for n, _ in points):
+            raise ValueError("point outside the plume domain")
+        return [max(0.0, 1.0 - 0.1 * abs(n) - 0.1 * abs(e)) for n, e in points]
+
+    server.serve_samples(concentrations, clock=lambda: 3.5)
+    points = [[0.0, 0.0], [2.0, 1.0], [20.0, 0.0]]
+    deadline = time.monotonic() + DEADLINE_S
+    while True:  # the queryable's declaration takes a moment to reach the client
+        try:
+            values = client.query_samples(points, timeout_s=1.0)
+            break
+        except LinkError:
+            if time.monotonic() > deadline:
+                raise
+    assert values == pytest.approx([1.0, 0.7, 0.0])
+    with pytest.raises(MessageError, match="outside the plume domain"):
+        client.query_samples([[1e4, 0.0]], timeout_s=1.0)
+    assert server.dropped == {"handler_error": 1}
+
+
+def test_state_latency(pair, capsys, request):
+    a, b = pair
+    b.subscribe_states([2])
+    seq = publish_until_heard(a, b)
+    arrived = threading.Event()
+    sent_at: dict[int, float] = {}
+    latency: list[float] = []
+
+    def on_state(msg: AgentState) -> None:
+        if msg.seq in sent_at:
+            latency.append(time.perf_counter() - sent_at[msg.seq])
+            arrived.set()
+
+    b.subscribe(b.keys.state(2), AgentState, on_state)
+    assert a.wait_for_subscribers(a.keys.state(2), DEADLINE_S)
+    for s in range(seq, seq + 500):  # one in flight at a time: latency, not throughput
+        arrived.clear()
+        sent_at[s] = time.perf_counter()
+        a.publish_state(make_state(2, s))
+        arrived.wait(1.0)
+    assert len(latency) >= 490, f"only {len(latency)} of 500 states arrived"
+    latency.sort()
+    p50 = latency[len(latency) // 2] * 1e6
+    p99 = latency[int(len(latency) * 0.99)] * 1e6
+    with capsys.disabled():
+        print(
+            f"\n[{request.node.callspec.id}] state latency, client -> router -> client, "
+            f"decode+validate included: p50 {p50:.0f} us, p99 {p99:.0f} us (n={len(latency)})"
+        )
+    assert 0 < p50 < 50_000
+
+
+def test_open_fails_cleanly_without_a_router():
+    with pytest.raises(LinkError, match="cannot open zenoh session"):
+        ZenohTransport(NetworkConfig(mode="client", connect=[f"tcp/127.0.0.1:{free_port()}"]))
+
+
+@pytest.mark.system
+def test_router_process_cli():
+    help_run = subprocess.run(
+        [sys.executable, "-m", "swarm.router", "--help"], capture_output=True, text=True
+    )
+    assert help_run.returncode == 0 and "--listen" in help_run.stdout
+    for bad in (["--bogus"], ["--listen", "not-an-endpoint"]):
+        run = subprocess.run(
+            [sys.executable, "-m", "swarm.router", *bad], capture_output=True, text=True
+        )
+        assert run.returncode == 2, run.stderr
+    first = RouterProcess(free_port())
+    try:
+        first.wait_ready()
+        busy = subprocess.run(
+            [sys.executable, "-m", "swarm.router", "--listen", first.endpoint],
+            capture_output=True,
+            text=True,
+            timeout=30,
+        )
+        assert busy.returncode == 1 and "could not open" in busy.stderr
+    finally:
+        assert first.stop() == 0
