@@ -68,11 +68,12 @@ class ProcessGroup:
         self.exit_codes: dict[str, int | None] = {}
 
     def start(self, name: str, args: list[str], env: dict | None = None) -> subprocess.Popen:
-        out = open(self.log_dir / f"{name}.log", "w")  # noqa: SIM115 (kept open with the child)
-        proc = subprocess.Popen(
-            [sys.executable, *args], stdout=out, stderr=subprocess.STDOUT,
-            start_new_session=True, env={**os.environ, **(env or {}), "PYTHONUNBUFFERED": "1"},
-        )
+        with open(self.log_dir / f"{name}.log", "w") as out:  # the child keeps its own copy
+            proc = subprocess.Popen(
+                [sys.executable, *args], stdout=out, stderr=subprocess.STDOUT,
+                start_new_session=True,
+                env={**os.environ, **(env or {}), "PYTHONUNBUFFERED": "1"},
+            )
         self.procs[name] = proc
         return proc
 

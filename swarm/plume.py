@@ -25,8 +25,9 @@ Plume (after Farrell et al. 2002)
     Gaussian; the concentration at a point is the sum over filaments. Filaments
     released inside a step get their exact sub-step age and displacement, so any
     rate and any dt give the same statistics. Storage is a fixed ring buffer;
-    every step is a handful of O(M) numpy operations, and sampling is one
-    (P x 5) @ (5 x M) product, one exp and one matrix-vector product per chunk.
+    every step is a handful of O(M) numpy operations, and sampling is, per
+    cache-sized chunk of points x filaments, one (P x 5) @ (5 x M) product, one
+    exp and one matrix-vector product.
 
 Mean plume (what ``gaussian_plume`` and ``filament_mean_concentration`` give)
     With a steady wind U along x and no meander, a filament of age a sits at a
@@ -67,9 +68,12 @@ from swarm.errors import ConfigError
 CAPACITY_MARGIN = 2
 
 #: Default bound on the number of point x filament pairs evaluated at once
-#: (8 MiB of float64); larger chunks do not run faster (measured), smaller ones
-#: pay Python overhead.
-DEFAULT_CHUNK_ELEMENTS = 1 << 20
+#: (1 MiB of float64, cache-sized): measured 2x faster than 2**20 or more,
+#: while 2**15 and smaller start to pay Python overhead per chunk.
+DEFAULT_CHUNK_ELEMENTS = 1 << 17
+
+#: Floor on Gaussian exponents before exp (see ``concentration``).
+_EXP_FLOOR = -600.0
 
 
 def _check_dt(dt: float) -> float:
@@ -330,7 +334,9 @@ def concentration(
     d the 3-D distance from the filament centre to (north, east, height);
     height defaults to cfg.source_height. Work is split into chunks of at most
     chunk_elements point x filament pairs (at least one point by one filament),
-    so memory stays bounded for any P and M.
+    so memory stays bounded for any P and M. Exponents are floored at -600
+    (a pair contributes < 1e-260 of its peak, against 0 exactly), which keeps
+    exp off its slow underflow path.
     """
     p = _as_points(points)
     out = np.zeros(p.shape[0])
@@ -391,7 +397,10 @@ def concentration(
             p_i = p_aug[i0 : i0 + p_step]
             arg = work[: p_i.shape[0] * f_j.shape[1]].reshape(p_i.shape[0], f_j.shape[1])
             np.matmul(p_i, f_j, out=arg)
-            # Rounding can leave an exponent of ~+1e-12 at d = 0: harmless, not clamped.
+            # Far pairs have exponents of -1e3 .. -1e6, and numpy's exp takes a
+            # slow path (~5x) on underflow: floor them at _EXP_FLOOR, whose exp
+            # (~1e-261) changes no sum. Rounding can leave ~+1e-12 at d = 0: harmless.
+            np.maximum(arg, _EXP_FLOOR, out=arg)
             np.exp(arg, out=arg)
             out[i0 : i0 + p_step] += arg @ w_j
     return out
