@@ -45,6 +45,7 @@ class AgentConfig(BaseModel):
     staleness_s: float = Field(1.0, gt=0.0, description="sim s after which neighbour data is ignored")
     inverse: str | None = Field(None, pattern="^(local|distributed)$")
     duration_s: float | None = Field(None, gt=0.0, description="stop after this sim time")
+    stats_file: str | None = Field(None, description="write loop timing / latency JSON here")
     heartbeat_timeout_s: float = Field(15.0, gt=0.0)
 
 
@@ -121,10 +122,15 @@ def _fly(sc, config, clock, transport, vehicle, stop, rng) -> int:
     overruns = 0
     t_report = 0.0
     last_drops: dict[str, int] = {}
+    lateness: list[float] = []  # wall s each tick woke after its schedule
+    wall_start, cpu_start = time.monotonic(), time.process_time()
+    if config.stats_file:
+        transport.latency_clock = clock.now
     try:
         while not stop.is_set():
             clock.sleep_until(t_next)
             t = clock.now()
+            lateness.append(clock.wall_seconds(t - t_next))
             if config.duration_s is not None and t >= config.duration_s:
                 break
             fix = vehicle.latest_position()
@@ -173,12 +179,42 @@ def _fly(sc, config, clock, transport, vehicle, stop, rng) -> int:
     finally:
         log.info("agent %d: stopping (hold, disarm); %d overruns; drops %s", aid, overruns,
                  transport.dropped)
+        if config.stats_file:
+            _write_stats(config.stats_file, sc, lateness, overruns, wall_start, cpu_start,
+                         list(transport.state_latencies), config.time_scale)
         for action in (vehicle.hold, lambda: vehicle.disarm(force=True)):
             try:
                 action()
             except SwarmError as err:
                 log.warning("agent %d: %s", aid, err)
     return 0
+
+
+def _write_stats(path, sc, lateness, overruns, wall_start, cpu_start, latencies, scale):
+    """Loop timing, CPU and memory of this process, neighbour-state latency (JSON)."""
+    import json
+    import resource
+
+    wall = time.monotonic() - wall_start
+    late = np.array(lateness) * 1e3 if lateness else np.zeros(1)
+    lat = np.array(latencies) / scale * 1e3 if latencies else np.zeros(0)
+    stats = {
+        "control_hz_sim": sc.rates.control_hz,
+        "time_scale": scale,
+        "ticks": len(lateness),
+        "achieved_hz_wall": len(lateness) / wall if wall > 0 else 0.0,
+        "jitter_ms_p50": float(np.percentile(late, 50)),
+        "jitter_ms_p99": float(np.percentile(late, 99)),
+        "jitter_ms_max": float(late.max()),
+        "overruns": overruns,
+        "cpu_fraction": (time.process_time() - cpu_start) / wall if wall > 0 else 0.0,
+        "max_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+        "neighbour_latency_ms_p50": float(np.percentile(lat, 50)) if lat.size else None,
+        "neighbour_latency_ms_p99": float(np.percentile(lat, 99)) if lat.size else None,
+        "neighbour_messages": int(lat.size),
+    }
+    with open(path, "w") as fh:
+        json.dump(stats, fh, indent=2)
 
 
 def build_parser(prog: str = "swarm agent") -> argparse.ArgumentParser:
@@ -206,6 +242,8 @@ def build_parser(prog: str = "swarm agent") -> argparse.ArgumentParser:
                    "becomes distributed)")
     p.add_argument("--duration", type=float, dest="duration_s",
                    help="stop after this sim time, s (default: run until signalled)")
+    p.add_argument("--stats-file", help="write loop timing, CPU, memory and neighbour "
+                   "latency as JSON here at exit (used by `swarm bench system`)")
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     add_network_args(p)
     return p
@@ -228,7 +266,8 @@ def main(argv: list[str] | None = None) -> int:
         network = network_config_from_args(ns)
         fields = {k: getattr(ns, k) for k in (
             "agent_id", "scenario", "mavlink_listen", "vehicle_address", "port_base",
-            "signing_key", "epoch", "time_scale", "staleness_s", "inverse", "duration_s")}
+            "signing_key", "epoch", "time_scale", "staleness_s", "inverse", "duration_s",
+            "stats_file")}
         config = AgentConfig(network=network, **fields)
         if config.signing_key is not None and len(bytes.fromhex(config.signing_key)) != 32:
             raise ConfigError("--signing-key: need 32 bytes (64 hex characters)")

@@ -116,6 +116,9 @@ STREAM_IDS = {
 HEARTBEAT_PERIOD_S = 1.0
 _EARTH_RADIUS_M = 6_378_137.0
 _PEER_TIMEOUT_S = 10.0  # wall seconds a ground station stays served after its last message
+_MAX_INTERVAL_US = 2**31 - 1  # MESSAGE_INTERVAL.interval_us is an int32
+_MAX_LOSS_TIMEOUT_S = 60.0  # PX4's upper bound on COM_OF_LOSS_T
+_MAX_CATCHUP_S = 5.0  # sim seconds of physics replayed after a stall, at most
 _MAX_PEERS = 8  # bound on reply destinations, so spoofed sources cannot amplify traffic
 
 
@@ -220,7 +223,7 @@ class VehicleConfig(_Frozen):
         None, description="UNIX time of sim t = 0; default: when run starts"
     )
     time_scale: float = Field(1.0, gt=0.0, le=1000.0)
-    offboard_loss_timeout_s: float = Field(1.0, gt=0.0, description="PX4 COM_OF_LOSS_T")
+    offboard_loss_timeout_s: float = Field(1.0, gt=0.0, le=60.0, description="PX4 COM_OF_LOSS_T")
     setpoint_fresh_s: float = Field(
         0.5, gt=0.0, description="OFFBOARD needs a setpoint this recent"
     )
@@ -360,6 +363,15 @@ class VehicleModel:
 
     def _advance(self, now: float) -> None:
         pending = int(math.floor((now - self.t) / self.dt + 1e-9))
+        cap = max(int(_MAX_CATCHUP_S / self.dt), 1)
+        if pending > cap:
+            # The process was stalled (suspended, overloaded): rather than burn CPU
+            # replaying the gap, the vehicle's time jumps over it, standing still.
+            skipped = pending - cap
+            self.t0 += skipped * self.dt
+            pending = cap
+            self.counters["physics_steps_skipped"] += skipped
+            log.warning("vehicle %d: physics %.2f s behind; skipped", self.sysid, skipped * self.dt)
         for _ in range(max(pending, 0)):
             ts = self.t
             if (
@@ -435,7 +447,8 @@ class VehicleModel:
     def _emit_due(self, now: float) -> None:
         if now >= self._next_heartbeat:
             self._outbox.append(self.heartbeat())
-            self._next_heartbeat = max(self._next_heartbeat + HEARTBEAT_PERIOD_S, now)
+            due = self._next_heartbeat + HEARTBEAT_PERIOD_S
+            self._next_heartbeat = due if due > now else now + HEARTBEAT_PERIOD_S
         for msg_id, interval in self.intervals.items():
             if interval is None:
                 continue
@@ -611,7 +624,8 @@ class VehicleModel:
     def _on_param_request_read(self, msg: Any, now: float, source: tuple[int, int]) -> None:
         if not self._addressed_to_us(msg.target_system, msg.target_component):
             return
-        if msg.param_index in (0, -1) and _param_name(msg.param_id) in ("COM_OF_LOSS_T", ""):
+        by_name = msg.param_index == -1 and _param_name(msg.param_id) == "COM_OF_LOSS_T"
+        if by_name or msg.param_index == 0:
             self._param_value()
 
     def _on_param_set(self, msg: Any, now: float, source: tuple[int, int]) -> None:
@@ -619,7 +633,7 @@ class VehicleModel:
             return
         if _param_name(msg.param_id) != "COM_OF_LOSS_T":
             return
-        if _finite(msg.param_value) and msg.param_value > 0.0:
+        if _finite(msg.param_value) and 0.0 < msg.param_value <= _MAX_LOSS_TIMEOUT_S:
             self.offboard_loss_timeout_s = float(msg.param_value)
         self._param_value()  # the reply carries the value in force, accepted or not
 
@@ -721,7 +735,11 @@ class VehicleModel:
     def _set_message_interval(self, p1: float, p2: float, source: tuple[int, int]) -> None:
         cmd = mavlink.MAV_CMD_SET_MESSAGE_INTERVAL
         msg_id, interval_us = _as_int(p1), _as_int(p2)
-        if msg_id not in self.intervals or interval_us is None or interval_us < -1:
+        if (
+            msg_id not in self.intervals
+            or interval_us is None
+            or not -1 <= interval_us <= _MAX_INTERVAL_US
+        ):
             self._ack(cmd, mavlink.MAV_RESULT_DENIED, source)
             return
         if interval_us == -1:

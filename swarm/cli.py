@@ -80,6 +80,14 @@ def _cmd_scenarios(ns: argparse.Namespace) -> int:
 
 
 def _cmd_bench(ns: argparse.Namespace) -> int:
+    if ns.suite == "system":
+        from swarm.bench_system import main as system_main
+
+        return system_main(ns.rest)
+    if ns.suite == "search":
+        from swarm.search_bench import main_search
+
+        return main_search(ns.rest)
     from swarm.benchmarks import print_core_bench
 
     print_core_bench()
@@ -106,9 +114,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_simulate)
     p = sub.add_parser("scenarios", help="list the built-in scenarios")
     p.set_defaults(func=_cmd_scenarios)
-    p = sub.add_parser("bench", help="print core benchmarks (plume model, simulator)",
-                       description="Plume step time per filament at 100/1000/10000 filaments, "
-                       "sample throughput, and simulator agent-steps/s at 4/64/1024 agents.")
+    p = sub.add_parser(
+        "bench", help="benchmarks: core (default), search, system",
+        description="core: plume step time per filament at 100/1000/10000 filaments, sample "
+        "throughput, simulator agent-steps/s at 4/64/1024 agents. search: localization "
+        "benchmark of the paper's method against baselines (`swarm bench search --help`). "
+        "system: Zenoh latency, control-loop jitter, CPU/memory per process, largest swarm "
+        "(`swarm bench system --help`).")
+    p.add_argument("suite", nargs="?", choices=["core", "search", "system"], default="core",
+                   help="which benchmark (default core)")
+    p.add_argument("rest", nargs=argparse.REMAINDER, help="options of the search/system suite")
     p.set_defaults(func=_cmd_bench)
     for name, (_, help_text) in DELEGATED.items():
         sub.add_parser(name, help=help_text + f" (see `swarm {name} --help`)", add_help=False)

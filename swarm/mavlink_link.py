@@ -829,7 +829,8 @@ class MavlinkVehicleLink(_LinkBase):
             except (BlockingIOError, InterruptedError):
                 return
             except OSError:  # ICMP port-unreachable echoes, or closed
-                self.counters["receive_errors"] += 1
+                with self._cond:
+                    self.counters["receive_errors"] += 1
                 continue
             if self._ingest(data) and self._explicit_vehicle is None:
                 with self._cond:
@@ -852,7 +853,8 @@ class MavlinkVehicleLink(_LinkBase):
                 )
             )
         except LinkError:
-            self.counters["send_errors"] += 1
+            with self._cond:
+                self.counters["send_errors"] += 1
 
     def _wait_until(
         self,

@@ -52,4 +52,28 @@ def describe_builtins() -> list[tuple[str, str]]:
     return [(n, load_scenario(n).description) for n in builtin_names()]
 
 
-__all__ = ["builtin_names", "describe_builtins", "load_scenario"]
+
+
+
+def _toml_value(v: object) -> str:
+    import json
+
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int | float):
+        return repr(float(v)) if isinstance(v, float) else str(v)
+    return json.dumps(v)  # strings and (nested) lists of numbers are valid TOML as JSON
+
+
+def scenario_to_toml(scenario) -> str:
+    """A TOML text that `load_scenario` reads back to an equal Scenario."""
+    data = scenario.model_dump(mode="json")
+    top = [f"{k} = {_toml_value(v)}" for k, v in data.items()
+           if v is not None and not isinstance(v, dict)]
+    tables = []
+    for k, v in data.items():
+        if isinstance(v, dict):
+            rows = [f"{kk} = {_toml_value(vv)}" for kk, vv in v.items() if vv is not None]
+            tables.append(f"[{k}]\n" + "\n".join(rows))
+    return "\n".join(top) + "\n\n" + "\n\n".join(tables) + "\n"
+__all__ = ["builtin_names", "describe_builtins", "load_scenario", "scenario_to_toml"]

@@ -390,6 +390,10 @@ class Transport(ABC):
         self._received: collections.Counter[str] = collections.Counter()
         self._warned: set[str] = set()
         self._query_seq = itertools.count()
+        # Optional latency accounting: set `latency_clock` to the sim clock's now()
+        # and each accepted neighbour state records now - stamp (sim s).
+        self.latency_clock: Callable[[], float] | None = None
+        self.state_latencies: collections.deque[float] = collections.deque(maxlen=100_000)
 
     # -- raw hooks, implemented by each transport ----------------------------------------
 
@@ -584,6 +588,8 @@ class Transport(ABC):
                 stale = False
                 self._states[msg.agent_id] = _Held(msg, now)
                 self._received["state"] += 1
+                if self.latency_clock is not None:
+                    self.state_latencies.append(self.latency_clock() - msg.stamp)
         if stale:
             self._drop("out_of_order", f"{key}: seq {msg.seq} stamp {msg.stamp}")
 
