@@ -42,7 +42,8 @@ class AgentConfig(BaseModel):
     signing_key: str | None = Field(None, description="64 hex chars, MAVLink 2 signing")
     epoch: float | None = Field(None, description="UNIX time of sim t = 0 (shared clock)")
     time_scale: float = Field(1.0, gt=0.0)
-    staleness_s: float = Field(1.0, gt=0.0, description="sim s after which neighbour data is ignored")
+    staleness_s: float = Field(1.0, gt=0.0,
+                               description="sim s after which neighbour data is ignored")
     inverse: str | None = Field(None, pattern="^(local|distributed)$")
     duration_s: float | None = Field(None, gt=0.0, description="stop after this sim time")
     stats_file: str | None = Field(None, description="write loop timing / latency JSON here")

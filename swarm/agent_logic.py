@@ -180,6 +180,7 @@ __all__ = [
     "graph_of",
     "in_neighbour_ids",
     "initial_memory",
+    "sensing_dt",
     "sensing_step",
     "state_message",
     "tracking_error",

@@ -259,3 +259,6 @@ def main(argv: list[str] | None = None) -> int:
 
 if __name__ == "__main__":
     sys.exit(main())
+
+
+__all__ = ["bench_scenario", "main", "print_system_bench", "raw_ping", "run_swarm"]

@@ -41,7 +41,7 @@ def plume_rows(counts=(100, 1_000, 10_000), points: int = 64, steps: int = 20) -
             state = plume.step_plume(state, cfg, wind, dt, rng)
         active = int(state.active.sum())
 
-        def run_steps(state=state, cfg=cfg, rng=rng):
+        def run_steps(state=state, cfg=cfg, rng=rng, dt=dt):
             s = state
             for _ in range(steps):
                 s = plume.step_plume(s, cfg, wind, dt, rng)

@@ -59,7 +59,9 @@ def gamma(eps: np.ndarray, gains: GainsConfig) -> np.ndarray:
     return np.maximum(g, gains.gamma_floor)
 
 
-def switching_term(eps: np.ndarray, gains: GainsConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def switching_term(
+    eps: np.ndarray, gains: GainsConfig
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """r = mu asinh(m + w|s|) sign(s) / Gamma, with s and Gamma. All (N, 2).
 
     With gamma_floor = 0 and |eps| of a few metres, Gamma underflows to 0 and r

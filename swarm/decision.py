@@ -136,7 +136,8 @@ def update_neighbourhood_best(
 def oscillation_centre(
     best: np.ndarray, neighbourhood_best: np.ndarray, alpha1: float, alpha2: float
 ) -> np.ndarray:
-    """p_i = (alpha1 x_l + alpha2 x_g) / (alpha1 + alpha2); a missing one falls back to the other."""
+    """p_i = (alpha1 x_l + alpha2 x_g) / (alpha1 + alpha2); a missing one falls back
+    to the other."""
     xl = np.where(np.isnan(best), neighbourhood_best, best)
     xg = np.where(np.isnan(neighbourhood_best), xl, neighbourhood_best)
     return (alpha1 * xl + alpha2 * xg) / (alpha1 + alpha2)

@@ -322,5 +322,18 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+__all__ = [
+    "ProcessGroup",
+    "Recorder",
+    "build_parser",
+    "free_tcp_port",
+    "free_udp_base",
+    "launch",
+    "main",
+    "resample",
+    "wait_for_line",
+]
+
+
 if __name__ == "__main__":
     sys.exit(main())

@@ -61,7 +61,8 @@ class Procs:
         except subprocess.TimeoutExpired:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
-            raise AssertionError(f"{name} did not exit on SIGINT:\n{self.log(name)[-2000:]}")
+            raise AssertionError(
+                f"{name} did not exit on SIGINT:\n{self.log(name)[-2000:]}") from None
 
     def kill9(self, name: str) -> None:
         proc = self.procs[name]

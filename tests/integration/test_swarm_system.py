@@ -10,6 +10,7 @@ import time
 import numpy as np
 import pytest
 import zenoh
+from conftest import free_tcp_port, wait_until
 
 from swarm import controller, dynamics
 from swarm.clock import SimClock
@@ -18,8 +19,6 @@ from swarm.mavlink_link import decode_px4_custom_mode, new_codec
 from swarm.messages import AgentState
 from swarm.scenarios import load_scenario
 from swarm.transport import NetworkConfig, ZenohTransport, to_zenoh_config
-
-from conftest import free_tcp_port, wait_until
 
 pytestmark = [pytest.mark.integration, pytest.mark.system]
 
