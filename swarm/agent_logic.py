@@ -17,15 +17,44 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from swarm import controller, decision, dynamics, planning
-from swarm.config import Scenario
+from swarm.config import GainsConfig, Scenario
 from swarm.graph import Graph
 from swarm.messages import AgentState
+
+
+@dataclass(frozen=True)
+class AgentContext:
+    """What an agent derives once from the scenario (graph row, offset, gains)."""
+
+    agent_id: int
+    neighbour_ids: tuple[int, ...]  # 1-based in-neighbours (a_ij > 0)
+    weights: dict[int, float]  # a_ij by 1-based neighbour id
+    h_ii: float  # d_i + b_i
+    offset: np.ndarray  # (2,) m, formation offset o_i
+    control_gains: GainsConfig  # "centralised" replaced by "distributed" (one agent)
+    search_mean: np.ndarray  # (2,) m, phi
+
+
+def agent_context(scenario: Scenario, agent_id: int) -> AgentContext:
+    g = graph_of(scenario)
+    i = agent_id - 1
+    nbrs = tuple(j + 1 for j in g.in_neighbours(i))
+    gains = scenario.gains
+    if gains.inverse == "centralised":  # not available to one agent: exact distributed form
+        gains = gains.model_copy(update={"inverse": "distributed"})
+    return AgentContext(
+        agent_id=agent_id, neighbour_ids=nbrs,
+        weights={j: float(g.adjacency[i, j - 1]) for j in nbrs}, h_ii=float(g.h_diagonal[i]),
+        offset=np.array(scenario.offsets()[i], float), control_gains=gains,
+        search_mean=np.array(scenario.planning.search_mean, float),
+    )
 
 
 @dataclass(frozen=True)
 class AgentMemory:
     """Everything one agent carries between ticks. Vectors (2,) m or m/s."""
 
+    context: AgentContext
     decision: decision.DecisionState  # N = 1
     reference: np.ndarray
     mode: int
@@ -49,14 +78,14 @@ def sensing_dt(scenario: Scenario) -> float:
 
 def initial_memory(scenario: Scenario, agent_id: int, position: np.ndarray) -> AgentMemory:
     """Memory at start-up; position (2,) m is where the vehicle is."""
-    i = agent_id - 1
-    offset = np.array(scenario.offsets()[i], float)
+    ctx = agent_context(scenario, agent_id)
+    offset = ctx.offset
     pos = np.asarray(position, float)
     hist = decision.history_length(scenario.planning.wind_horizon_s, sensing_dt(scenario))
     dstate = decision.initial_decision(1, hist, start_positions=(pos - offset)[None])
     reference = (np.array(scenario.reference, float) if scenario.mode == "fixed"
                  else pos - offset)
-    return AgentMemory(decision=dstate, reference=reference, mode=planning.IDLE,
+    return AgentMemory(context=ctx, decision=dstate, reference=reference, mode=planning.IDLE,
                        jacobi_term=np.zeros(2), concentration=0.0)
 
 
@@ -81,16 +110,14 @@ def sensing_step(
     """
     if scenario.mode == "fixed" or reading is None:
         return memory
-    sc, g = scenario, scenario.gains
-    offset = np.array(sc.offsets()[agent_id - 1], float)
-    centred = (np.asarray(position, float) - offset)[None]
+    sc, g, ctx = scenario, scenario.gains, memory.context
+    centred = (np.asarray(position, float) - ctx.offset)[None]
     conc, detected, wind = reading
-    ids = [j for j in in_neighbour_ids(sc, agent_id) if j in neighbours]
-    weights = graph_of(sc).adjacency[agent_id - 1]
+    ids = [j for j in ctx.neighbour_ids if j in neighbours]
     cand_pos = np.array([[_vec(neighbours[j].best_position) for j in ids]]).reshape(1, -1, 2)
     cand_val = np.array([[neighbours[j].best_value if neighbours[j].best_position is not None
                           else -np.inf for j in ids]]).reshape(1, -1)
-    mask = np.array([[weights[j - 1] > 0 for j in ids]], dtype=bool).reshape(1, -1)
+    mask = np.ones((1, len(ids)), dtype=bool)  # ids are in-neighbours with fresh data
     heard = np.array([[np.nan if neighbours[j].last_detection_time is None
                        else neighbours[j].last_detection_time for j in ids]]).reshape(1, -1)
     dstate, psi = decision.decide(
@@ -103,7 +130,7 @@ def sensing_step(
     since = t - np.nan_to_num(dstate.last_detection_time, nan=0.0)
     target, modes = planning.plan(
         centred, psi, np.array([bool(detected)]), since, sc.planning.delta0_s,
-        sc.planning.search_sigma, np.array(sc.planning.search_mean), rng,
+        sc.planning.search_sigma, ctx.search_mean, rng,
     )
     return replace(memory, decision=dstate, reference=target[0], mode=int(modes[0]),
                    concentration=float(conc))
@@ -111,8 +138,7 @@ def sensing_step(
 
 def tracking_error(scenario: Scenario, agent_id: int, memory: AgentMemory,
                    position: np.ndarray) -> np.ndarray:
-    offset = np.array(scenario.offsets()[agent_id - 1], float)
-    return np.asarray(position, float) - memory.reference - offset
+    return np.asarray(position, float) - memory.reference - memory.context.offset
 
 
 def control_step(
@@ -124,20 +150,15 @@ def control_step(
     neighbours: dict[int, AgentState],
 ) -> tuple[AgentMemory, controller.ControlOutput]:
     """Sliding-mode command (local or distributed form) from fresh neighbour states."""
-    sc = scenario
-    g = graph_of(sc)
-    i = agent_id - 1
-    ids = [j for j in in_neighbour_ids(sc, agent_id) if j in neighbours]
-    weights = g.adjacency[i, [j - 1 for j in ids]]
+    ctx = memory.context
+    ids = [j for j in ctx.neighbour_ids if j in neighbours]
+    weights = np.array([ctx.weights[j] for j in ids], float)
     n_err = np.array([neighbours[j].tracking_error for j in ids], float).reshape(-1, 2)
     n_jac = np.array([neighbours[j].jacobi_term for j in ids], float).reshape(-1, 2)
-    gains = sc.gains
-    if gains.inverse == "centralised":  # not available to one agent: exact distributed form
-        gains = gains.model_copy(update={"inverse": "distributed"})
     pos = np.asarray(position, float)
     out = controller.agent_control(
-        gains, float(g.h_diagonal[i]), tracking_error(sc, agent_id, memory, pos), weights,
-        n_err, n_jac, dynamics.controller_drift(sc.dynamics, pos[None], t)[0],
+        ctx.control_gains, ctx.h_ii, tracking_error(scenario, agent_id, memory, pos), weights,
+        n_err, n_jac, dynamics.controller_drift(scenario.dynamics, pos[None], t)[0],
     )
     return replace(memory, jacobi_term=out.jacobi_term[0], last_output=out), out
 
@@ -175,7 +196,9 @@ def state_message(
 
 
 __all__ = [
+    "AgentContext",
     "AgentMemory",
+    "agent_context",
     "control_step",
     "graph_of",
     "in_neighbour_ids",

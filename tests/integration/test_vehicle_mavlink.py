@@ -1,0 +1,492 @@
+"""The simulated vehicle as a real process, flown over real UDP MAVLink 2.
+
+A plain pymavlink client plays the ground station / offboard program (as QGC or
+MAVSDK would), then `MavlinkVehicleLink` is used against the same kind of
+process. Every vehicle is started with `start_new_session=True`, stopped with
+SIGINT, and must exit 0; ports are chosen by binding to port 0.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+import pytest
+
+os.environ.setdefault("MAVLINK20", "1")  # before mavutil is imported: speak MAVLink 2
+from pymavlink import mavutil  # noqa: E402
+from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+
+from swarm.errors import LinkError  # noqa: E402
+from swarm.mavlink_link import PX4_AUTO_LOITER, PX4_OFFBOARD, MavlinkVehicleLink  # noqa: E402
+
+pytestmark = pytest.mark.integration
+
+STILL = ("--drift", "zero", "--disturbance", "zero")
+KEY = bytes(range(100, 132))
+STARTUP_S = 30.0  # generous: a loaded machine imports numpy/scipy/pydantic slowly
+
+
+# --------------------------------------------------------------------------- processes
+
+
+class VehicleProcess:
+    def __init__(self, args: list[str], log_path: Path) -> None:
+        self.log_path = log_path
+        self._log = open(log_path, "wb")  # a file, not a pipe: a full pipe would block it
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "agents.vehicle", *args],
+            stdout=subprocess.DEVNULL,
+            stderr=self._log,
+            start_new_session=True,
+        )
+
+    def log(self) -> str:
+        return self.log_path.read_text(errors="replace")
+
+    def listen_port(self, timeout: float = STARTUP_S) -> int:
+        """The port the vehicle bound (it logs it), waiting for the log line."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            m = re.search(r"listening on [\d.]+:(\d+)", self.log())
+            if m:
+                return int(m.group(1))
+            if self.proc.poll() is not None:
+                break
+            time.sleep(0.02)  # polling a file: there is no event to wait on
+        pytest.fail(f"vehicle did not report its port; log:\n{self.log()}")
+
+    def stop(self, timeout: float = 10.0) -> int:
+        """SIGINT, as a terminal would; return the exit code."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+        try:
+            return self.proc.wait(timeout)
+        finally:
+            self.cleanup()
+
+    def cleanup(self) -> None:
+        if self.proc.poll() is None:
+            os.killpg(self.proc.pid, signal.SIGKILL)
+            self.proc.wait(5)
+        self._log.close()
+
+
+@pytest.fixture
+def start_vehicle(tmp_path: Path) -> Iterator[Callable[..., VehicleProcess]]:
+    started: list[VehicleProcess] = []
+
+    def start(*args: str) -> VehicleProcess:
+        vp = VehicleProcess(list(args), tmp_path / f"vehicle-{len(started)}.log")
+        started.append(vp)
+        return vp
+
+    yield start
+    for vp in started:  # nothing is left running, whatever the test did
+        vp.cleanup()
+
+
+@contextmanager
+def ground_station(device: str = "udpin:127.0.0.1:0") -> Iterator[mavutil.mavfile]:
+    """A plain pymavlink connection, as a ground station or offboard script opens it."""
+    conn = mavutil.mavlink_connection(
+        device, source_system=255, source_component=190, dialect="common"
+    )
+    try:
+        yield conn
+    finally:
+        conn.close()
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def recv_until(
+    conn: mavutil.mavfile,
+    accept: Callable[[object], bool],
+    timeout: float,
+    stream: tuple[float, float] | None = None,
+    seen: list | None = None,
+):
+    """Receive until accept(msg) or timeout (None); meanwhile stream a velocity
+    setpoint (vn, ve) at 20 Hz if asked; append every message to `seen`."""
+    deadline = time.monotonic() + timeout
+    next_sp = time.monotonic()
+    while time.monotonic() < deadline:
+        if stream is not None and time.monotonic() >= next_sp:
+            next_sp += 0.05
+            send_setpoint(conn, *stream)
+        m = conn.recv_match(blocking=True, timeout=0.02)
+        if m is None:
+            continue
+        if seen is not None:
+            seen.append(m)
+        if accept(m):
+            return m
+    return None
+
+
+def send_setpoint(conn: mavutil.mavfile, vn: float, ve: float, target: int = 1) -> None:
+    conn.mav.set_position_target_local_ned_send(
+        0,
+        target,
+        1,
+        mavlink.MAV_FRAME_LOCAL_NED,
+        3527,
+        0,
+        0,
+        0,
+        vn,
+        ve,
+        0,
+        0,
+        0,
+        0,
+        0,
+        0,
+    )
+
+
+def is_type(kind: str) -> Callable[[object], bool]:
+    return lambda m: m.get_type() == kind
+
+
+def is_ack(command: int) -> Callable[[object], bool]:
+    return lambda m: m.get_type() == "COMMAND_ACK" and m.command == command
+
+
+# --------------------------------------------------------------------------- tests
+
+
+def test_plain_pymavlink_ground_station_flies_it(start_vehicle):
+    with ground_station() as gcs:
+        gcs_port = gcs.port.getsockname()[1]
+        vp = start_vehicle(
+            "--id", "1", "--listen", "127.0.0.1:0", "--target", f"127.0.0.1:{gcs_port}", *STILL
+        )
+        hb = gcs.wait_heartbeat(timeout=STARTUP_S)
+        assert hb is not None, vp.log()
+        assert (hb.type, hb.autopilot) == (mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4)
+        assert (hb.get_srcSystem(), hb.get_srcComponent()) == (1, 1)
+        assert hb.get_msgbuf()[0] == mavlink.PROTOCOL_MARKER_V2  # MAVLink 2 on the wire
+        assert gcs.flightmode == "POSCTL" and not gcs.motors_armed()
+
+        # AUTOPILOT_VERSION on request.
+        gcs.mav.command_long_send(
+            1,
+            1,
+            mavlink.MAV_CMD_REQUEST_MESSAGE,
+            0,
+            mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+            0,
+            0,
+            0,
+            0,
+            0,
+            0,
+        )
+        ack = recv_until(gcs, is_ack(mavlink.MAV_CMD_REQUEST_MESSAGE), 3.0)
+        assert ack is not None and ack.result == mavlink.MAV_RESULT_ACCEPTED
+        av = recv_until(gcs, is_type("AUTOPILOT_VERSION"), 3.0)
+        assert av is not None
+        assert av.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+        assert av.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+
+        # OFFBOARD without a setpoint stream is refused, as PX4 does.
+        gcs.set_mode("OFFBOARD")  # pymavlink's own PX4 helper (MAV_CMD_DO_SET_MODE)
+        ack = recv_until(gcs, is_ack(mavlink.MAV_CMD_DO_SET_MODE), 3.0)
+        assert ack is not None and ack.result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+
+        # Arm: ACK accepted, then a heartbeat with SAFETY_ARMED.
+        gcs.mav.command_long_send(
+            1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0
+        )
+        ack = recv_until(gcs, is_ack(mavlink.MAV_CMD_COMPONENT_ARM_DISARM), 3.0)
+        assert ack is not None and ack.result == mavlink.MAV_RESULT_ACCEPTED
+        hb = recv_until(gcs, is_type("HEARTBEAT"), 3.0)
+        assert hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+        assert hb.system_status == mavlink.MAV_STATE_ACTIVE
+
+        # Stream setpoints, then OFFBOARD: ACK, and the very next heartbeat says so.
+        north = (1.0, 0.0)
+        recv_until(gcs, lambda m: False, 0.5, stream=north)
+        gcs.set_mode("OFFBOARD")
+        ack = recv_until(gcs, is_ack(mavlink.MAV_CMD_DO_SET_MODE), 3.0, stream=north)
+        assert ack is not None and ack.result == mavlink.MAV_RESULT_ACCEPTED
+        hb = recv_until(gcs, is_type("HEARTBEAT"), 3.0, stream=north)
+        assert hb.custom_mode == PX4_OFFBOARD.custom_mode
+        assert gcs.flightmode == "OFFBOARD"
+
+        # Fly 1 m/s north for 2 s of vehicle time.
+        first = recv_until(gcs, is_type("LOCAL_POSITION_NED"), 1.0, stream=north)
+        positions = [first]
+        last = recv_until(
+            gcs,
+            lambda m: (
+                m.get_type() == "LOCAL_POSITION_NED"
+                and positions.append(m) is None
+                and m.time_boot_ms - first.time_boot_ms >= 2000
+            ),
+            6.0,
+            stream=north,
+        )
+        assert last is not None, "no 2 s of LOCAL_POSITION_NED"
+        t_last_setpoint = time.monotonic()
+        dt = (last.time_boot_ms - first.time_boot_ms) / 1000.0
+        assert last.x - first.x == pytest.approx(dt * 1.0, abs=0.06)
+        assert last.x - first.x == pytest.approx(2.0, abs=0.2)
+        assert abs(last.y - first.y) < 1e-3 and last.z == pytest.approx(-10.0)
+        assert last.vx == pytest.approx(1.0, abs=1e-3)
+        assert len(positions) / dt >= 20.0  # LOCAL_POSITION_NED at >= 20 Hz
+
+        # Silence: within COM_OF_LOSS_T (1 s) + margin the vehicle holds (AUTO.LOITER).
+        seen: list = []
+        hb = recv_until(
+            gcs,
+            lambda m: m.get_type() == "HEARTBEAT" and m.custom_mode == PX4_AUTO_LOITER.custom_mode,
+            4.0,
+            seen=seen,
+        )
+        assert hb is not None, "no switch to AUTO.LOITER after setpoints stopped"
+        elapsed = time.monotonic() - t_last_setpoint
+        assert 0.7 <= elapsed <= 3.0, elapsed  # COM_OF_LOSS_T = 1 s, plus margin
+        assert hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+        assert gcs.flightmode == "LOITER"
+        texts = [m.text for m in seen if m.get_type() == "STATUSTEXT"]
+        texts += [m.text for m in [recv_until(gcs, is_type("STATUSTEXT"), 0.3)] if m]
+        assert any("Offboard" in str(t) for t in texts), texts
+
+        # ... and the position stops changing.
+        p1 = recv_until(gcs, is_type("LOCAL_POSITION_NED"), 1.0)
+        recv_until(gcs, lambda m: False, 0.5)
+        p2 = recv_until(gcs, is_type("LOCAL_POSITION_NED"), 1.0)
+        assert p2.time_boot_ms - p1.time_boot_ms >= 400
+        assert math.hypot(p2.x - p1.x, p2.y - p1.y) < 1e-3
+        assert p2.vx == pytest.approx(0.0, abs=1e-6)
+
+        gcs.mav.command_long_send(
+            1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0, 0
+        )
+        ack = recv_until(gcs, is_ack(mavlink.MAV_CMD_COMPONENT_ARM_DISARM), 3.0)
+        assert ack is not None and ack.result == mavlink.MAV_RESULT_ACCEPTED
+        assert vp.stop() == 0, vp.log()
+    assert "offboard_loss=1" in vp.log()
+
+
+def test_vehicle_link_as_offboard_program(start_vehicle):
+    link = MavlinkVehicleLink(2, listen="127.0.0.1:0")
+    with link:
+        with pytest.raises(LinkError, match="vehicle address unknown"):
+            link.send_velocity(0.0, 0.0)
+        with pytest.raises(LinkError, match="no heartbeat from vehicle 2"):
+            link.wait_heartbeat(timeout=0.2)
+        port = link.local_address[1]
+        vp = start_vehicle(
+            "--id",
+            "2",
+            "--listen",
+            "127.0.0.1:0",
+            "--target",
+            f"127.0.0.1:{port}",
+            "--start",
+            "3",
+            "4",
+            *STILL,
+        )
+        hb = link.wait_heartbeat(timeout=STARTUP_S)
+        assert hb.system == 2 and hb.mode == "POSCTL" and not hb.armed
+        link.arm()
+        assert link.armed
+        link.set_offboard(prestream_s=0.3)
+        assert link.mode == "OFFBOARD"
+        n0, e0, _ = link.latest_position()
+        assert (n0, e0) == (pytest.approx(3.0), pytest.approx(4.0))
+        lp_mid = None
+        t_start = time.monotonic()
+        while time.monotonic() < t_start + 1.5:  # a 20 Hz stream, 1 m/s east
+            link.send_velocity(0.0, 1.0)
+            if lp_mid is None and time.monotonic() > t_start + 0.5:
+                lp_mid = link.latest_local_position()
+            time.sleep(0.05)  # pacing the stream, not waiting for an event
+        link.send_velocity(0.0, 1.0)
+        lp = link.latest_local_position()
+        assert time.monotonic() - lp.stamp < 1.0  # kept fresh by the reader thread
+        assert lp.east - e0 > 0.8
+        # Between two fixes the vehicle moved 1 m/s times its own elapsed time.
+        elapsed = (lp.time_boot_ms - lp_mid.time_boot_ms) / 1000.0
+        assert elapsed > 0.3
+        assert lp.east - lp_mid.east == pytest.approx(elapsed, abs=0.02)
+        assert lp.north == pytest.approx(3.0, abs=1e-6)
+        assert lp.ve == pytest.approx(1.0, abs=1e-3)
+        link.hold()
+        assert link.mode == "AUTO.LOITER" and link.armed
+        link.disarm()
+        assert not link.armed
+        assert vp.stop() == 0, vp.log()
+
+
+def test_ground_station_connecting_to_the_listen_port_is_answered(start_vehicle):
+    # The configured target is a port nobody listens on: the vehicle must not care.
+    vp = start_vehicle(
+        "--id", "3", "--listen", "127.0.0.1:0", "--target", f"127.0.0.1:{free_udp_port()}", *STILL
+    )
+    port = vp.listen_port()
+    with ground_station(f"udpout:127.0.0.1:{port}") as gcs:
+
+        def say_hello() -> None:
+            gcs.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+
+        say_hello()
+        hb = recv_until(gcs, is_type("HEARTBEAT"), 3.0)
+        assert hb is not None and hb.get_srcSystem() == 3, vp.log()
+
+        # Garbage, truncated and corrupted datagrams are dropped; the vehicle keeps answering.
+        for junk in (b"\x00garbage", b"\xfd\x09\x00\x00", bytes(300), b"\xfe" * 50):
+            gcs.port.sendto(junk, ("127.0.0.1", port))
+        gcs.mav.command_long_send(
+            3,
+            1,
+            mavlink.MAV_CMD_REQUEST_MESSAGE,
+            0,
+            mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+            0,
+            0,
+            0,
+            0,
+            0,
+            0,
+        )
+        assert recv_until(gcs, is_type("AUTOPILOT_VERSION"), 3.0) is not None
+
+        # SET_MESSAGE_INTERVAL: LOCAL_POSITION_NED at 5 Hz.
+        gcs.mav.command_long_send(
+            3,
+            1,
+            mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+            0,
+            mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+            200_000,
+            0,
+            0,
+            0,
+            0,
+            0,
+        )
+        ack = recv_until(gcs, is_ack(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL), 3.0)
+        assert ack is not None and ack.result == mavlink.MAV_RESULT_ACCEPTED
+        stamps: list[int] = []
+        recv_until(
+            gcs,
+            lambda m: (
+                m.get_type() == "LOCAL_POSITION_NED"
+                and stamps.append(m.time_boot_ms) is None
+                and len(stamps) >= 7
+            ),
+            5.0,
+        )
+        # The first may predate the change; the mean of the rest is the new interval
+        # (single gaps jitter with the machine's load, the schedule does not drift).
+        assert len(stamps) >= 7, stamps
+        mean_gap = (stamps[-1] - stamps[1]) / (len(stamps) - 2)
+        assert 180 <= mean_gap <= 220, stamps
+
+        # The link, too, can connect to the vehicle's listen port and fly it.
+        with MavlinkVehicleLink(3, listen="127.0.0.1:0", vehicle=f"127.0.0.1:{port}") as link:
+            link.wait_heartbeat(timeout=5.0)
+            link.arm()
+            assert link.armed
+        say_hello()
+        hb = recv_until(  # the ground station sees it too (older heartbeats may be queued)
+            gcs,
+            lambda m: (
+                m.get_type() == "HEARTBEAT"
+                and bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+            ),
+            3.0,
+        )
+        assert hb is not None
+    assert vp.stop() == 0, vp.log()
+    assert re.search(r"malformed=\d+", vp.log()), vp.log()
+
+
+def test_signed_vehicle_rejects_unsigned_arm(start_vehicle, tmp_path):
+    key_file = tmp_path / "key.hex"
+    key_file.write_text(KEY.hex() + "\n")
+    with ground_station() as gcs:
+        vp = start_vehicle(
+            "--id",
+            "4",
+            "--listen",
+            "127.0.0.1:0",
+            "--target",
+            f"127.0.0.1:{gcs.port.getsockname()[1]}",
+            "--signing-key-file",
+            str(key_file),
+            *STILL,
+        )
+        hb = gcs.wait_heartbeat(timeout=STARTUP_S)
+        assert hb is not None, vp.log()
+        assert hb.get_signed() is False  # the unsigned client cannot check it ...
+        assert hb._header.incompat_flags & mavlink.MAVLINK_IFLAG_SIGNED  # ... but it is signed
+
+        # Unsigned arm: no ACK, still disarmed.
+        gcs.mav.command_long_send(
+            4, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0
+        )
+        seen: list = []
+        assert recv_until(gcs, is_ack(mavlink.MAV_CMD_COMPONENT_ARM_DISARM), 1.2, seen=seen) is None
+        hbs = [m for m in seen if m.get_type() == "HEARTBEAT"]
+        assert hbs and not any(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED for m in hbs)
+
+        # Signed with the right key: accepted.
+        gcs.setup_signing(KEY, sign_outgoing=True)
+        gcs.mav.command_long_send(
+            4, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0
+        )
+        ack = recv_until(gcs, is_ack(mavlink.MAV_CMD_COMPONENT_ARM_DISARM), 3.0)
+        assert ack is not None and ack.result == mavlink.MAV_RESULT_ACCEPTED
+        assert ack.get_signed()  # and the reply's signature checks out
+
+        # The link with the key, connecting to the listen port, is served.
+        port = vp.listen_port()
+        with MavlinkVehicleLink(
+            4, listen="127.0.0.1:0", vehicle=f"127.0.0.1:{port}", signing_key=KEY
+        ) as link:
+            assert link.wait_heartbeat(timeout=5.0).armed
+            link.disarm()
+        assert vp.stop() == 0, vp.log()
+    assert "signature_rejected=1" in vp.log()
+
+
+def test_cli_exit_codes(tmp_path):
+    def run(*args: str) -> subprocess.CompletedProcess:
+        return subprocess.run(
+            [sys.executable, "-m", "agents.vehicle", *args],
+            capture_output=True,
+            text=True,
+            timeout=30,
+            start_new_session=True,
+        )
+
+    r = run("--help")
+    assert r.returncode == 0 and "--signing-key" in r.stdout and "14580" in r.stdout
+    r = run("--id", "300")
+    assert r.returncode == 2 and "agent_id" in r.stderr
+    r = run("--target", "nowhere")
+    assert r.returncode == 2 and "HOST:PORT" in r.stderr
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as taken:
+        taken.bind(("127.0.0.1", 0))
+        r = run("--listen", f"127.0.0.1:{taken.getsockname()[1]}", "--target", "127.0.0.1:9")
+    assert r.returncode == 1 and "cannot bind" in r.stderr
