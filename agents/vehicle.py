@@ -213,6 +213,11 @@ class VehicleConfig(_Frozen):
     target: str | None = Field(
         None, description="HOST:PORT to send to; default 127.0.0.1:port_base+i"
     )
+    gcs: str | None = Field(
+        "127.0.0.1:14550",
+        description="HOST:PORT of a ground station that also gets telemetry, as PX4 SITL "
+        "sends to QGroundControl's 14550; None = none",
+    )
     start: tuple[float, float] = Field((0.0, 0.0), description="initial (north, east), m")
     altitude_m: float = Field(
         10.0, description="fixed altitude above the origin, m (z = -altitude)"
@@ -239,7 +244,7 @@ class VehicleConfig(_Frozen):
     def _listen_ok(cls, v: str | None) -> str | None:
         return _check_address(v, allow_port_zero=True)
 
-    @field_validator("target")
+    @field_validator("target", "gcs")
     @classmethod
     def _target_ok(cls, v: str | None) -> str | None:
         return _check_address(v, allow_port_zero=False)
@@ -889,6 +894,7 @@ def run(
         clock = SimClock(epoch=epoch, time_scale=config.time_scale)
     listen = config.listen_address()
     target = _resolve(config.target_address())
+    gcs = None if config.gcs is None else _resolve(parse_udp_address(config.gcs))
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
         try:
@@ -909,7 +915,7 @@ def run(
             target[1],
             " (signed)" if endpoint.signed else "",
         )
-        _loop(sock, endpoint, clock, target, stop)
+        _loop(sock, endpoint, clock, target, stop, gcs)
     finally:
         sock.close()
     counters = endpoint.counters
@@ -927,6 +933,7 @@ def _loop(
     clock: SimClock,
     target: tuple[str, int],
     stop: threading.Event,
+    gcs: tuple[str, int] | None = None,
 ) -> None:
     peers: dict[tuple[str, int], float] = {}  # address -> wall time of its last valid message
     wait_s = min(clock.wall_seconds(endpoint.model.dt), 0.02)
@@ -937,7 +944,7 @@ def _loop(
         wall = time.monotonic()
         for addr in [a for a, seen in peers.items() if wall - seen > _PEER_TIMEOUT_S]:
             del peers[addr]
-        destinations = {target, *peers}
+        destinations = {target, *peers} | ({gcs} if gcs is not None else set())
         for packet in packets:
             for addr in destinations:
                 try:
@@ -1039,6 +1046,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--target",
         metavar="HOST:PORT",
         help="where telemetry goes, e.g. the agent (default 127.0.0.1:PORT_BASE+I)",
+    )
+    a(
+        "--gcs",
+        metavar="HOST:PORT",
+        default="127.0.0.1:14550",
+        help="a ground station that also gets telemetry, like PX4 SITL's link to "
+        "QGroundControl (default 127.0.0.1:14550; 'none' to disable)",
     )
     a(
         "--scenario",
@@ -1201,6 +1215,7 @@ def config_from_args(args: argparse.Namespace) -> VehicleConfig:
         "port_base": args.port_base,
         "listen": args.listen,
         "target": args.target,
+        "gcs": None if str(args.gcs).lower() == "none" else args.gcs,
         "start": start,
         "altitude_m": args.altitude,
         "dynamics": dyn,

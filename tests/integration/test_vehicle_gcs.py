@@ -1,0 +1,42 @@
+"""A ground station that only listens (QGroundControl on 14550) is sent telemetry."""
+
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import pytest
+
+from swarm.mavlink_link import decode_px4_custom_mode, new_codec
+
+pytestmark = [pytest.mark.integration, pytest.mark.system]
+
+
+def test_listening_ground_station_gets_heartbeat_and_position():
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as gcs:
+        gcs.bind(("127.0.0.1", 0))
+        gcs.settimeout(0.5)
+        port = gcs.getsockname()[1]
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "agents.vehicle", "--id", "3", "--listen", "127.0.0.1:0",
+             "--target", "127.0.0.1:9", "--gcs", f"127.0.0.1:{port}", "--start", "4", "5"],
+            start_new_session=True, stderr=subprocess.DEVNULL)
+        try:
+            mav = new_codec(255, 190)
+            seen = {}
+            deadline = time.monotonic() + 30.0
+            while time.monotonic() < deadline and len(seen) < 2:
+                try:
+                    data, _ = gcs.recvfrom(4096)
+                except TimeoutError:
+                    continue
+                for m in mav.parse_buffer(data) or []:
+                    seen.setdefault(m.get_type(), m)
+            hb, pos = seen["HEARTBEAT"], seen["LOCAL_POSITION_NED"]
+            assert (hb.get_srcSystem(), hb.type, hb.autopilot) == (3, 2, 12)
+            assert decode_px4_custom_mode(hb.custom_mode)[0] in (3, 4)  # POSCTL / AUTO
+            assert (round(pos.x), round(pos.y)) == (4, 5)
+        finally:
+            proc.send_signal(signal.SIGINT)
+            assert proc.wait(15) == 0
