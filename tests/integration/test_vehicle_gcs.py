@@ -26,7 +26,8 @@ def test_listening_ground_station_gets_heartbeat_and_position():
             mav = new_codec(255, 190)
             seen = {}
             deadline = time.monotonic() + 30.0
-            while time.monotonic() < deadline and len(seen) < 2:
+            wanted = {"HEARTBEAT", "LOCAL_POSITION_NED"}
+            while time.monotonic() < deadline and not wanted <= set(seen):
                 try:
                     data, _ = gcs.recvfrom(4096)
                 except TimeoutError:
