@@ -58,11 +58,15 @@ def plume_rows(counts=(100, 1_000, 10_000), points: int = 64, steps: int = 20) -
     return rows
 
 
-def simulator_rows(sizes=(4, 64, 1024), duration_s: float = 2.0) -> list[dict]:
-    """Agent-steps per second (physics steps x agents / wall s) on the plume scenario."""
+def simulator_rows(sizes=(4, 64, 1024), duration_s: float = 5.0) -> list[dict]:
+    """Agent-steps per second (physics steps x agents / wall s) on the plume scenario.
+
+    The plume warm-up is skipped so the figure is the agents' loop, not the plume's.
+    """
     rows = []
     base = load_scenario("plume-consensus")
-    sc = base.model_copy(update={"duration_s": duration_s})
+    sc = base.model_copy(update={"duration_s": duration_s,
+                                 "plume": base.plume.model_copy(update={"warmup_s": 0.0})})
     for n in sizes:
         graph = spanning_tree_graph(n, np.random.default_rng(n))
         for inverse in ("distributed", "centralised"):
@@ -84,7 +88,7 @@ def print_core_bench() -> None:
     for r in plume_rows():
         print(f"{r['filaments']:>10} {r['step_us']:>12.1f} {r['step_ns_per_filament']:>12.1f} "
               f"{r['sample_pairs_per_s']:>14.3e}", flush=True)
-    print("\nbatch simulator (plume-consensus rates, 2 s simulated)")
+    print("\nbatch simulator (plume-consensus rates, 5 s simulated, no plume warm-up)")
     print(f"{'agents':>7} {'inverse':>12} {'wall (s)':>9} {'agent-steps/s':>14} {'x realtime':>11}")
     for r in simulator_rows():
         print(f"{r['agents']:>7} {r['inverse']:>12} {r['wall_s']:>9.2f} "

@@ -116,7 +116,7 @@ def swarm_control(
     over the network (see `agent_control`).
     """
     e = x - reference - offsets
-    eps = graph.h_matrix @ e
+    eps = graph.h_operator @ e
     r, s, g = switching_term(eps, gains)
     r = _finite(r)
     lam = gains.lambda1 * gains.lambda2
@@ -130,7 +130,7 @@ def swarm_control(
         prev = np.zeros_like(r) if previous_jacobi is None else previous_jacobi
         v = prev
         for _ in range(gains.jacobi_sweeps):
-            v = (r / lam + graph.adjacency @ v) / diag
+            v = (r / lam + graph.adjacency_operator @ v) / diag
     return _finish(gains, v, drift_model, reference_rate, eps, s, g)
 
 

@@ -69,6 +69,27 @@ class Graph:
         return self.laplacian + self.pinning_matrix
 
     @cached_property
+    def h_operator(self):
+        """H as a dense array for small graphs, a CSR sparse matrix for large ones."""
+        return _maybe_sparse(self.h_matrix)
+
+    @cached_property
+    def adjacency_operator(self):
+        """A as a dense array for small graphs, a CSR sparse matrix for large ones."""
+        return _maybe_sparse(self.adjacency)
+
+    def padded_in_neighbours(self) -> tuple[np.ndarray, np.ndarray]:
+        """(index (N, K) int, mask (N, K) bool): each row's in-neighbours, K = max in-degree."""
+        rows = [np.flatnonzero(self.adjacency[i] > 0) for i in range(self.n)]
+        k = max((len(r) for r in rows), default=0)
+        index = np.zeros((self.n, k), dtype=int)
+        mask = np.zeros((self.n, k), dtype=bool)
+        for i, r in enumerate(rows):
+            index[i, : len(r)] = r
+            mask[i, : len(r)] = True
+        return index, mask
+
+    @cached_property
     def h_diagonal(self) -> np.ndarray:
         """d_i + b_i: (N,), the local part of H."""
         return self.adjacency.sum(axis=1) + self.pinning
@@ -117,6 +138,17 @@ class Graph:
                 if indeg[i] == 0:
                     order.append(i)
         return seen == self.n
+
+
+_SPARSE_FROM = 256  # agents; below this a dense matmul is faster
+
+
+def _maybe_sparse(m: np.ndarray):
+    if m.shape[0] < _SPARSE_FROM:
+        return m
+    import scipy.sparse
+
+    return scipy.sparse.csr_matrix(m)
 
 
 def _where(mask: np.ndarray) -> str:

@@ -97,7 +97,8 @@ def simulate(
                 plume_state, sc.plume, plume.wind_velocity(wind_state, sc.wind), plume_dt,
                 plume_rng,
             )
-    neighbour_mask = g.adjacency > 0
+    # Each agent's in-neighbours, padded to the largest in-degree K: (N, K).
+    neighbour_index, neighbour_mask = g.padded_in_neighbours()
     reading = np.zeros(n)
     modes = np.zeros(n, dtype=int)
     eps = s_val = np.zeros((n, 2))
@@ -123,9 +124,9 @@ def simulate(
             true_w = plume.wind_at(wind_state, sc.wind, x)
             reading, detected, wind_meas = plume.sense(true_c, true_w, sc.sensor, sensor_rng)
             # In-neighbours' published decision state from the previous instant.
-            cand_pos = np.broadcast_to(dstate.best_position[None, :, :], (n, n, 2))
-            cand_val = np.broadcast_to(dstate.best_value[None, :], (n, n))
-            heard_t = np.broadcast_to(dstate.last_detection_time[None, :], (n, n))
+            cand_pos = dstate.best_position[neighbour_index]
+            cand_val = dstate.best_value[neighbour_index]
+            heard_t = dstate.last_detection_time[neighbour_index]
             # Decide and plan in the formation frame (x_i - o_i): the formation's
             # centre seeks the source, each agent keeps its offset from it.
             centred = x - offsets
