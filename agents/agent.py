@@ -46,6 +46,9 @@ class AgentConfig(BaseModel):
                                description="sim s after which neighbour data is ignored")
     inverse: str | None = Field(None, pattern="^(local|distributed)$")
     duration_s: float | None = Field(None, gt=0.0, description="stop after this sim time")
+    reclaim_offboard_s: float | None = Field(
+        5.0, gt=0.0, description="re-enter OFFBOARD this often (sim s) after the vehicle "
+        "left it (offboard-loss failsafe); None = never (leave it to the pilot)")
     stats_file: str | None = Field(None, description="write loop timing / latency JSON here")
     heartbeat_timeout_s: float = Field(15.0, gt=0.0)
 
@@ -124,6 +127,8 @@ def _fly(sc, config, clock, transport, vehicle, stop, rng) -> int:
     t_report = 0.0
     last_drops: dict[str, int] = {}
     lateness: list[float] = []  # wall s each tick woke after its schedule
+    t_reclaim = -np.inf
+    left_offboard = False
     wall_start, cpu_start = time.monotonic(), time.process_time()
     if config.stats_file:
         transport.latency_clock = clock.now
@@ -168,6 +173,22 @@ def _fly(sc, config, clock, transport, vehicle, stop, rng) -> int:
                 if drops != last_drops:
                     log.warning("agent %d: dropped messages so far: %s", aid, drops)
                     last_drops = drops
+            mode = vehicle.mode
+            if mode is not None and mode != "OFFBOARD":
+                if not left_offboard:
+                    log.warning("agent %d: vehicle left OFFBOARD (now %s)", aid, mode)
+                    left_offboard = True
+                if config.reclaim_offboard_s is not None and t - t_reclaim >= \
+                        config.reclaim_offboard_s:
+                    t_reclaim = t
+                    try:
+                        vehicle.set_offboard(prestream_s=0.3)
+                        log.info("agent %d: back in OFFBOARD", aid)
+                        left_offboard = False
+                    except SwarmError as err:
+                        log.warning("agent %d: could not re-enter OFFBOARD: %s", aid, err)
+                    t_next = clock.now()
+                    continue
             memory, out = agent_logic.control_step(sc, aid, memory, t, position, neighbours)
             vehicle.send_velocity(float(out.u[0, 0]), float(out.u[0, 1]))
             transport.publish_state(
@@ -243,6 +264,9 @@ def build_parser(prog: str = "swarm agent") -> argparse.ArgumentParser:
                    "becomes distributed)")
     p.add_argument("--duration", type=float, dest="duration_s",
                    help="stop after this sim time, s (default: run until signalled)")
+    p.add_argument("--no-reclaim", action="store_true",
+                   help="do not re-enter OFFBOARD when the vehicle leaves it (e.g. after its "
+                   "offboard-loss failsafe, or a pilot taking over); default: retry every 5 s")
     p.add_argument("--stats-file", help="write loop timing, CPU, memory and neighbour "
                    "latency as JSON here at exit (used by `swarm bench system`)")
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
@@ -269,6 +293,8 @@ def main(argv: list[str] | None = None) -> int:
             "agent_id", "scenario", "mavlink_listen", "vehicle_address", "port_base",
             "signing_key", "epoch", "time_scale", "staleness_s", "inverse", "duration_s",
             "stats_file")}
+        if ns.no_reclaim:
+            fields["reclaim_offboard_s"] = None
         config = AgentConfig(network=network, **fields)
         if config.signing_key is not None and len(bytes.fromhex(config.signing_key)) != 32:
             raise ConfigError("--signing-key: need 32 bytes (64 hex characters)")

@@ -1,0 +1,249 @@
+# The swarm in containers (DESIGN.md section 7): one Zenoh router, one plume
+# server, and for each graph node one simulated vehicle and one agent. Every
+# built-in scenario has 4 agents, hence vehicle1..4 and agent1..4; Compose
+# gives replicas no index, so each service sets its own AGENT_ID.
+#
+#   docker compose build
+#   SWARM_EPOCH=$(date +%s) docker compose up
+#   SWARM_EPOCH=$(( $(date +%s) + 20 )) TIME_SCALE=2 SCENARIO=paper-consensus docker compose up
+#   SWARM_EPOCH=0 docker compose down -v     # every command reads the file, so needs a value
+#
+# Variables, from the shell or an .env file beside this file:
+#   SWARM_EPOCH  REQUIRED. UNIX seconds of sim t = 0. Every process must run on
+#                one clock and Compose cannot compute "now", so there is no
+#                default: a fixed one would put sim t near 1.7e9 s, and one
+#                "now" per container would give each its own clock. A few
+#                seconds ahead lets the containers start first (agents arm and
+#                hold still until t = 0); an epoch in the past makes them join late.
+#   TIME_SCALE   sim seconds per wall second (default 1, real time). Faster
+#                runs need the CPU for it: the loops run at the scenario's rates
+#                in sim Hz (paper-consensus controls at 500 Hz), and a vehicle
+#                whose setpoints stop for 1 sim s (COM_OF_LOSS_T) falls back to
+#                AUTO.LOITER, where its agent leaves it.
+#   SCENARIO     built-in name or a TOML path inside the image (default
+#                plume-consensus); it must have 4 agents, as all built-ins do.
+#   ROUTER_PORT  the router's TCP port (default 7447, zenohd's); also published
+#                on the host's 127.0.0.1 so tools there can connect to the swarm.
+#   PORT_BASE    MAVLink port base (default 14540, PX4 SITL's): agent i binds
+#                PORT_BASE+i-1, vehicle i listens on PORT_BASE+40+i-1.
+#
+# Commands are `sh -c` strings so the service's environment (AGENT_ID, ...)
+# expands inside the container; `$$` is Compose's escape for a literal `$`.
+# `exec` replaces the shell with the swarm process, so stop signals reach it.
+#
+# Zenoh: every process is a client connecting explicitly to the router service
+# (multicast scouting stays off, the package default). MAVLink: each agent sends
+# to its vehicle by service name (host names are resolved once, when the process
+# starts, hence depends_on); the vehicle answers any peer that sends it valid
+# MAVLink, so it needs no --target: its default one, 127.0.0.1 in its own
+# container, reaches nobody. This way a restarted agent, whose container may get
+# a new address, is found again by its vehicle.
+#
+# Tested without a Docker engine by tests/integration/test_compose.py, which
+# runs each service's command, with its environment, as a local process.
+
+x-swarm-env: &swarm-env
+  SWARM_EPOCH: ${SWARM_EPOCH:?set SWARM_EPOCH to the UNIX time of sim t = 0, e.g. with date +%s}
+  TIME_SCALE: ${TIME_SCALE:-1}
+  SCENARIO: ${SCENARIO:-plume-consensus}
+  ROUTER_PORT: ${ROUTER_PORT:-7447}
+  PORT_BASE: ${PORT_BASE:-14540}
+
+# Every service runs the one image built from the Dockerfile here.
+x-service: &service
+  image: odor-swarm:latest
+  build: .
+  # tini as PID 1 forwards signals and reaps; stop with SIGINT, the signal every
+  # swarm process handles by holding, disarming and closing its sessions.
+  init: true
+  stop_signal: SIGINT
+  stop_grace_period: 20s
+  volumes:
+    - runs:/app/runs
+
+# Zenoh health: the process holds its liveliness token on the router, asked
+# from a short-lived client session. Python's argument is the token's key (with
+# {VAR} taken from the environment); the key layout is swarm.transport's, swarm
+# prefix "swarm". It imports zenoh alone: importing the swarm package (pydantic,
+# numpy) would cost a busy host ~1 s of CPU per check and per container.
+x-zenoh-alive-code: &zenoh-alive-code |
+  import json, os, sys, zenoh
+  conf = zenoh.Config()
+  conf.insert_json5("mode", json.dumps("client"))
+  conf.insert_json5("connect/endpoints", json.dumps(["tcp/router:" + os.environ["ROUTER_PORT"]]))
+  conf.insert_json5("scouting/multicast/enabled", "false")
+  with zenoh.open(conf) as session:
+      replies = list(session.liveliness().get(sys.argv[1].format(**os.environ), timeout=2.0))
+  sys.exit(0 if any(r.ok is not None for r in replies) else 1)
+
+x-zenoh-health: &zenoh-health
+  interval: 10s
+  timeout: 5s
+  retries: 3
+  start_period: 30s
+
+x-vehicle: &vehicle
+  <<: *service
+  command:
+    - sh
+    - -c
+    - >-
+      exec swarm vehicle --id "$${AGENT_ID}" --scenario "$${SCENARIO}"
+      --port-base "$${PORT_BASE}" --listen "0.0.0.0:$$((PORT_BASE + 40 + AGENT_ID - 1))"
+      --epoch "$${SWARM_EPOCH}" --time-scale "$${TIME_SCALE}"
+  # Healthy once its MAVLink port is bound: it serves from then on. Read from
+  # /proc rather than by sending MAVLink, which would make the check a peer that
+  # the vehicle streams telemetry to for the next 10 s.
+  healthcheck:
+    test:
+      - CMD
+      - python
+      - -c
+      - |
+        import os, sys
+        port = int(os.environ["PORT_BASE"]) + 40 + int(os.environ["AGENT_ID"]) - 1
+        rows = open("/proc/net/udp").read().splitlines()[1:]
+        sys.exit(0 if any(int(r.split()[1].rsplit(":", 1)[1], 16) == port for r in rows) else 1)
+    interval: 5s
+    timeout: 5s
+    retries: 3
+    start_period: 20s
+  # A restarted vehicle comes back disarmed at its start position while its
+  # agent believes it is flying: restarting it would not heal the swarm.
+  restart: "no"
+
+x-agent: &agent
+  <<: *service
+  command:
+    - sh
+    - -c
+    - >-
+      exec swarm agent --id "$${AGENT_ID}" --scenario "$${SCENARIO}"
+      --mode client --connect "tcp/router:$${ROUTER_PORT}"
+      --port-base "$${PORT_BASE}" --vehicle "vehicle$${AGENT_ID}:$$((PORT_BASE + 40 + AGENT_ID - 1))"
+      --epoch "$${SWARM_EPOCH}" --time-scale "$${TIME_SCALE}"
+  healthcheck:
+    <<: *zenoh-health
+    test: [CMD, python, -c, *zenoh-alive-code, "swarm/alive/agent/{AGENT_ID}"]
+  # An agent exits 1 when a link fails (no vehicle heartbeat in time, the router
+  # unreachable): a fresh start retries, and the shared epoch puts it back in step.
+  restart: on-failure
+
+x-agent-depends: &agent-depends
+  router:
+    condition: service_healthy
+  plume:
+    condition: service_started
+
+services:
+  router:
+    <<: *service
+    environment:
+      <<: *swarm-env
+    command:
+      - sh
+      - -c
+      - exec swarm router --listen "tcp/0.0.0.0:$${ROUTER_PORT}"
+    ports:
+      - "127.0.0.1:${ROUTER_PORT:-7447}:${ROUTER_PORT:-7447}"
+    healthcheck:
+      test:
+        - CMD
+        - python
+        - -c
+        - import os, socket; socket.create_connection(("127.0.0.1", int(os.environ["ROUTER_PORT"])), timeout=2).close()
+      interval: 2s
+      timeout: 3s
+      retries: 5
+      start_period: 20s
+    restart: on-failure
+
+  plume:
+    <<: *service
+    environment:
+      <<: *swarm-env
+    command:
+      - sh
+      - -c
+      - >-
+        exec swarm plume-server --scenario "$${SCENARIO}"
+        --mode client --connect "tcp/router:$${ROUTER_PORT}"
+        --epoch "$${SWARM_EPOCH}" --time-scale "$${TIME_SCALE}"
+    depends_on:
+      router:
+        condition: service_healthy
+    healthcheck:
+      <<: *zenoh-health
+      test: [CMD, python, -c, *zenoh-alive-code, "swarm/alive/plume"]
+    # A restarted plume server rejoins on the shared epoch (it renews the plume).
+    restart: on-failure
+
+  vehicle1:
+    <<: *vehicle
+    environment:
+      <<: *swarm-env
+      AGENT_ID: "1"
+
+  vehicle2:
+    <<: *vehicle
+    environment:
+      <<: *swarm-env
+      AGENT_ID: "2"
+
+  vehicle3:
+    <<: *vehicle
+    environment:
+      <<: *swarm-env
+      AGENT_ID: "3"
+
+  vehicle4:
+    <<: *vehicle
+    environment:
+      <<: *swarm-env
+      AGENT_ID: "4"
+
+  agent1:
+    <<: *agent
+    environment:
+      <<: *swarm-env
+      AGENT_ID: "1"
+    depends_on:
+      <<: *agent-depends
+      vehicle1:
+        condition: service_healthy
+
+  agent2:
+    <<: *agent
+    environment:
+      <<: *swarm-env
+      AGENT_ID: "2"
+    depends_on:
+      <<: *agent-depends
+      vehicle2:
+        condition: service_healthy
+
+  agent3:
+    <<: *agent
+    environment:
+      <<: *swarm-env
+      AGENT_ID: "3"
+    depends_on:
+      <<: *agent-depends
+      vehicle3:
+        condition: service_healthy
+
+  agent4:
+    <<: *agent
+    environment:
+      <<: *swarm-env
+      AGENT_ID: "4"
+    depends_on:
+      <<: *agent-depends
+      vehicle4:
+        condition: service_healthy
+
+volumes:
+  # Run directories, kept across `down` unless `down -v`; for instance
+  # `SWARM_EPOCH=0 docker compose run --rm --no-deps router swarm simulate`
+  # writes /app/runs/plume-consensus-seed7 here.
+  runs:

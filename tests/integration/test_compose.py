@@ -1,0 +1,422 @@
+"""docker-compose.yml, run without Docker: every service's command as a local process.
+
+No Docker engine runs on these machines (DESIGN.md section 7), so this test does
+what Compose would do, with plain processes on 127.0.0.1:
+
+- parse the file (PyYAML expands the anchors and the ``<<:`` merge keys) and
+  interpolate ``${VAR...}`` from the variables this test chooses, as Compose
+  does from the shell (``$$`` becomes ``$``);
+- for each service run its ``sh -c`` command with /bin/sh, its ``environment``
+  merged into this process's, in ``depends_on`` order, waiting for a dependency
+  to pass its own ``healthcheck`` command where the file asks for
+  ``service_healthy``;
+- then check that the swarm converges on the scenario's target, that every
+  service passes its healthcheck, and that SIGINT (the file's stop_signal)
+  stops every process with exit code 0, agents first as ``compose down`` does.
+
+Not emulated: restart policies (any early exit fails the test), published
+ports, init, volumes and the image itself (the processes use this interpreter
+and its installed ``swarm``).
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+from graphlib import TopologicalSorter
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+import pytest
+from conftest import free_tcp_port, wait_until
+
+from swarm.launcher import free_udp_base
+from swarm.messages import AgentState
+from swarm.router import READY_PREFIX
+from swarm.scenarios import load_scenario
+from swarm.transport import KeySpace, NetworkConfig, ZenohTransport
+
+yaml = pytest.importorskip("yaml")  # PyYAML: only this test needs it
+
+COMPOSE_FILE = Path(__file__).resolve().parents[2] / "docker-compose.yml"
+
+TIME_SCALE = 3.0  # sim s per wall s: the 170 s deadline is 57 s of wall time
+STARTUP_S = 10.0  # wall s from launch to sim t = 0 (the test's SWARM_EPOCH)
+DEADLINE_SIM_S = 170.0  # converged by this sim time (the scenario lasts 180 s; seen: 66-109 s)
+HEALTHY_TIMEOUT_S = 30.0  # wall s for a dependency to pass its healthcheck
+
+# Compose's interpolation: $$, ${VAR}, ${VAR:-default}, ${VAR-default},
+# ${VAR:?error}, ${VAR?error}, ${VAR:+alt}, ${VAR+alt} and $VAR.
+_INTERPOLATION = re.compile(
+    r"\$(?:(?P<escaped>\$)"
+    r"|\{(?P<braced>[A-Za-z_][A-Za-z0-9_]*)(?:(?P<op>:?[-?+])(?P<arg>[^}]*))?\}"
+    r"|(?P<named>[A-Za-z_][A-Za-z0-9_]*)"
+    r"|(?P<invalid>))"
+)
+
+# Service names used as host names ("tcp/router:7447", "vehicle${AGENT_ID}:14580").
+# In Compose they resolve through Docker's embedded DNS on the project network;
+# here no Docker DNS exists and every service runs on this host's loopback, so
+# each such host becomes 127.0.0.1. The port numbers stay as the file computes
+# them: one machine can hold them all because agent i and vehicle i use
+# PORT_BASE+i-1 and PORT_BASE+40+i-1 (PX4 SITL's per-instance ports).
+_SERVICE_HOST = re.compile(
+    r"(?<![\w.$-])(?:router|plume|(?:agent|vehicle)(?:\d+|\$\{AGENT_ID\}|\$AGENT_ID))(?=:)"
+)
+# Every host the commands name, to prove no service name escaped the mapping above.
+_HOST_IN_COMMAND = re.compile(
+    r"(?:tcp/|--(?:vehicle|target|listen|mavlink-listen)[ =][\"']?)([^\s:/\"']+):"
+)
+_LOCAL_HOSTS = {"127.0.0.1", "0.0.0.0"}
+
+
+class ComposeError(ValueError):
+    """The compose file uses something this emulation does not know, or lacks a variable."""
+
+
+def interpolate(value: Any, variables: dict[str, str]) -> Any:
+    """Compose's variable interpolation over every string of a parsed file."""
+    if isinstance(value, dict):
+        return {k: interpolate(v, variables) for k, v in value.items()}
+    if isinstance(value, list):
+        return [interpolate(v, variables) for v in value]
+    if not isinstance(value, str):
+        return value
+
+    def substitute(m: re.Match[str]) -> str:
+        if m["escaped"]:
+            return "$"
+        if m["invalid"] is not None:
+            raise ComposeError(f"invalid interpolation format in {value!r} (use $$ for a $)")
+        name = m["braced"] or m["named"]
+        op, arg = m["op"], m["arg"] or ""
+        current = variables.get(name)
+        missing = current is None or (op is not None and op.startswith(":") and current == "")
+        if op in ("-", ":-"):
+            return arg if missing else current
+        if op in ("?", ":?"):
+            if missing:
+                raise ComposeError(f"required variable {name} is missing a value: {arg}")
+            return current
+        if op in ("+", ":+"):
+            return "" if missing else arg
+        return current or ""
+
+    return _INTERPOLATION.sub(substitute, value)
+
+
+def local_hosts(text: str) -> str:
+    return _SERVICE_HOST.sub("127.0.0.1", text)
+
+
+def parse_seconds(text: str | int | float) -> float:
+    """A Compose duration ('1m30s', '2s', '500ms') in seconds."""
+    if isinstance(text, int | float):
+        return float(text)
+    units = {"h": 3600.0, "m": 60.0, "s": 1.0, "ms": 1e-3, "us": 1e-6}
+    parts = re.findall(r"(\d+(?:\.\d+)?)(ms|us|h|m|s)", text)
+    if not parts or "".join(n + u for n, u in parts) != text:
+        raise ComposeError(f"bad duration {text!r}")
+    return sum(float(n) * units[u] for n, u in parts)
+
+
+def load_services(variables: dict[str, str]) -> dict[str, dict[str, Any]]:
+    """The interpolated services of docker-compose.yml, anchors and merge keys expanded."""
+    document = yaml.safe_load(COMPOSE_FILE.read_text())
+    return interpolate(document["services"], variables)
+
+
+def environment(service: dict[str, Any]) -> dict[str, str]:
+    env = service.get("environment") or {}
+    if isinstance(env, list):
+        env = dict(item.split("=", 1) if "=" in item else (item, None) for item in env)
+    return {k: str(v) for k, v in env.items() if v is not None}
+
+
+def shell_script(service: dict[str, Any]) -> str:
+    """The script of a ``command: [sh, -c, SCRIPT]`` service (the only form used)."""
+    command = service["command"]
+    if not (isinstance(command, list) and len(command) == 3 and command[:2] == ["sh", "-c"]):
+        raise ComposeError(f"command must be [sh, -c, SCRIPT], got {command!r}")
+    return command[2]
+
+
+def dependencies(service: dict[str, Any]) -> dict[str, str]:
+    deps = service.get("depends_on") or {}
+    if isinstance(deps, list):
+        return dict.fromkeys(deps, "service_started")
+    conditions = {name: spec.get("condition", "service_started") for name, spec in deps.items()}
+    for name, condition in conditions.items():
+        if condition not in ("service_started", "service_healthy"):
+            raise ComposeError(f"depends_on {name}: condition {condition!r} is not emulated")
+    return conditions
+
+
+class LocalCompose:
+    """The services of the file as local processes, each in its own session."""
+
+    def __init__(self, services: dict[str, dict[str, Any]], log_dir: Path) -> None:
+        self.services = services
+        self.log_dir = log_dir
+        self.procs: dict[str, subprocess.Popen[bytes]] = {}
+        bindir = str(Path(sys.executable).parent)
+        self.base_env = {
+            **os.environ,
+            # `swarm` and `python` of the interpreter running the tests, as the
+            # image has them on its PATH.
+            "PATH": bindir + os.pathsep + os.environ.get("PATH", ""),
+            "PYTHONUNBUFFERED": "1",  # the image's ENV
+        }
+
+    def env(self, name: str) -> dict[str, str]:
+        return {**self.base_env, **environment(self.services[name])}
+
+    def log(self, name: str) -> str:
+        path = self.log_dir / f"{name}.log"
+        return path.read_text(errors="replace") if path.exists() else ""
+
+    def tail(self, name: str, chars: int = 1500) -> str:
+        return f"--- {name} ---\n{self.log(name)[-chars:]}"
+
+    def start(self, name: str) -> None:
+        script = local_hosts(shell_script(self.services[name]))
+        strays = set(_HOST_IN_COMMAND.findall(script)) - _LOCAL_HOSTS
+        assert not strays, f"{name}: hosts {strays} not mapped to loopback in {script!r}"
+        log: IO[bytes] = open(self.log_dir / f"{name}.log", "wb")  # noqa: SIM115
+        with log:
+            self.procs[name] = subprocess.Popen(
+                ["/bin/sh", "-c", script], stdout=log, stderr=subprocess.STDOUT,
+                stdin=subprocess.DEVNULL, env=self.env(name), start_new_session=True,
+            )
+
+    def _healthcheck_argv(self, name: str) -> list[str]:
+        test = self.services[name]["healthcheck"]["test"]
+        if isinstance(test, str):
+            test = ["CMD-SHELL", test]
+        if test[0] == "CMD":
+            return [local_hosts(arg) for arg in test[1:]]
+        if test[0] == "CMD-SHELL":
+            return ["/bin/sh", "-c", local_hosts(test[1])]
+        raise ComposeError(f"{name}: healthcheck test {test!r} is not emulated")
+
+    def healthchecks(self, names: list[str]) -> dict[str, tuple[int, str]]:
+        """Run the services' healthcheck tests once, concurrently, as Docker would in
+        each container: name -> (exit code, output)."""
+        running = {
+            name: subprocess.Popen(self._healthcheck_argv(name), env=self.env(name),
+                                   stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                   stdin=subprocess.DEVNULL)
+            for name in names
+        }
+        results = {}
+        for name, proc in running.items():
+            timeout = parse_seconds(self.services[name]["healthcheck"].get("timeout", "30s"))
+            try:
+                out, _ = proc.communicate(timeout=timeout + 5.0)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                out, _ = proc.communicate()
+            results[name] = (proc.returncode, out.decode(errors="replace"))
+        return results
+
+    def wait_healthy(self, name: str, timeout_s: float) -> None:
+        proc = self.procs[name]
+        last: dict[str, tuple[int, str]] = {}
+
+        def healthy() -> bool:
+            assert proc.poll() is None, f"{name} exited with {proc.returncode}\n{self.tail(name)}"
+            last.update(self.healthchecks([name]))
+            return last[name][0] == 0
+
+        if not wait_until(healthy, timeout_s, step_s=0.2):
+            raise AssertionError(f"{name} not healthy in {timeout_s} s: {last.get(name)}\n"
+                                 f"{self.tail(name)}")
+
+    def up(self) -> None:
+        """Start every service after its dependencies, as `docker compose up` does."""
+        graph = {name: dependencies(s) for name, s in self.services.items()}
+        for name in TopologicalSorter({n: set(d) for n, d in graph.items()}).static_order():
+            for dep, condition in graph[name].items():
+                if condition == "service_healthy":
+                    self.wait_healthy(dep, HEALTHY_TIMEOUT_S)
+            self.start(name)
+            if name == "router":
+                ok = wait_until(lambda: READY_PREFIX in self.log("router"), HEALTHY_TIMEOUT_S)
+                assert ok, f"router never said it was listening\n{self.tail('router')}"
+
+    def exited(self) -> dict[str, int]:
+        return {n: p.returncode for n, p in self.procs.items() if p.poll() is not None}
+
+    def stop(self, names: list[str]) -> dict[str, int | None]:
+        """Each one's stop_signal, then its exit code within its stop_grace_period
+        (None if it is still running then: cleanup() kills it)."""
+        for name in names:
+            if self.procs[name].poll() is None:
+                sig = getattr(signal, self.services[name].get("stop_signal", "SIGTERM"))
+                os.killpg(self.procs[name].pid, sig)
+        codes: dict[str, int | None] = {}
+        for name in names:
+            grace = parse_seconds(self.services[name].get("stop_grace_period", "10s"))
+            try:
+                codes[name] = self.procs[name].wait(timeout=grace)
+            except subprocess.TimeoutExpired:
+                codes[name] = None
+        return codes
+
+    def cleanup(self) -> None:
+        for proc in self.procs.values():
+            try:
+                os.killpg(proc.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+            proc.wait()
+
+    def leftovers(self) -> list[str]:
+        """Names whose process group still has a member (start_new_session: pgid = pid)."""
+        left = []
+        for name, proc in self.procs.items():
+            try:
+                os.killpg(proc.pid, 0)
+            except ProcessLookupError:
+                continue
+            left.append(name)
+        return left
+
+
+class LatestStates:
+    """The newest AgentState of each agent, and a condition to wait on (zenoh threads write)."""
+
+    def __init__(self) -> None:
+        self.cond = threading.Condition()
+        self.states: dict[int, AgentState] = {}
+
+    def on_state(self, state: AgentState) -> None:
+        with self.cond:
+            held = self.states.get(state.agent_id)
+            if held is None or state.stamp >= held.stamp:
+                self.states[state.agent_id] = state
+            self.cond.notify_all()
+
+
+def _variables(router_port: int, port_base: int, epoch: float) -> dict[str, str]:
+    """What a user would export before `docker compose up`; SCENARIO keeps the file's default."""
+    return {
+        "SWARM_EPOCH": f"{epoch:.3f}",
+        "TIME_SCALE": f"{TIME_SCALE:g}",
+        "ROUTER_PORT": str(router_port),
+        "PORT_BASE": str(port_base),
+    }
+
+
+def test_compose_file_layout():
+    """The file's contract, without running anything."""
+    services = load_services(_variables(7447, 14540, 0.0))
+    agents = sorted(n for n in services if re.fullmatch(r"agent\d+", n))
+    vehicles = sorted(n for n in services if re.fullmatch(r"vehicle\d+", n))
+    assert set(services) == {"router", "plume", *agents, *vehicles}
+    sc = load_scenario(environment(services["agent1"])["SCENARIO"])
+    assert agents == [f"agent{i}" for i in range(1, sc.n_agents + 1)]
+    assert vehicles == [f"vehicle{i}" for i in range(1, sc.n_agents + 1)]
+    for name, service in services.items():
+        env = environment(service)
+        assert env["SWARM_EPOCH"] == "0.000" and env["TIME_SCALE"] == "3", name
+        if name.startswith(("agent", "vehicle")):
+            assert env["AGENT_ID"] == name.removeprefix("agent").removeprefix("vehicle"), name
+        script = shell_script(service)
+        assert script.startswith("exec swarm "), name  # signals reach the swarm process
+        assert "--multicast-scouting" not in script, name
+        if name != "router" and not name.startswith("vehicle"):
+            assert '--mode client --connect "tcp/router:${ROUTER_PORT}"' in script, name
+        assert "healthcheck" in service, name
+        assert service.get("stop_signal") == "SIGINT", name
+        assert "runs:/app/runs" in service.get("volumes", []), name
+    for name in agents:
+        assert services[name]["restart"] == "on-failure", name
+        assert dependencies(services[name])["router"] == "service_healthy", name
+    # The liveliness healthchecks spell their keys out (they import zenoh alone):
+    # they must stay the keys swarm.transport declares.
+    keys = KeySpace()
+    expected = {"plume": keys.alive_role("plume"),
+                **{f"agent{i}": keys.alive_agent(i) for i in range(1, sc.n_agents + 1)}}
+    for name, key in expected.items():
+        test = services[name]["healthcheck"]["test"]
+        assert test[-1].format(**environment(services[name])) == key, name
+    with pytest.raises(ComposeError, match="SWARM_EPOCH"):
+        load_services({})  # required: every process must share one clock
+
+
+@pytest.mark.system
+def test_compose_services_as_local_processes_converge(tmp_path):
+    # The scenario (the file's default) tells how many MAVLink port pairs to find.
+    sc = load_scenario(environment(load_services(_variables(0, 0, 0.0))["agent1"])["SCENARIO"])
+    router_port = free_tcp_port()
+    port_base = free_udp_base(sc.n_agents)
+    epoch = time.time() + STARTUP_S
+    services = load_services(_variables(router_port, port_base, epoch))
+    target = np.array(sc.plume.source if sc.mode == "plume" else sc.reference, dtype=float)
+    offsets = np.array(sc.offsets(), dtype=float)
+    ids = list(range(1, sc.n_agents + 1))
+    assert shutil.which("swarm", path=str(Path(sys.executable).parent)), (
+        "the swarm console script is not installed beside this python: pip install -e ."
+    )
+
+    compose = LocalCompose(services, tmp_path)
+    latest = LatestStates()
+
+    def converged() -> bool:
+        states = latest.states
+        if sorted(states) != ids:
+            return False
+        stamps = [states[i].stamp for i in ids]
+        if max(stamps) - min(stamps) > 1.0:  # compare positions of one moment
+            return False
+        pos = np.array([states[i].position for i in ids]) - offsets
+        return bool((np.linalg.norm(pos - target, axis=1) < sc.success_radius_m).all())
+
+    try:
+        compose.up()
+        network = NetworkConfig(mode="client", connect=[f"tcp/127.0.0.1:{router_port}"])
+        with ZenohTransport(network) as transport:
+            transport.subscribe(transport.keys.all_states(), AgentState, latest.on_state)
+            wall_deadline = epoch + DEADLINE_SIM_S / TIME_SCALE
+            done = False
+            while not done and time.time() < wall_deadline:
+                exited = compose.exited()
+                assert not exited, f"exited early: {exited}\n" + "\n".join(
+                    compose.tail(n) for n in exited)
+                with latest.cond:
+                    done = latest.cond.wait_for(converged, timeout=1.0)
+            with latest.cond:
+                final = {i: (s.stamp, [round(x, 2) for x in s.position])
+                         for i, s in latest.states.items()}
+            print(f"{sc.name}: {'converged' if done else 'not converged'} at sim t = "
+                  f"{max((st for st, _ in final.values()), default=float('nan')):.1f} s "
+                  f"({time.time() - epoch:.1f} s wall after the epoch, time scale {TIME_SCALE:g})")
+            assert done, (
+                f"not all agents within {sc.success_radius_m} m of {target.tolist()} by sim "
+                f"t = {DEADLINE_SIM_S} s; latest (stamp, position): {final}\n"
+                + "\n".join(compose.tail(f"agent{i}", 600) for i in ids)
+            )
+        t_check = time.monotonic()
+        unhealthy = {n: r for n, r in compose.healthchecks(list(services)).items() if r[0] != 0}
+        print(f"healthchecks of all services: {time.monotonic() - t_check:.1f} s")
+        assert not unhealthy, f"unhealthy (exit code, output): {unhealthy}"
+
+        # `compose down` stops dependents first: agents (they hold and disarm
+        # their vehicles), then vehicles and the plume server, then the router.
+        codes: dict[str, int | None] = {}
+        for group in ([f"agent{i}" for i in ids], [f"vehicle{i}" for i in ids], ["plume"],
+                      ["router"]):
+            codes.update(compose.stop(group))
+        bad = {n: c for n, c in codes.items() if c != 0}
+        assert not bad, f"exit codes {bad}\n" + "\n".join(compose.tail(n) for n in bad)
+        assert compose.leftovers() == []
+    finally:
+        compose.cleanup()
