@@ -260,3 +260,26 @@ def test_garbage_on_every_agent_key_is_dropped_and_counted(procs):
         assert f"'{reason}'" in final, final
     assert procs.interrupt("vehicle1") == 0
     assert procs.interrupt("router") == 0
+
+
+def test_stalled_agent_reclaims_offboard_after_failsafe(procs):
+    """SIGSTOP the agent past COM_OF_LOSS_T: the vehicle holds; on SIGCONT it re-enters."""
+    import os
+    import signal
+
+    swarm = Swarm(procs, "paper-consensus", [1])
+    log = StateLog()
+    with ZenohTransport(swarm.network()) as tr:
+        tr.subscribe(tr.keys.state(1), AgentState, log)
+        assert wait_until(lambda: log.last(1) is not None and swarm.clock.now() > 2.0, 30.0)
+        pid = procs.procs["agent1"].pid
+        os.kill(pid, signal.SIGSTOP)
+        time.sleep(2.5)
+        os.kill(pid, signal.SIGCONT)
+        procs.wait_log("vehicle1", "AUTO.LOITER", 5.0)
+        procs.wait_log("agent1", "back in OFFBOARD", 20.0)
+        n = len(log.of(1))
+        assert wait_until(lambda: len(log.of(1)) > n + 50, 20.0)
+    assert procs.interrupt("agent1") == 0
+    assert procs.interrupt("vehicle1") == 0
+    assert procs.interrupt("router") == 0
