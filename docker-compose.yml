@@ -19,7 +19,7 @@
 #                runs need the CPU for it: the loops run at the scenario's rates
 #                in sim Hz (paper-consensus controls at 500 Hz), and a vehicle
 #                whose setpoints stop for 1 sim s (COM_OF_LOSS_T) falls back to
-#                AUTO.LOITER, where its agent leaves it.
+#                AUTO.LOITER until its agent re-enters OFFBOARD (every 5 s).
 #   SCENARIO     built-in name or a TOML path inside the image (default
 #                plume-consensus); it must have 4 agents, as all built-ins do.
 #   ROUTER_PORT  the router's TCP port (default 7447, zenohd's); also published
