@@ -34,8 +34,10 @@ Strategies (names as in the benchmark):
 - ``random-walk``: a correlated random walk at constant speed that stops (holds
   its position) at its first detection above threshold: the floor.
 - ``paper-consensus+`` (``paper_plus``): the paper's hierarchy (decision.decide,
-  planning.plan, controller.swarm_control, all unchanged) with one structural
-  change in how search is planned; see ``PaperPlusParams``.
+  planning.plan, controller.swarm_control, all unchanged, flown by the
+  sliding-mode controller, not the follower) with three changes around them:
+  a crosswind sweep while clueless, a surge reference further upwind, and the
+  better of x_l and x_g as the PSO centre; see ``PaperPlusParams``.
 
 No I/O, no clock: randomness only from the scenario's seed.
 """
@@ -45,7 +47,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, replace
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
@@ -101,18 +103,26 @@ class RandomWalkParams(_Frozen):
 
 
 class PaperPlusParams(_Frozen):
-    """The paper's hierarchy with a search that explores (see ``paper_plus_step``).
+    """The paper's hierarchy with three planning / decision fixes (see ``paper_plus_step``).
 
-    The paper's search target x_s + F re-draws F about the same x_s at every
-    sensing instant; while nobody has detected anything, x_s is the start
-    position (eq. xl starts there), so the swarm jitters within ~sigma of its
-    starts and never explores. Here, while an agent knows of no detection yet,
-    its search is a crosswind sweep of growing amplitude about its start (casting
-    across the measured wind, as moths do to find a plume); once the swarm has
-    a clue, the paper's decision, surge, cast and search run unchanged.
+    Each fixes a failure measured on the benchmark (docs/benchmarks.md):
+    1. clueless_sweep: the paper's search target x_s + F re-draws F about the
+       same x_s at every sensing instant, and while nobody has detected anything
+       x_s is the start (eq. xl starts there): the swarm jitters at full speed
+       within ~sigma of its starts and never finds a plume it does not start in.
+       Here an agent that knows of no detection yet sweeps crosswind (across its
+       measured wind) in legs of growing half-width, advancing upwind each leg.
+    2. surge_upwind_m: surging to psi makes little upwind progress, because q_i
+       (5 s horizon) sits a few metres upwind of the detection and c1 halves
+       that. The surge reference is moved this far further upwind (a longer
+       horizon instead overshoots near the source: false convergence).
+    3. centre = "better": p_i = (alpha1 x_l + alpha2 x_g) / (alpha1 + alpha2)
+       keeps an agent half-way between its own poor best and the neighbour's
+       good one; here p_i is whichever of x_l, x_g has the higher reading.
+    Everything else (decision.decide, planning.plan, controller.swarm_control,
+    the gains, delta_0, the timing) is the paper's, unchanged.
     """
 
-    sweep_speed: float = Field(3.0, gt=0.0, description="m/s along the sweep")
     sweep_initial_m: float = Field(4.0, gt=0.0, description="first half-width")
     sweep_growth: float = Field(1.5, ge=1.0)
     sweep_max_m: float = Field(40.0, gt=0.0)
@@ -120,6 +130,18 @@ class PaperPlusParams(_Frozen):
         2.0, ge=0.0, description="upwind advance per leg (moves the sweep toward the source)"
     )
     reach_m: float = Field(0.75, gt=0.0)
+    clueless_sweep: bool = Field(True, description="sweep crosswind until a clue is known")
+    surge_upwind_m: float = Field(
+        3.0, ge=0.0, description="surge reference this far upwind of psi (0: paper's psi)"
+    )
+    cast_from: Literal["position", "reference"] = Field(
+        "position", description="cast midpoint between x_s and the measured position "
+        "(paper) or the previous reference (tried: no measurable effect)"
+    )
+    centre: Literal["paper", "better"] = Field(
+        "better", description="p_i: the paper's alpha-weighted mean of x_l and x_g, or the "
+        "better (higher-valued) of the two"
+    )
 
 
 class BaselineParams(_Frozen):
@@ -245,7 +267,7 @@ def moth_initial(n: int) -> MothState:
 
 
 def _sweep_point(origin, axis, along, leg, side, initial, growth, max_half, shift):
-    """End point of cast leg `leg` (N,): origin + alternating +-half-width * axis + shift * along."""
+    """End of cast leg `leg` (N,): origin + (+-) half-width * axis + shift * leg * along."""
     half = np.minimum(initial * growth ** leg.astype(float), max_half)
     sign = side * np.where(leg % 2 == 0, 1.0, -1.0)
     return origin + (sign * half)[:, None] * axis + (shift * leg)[:, None] * along
@@ -367,16 +389,20 @@ class PaperPlusState:
     sweep_up: np.ndarray  # (N, 2) upwind unit
     sweep_leg: np.ndarray  # (N,) int
     sweep_side: np.ndarray  # (N,) +1 / -1
+    reference: np.ndarray  # (N, 2) m, the last reference (formation frame)
 
 
-def paper_plus_initial(
-    n: int, start: np.ndarray, history_len: int, rng: np.random.Generator
-) -> PaperPlusState:
+def paper_plus_initial(n: int, start: np.ndarray, history_len: int) -> PaperPlusState:
+    """Paper's initial decision memory; first sweep legs alternate sides by agent index.
+
+    (No random draw here: the planning stream stays exactly the simulator's.)
+    """
     return PaperPlusState(
         decision=decision.initial_decision(n, history_len, start_positions=start),
         start=np.array(start, dtype=float), sweep_axis=np.full((n, 2), np.nan),
         sweep_up=np.full((n, 2), np.nan), sweep_leg=np.zeros(n, dtype=int),
-        sweep_side=rng.choice(np.array([-1.0, 1.0]), n),
+        sweep_side=np.where(np.arange(n) % 2 == 0, 1.0, -1.0),
+        reference=np.array(start, dtype=float),
     )
 
 
@@ -387,11 +413,15 @@ def paper_plus_step(
     params: PaperPlusParams,
     rng: np.random.Generator,
 ) -> tuple[PaperPlusState, np.ndarray, np.ndarray]:
-    """The paper's decide + plan; agents with no known detection sweep crosswind instead.
+    """One sensing instant of paper-consensus+ for N agents (PaperPlusParams).
 
-    obs.positions are in the formation frame (x - o). Returns (state, references
-    (N, 2), modes (N,)). Once an agent knows of a detection (its own, or heard:
-    decision.last_detection_time), it plans exactly as the paper does.
+    decision.decide as the simulator calls it (neighbours' state from the
+    previous instant); with centre = "better", psi is rebuilt from the better
+    of x_l, x_g; planning.plan as the simulator calls it; then surge references
+    move surge_upwind_m upwind (minus the measured wind), and agents that know
+    of no detection (own or heard: decision.last_detection_time is NaN) get a
+    crosswind-sweep reference instead (mode CAST). obs.positions are in the
+    formation frame (x - o). Returns (state, references (N, 2), modes (N,)).
     """
     x, n = obs.positions, obs.positions.shape[0]
     gains = sc.gains
@@ -406,11 +436,19 @@ def paper_plus_step(
         candidate_values=cand_val, candidate_mask=obs.neighbour_mask,
         heard_detection_times=heard_t,
     )
+    if params.centre == "better":
+        xl, xg = dstate.best_position, dstate.neighbourhood_best_position
+        own = (dstate.best_value >= dstate.neighbourhood_best_value) | np.isnan(xg[:, 0])
+        p = np.where(own[:, None], xl, xg)
+        psi = decision.predicted_source(p, dstate.source_estimate, gains.c1)
     since = obs.t - np.nan_to_num(dstate.last_detection_time, nan=0.0)
     reference, modes = planning.plan(
         x, psi, obs.detected, since, sc.planning.delta0_s, sc.planning.search_sigma,
         np.array(sc.planning.search_mean), rng,
     )
+    if params.cast_from == "reference":
+        x_s = np.where(np.isnan(psi), x, psi)
+        reference = np.where((modes == CAST)[:, None], (state.reference + x_s) / 2, reference)
     clueless = np.isnan(dstate.last_detection_time)
     first = clueless & np.isnan(state.sweep_axis[:, 0])
     up = -_unit(obs.wind)
@@ -423,14 +461,18 @@ def paper_plus_step(
     leg = np.where(reached, leg + 1, leg)
     end = _sweep_point(state.start, axis, up_s, leg, state.sweep_side, params.sweep_initial_m,
                        params.sweep_growth, params.sweep_max_m, params.sweep_upwind_m)
-    # The sliding-mode controller flies at up to max_speed toward its reference:
-    # a sweep reference is a carrot sweep_speed * 1 s ahead along the leg.
-    to_end = end - x
-    dist = np.linalg.norm(to_end, axis=-1, keepdims=True)
-    carrot = x + to_end * np.minimum(1.0, params.sweep_speed / np.maximum(dist, 1e-300))
-    reference = np.where(clueless[:, None], carrot, reference)
-    modes = np.where(clueless, CAST, modes)
-    new = replace(state, decision=dstate, sweep_axis=axis, sweep_up=up_s, sweep_leg=leg)
+    # The reference is the leg's fixed end point, never a carrot moving with the
+    # agent: the consensus error eps = H (x - ref) couples an agent to its
+    # in-neighbours' tracking errors, and a carrot's error never shrinks, so a
+    # follower would be driven at a constant velocity forever.
+    if params.surge_upwind_m > 0.0:
+        surging = (modes == SURGE)[:, None]
+        reference = np.where(surging, reference + params.surge_upwind_m * up, reference)
+    if params.clueless_sweep:
+        reference = np.where(clueless[:, None], end, reference)
+        modes = np.where(clueless, CAST, modes)
+    new = replace(state, decision=dstate, sweep_axis=axis, sweep_up=up_s, sweep_leg=leg,
+                  reference=reference)
     return new, reference, modes
 
 
@@ -482,6 +524,7 @@ def simulate_baseline(
     u = np.zeros((n, 2))
     jacobi = np.zeros((n, 2))
     inverse = controller.CentralisedInverse(g) if gains.inverse == "centralised" else None
+    eps = s_val = np.zeros((n, 2))
     waypoints = x.copy()
     cruise = np.full(n, np.inf)
     source = np.array(sc.plume.source, float)
@@ -495,7 +538,7 @@ def simulate_baseline(
         state = pso_initial(n, p.pso, sensing_dt, plan_rng)
     else:
         hist = decision.history_length(sc.planning.wind_horizon_s, sensing_dt)
-        state = paper_plus_initial(n, x - offsets, hist, plan_rng)
+        state = paper_plus_initial(n, x - offsets, hist)
 
     wind_state = plume.initial_wind(sc.wind)
     plume_state = plume.initial_plume(sc.plume)
@@ -509,7 +552,7 @@ def simulate_baseline(
     modes = np.zeros(n, dtype=int)
 
     n_rec = steps // rec_every + 1 if record else 0
-    rec = {k: np.zeros((n_rec, n, 2)) for k in ("x", "ref", "eps", "u")}
+    rec = {k: np.zeros((n_rec, n, 2)) for k in ("x", "ref", "eps", "s", "u")}
     rec_t = np.zeros(n_rec)
     rec_c = np.zeros((n_rec, n))
     rec_m = np.zeros((n_rec, n), dtype=np.int8)
@@ -546,13 +589,14 @@ def simulate_baseline(
                     g, gains, x, waypoints, offsets, f_hat, previous_jacobi=jacobi,
                     inverse=inverse,
                 )
-                u, jacobi = out.u, out.jacobi_term
+                u, jacobi, eps, s_val = out.u, out.jacobi_term, out.eps, out.s
             else:
                 u = follow(p.follower, x, waypoints, cruise, f_hat, gains.max_speed)
+                eps = x - waypoints
         if record and k % rec_every == 0 and ri < n_rec:
             rec_t[ri] = t
-            rec["x"][ri], rec["ref"][ri], rec["u"][ri] = x, waypoints + offsets, u
-            rec["eps"][ri] = x - waypoints - offsets
+            rec["x"][ri], rec["ref"][ri], rec["u"][ri] = x, waypoints, u
+            rec["eps"][ri], rec["s"][ri] = eps, s_val
             rec_c[ri], rec_m[ri] = reading, modes
             ri += 1
         if progress is not None and k % report_every == 0:
@@ -562,7 +606,7 @@ def simulate_baseline(
 
     return RunResult(
         scenario=sc, times=rec_t[:ri], positions=rec["x"][:ri], references=rec["ref"][:ri],
-        eps=rec["eps"][:ri], s=np.zeros_like(rec["eps"][:ri]), u=rec["u"][:ri],
+        eps=rec["eps"][:ri], s=rec["s"][:ri], u=rec["u"][:ri],
         concentration=rec_c[:ri], modes=rec_m[:ri], source=source, offsets=offsets,
         final_filaments=plume_state.positions[plume_state.active, :2],
         wind_direction=float(wind_state.direction),

@@ -18,7 +18,9 @@ and per method we report (``aggregate``):
 - path length (m) and control effort (integral ||u||^2 dt, (m/s)^2 s) per
   agent, mean over agents;
 - false convergence: the run ends gathered (final consensus spread <= success
-  radius) but the group's centre is more than the success radius from the source.
+  radius) but the group's centre is more than the success radius from the source;
+- one agent within R: the fraction of runs in which at least one agent came
+  within the success radius (a non-cooperative searcher's success).
 
 Outputs in --out: runs.csv (one row per run), summary.csv and summary.json
 (per method, and per method and swarm size), table.md, success_time.png,
@@ -42,7 +44,7 @@ from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from importlib import resources
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
@@ -125,6 +127,9 @@ class VariantConfig(_Frozen):
     wind_horizon_s: float | None = Field(None, gt=0.0)
     estimate_smoothing: float | None = Field(None, gt=0.0, le=1.0)
     search_sigma: float | None = Field(None, ge=0.0)
+    inverse: Literal["centralised", "local", "distributed"] | None = Field(
+        None, description="gains.inverse override: how (Lambda H)^-1 is applied"
+    )
 
 
 class BenchSet(_Frozen):
@@ -217,10 +222,12 @@ def generate_scenarios(bench: BenchSet, base: Scenario) -> list[Scenario]:
 
     Scenario i draws from its own child of SeedSequence(bench.seed), so it does
     not change when n_scenarios does. Draw order per scenario: swarm size,
-    graph (size != base size: spanning_tree_graph), source, wind speed,
-    direction, meander, start distance, bearing, spread, starts, sensor, seed.
-    Formation offsets (used by paper-formation only) are a line abreast across
-    the mean wind, formation_spacing_m apart, centred on the group.
+    graph (the base's graph for the base's size, else spanning_tree_graph with
+    round(extra_edges_per_agent * n) extra edges), source, wind speed,
+    direction, meander, start distance, bearing (from the downwind axis),
+    spread, starts (uniform in a disc about the group centre), sensor
+    threshold and noises, simulation seed. Formation offsets are not part of
+    the scenario: paper-formation adds them (``line_abreast``).
     """
     r = bench.ranges
     weights = np.array(bench.size_weights or [1.0] * len(bench.sizes), float)
@@ -299,8 +306,13 @@ def method_scenario(method: str, sc: Scenario, bench: BenchSet) -> Scenario:
         })
     if method == "paper-consensus+":
         changes = {k: v for k, v in bench.variant.model_dump().items() if v is not None}
+        gains = {k: changes.pop(k) for k in ("inverse",) if k in changes}
+        update: dict[str, Any] = {}
         if changes:
-            return sc.model_copy(update={"planning": sc.planning.model_copy(update=changes)})
+            update["planning"] = sc.planning.model_copy(update=changes)
+        if gains:
+            update["gains"] = sc.gains.model_copy(update=gains)
+        return sc.model_copy(update=update) if update else sc
     return sc
 
 
@@ -324,6 +336,8 @@ def run_metrics(result: RunResult) -> dict:
     centre_error = float(np.linalg.norm(centred[-1].mean(axis=0) - result.source))
     spread = s["final_consensus_spread_m"]
     detected = (result.concentration > sc.sensor.threshold).any(axis=0)
+    near = (np.linalg.norm(centred - result.source, axis=-1) <= radius).any(axis=1)  # (T,)
+    first_near = float(result.times[np.argmax(near)]) if near.any() else None
     return {
         "success": s["first_time_all_within_radius_s"] is not None,
         "time_to_locate_s": s["first_time_all_within_radius_s"],
@@ -335,6 +349,7 @@ def run_metrics(result: RunResult) -> dict:
         "control_effort": float(np.mean(s["control_effort"])),
         "false_convergence": bool(spread <= radius and centre_error > radius),
         "detected_fraction": float(detected.mean()),
+        "any_agent_within_s": first_near,
     }
 
 
@@ -387,7 +402,10 @@ def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> tup
     denom = 1.0 + z2 / n
     centre = (p + z2 / (2 * n)) / denom
     half = z * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n)) / denom
-    return max(0.0, centre - half), min(1.0, centre + half)
+    # The bounds are exactly 0 at k = 0 and 1 at k = n; do not let rounding say otherwise.
+    lo = 0.0 if successes == 0 else max(0.0, centre - half)
+    hi = 1.0 if successes == n else min(1.0, centre + half)
+    return lo, hi
 
 
 def _quantile(values: Sequence[float], q: float) -> float | None:
@@ -419,6 +437,9 @@ def aggregate(rows: Sequence[dict], methods: Sequence[str]) -> list[dict]:
             "false_convergence_rate": (
                 sum(bool(r["false_convergence"]) for r in mine) / n if n else None
             ),
+            "any_agent_rate": (
+                sum(r["any_agent_within_s"] is not None for r in mine) / n if n else None
+            ),
         })
     return out
 
@@ -437,8 +458,8 @@ def markdown_table(summary: Sequence[dict]) -> str:
     """The per-method table in GitHub markdown."""
     head = ("| method | runs | success (95 % CI) | time to locate median / p90 (s) | "
             "final error median / p90 (m) | path / agent (m) | effort / agent ((m/s)^2 s) | "
-            "false convergence |")
-    lines = [head, "|" + "---|" * 8]
+            "false convergence | one agent within R |")
+    lines = [head, "|" + "---|" * 9]
     for s in summary:
         lo, hi = s["success_ci95"]
         lines.append(
@@ -447,7 +468,7 @@ def markdown_table(summary: Sequence[dict]) -> str:
             f"{_fmt(s['time_to_locate_p90_s'], '.1f')} | {_fmt(s['final_error_median_m'], '.2f')}"
             f" / {_fmt(s['final_error_p90_m'], '.2f')} | {_fmt(s['path_length_median_m'], '.0f')}"
             f" | {_fmt(s['control_effort_median'], '.0f')} | "
-            f"{_fmt(s['false_convergence_rate'], '.2f')} |"
+            f"{_fmt(s['false_convergence_rate'], '.2f')} | {_fmt(s['any_agent_rate'], '.2f')} |"
         )
     return "\n".join(lines)
 
@@ -455,7 +476,7 @@ def markdown_table(summary: Sequence[dict]) -> str:
 def text_table(summary: Sequence[dict]) -> str:
     """The per-method table for a terminal."""
     lines = [f"{'method':18} {'runs':>4} {'success':>7} {'95% CI':>13} {'t med':>6} "
-             f"{'t p90':>6} {'err med':>7} {'path':>6} {'effort':>7} {'false':>5}"]
+             f"{'t p90':>6} {'err med':>7} {'path':>6} {'effort':>7} {'false':>5} {'one':>5}"]
     for s in summary:
         lo, hi = s["success_ci95"]
         lines.append(
@@ -465,7 +486,7 @@ def text_table(summary: Sequence[dict]) -> str:
             f"{_fmt(s['final_error_median_m'], '.2f'):>7} "
             f"{_fmt(s['path_length_median_m'], '.0f'):>6} "
             f"{_fmt(s['control_effort_median'], '.0f'):>7} "
-            f"{_fmt(s['false_convergence_rate'], '.2f'):>5}"
+            f"{_fmt(s['false_convergence_rate'], '.2f'):>5} {_fmt(s['any_agent_rate'], '.2f'):>5}"
         )
     return "\n".join(lines)
 
@@ -540,14 +561,14 @@ RUN_COLUMNS = (
     "meander_std_deg", "sensor_threshold", "start_distance_m", "start_bearing_deg",
     "start_in_plume_fraction", "success", "time_to_locate_s", "final_error_m",
     "final_error_max_m", "final_spread_m", "centre_error_m", "path_length_m", "control_effort",
-    "false_convergence", "detected_fraction", "wall_s",
+    "false_convergence", "detected_fraction", "any_agent_within_s", "wall_s",
 )
 
 SUMMARY_COLUMNS = (
     "method", "runs", "successes", "success_rate", "success_ci95_low", "success_ci95_high",
     "time_to_locate_median_s", "time_to_locate_p90_s", "final_error_median_m",
     "final_error_p90_m", "path_length_median_m", "control_effort_median",
-    "false_convergence_rate",
+    "false_convergence_rate", "any_agent_rate",
 )
 
 
@@ -564,7 +585,8 @@ def _cell(v: Any) -> str:
 def _summary_csv_rows(summary: Sequence[dict], size: str = "all") -> list[list[str]]:
     rows = []
     for s in summary:
-        flat = dict(s, success_ci95_low=s["success_ci95"][0], success_ci95_high=s["success_ci95"][1])
+        lo, hi = s["success_ci95"]
+        flat = dict(s, success_ci95_low=lo, success_ci95_high=hi)
         rows.append([size] + [_cell(flat[c]) for c in SUMMARY_COLUMNS])
     return rows
 
@@ -611,7 +633,8 @@ def write_plots(out: Path, report: dict) -> list[Path]:
     lo = np.array([s["success_ci95"][0] for s in summary])
     hi = np.array([s["success_ci95"][1] for s in summary])
     ax1.bar(xs, rate, color="tab:blue", alpha=0.7)
-    ax1.errorbar(xs, rate, yerr=[rate - lo, hi - rate], fmt="none", ecolor="k", capsize=4)
+    yerr = np.maximum(0.0, [rate - lo, hi - rate])  # rounding must not make a bar negative
+    ax1.errorbar(xs, rate, yerr=yerr, fmt="none", ecolor="k", capsize=4)
     ax1.set_xticks(xs, methods, rotation=30, ha="right")
     ax1.set_ylim(0, 1.05)
     ax1.set_ylabel("success rate (Wilson 95 % CI)")
@@ -756,13 +779,14 @@ def main_search(argv: Sequence[str] | None = None) -> int:
 
 
 __all__ = [
-    "METHODS",
     "BenchSet",
     "DrawRanges",
+    "METHODS",
     "VariantConfig",
     "aggregate",
     "aggregate_by",
     "bench_set_from_dict",
+    "build_parser",
     "builtin_sets",
     "generate_scenarios",
     "line_abreast",

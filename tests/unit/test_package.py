@@ -11,7 +11,7 @@ import swarm
 from swarm.cli import DELEGATED, build_parser
 
 CORE = ["graph", "controller", "decision", "planning", "dynamics", "plume", "config",
-        "messages", "metrics", "simulator", "agent_logic", "errors"]
+        "messages", "metrics", "simulator", "agent_logic", "errors", "baselines"]
 FORBIDDEN = {"zenoh", "pymavlink", "socket", "time", "subprocess", "threading", "os"}
 
 
