@@ -34,9 +34,10 @@ def _check_launch(summary: dict, out) -> None:
 
 def test_launch_paper_consensus_over_processes(tmp_path):
     out = tmp_path / "run"
-    # 45 s rather than the scenario's 30: the agents' 500 Hz control loop runs late on a
-    # loaded 2-core machine, which slows the approach (the batch arrives at 22 s).
-    summary = launch("paper-consensus", out, time_scale=2.0, duration_s=45.0)
+    # Real time and 40 s rather than the scenario's 30: the scenario controls at 500 Hz
+    # (the batch's rate for the paper's accuracy), which 4 agent processes on 2 loaded
+    # cores cannot keep faster than real time; late ticks slow the approach.
+    summary = launch("paper-consensus", out, time_scale=1.0, duration_s=40.0)
     _check_launch(summary, out)
     sc = load_scenario("paper-consensus")
     assert max(summary["final_distance_to_source_m"]) < sc.success_radius_m
