@@ -58,7 +58,7 @@ from swarm.graph import Graph
 from swarm.planning import CAST, IDLE, SEARCH, SURGE
 
 # The simulator's own rate-to-steps rounding, so "the same timing" is literally the same.
-from swarm.simulator import RunResult, _every
+from swarm.simulator import RunResult, random_streams, timing_of
 
 
 class _Frozen(BaseModel):
@@ -505,17 +505,11 @@ def simulate_baseline(
     g.require_leader_reaches_all()
     n = g.n
     gains, dyn = sc.gains, sc.dynamics
-    dt = 1.0 / sc.rates.physics_hz
-    steps = int(round(sc.duration_s * sc.rates.physics_hz))
-    ctrl_every = _every(sc.rates.control_hz, sc.rates.physics_hz)
-    sense_every = _every(sc.rates.sensing_hz, sc.rates.physics_hz)
-    rec_every = _every(sc.rates.record_hz, sc.rates.physics_hz)
-    plume_every = _every(1.0 / sc.plume.dt, sc.rates.physics_hz)
-    sensing_dt = sense_every * dt
-    plume_dt = plume_every * dt
-
-    seeds = np.random.SeedSequence(sc.seed).spawn(4)
-    wind_rng, plume_rng, sensor_rng, plan_rng = (np.random.default_rng(s) for s in seeds)
+    tm = timing_of(sc)
+    dt, steps, sensing_dt, plume_dt = tm.dt, tm.steps, tm.sensing_dt, tm.plume_dt
+    ctrl_every, sense_every, rec_every, plume_every = (
+        tm.ctrl_every, tm.sense_every, tm.rec_every, tm.plume_every)
+    wind_rng, plume_rng, sensor_rng, plan_rng = random_streams(sc.seed)
 
     x = np.array(sc.initial_positions, dtype=float)
     paper_like = method == "paper-consensus+"

@@ -45,6 +45,41 @@ def _every(rate_hz: float, physics_hz: float) -> int:
     return max(1, int(round(physics_hz / rate_hz)))
 
 
+@dataclass(frozen=True)
+class Timing:
+    """Physics step dt (s) and how many physics steps apart everything else runs."""
+
+    dt: float
+    steps: int
+    ctrl_every: int
+    sense_every: int
+    rec_every: int
+    plume_every: int
+
+    @property
+    def sensing_dt(self) -> float:
+        return self.sense_every * self.dt
+
+    @property
+    def plume_dt(self) -> float:
+        return self.plume_every * self.dt
+
+
+def timing_of(sc: Scenario) -> Timing:
+    """The loop timing of a scenario, shared by every batch loop (simulator, baselines)."""
+    hz = sc.rates.physics_hz
+    return Timing(
+        dt=1.0 / hz, steps=int(round(sc.duration_s * hz)),
+        ctrl_every=_every(sc.rates.control_hz, hz), sense_every=_every(sc.rates.sensing_hz, hz),
+        rec_every=_every(sc.rates.record_hz, hz), plume_every=_every(1.0 / sc.plume.dt, hz),
+    )
+
+
+def random_streams(seed: int) -> tuple[np.random.Generator, ...]:
+    """(wind, plume, sensor, planning) generators, independent, from one seed."""
+    return tuple(np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(4))
+
+
 def simulate(
     scenario: Scenario,
     graph: Graph | None = None,
@@ -57,17 +92,11 @@ def simulate(
     g.require_leader_reaches_all()
     n = g.n
     gains, dyn = sc.gains, sc.dynamics
-    dt = 1.0 / sc.rates.physics_hz
-    steps = int(round(sc.duration_s * sc.rates.physics_hz))
-    ctrl_every = _every(sc.rates.control_hz, sc.rates.physics_hz)
-    sense_every = _every(sc.rates.sensing_hz, sc.rates.physics_hz)
-    rec_every = _every(sc.rates.record_hz, sc.rates.physics_hz)
-    plume_every = _every(1.0 / sc.plume.dt, sc.rates.physics_hz)
-    sensing_dt = sense_every * dt
-    plume_dt = plume_every * dt
-
-    seeds = np.random.SeedSequence(sc.seed).spawn(4)
-    wind_rng, plume_rng, sensor_rng, plan_rng = (np.random.default_rng(s) for s in seeds)
+    tm = timing_of(sc)
+    dt, steps, sensing_dt, plume_dt = tm.dt, tm.steps, tm.sensing_dt, tm.plume_dt
+    ctrl_every, sense_every, rec_every, plume_every = (
+        tm.ctrl_every, tm.sense_every, tm.rec_every, tm.plume_every)
+    wind_rng, plume_rng, sensor_rng, plan_rng = random_streams(sc.seed)
 
     if graph is None:
         x = np.array(sc.initial_positions, dtype=float)
@@ -168,4 +197,4 @@ def simulate(
     )
 
 
-__all__ = ["RunResult", "simulate"]
+__all__ = ["RunResult", "Timing", "random_streams", "simulate", "timing_of"]
