@@ -310,7 +310,9 @@ def test_waits_before_epoch_then_stops(router: str) -> None:
             truths = Collector()
             tr.subscribe(tr.keys.truth(), PlumeTruth, truths)
             assert wait_until(lambda: "plume" in tr.alive_roles())
-            assert out.getvalue().startswith(f"{READY_PREFIX} (scenario plume-consensus")
+            # The token can be seen before the ready line is written: wait for both.
+            assert wait_until(
+                lambda: out.getvalue().startswith(f"{READY_PREFIX} (scenario plume-consensus"))
             with pytest.raises(LinkError):
                 tr.query_samples([[5.0, 0.0]], timeout_s=0.5)
             assert truths.items == []
