@@ -58,7 +58,13 @@ from swarm.graph import Graph
 from swarm.planning import CAST, IDLE, SEARCH, SURGE
 
 # The simulator's own rate-to-steps rounding, so "the same timing" is literally the same.
-from swarm.simulator import RunResult, random_streams, timing_of
+from swarm.simulator import (
+    RunResult,
+    SeriesRecorder,
+    random_streams,
+    step_environment,
+    timing_of,
+)
 
 
 class _Frozen(BaseModel):
@@ -507,8 +513,7 @@ def simulate_baseline(
     gains, dyn = sc.gains, sc.dynamics
     tm = timing_of(sc)
     dt, steps, sensing_dt, plume_dt = tm.dt, tm.steps, tm.sensing_dt, tm.plume_dt
-    ctrl_every, sense_every, rec_every, plume_every = (
-        tm.ctrl_every, tm.sense_every, tm.rec_every, tm.plume_every)
+    ctrl_every, sense_every, plume_every = tm.ctrl_every, tm.sense_every, tm.plume_every
     wind_rng, plume_rng, sensor_rng, plan_rng = random_streams(sc.seed)
 
     x = np.array(sc.initial_positions, dtype=float)
@@ -537,30 +542,20 @@ def simulate_baseline(
     wind_state = plume.initial_wind(sc.wind)
     plume_state = plume.initial_plume(sc.plume)
     for _ in range(int(round(sc.plume.warmup_s / plume_dt))):
-        wind_state = plume.step_wind(wind_state, sc.wind, plume_dt, wind_rng, gains.omega_max)
-        plume_state = plume.step_plume(
-            plume_state, sc.plume, plume.wind_velocity(wind_state, sc.wind), plume_dt, plume_rng
-        )
+        wind_state, plume_state = step_environment(
+            wind_state, plume_state, sc, plume_dt, wind_rng, plume_rng)
     mask = g.adjacency > 0
     reading = np.zeros(n)
     modes = np.zeros(n, dtype=int)
 
-    n_rec = steps // rec_every + 1 if record else 0
-    rec = {k: np.zeros((n_rec, n, 2)) for k in ("x", "ref", "eps", "s", "u")}
-    rec_t = np.zeros(n_rec)
-    rec_c = np.zeros((n_rec, n))
-    rec_m = np.zeros((n_rec, n), dtype=np.int8)
-    ri = 0
+    rec = SeriesRecorder(tm, n, record)
     report_every = max(1, steps // 50)
 
     for k in range(steps + 1):
         t = k * dt
         if k % plume_every == 0:
-            wind_state = plume.step_wind(wind_state, sc.wind, plume_dt, wind_rng, gains.omega_max)
-            plume_state = plume.step_plume(
-                plume_state, sc.plume, plume.wind_velocity(wind_state, sc.wind), plume_dt,
-                plume_rng,
-            )
+            wind_state, plume_state = step_environment(
+                wind_state, plume_state, sc, plume_dt, wind_rng, plume_rng)
         if k % sense_every == 0:
             true_c = plume.concentration(plume_state, sc.plume, x)
             true_w = plume.wind_at(wind_state, sc.wind, x)
@@ -587,21 +582,14 @@ def simulate_baseline(
             else:
                 u = follow(p.follower, x, waypoints, cruise, f_hat, gains.max_speed)
                 eps = x - waypoints
-        if record and k % rec_every == 0 and ri < n_rec:
-            rec_t[ri] = t
-            rec["x"][ri], rec["ref"][ri], rec["u"][ri] = x, waypoints, u
-            rec["eps"][ri], rec["s"][ri] = eps, s_val
-            rec_c[ri], rec_m[ri] = reading, modes
-            ri += 1
+        rec.maybe_add(k, t, x, waypoints, eps, s_val, u, reading, modes)
         if progress is not None and k % report_every == 0:
             progress(t, sc.duration_s)
         if k < steps:
             x, v = dynamics.step(dyn, x, v, u, t, dt)
 
-    return RunResult(
-        scenario=sc, times=rec_t[:ri], positions=rec["x"][:ri], references=rec["ref"][:ri],
-        eps=rec["eps"][:ri], s=rec["s"][:ri], u=rec["u"][:ri],
-        concentration=rec_c[:ri], modes=rec_m[:ri], source=source, offsets=offsets,
+    return rec.result(
+        scenario=sc, source=source, offsets=offsets,
         final_filaments=plume_state.positions[plume_state.active, :2],
         wind_direction=float(wind_state.direction),
     )

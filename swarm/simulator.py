@@ -80,6 +80,47 @@ def random_streams(seed: int) -> tuple[np.random.Generator, ...]:
     return tuple(np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(4))
 
 
+def step_environment(wind_state, plume_state, sc: Scenario, plume_dt: float,
+                     wind_rng: np.random.Generator, plume_rng: np.random.Generator):
+    """Advance the wind, then the plume in that wind, by plume_dt. Returns both states."""
+    wind_state = plume.step_wind(wind_state, sc.wind, plume_dt, wind_rng, sc.gains.omega_max)
+    plume_state = plume.step_plume(
+        plume_state, sc.plume, plume.wind_velocity(wind_state, sc.wind), plume_dt, plume_rng
+    )
+    return wind_state, plume_state
+
+
+class SeriesRecorder:
+    """Preallocated (T, N, ...) series of a batch loop, sampled every rec_every steps."""
+
+    def __init__(self, tm: Timing, n: int, enabled: bool = True) -> None:
+        self.rec_every = tm.rec_every
+        size = tm.steps // tm.rec_every + 1 if enabled else 0
+        self.vec = {k: np.zeros((size, n, 2)) for k in ("x", "ref", "eps", "s", "u")}
+        self.t = np.zeros(size)
+        self.c = np.zeros((size, n))
+        self.m = np.zeros((size, n), dtype=np.int8)
+        self.i = 0
+
+    def maybe_add(self, k: int, t: float, x, ref, eps, s, u, conc, modes) -> None:
+        if k % self.rec_every or self.i >= self.t.size:
+            return
+        i = self.i
+        self.t[i] = t
+        for key, val in (("x", x), ("ref", ref), ("eps", eps), ("s", s), ("u", u)):
+            self.vec[key][i] = val
+        self.c[i], self.m[i] = conc, modes
+        self.i += 1
+
+    def result(self, **fields) -> RunResult:
+        i = self.i
+        return RunResult(
+            times=self.t[:i], positions=self.vec["x"][:i], references=self.vec["ref"][:i],
+            eps=self.vec["eps"][:i], s=self.vec["s"][:i], u=self.vec["u"][:i],
+            concentration=self.c[:i], modes=self.m[:i], **fields,
+        )
+
+
 def simulate(
     scenario: Scenario,
     graph: Graph | None = None,
@@ -94,8 +135,7 @@ def simulate(
     gains, dyn = sc.gains, sc.dynamics
     tm = timing_of(sc)
     dt, steps, sensing_dt, plume_dt = tm.dt, tm.steps, tm.sensing_dt, tm.plume_dt
-    ctrl_every, sense_every, rec_every, plume_every = (
-        tm.ctrl_every, tm.sense_every, tm.rec_every, tm.plume_every)
+    ctrl_every, sense_every, plume_every = tm.ctrl_every, tm.sense_every, tm.plume_every
     wind_rng, plume_rng, sensor_rng, plan_rng = random_streams(sc.seed)
 
     if graph is None:
@@ -121,33 +161,22 @@ def simulate(
     )
     if not fixed:
         for _ in range(int(round(sc.plume.warmup_s / plume_dt))):
-            wind_state = plume.step_wind(wind_state, sc.wind, plume_dt, wind_rng, gains.omega_max)
-            plume_state = plume.step_plume(
-                plume_state, sc.plume, plume.wind_velocity(wind_state, sc.wind), plume_dt,
-                plume_rng,
-            )
+            wind_state, plume_state = step_environment(
+                wind_state, plume_state, sc, plume_dt, wind_rng, plume_rng)
     # Each agent's in-neighbours, padded to the largest in-degree K: (N, K).
     neighbour_index, neighbour_mask = g.padded_in_neighbours()
     reading = np.zeros(n)
     modes = np.zeros(n, dtype=int)
     eps = s_val = np.zeros((n, 2))
 
-    n_rec = steps // rec_every + 1 if record else 0
-    rec = {k: np.zeros((n_rec, n, 2)) for k in ("x", "ref", "eps", "s", "u")}
-    rec_t = np.zeros(n_rec)
-    rec_c = np.zeros((n_rec, n))
-    rec_m = np.zeros((n_rec, n), dtype=np.int8)
-    ri = 0
+    rec = SeriesRecorder(tm, n, record)
     report_every = max(1, steps // 50)
 
     for k in range(steps + 1):
         t = k * dt
         if not fixed and k % plume_every == 0:
-            wind_state = plume.step_wind(wind_state, sc.wind, plume_dt, wind_rng, gains.omega_max)
-            plume_state = plume.step_plume(
-                plume_state, sc.plume, plume.wind_velocity(wind_state, sc.wind), plume_dt,
-                plume_rng,
-            )
+            wind_state, plume_state = step_environment(
+                wind_state, plume_state, sc, plume_dt, wind_rng, plume_rng)
         if not fixed and k % sense_every == 0:
             true_c = plume.concentration(plume_state, sc.plume, x)
             true_w = plume.wind_at(wind_state, sc.wind, x)
@@ -177,24 +206,25 @@ def simulate(
                 previous_jacobi=jacobi, inverse=inverse,
             )
             u, jacobi, eps, s_val = out.u, out.jacobi_term, out.eps, out.s
-        if record and k % rec_every == 0 and ri < n_rec:
-            rec_t[ri] = t
-            rec["x"][ri], rec["ref"][ri], rec["eps"][ri] = x, reference, eps
-            rec["s"][ri], rec["u"][ri] = s_val, u
-            rec_c[ri], rec_m[ri] = reading, modes
-            ri += 1
+        rec.maybe_add(k, t, x, reference, eps, s_val, u, reading, modes)
         if progress is not None and k % report_every == 0:
             progress(t, sc.duration_s)
         if k < steps:
             x, v = dynamics.step(dyn, x, v, u, t, dt)
 
     filaments = plume_state.positions[plume_state.active, :2] if not fixed else np.zeros((0, 2))
-    return RunResult(
-        scenario=sc, times=rec_t[:ri], positions=rec["x"][:ri], references=rec["ref"][:ri],
-        eps=rec["eps"][:ri], s=rec["s"][:ri], u=rec["u"][:ri], concentration=rec_c[:ri],
-        modes=rec_m[:ri], source=source, offsets=offsets, final_filaments=filaments,
+    return rec.result(
+        scenario=sc, source=source, offsets=offsets, final_filaments=filaments,
         wind_direction=0.0 if fixed else float(wind_state.direction),
     )
 
 
-__all__ = ["RunResult", "Timing", "random_streams", "simulate", "timing_of"]
+__all__ = [
+    "RunResult",
+    "SeriesRecorder",
+    "Timing",
+    "random_streams",
+    "simulate",
+    "step_environment",
+    "timing_of",
+]
