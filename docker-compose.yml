@@ -63,7 +63,7 @@ x-service: &service
 
 # Zenoh health: the process holds its liveliness token on the router, asked
 # from a short-lived client session. Python's argument is the token's key (with
-# {VAR} taken from the environment); the key layout is swarm.transport's, swarm
+# {VAR} taken from the environment); the key layout is swarm.net.transport's, swarm
 # prefix "swarm". It imports zenoh alone: importing the swarm package (pydantic,
 # numpy) would cost a busy host ~1 s of CPU per check and per container.
 x-zenoh-alive-code: &zenoh-alive-code |

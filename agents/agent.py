@@ -1,4 +1,4 @@
-"""The agent process: `swarm agent --id N` (a thin shell over swarm.agent_logic).
+"""The agent process: `swarm agent --id N` (a thin shell over swarm.runtime.agent_logic).
 
 It connects to its vehicle over MAVLink (waits for the heartbeat, streams
 setpoints, arms, enters OFFBOARD, checks ACKs and the reported mode) and to
@@ -13,48 +13,77 @@ from __future__ import annotations
 
 import argparse
 import logging
-import signal
 import sys
 import threading
 import time
+from typing import Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field
 
-from swarm import agent_logic
-from swarm.clock import SimClock
-from swarm.config import format_validation_error
-from swarm.errors import ConfigError, LinkError, SwarmError
-from swarm.transport import NetworkConfig, add_network_args, network_config_from_args
+from swarm.app import shell
+from swarm.core.errors import ConfigError, LinkError, SwarmError
+from swarm.net.netconfig import NetworkConfig
+from swarm.runtime import agent_logic
+from swarm.runtime.clock import SimClock
+from swarm.runtime.loopstats import BoundedStats
 
 log = logging.getLogger("swarm.agent")
 
 
 class AgentConfig(BaseModel):
-    model_config = ConfigDict(frozen=True, extra="forbid")
+    """Everything one agent process needs; also its command line (``swarm.app.shell``)."""
 
-    agent_id: int = Field(ge=1, le=255, description="1-based; also the MAVLink system id")
-    scenario: str = "plume-consensus"
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
+    agent_id: int = Field(ge=1, le=255, description="agent id, 1-based; also the MAVLink "
+                          "system id", json_schema_extra={"flag": "--id", "env": "AGENT_ID",
+                                                          "metavar": "N"})
+    scenario: str = Field("plume-consensus", description="built-in scenario name or TOML file",
+                          json_schema_extra={"env": "SCENARIO", "metavar": "NAME_OR_FILE"})
+    mavlink_listen: str | None = Field(
+        None, description="HOST:PORT this agent binds for MAVLink (default 0.0.0.0:"
+        "PORT_BASE+id-1, the PX4 SITL offboard port)", json_schema_extra={"metavar": "HOST:PORT"})
+    vehicle_address: str | None = Field(
+        None, description="HOST:PORT of the vehicle (default: learned from its packets)",
+        json_schema_extra={"flag": "--vehicle", "metavar": "HOST:PORT"})
+    port_base: int = Field(14540, ge=1, le=65535 - 255, description="PX4 offboard port base",
+                           json_schema_extra={"env": "PORT_BASE", "metavar": "P"})
+    signing_key: str | None = Field(
+        None, pattern=r"^[0-9A-Fa-f]{64}$", description="MAVLink 2 signing key, 64 hex "
+        "characters", json_schema_extra={"metavar": "HEX"})
+    epoch: float | None = Field(None, description="UNIX time of sim t = 0 shared by the launch "
+                                "(default: now)", json_schema_extra={"env": "SWARM_EPOCH",
+                                                                     "metavar": "UNIX_S"})
+    time_scale: float = Field(1.0, gt=0.0, le=1000.0, description="sim seconds per wall second "
+                              "(real vehicles need 1)",
+                              json_schema_extra={"env": "TIME_SCALE", "metavar": "X"})
+    staleness_s: float = Field(1.0, gt=0.0, description="ignore neighbour data older than this, "
+                               "sim s", json_schema_extra={"metavar": "S"})
+    inverse: Literal["local", "distributed"] | None = Field(
+        None, description="form of (Lambda H)^-1 (default: the scenario's; centralised "
+        "becomes distributed)")
+    duration_s: float | None = Field(None, gt=0.0, description="stop after this sim time, s "
+                                     "(default: run until signalled)",
+                                     json_schema_extra={"metavar": "S"})
+    reclaim_offboard: bool = Field(
+        True, description="do not re-enter OFFBOARD when the vehicle leaves it (its "
+        "offboard-loss failsafe, or a pilot taking over); default: retry",
+        json_schema_extra={"flag": "--no-reclaim"})
+    reclaim_offboard_s: float = Field(
+        5.0, gt=0.0, description="re-enter OFFBOARD this often after the vehicle left it, sim s",
+        json_schema_extra={"flag": "--reclaim-every", "metavar": "S"})
+    stats_file: str | None = Field(
+        None, description="write loop timing, CPU, memory and neighbour latency as JSON here "
+        "at exit (used by `swarm bench system`)", json_schema_extra={"metavar": "PATH"})
+    heartbeat_timeout_s: float = Field(15.0, gt=0.0, description="wall s to wait for the "
+                                       "vehicle's first heartbeat and position",
+                                       json_schema_extra={"metavar": "S"})
     network: NetworkConfig = NetworkConfig()
-    mavlink_listen: str | None = Field(None, description="HOST:PORT to bind (PX4: 14540+i)")
-    vehicle_address: str | None = Field(None, description="HOST:PORT of the vehicle")
-    port_base: int = 14540
-    signing_key: str | None = Field(None, description="64 hex chars, MAVLink 2 signing")
-    epoch: float | None = Field(None, description="UNIX time of sim t = 0 (shared clock)")
-    time_scale: float = Field(1.0, gt=0.0)
-    staleness_s: float = Field(1.0, gt=0.0,
-                               description="sim s after which neighbour data is ignored")
-    inverse: str | None = Field(None, pattern="^(local|distributed)$")
-    duration_s: float | None = Field(None, gt=0.0, description="stop after this sim time")
-    reclaim_offboard_s: float | None = Field(
-        5.0, gt=0.0, description="re-enter OFFBOARD this often (sim s) after the vehicle "
-        "left it (offboard-loss failsafe); None = never (leave it to the pilot)")
-    stats_file: str | None = Field(None, description="write loop timing / latency JSON here")
-    heartbeat_timeout_s: float = Field(15.0, gt=0.0)
 
 
 def _validated(config: AgentConfig):
-    from swarm.scenarios import load_scenario
+    from swarm.app.scenarios import load_scenario
 
     sc = load_scenario(config.scenario)
     if config.agent_id > sc.n_agents:
@@ -75,11 +104,11 @@ def run(config: AgentConfig, stop_event: threading.Event | None = None,
                      config.time_scale)
     aid = config.agent_id
     if transport is None:
-        from swarm.transport import ZenohTransport
+        from swarm.net.zenoh_transport import ZenohTransport
 
         transport = ZenohTransport(config.network)
     if vehicle is None:
-        from swarm.mavlink_link import MavlinkVehicleLink
+        from swarm.mavlink.link import MavlinkVehicleLink
 
         key = bytes.fromhex(config.signing_key) if config.signing_key else None
         vehicle = MavlinkVehicleLink(
@@ -126,7 +155,7 @@ def _fly(sc, config, clock, transport, vehicle, stop, rng) -> int:
     overruns = 0
     t_report = 0.0
     last_drops: dict[str, int] = {}
-    lateness: list[float] = []  # wall s each tick woke after its schedule
+    lateness = BoundedStats()  # wall s each tick woke after its schedule
     t_reclaim = -np.inf
     left_offboard = False
     wall_start, cpu_start = time.monotonic(), time.process_time()
@@ -136,7 +165,7 @@ def _fly(sc, config, clock, transport, vehicle, stop, rng) -> int:
         while not stop.is_set():
             clock.sleep_until(t_next)
             t = clock.now()
-            lateness.append(clock.wall_seconds(t - t_next))
+            lateness.add(clock.wall_seconds(t - t_next))
             if config.duration_s is not None and t >= config.duration_s:
                 break
             fix = vehicle.latest_position()
@@ -178,8 +207,7 @@ def _fly(sc, config, clock, transport, vehicle, stop, rng) -> int:
                 if not left_offboard:
                     log.warning("agent %d: vehicle left OFFBOARD (now %s)", aid, mode)
                     left_offboard = True
-                if config.reclaim_offboard_s is not None and t - t_reclaim >= \
-                        config.reclaim_offboard_s:
+                if config.reclaim_offboard and t - t_reclaim >= config.reclaim_offboard_s:
                     t_reclaim = t
                     try:
                         vehicle.set_offboard(prestream_s=0.3)
@@ -212,22 +240,22 @@ def _fly(sc, config, clock, transport, vehicle, stop, rng) -> int:
     return 0
 
 
-def _write_stats(path, sc, lateness, overruns, wall_start, cpu_start, latencies, scale):
+def _write_stats(path, sc, lateness: BoundedStats, overruns, wall_start, cpu_start,
+                 latencies, scale):
     """Loop timing, CPU and memory of this process, neighbour-state latency (JSON)."""
     import json
     import resource
 
     wall = time.monotonic() - wall_start
-    late = np.array(lateness) * 1e3 if lateness else np.zeros(1)
     lat = np.array(latencies) / scale * 1e3 if latencies else np.zeros(0)
     stats = {
         "control_hz_sim": sc.rates.control_hz,
         "time_scale": scale,
-        "ticks": len(lateness),
-        "achieved_hz_wall": len(lateness) / wall if wall > 0 else 0.0,
-        "jitter_ms_p50": float(np.percentile(late, 50)),
-        "jitter_ms_p99": float(np.percentile(late, 99)),
-        "jitter_ms_max": float(late.max()),
+        "ticks": lateness.count,
+        "achieved_hz_wall": lateness.count / wall if wall > 0 else 0.0,
+        "jitter_ms_p50": lateness.percentile(50) * 1e3,
+        "jitter_ms_p99": lateness.percentile(99) * 1e3,
+        "jitter_ms_max": lateness.max * 1e3,
         "overruns": overruns,
         "cpu_fraction": (time.process_time() - cpu_start) / wall if wall > 0 else 0.0,
         "max_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
@@ -239,79 +267,29 @@ def _write_stats(path, sc, lateness, overruns, wall_start, cpu_start, latencies,
         json.dump(stats, fh, indent=2)
 
 
-def build_parser(prog: str = "swarm agent") -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+def build_parser(prog: str = "swarm agent") -> tuple[argparse.ArgumentParser, list]:
+    """The agent's command line, built from AgentConfig: (parser, option specs)."""
+    p = shell.OneLineParser(
         prog=prog, description="Run one agent: decision, planning and sliding-mode control; "
-        "neighbour states over Zenoh, velocity setpoints to its vehicle over MAVLink.")
-    p.add_argument("--id", type=int, required=True, dest="agent_id",
-                   help="agent id, 1-based (also the MAVLink system id)")
-    p.add_argument("--scenario", default="plume-consensus",
-                   help="built-in scenario name or TOML file (default: plume-consensus)")
-    p.add_argument("--mavlink-listen", help="HOST:PORT this agent binds for MAVLink "
-                   "(default 0.0.0.0:14540+id-1, the PX4 SITL offboard port)")
-    p.add_argument("--vehicle", dest="vehicle_address",
-                   help="HOST:PORT of the vehicle (default: learned from its packets)")
-    p.add_argument("--port-base", type=int, default=14540,
-                   help="PX4 offboard port base (default 14540)")
-    p.add_argument("--signing-key", help="MAVLink 2 signing key, 64 hex characters")
-    p.add_argument("--epoch", type=float, help="UNIX time of sim t = 0 (default: now)")
-    p.add_argument("--time-scale", type=float, default=1.0,
-                   help="sim seconds per wall second (default 1.0; real vehicles need 1.0)")
-    p.add_argument("--staleness", type=float, default=1.0, dest="staleness_s",
-                   help="ignore neighbour data older than this, sim s (default 1.0)")
-    p.add_argument("--inverse", choices=["local", "distributed"],
-                   help="form of (Lambda H)^-1 (default: the scenario's; centralised "
-                   "becomes distributed)")
-    p.add_argument("--duration", type=float, dest="duration_s",
-                   help="stop after this sim time, s (default: run until signalled)")
-    p.add_argument("--no-reclaim", action="store_true",
-                   help="do not re-enter OFFBOARD when the vehicle leaves it (e.g. after its "
-                   "offboard-loss failsafe, or a pilot taking over); default: retry every 5 s")
-    p.add_argument("--stats-file", help="write loop timing, CPU, memory and neighbour "
-                   "latency as JSON here at exit (used by `swarm bench system`)")
-    p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
-    add_network_args(p)
-    return p
-
-
-def _install_signal_handlers(stop: threading.Event) -> None:
-    def handler(signum, _frame):
-        stop.set()
-
-    signal.signal(signal.SIGINT, handler)
-    signal.signal(signal.SIGTERM, handler)
+        "neighbour states over Zenoh, velocity setpoints to its vehicle over MAVLink. "
+        "SIGINT/SIGTERM: hold, disarm, exit 0; link failure: exit 1; bad input: exit 2.")
+    specs = shell.add_model_options(p, AgentConfig)
+    shell.add_log_option(p)
+    return p, specs
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    ns = parser.parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if ns.verbose else logging.INFO,
-                        format="%(asctime)s %(name)s %(levelname)s %(message)s", stream=sys.stderr)
-    try:
-        network = network_config_from_args(ns)
-        fields = {k: getattr(ns, k) for k in (
-            "agent_id", "scenario", "mavlink_listen", "vehicle_address", "port_base",
-            "signing_key", "epoch", "time_scale", "staleness_s", "inverse", "duration_s",
-            "stats_file")}
-        if ns.no_reclaim:
-            fields["reclaim_offboard_s"] = None
-        config = AgentConfig(network=network, **fields)
-        if config.signing_key is not None and len(bytes.fromhex(config.signing_key)) != 32:
-            raise ConfigError("--signing-key: need 32 bytes (64 hex characters)")
-        _validated(config)
-    except ValidationError as err:
-        print(format_validation_error(err, "swarm agent"), file=sys.stderr)
-        return 2
-    except (ConfigError, ValueError) as err:
-        print(f"swarm agent: error: {err}", file=sys.stderr)
-        return 2
-    stop = threading.Event()
-    _install_signal_handlers(stop)
-    try:
-        return run(config, stop)
-    except LinkError as err:
-        print(f"swarm agent {config.agent_id}: link error: {err}", file=sys.stderr)
-        return 1
+    parser, specs = build_parser()
+
+    def parse():
+        config, ns = shell.parse_model(AgentConfig, parser, specs, argv)
+        _validated(config)  # the scenario exists, has this agent, and its graph is sound
+        return config, ns
+
+    return shell.run_process(parser.prog, parse, lambda config, stop: run(config, stop))
+
+
+__all__ = ["AgentConfig", "build_parser", "main", "run"]
 
 
 if __name__ == "__main__":

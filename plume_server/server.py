@@ -1,5 +1,5 @@
 """The plume server process: simulates the odor plume and the wind, and tells each
-vehicle what its sensors read (a shell around the pure ``swarm.plume``).
+vehicle what its sensors read (a shell around the pure ``swarm.core.plume``).
 
 Data flow (DESIGN.md section 2)::
 
@@ -18,7 +18,7 @@ not depend on how busy the host is. Before t = 0 (an epoch in the future) the
 server only holds its liveliness token: no readings, no truth, no queryable.
 
 Randomness: ``numpy.random.SeedSequence(scenario.seed).spawn(3)`` gives the wind,
-plume and sensor generators, the first three streams ``swarm.simulator`` uses,
+plume and sensor generators, the first three streams ``swarm.sim.simulator`` uses,
 so a seed means the same plume in both shells (up to the real-time schedule:
 when a reading is taken depends on the host).
 
@@ -45,31 +45,27 @@ import argparse
 import itertools
 import logging
 import math
-import signal
 import sys
 import threading
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import IO, Any, NoReturn
+from typing import IO
 
 import numpy as np
 import zenoh
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from swarm import plume
-from swarm.clock import SimClock
-from swarm.config import Scenario, format_validation_error
-from swarm.errors import ConfigError, LinkError, MessageError
-from swarm.messages import MAX_FILAMENTS, AgentState, PlumeTruth, SensorReading
-from swarm.scenarios import load_scenario
-from swarm.transport import (
-    NetworkConfig,
-    Transport,
-    ZenohTransport,
-    add_network_args,
-    network_config_from_args,
-)
+from swarm.app import shell
+from swarm.app.scenarios import load_scenario
+from swarm.core import plume
+from swarm.core.config import Scenario
+from swarm.core.errors import MessageError
+from swarm.net.messages import MAX_FILAMENTS, AgentState, PlumeTruth, SensorReading
+from swarm.net.netconfig import NetworkConfig
+from swarm.net.transport import Transport
+from swarm.net.zenoh_transport import ZenohTransport
+from swarm.runtime.clock import SimClock
 
 _log = logging.getLogger(__name__)
 
@@ -108,15 +104,27 @@ class PlumeServerConfig(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
-    scenario: str = "plume-consensus"
+    scenario: str = Field("plume-consensus", description="built-in scenario name (see `swarm "
+                          "scenarios`) or a TOML file",
+                          json_schema_extra={"env": "SCENARIO", "metavar": "NAME_OR_FILE"})
+    epoch: float | None = Field(None, description="UNIX time of sim t = 0 shared by the launch "
+                                "(default: when the server is ready); before it the server "
+                                "only holds its liveliness token",
+                                json_schema_extra={"env": "SWARM_EPOCH", "metavar": "UNIX_S"})
+    time_scale: float = Field(1.0, gt=0.0, le=1000.0, description="sim seconds per wall second",
+                              json_schema_extra={"env": "TIME_SCALE", "metavar": "X"})
+    truth_hz: float = Field(1.0, gt=0.0, description="ground-truth publication rate, sim Hz")
+    seed: int | None = Field(None, ge=0, description="override the scenario's seed (wind, "
+                             "plume and sensor noise)")
+    max_filaments_published: int = Field(
+        MAX_FILAMENTS, ge=0, le=MAX_FILAMENTS, description="cap on the filament centres per "
+        "truth message", json_schema_extra={"flag": "--max-filaments"})
+    position_staleness_s: float = Field(
+        2.0, gt=0.0, description="an agent whose latest state is this old, sim s, gets no "
+        "readings", json_schema_extra={"flag": "--position-staleness"})
+    status_interval_s: float = Field(10.0, gt=0.0, description="wall s between status lines",
+                                     json_schema_extra={"flag": "--status-interval"})
     network: NetworkConfig = NetworkConfig()
-    epoch: float | None = None
-    time_scale: float = Field(1.0, gt=0.0)
-    truth_hz: float = Field(1.0, gt=0.0)
-    seed: int | None = None
-    max_filaments_published: int = Field(MAX_FILAMENTS, ge=0, le=MAX_FILAMENTS)
-    position_staleness_s: float = Field(2.0, gt=0.0)
-    status_interval_s: float = Field(10.0, gt=0.0)
 
 
 def load_server_scenario(config: PlumeServerConfig) -> Scenario:
@@ -466,42 +474,9 @@ def _loop(server: _Server, clock: SimClock, stop: threading.Event) -> None:
 # --------------------------------------------------------------------------- CLI
 
 
-def _finite_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not math.isfinite(value):
-        raise argparse.ArgumentTypeError(f"must be a finite number, got {text!r}")
-    return value
-
-
-def _filament_cap(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-    if not 0 <= value <= MAX_FILAMENTS:
-        raise argparse.ArgumentTypeError(f"must be 0..{MAX_FILAMENTS}, got {text!r}")
-    return value
-
-
-def _positive_float(text: str) -> float:
-    value = _finite_float(text)
-    if value <= 0.0:
-        raise argparse.ArgumentTypeError(f"must be a number > 0, got {text!r}")
-    return value
-
-
-class _Parser(argparse.ArgumentParser):
-    """An ArgumentParser whose errors are one line on stderr (exit 2), not usage + error."""
-
-    def error(self, message: str) -> NoReturn:
-        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
-
-
-def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
-    parser = _Parser(
+def build_parser(prog: str | None = None) -> tuple[argparse.ArgumentParser, list]:
+    """The plume server's command line, built from PlumeServerConfig: (parser, specs)."""
+    parser = shell.OneLineParser(
         prog=prog or "swarm plume-server",
         description=(
             "Simulate the odor plume and the wind of a scenario and publish, over zenoh, "
@@ -514,118 +489,25 @@ def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
             "arguments or a bad scenario exit 2."
         ),
     )
-    parser.add_argument(
-        "--scenario",
-        metavar="NAME_OR_FILE",
-        default="plume-consensus",
-        help="built-in scenario name (see `swarm scenarios`) or a TOML file "
-        "(default: plume-consensus)",
-    )
-    parser.add_argument(
-        "--epoch",
-        type=_finite_float,
-        metavar="UNIX_S",
-        default=None,
-        help="UNIX time of sim t = 0 shared by the launch (default: when the server is "
-        "ready); before it the server only holds its liveliness token",
-    )
-    parser.add_argument(
-        "--time-scale",
-        type=_positive_float,
-        default=1.0,
-        metavar="X",
-        help="sim seconds per wall second (default 1)",
-    )
-    parser.add_argument(
-        "--seed",
-        type=int,
-        default=None,
-        metavar="N",
-        help="override the scenario's seed (wind, plume and sensor noise)",
-    )
-    parser.add_argument(
-        "--truth-hz",
-        type=_positive_float,
-        default=1.0,
-        metavar="HZ",
-        help="ground-truth publication rate, sim Hz (default 1)",
-    )
-    parser.add_argument(
-        "--max-filaments",
-        type=_filament_cap,
-        default=MAX_FILAMENTS,
-        metavar="N",
-        help=f"cap on the filament centres per truth message, 0..{MAX_FILAMENTS} "
-        f"(default {MAX_FILAMENTS})",
-    )
-    parser.add_argument(
-        "--log-level",
-        default="INFO",
-        choices=("DEBUG", "INFO", "WARNING", "ERROR"),
-        help="stderr log level (default INFO)",
-    )
-    add_network_args(parser)
-    return parser
-
-
-def config_from_args(args: argparse.Namespace) -> PlumeServerConfig:
-    """Validate parsed arguments; ConfigError names the flag and the value."""
-    network = network_config_from_args(args)
-    data: dict[str, Any] = {
-        "scenario": args.scenario,
-        "network": network,
-        "epoch": args.epoch,
-        "time_scale": args.time_scale,
-        "truth_hz": args.truth_hz,
-        "seed": args.seed,
-        "max_filaments_published": args.max_filaments,
-    }
-    try:
-        return PlumeServerConfig.model_validate(data)
-    except ValidationError as err:
-        raise ConfigError(format_validation_error(err, "plume server flags")) from None
+    specs = shell.add_model_options(parser, PlumeServerConfig)
+    shell.add_log_option(parser)
+    return parser, specs
 
 
 def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
     """CLI entry (`swarm plume-server ...`, `python -m plume_server ...`): the exit code."""
-    parser = build_parser(prog)
-    try:
-        args = parser.parse_args(argv)
-    except SystemExit as exc:  # --help (0) or a usage error (2), already printed
-        return exc.code if isinstance(exc.code, int) else 2
-    logging.basicConfig(
-        level=args.log_level,
-        stream=sys.stderr,
-        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
-    )
-    zenoh.init_log_from_env_or("error")
-    try:
-        config = config_from_args(args)
-        load_server_scenario(config)  # a bad scenario fails here, before connecting
-    except ConfigError as err:
-        # Multi-problem messages become one line: the contract is one clear line.
-        text = "; ".join(str(err).splitlines())
-        print(f"{parser.prog}: error: {text}", file=sys.stderr)
-        return 2
+    parser, specs = build_parser(prog)
 
-    stop = threading.Event()
-    previous: dict[int, Any] = {}
-    if threading.current_thread() is threading.main_thread():
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            previous[sig] = signal.signal(sig, lambda *_: stop.set())
-    try:
+    def parse():
+        config, ns = shell.parse_model(PlumeServerConfig, parser, specs, argv)
+        load_server_scenario(config)  # a bad scenario fails here, before connecting
+        return config, ns
+
+    def body(config: PlumeServerConfig, stop: threading.Event) -> int:
+        zenoh.init_log_from_env_or("error")
         return run(config, stop)
-    except ConfigError as err:
-        print(f"{parser.prog}: error: {'; '.join(str(err).splitlines())}", file=sys.stderr)
-        return 2
-    except LinkError as err:
-        print(f"{parser.prog}: error: {err}", file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:  # a SIGINT that arrived before the handler was installed
-        return 0
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+
+    return shell.run_process(parser.prog, parse, body)
 
 
 __all__ = [
@@ -635,7 +517,6 @@ __all__ = [
     "PlumeEngine",
     "PlumeServerConfig",
     "build_parser",
-    "config_from_args",
     "load_server_scenario",
     "main",
     "run",

@@ -1,78 +1,71 @@
-"""The `swarm` command: one entry point, one subcommand per job."""
+"""The `swarm` command: one entry point, one subcommand per job (the top layer).
+
+Jobs that run here (simulate, scenarios, bench) are subcommands of this parser.
+Process commands (agent, vehicle, plume-server, router, launch) are whole
+programs with their own options; they are found by name in the entry-point
+group ``swarm.commands`` (pyproject.toml), so this package never imports the
+applications built on it (``agents``, ``plume_server``).
+"""
 
 from __future__ import annotations
 
 import argparse
-import importlib
 import sys
 import time
+from importlib import metadata
 from pathlib import Path
 
-from swarm.errors import SwarmError
+from swarm import __version__
+from swarm.core.errors import ConfigError, GraphError, SwarmError
 
-# Subcommands that are whole programs of their own: (module, one-line help).
-DELEGATED = {
-    "agent": ("agents.agent", "run one agent process (Zenoh + MAVLink)"),
-    "vehicle": ("agents.vehicle", "run one simulated PX4-like vehicle (MAVLink over UDP)"),
-    "plume-server": ("plume_server.server", "run the plume server (sensor readings over Zenoh)"),
-    "router": ("swarm.router", "run a Zenoh router (no zenohd binary needed)"),
-    "launch": ("swarm.launcher", "launch a whole swarm as separate processes"),
+#: Entry-point group of the process commands.
+COMMAND_GROUP = "swarm.commands"
+
+#: One-line help of each process command, by name (the program is its entry point).
+PROCESS_COMMANDS = {
+    "agent": "run one agent process (Zenoh + MAVLink)",
+    "vehicle": "run one simulated PX4-like vehicle (MAVLink over UDP)",
+    "plume-server": "run the plume server (sensor readings over Zenoh)",
+    "router": "run a Zenoh router (no zenohd binary needed)",
+    "launch": "launch a whole swarm as separate processes",
 }
 
 
-class _Progress:
-    """Prints sim progress to stderr at most every `every_s` wall seconds."""
-
-    def __init__(self, label: str, every_s: float = 2.0) -> None:
-        self.label, self.every_s = label, every_s
-        self.start = self.last = time.monotonic()
-
-    def __call__(self, t: float, total: float) -> None:
-        now = time.monotonic()
-        if now - self.last >= self.every_s or t >= total:
-            self.last = now
-            pct = 100.0 * t / total if total else 100.0
-            print(f"  {self.label}: t = {t:6.1f} / {total:.0f} s ({pct:3.0f}%), "
-                  f"{now - self.start:.1f} s elapsed", file=sys.stderr, flush=True)
+def process_command(name: str):
+    """The main(argv) of a process command, from its entry point; None if not installed."""
+    found = metadata.entry_points(group=COMMAND_GROUP, name=name)
+    return next(iter(found)).load() if found else None
 
 
 def _cmd_simulate(ns: argparse.Namespace) -> int:
-    from swarm.rundir import write_run
-    from swarm.scenarios import load_scenario
-    from swarm.simulator import simulate
+    from tqdm import tqdm
 
-    overrides = {"seed": ns.seed, "duration_s": ns.duration}
-    sc = load_scenario(ns.scenario, **overrides)
+    from swarm.app.report import print_summary
+    from swarm.app.rundir import require_writable, write_run
+    from swarm.app.scenarios import load_scenario
+    from swarm.sim.simulator import simulate
+
+    sc = load_scenario(ns.scenario, seed=ns.seed, duration_s=ns.duration)
     out = Path(ns.out) if ns.out else Path("runs") / f"{sc.name}-seed{sc.seed}"
+    require_writable(out)  # before the run, not after it
     print(f"simulating {sc.name} ({sc.n_agents} agents, {sc.duration_s:g} s, seed {sc.seed})",
           flush=True)
     t0 = time.monotonic()
-    result = simulate(sc, progress=_Progress(sc.name))
+    with tqdm(total=sc.duration_s, unit="sim s", desc=sc.name, file=sys.stderr,
+              bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:g} sim s "
+              "[{elapsed}<{remaining}]", disable=None) as bar:
+        def progress(t: float, total: float) -> None:
+            bar.update(t - bar.n)
+
+        result = simulate(sc, progress=progress)
     summary = write_run(result, out, figures=not ns.no_figures,
                         extra={"shell": "batch", "wall_s": time.monotonic() - t0})
-    _print_summary(summary, out)
+    print_summary(summary, out, figures=not ns.no_figures)
     return 0
 
 
-def _print_summary(summary: dict, out: Path) -> None:
-    def fmt(v):
-        return "never" if v is None else f"{v:.2f} s"
-
-    print(f"wrote {out}/ (summary.json, timeseries.npz/.csv, figures)")
-    print(f"  final tracking error   {summary['final_tracking_error_m']:.3g} m "
-          f"(steady rms {summary['steady_tracking_error_rms_m']:.3g} m)")
-    print(f"  final consensus spread {summary['final_consensus_spread_m']:.3g} m")
-    print(f"  time to consensus      {fmt(summary['time_to_consensus_s'])} "
-          f"(theta = {summary['theta_m']:g} m); within 0.01 m: "
-          f"{fmt(summary['time_to_within_s'].get('0.01'))}")
-    dists = ", ".join(f"{d:.2f}" for d in summary["final_distance_to_source_m"][:8])
-    print(f"  distance to source     [{dists}] m")
-    print(f"  time to locate         {fmt(summary['time_to_locate_s'])} "
-          f"(radius {summary['success_radius_m']:g} m)")
-
-
 def _cmd_scenarios(ns: argparse.Namespace) -> int:
-    from swarm.scenarios import describe_builtins
+    from swarm.app.scenarios import describe_builtins
 
     for name, desc in describe_builtins():
         print(f"{name:18} {desc}")
@@ -81,14 +74,14 @@ def _cmd_scenarios(ns: argparse.Namespace) -> int:
 
 def _cmd_bench(ns: argparse.Namespace) -> int:
     if ns.suite == "system":
-        from swarm.bench_system import main as system_main
+        from swarm.bench.system import main as system_main
 
         return system_main(ns.rest)
     if ns.suite == "search":
-        from swarm.search_bench import main_search
+        from swarm.bench.search import main_search
 
         return main_search(ns.rest)
-    from swarm.benchmarks import print_core_bench
+    from swarm.bench.core import print_core_bench
 
     print_core_bench()
     return 0
@@ -100,15 +93,17 @@ def build_parser() -> argparse.ArgumentParser:
         description="Cooperative odor-source localization swarm (Sinha et al.): batch "
         "simulator, Zenoh agents, MAVLink vehicles.",
     )
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     p = sub.add_parser("simulate", help="run a scenario in the batch simulator",
                        description="Run every agent, vehicle and the plume in one process "
-                       "(deterministic for a seed) and write a run directory.")
+                       "(deterministic for a seed) and write a run directory. Bad input "
+                       "(scenario, --seed, an unwritable --out) exits 2 before simulating.")
     p.add_argument("scenario", nargs="?", default="plume-consensus",
                    help="built-in scenario name (see `swarm scenarios`) or a TOML file "
                    "(default: plume-consensus)")
     p.add_argument("--out", help="run directory (default: runs/NAME-seedN)")
-    p.add_argument("--seed", type=int, help="override the scenario's seed")
+    p.add_argument("--seed", type=int, help="override the scenario's seed (>= 0)")
     p.add_argument("--duration", type=float, help="override the duration, seconds")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     p.set_defaults(func=_cmd_simulate)
@@ -125,36 +120,41 @@ def build_parser() -> argparse.ArgumentParser:
                    help="which benchmark (default core)")
     p.add_argument("rest", nargs=argparse.REMAINDER, help="options of the search/system suite")
     p.set_defaults(func=_cmd_bench)
-    for name, (_, help_text) in DELEGATED.items():
+    for name, help_text in PROCESS_COMMANDS.items():
         sub.add_parser(name, help=help_text + f" (see `swarm {name} --help`)", add_help=False)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    if argv and argv[0] in DELEGATED:
-        module_name = DELEGATED[argv[0]][0]
-        try:
-            module = importlib.import_module(module_name)
-        except ModuleNotFoundError as err:
-            print(f"swarm {argv[0]}: not available in this build ({err})", file=sys.stderr)
+    if argv and argv[0] in PROCESS_COMMANDS:
+        program = process_command(argv[0])
+        if program is None:
+            print(f"swarm {argv[0]}: not available: no '{argv[0]}' entry point in group "
+                  f"{COMMAND_GROUP} (install the package: pip install -e .)", file=sys.stderr)
             return 2
-        return int(module.main(argv[1:]) or 0)
+        return int(program(argv[1:]) or 0)
     parser = build_parser()
     ns = parser.parse_args(argv)
     try:
         return int(ns.func(ns) or 0)
-    except SwarmError as err:
-        print(f"swarm {ns.command}: error: {err}", file=sys.stderr)
+    except (ConfigError, GraphError) as err:
+        print(f"swarm {ns.command}: error: {' '.join(str(err).splitlines())}", file=sys.stderr)
         return 2
+    except SwarmError as err:
+        print(f"swarm {ns.command}: failed: {err}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
 
 
 __all__ = [
+    "COMMAND_GROUP",
+    "PROCESS_COMMANDS",
     "build_parser",
     "main",
+    "process_command",
 ]
 
 

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from swarm.launcher import free_tcp_port  # noqa: F401  (re-exported to the tests)
+from swarm.app.launcher import free_tcp_port  # noqa: F401  (re-exported to the tests)
 
 
 def wait_until(predicate: Callable[[], bool], timeout_s: float, step_s: float = 0.05) -> bool:

@@ -37,11 +37,13 @@ import numpy as np
 import pytest
 from conftest import free_tcp_port, wait_until
 
-from swarm.launcher import free_udp_base
-from swarm.messages import AgentState
-from swarm.router import READY_PREFIX
-from swarm.scenarios import load_scenario
-from swarm.transport import KeySpace, NetworkConfig, ZenohTransport
+from swarm.app.launcher import free_udp_base
+from swarm.app.scenarios import load_scenario
+from swarm.net.keys import KeySpace
+from swarm.net.messages import AgentState
+from swarm.net.netconfig import NetworkConfig
+from swarm.net.router import READY_PREFIX
+from swarm.net.zenoh_transport import ZenohTransport
 
 yaml = pytest.importorskip("yaml")  # PyYAML: only this test needs it
 
@@ -341,7 +343,7 @@ def test_compose_file_layout():
         assert services[name]["restart"] == "on-failure", name
         assert dependencies(services[name])["router"] == "service_healthy", name
     # The liveliness healthchecks spell their keys out (they import zenoh alone):
-    # they must stay the keys swarm.transport declares.
+    # they must stay the keys swarm.net.transport declares.
     keys = KeySpace()
     expected = {"plume": keys.alive_role("plume"),
                 **{f"agent{i}": keys.alive_agent(i) for i in range(1, sc.n_agents + 1)}}

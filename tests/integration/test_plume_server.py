@@ -1,4 +1,4 @@
-"""The plume server as a real process: ``python -m swarm.router`` plus ``python -m
+"""The plume server as a real process: ``python -m swarm.app.router`` plus ``python -m
 plume_server`` (both started with ``start_new_session=True`` and stopped with SIGINT),
 and a client ``ZenohTransport`` on 127.0.0.1 with multicast scouting off playing two
 fake agents: agent 1 on the plume centreline downwind of the source, agent 2 upwind.
@@ -24,11 +24,12 @@ from collections.abc import Callable, Iterator
 import pytest
 
 from plume_server.server import READY_PREFIX, PlumeServerConfig, main, run
-from swarm.errors import LinkError
-from swarm.messages import AgentState, PlumeTruth, SensorReading
-from swarm.router import READY_PREFIX as ROUTER_READY
-from swarm.scenarios import load_scenario
-from swarm.transport import NetworkConfig, ZenohTransport
+from swarm.app.scenarios import load_scenario
+from swarm.core.errors import LinkError
+from swarm.net.messages import AgentState, PlumeTruth, SensorReading
+from swarm.net.netconfig import NetworkConfig
+from swarm.net.router import READY_PREFIX as ROUTER_READY
+from swarm.net.zenoh_transport import ZenohTransport
 
 pytestmark = [pytest.mark.integration, pytest.mark.system]
 
@@ -180,7 +181,7 @@ class Collector:
 @pytest.fixture(scope="module")
 def router() -> Iterator[str]:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    proc = Process(["-m", "swarm.router", "--listen", endpoint])
+    proc = Process(["-m", "swarm.app.router", "--listen", endpoint])
     try:
         proc.wait_line(ROUTER_READY)
         yield endpoint

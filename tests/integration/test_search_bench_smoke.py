@@ -5,7 +5,7 @@ import json
 
 import pytest
 
-from swarm.search_bench import METHODS, load_bench_set, main_search
+from swarm.bench.search import METHODS, load_bench_set, main_search
 
 pytestmark = pytest.mark.integration
 

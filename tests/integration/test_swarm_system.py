@@ -12,13 +12,15 @@ import pytest
 import zenoh
 from conftest import free_tcp_port, wait_until
 
-from swarm import controller, dynamics
-from swarm.clock import SimClock
-from swarm.launcher import free_udp_base, launch
-from swarm.mavlink_link import decode_px4_custom_mode, new_codec
-from swarm.messages import AgentState
-from swarm.scenarios import load_scenario
-from swarm.transport import NetworkConfig, ZenohTransport, to_zenoh_config
+from swarm.app.launcher import free_udp_base, launch
+from swarm.app.scenarios import load_scenario
+from swarm.core import controller, dynamics
+from swarm.mavlink.codec import new_codec
+from swarm.mavlink.px4 import decode_px4_custom_mode
+from swarm.net.messages import AgentState
+from swarm.net.netconfig import NetworkConfig
+from swarm.net.zenoh_transport import ZenohTransport, to_zenoh_config
+from swarm.runtime.clock import SimClock
 
 pytestmark = [pytest.mark.integration, pytest.mark.system]
 
@@ -60,7 +62,7 @@ class Swarm:
         self.port = free_tcp_port()
         self.endpoint = f"tcp/127.0.0.1:{self.port}"
         self.base = free_udp_base(4)
-        procs.start("router", "swarm.router", "--listen", self.endpoint)
+        procs.start("router", "swarm.app.router", "--listen", self.endpoint)
         procs.wait_log("router", "listening")
         self.clock = SimClock.starting_now(time_scale, delay_s=4.0)
         self.clock_args = ["--epoch", repr(self.clock.epoch), "--time-scale", repr(time_scale)]

@@ -1,7 +1,7 @@
 """ZenohTransport over a real zenoh router on 127.0.0.1, multicast scouting off.
 
 Every transport test runs twice: against a router in this process (``run_router`` on
-a thread; tier ``integration``) and against ``python -m swarm.router`` started as a
+a thread; tier ``integration``) and against ``python -m swarm.app.router`` started as a
 real subprocess (tiers ``integration`` and ``system``), with two client sessions.
 """
 
@@ -22,10 +22,11 @@ from collections.abc import Callable, Iterator
 import pytest
 import zenoh
 
-from swarm.errors import LinkError, MessageError
-from swarm.messages import AgentState, SensorReading, encode
-from swarm.router import READY_PREFIX, run_router
-from swarm.transport import NetworkConfig, ZenohTransport, to_zenoh_config
+from swarm.core.errors import LinkError, MessageError
+from swarm.net.messages import AgentState, SensorReading, encode
+from swarm.net.netconfig import NetworkConfig
+from swarm.net.router import READY_PREFIX, run_router
+from swarm.net.zenoh_transport import ZenohTransport, to_zenoh_config
 
 pytestmark = pytest.mark.integration
 
@@ -77,13 +78,13 @@ def make_reading(agent_id: int, seq: int) -> SensorReading:
 
 
 class RouterProcess:
-    """``python -m swarm.router`` in its own session, stdout read on a thread."""
+    """``python -m swarm.app.router`` in its own session, stdout read on a thread."""
 
     def __init__(self, port: int) -> None:
         self.endpoint = f"tcp/127.0.0.1:{port}"
         self.lines: queue.Queue[str] = queue.Queue()
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "swarm.router", "--listen", self.endpoint],
+            [sys.executable, "-m", "swarm.app.router", "--listen", self.endpoint],
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,
@@ -364,19 +365,19 @@ def test_open_fails_cleanly_without_a_router():
 @pytest.mark.system
 def test_router_process_cli():
     help_run = subprocess.run(
-        [sys.executable, "-m", "swarm.router", "--help"], capture_output=True, text=True
+        [sys.executable, "-m", "swarm.app.router", "--help"], capture_output=True, text=True
     )
     assert help_run.returncode == 0 and "--listen" in help_run.stdout
     for bad in (["--bogus"], ["--listen", "not-an-endpoint"]):
         run = subprocess.run(
-            [sys.executable, "-m", "swarm.router", *bad], capture_output=True, text=True
+            [sys.executable, "-m", "swarm.app.router", *bad], capture_output=True, text=True
         )
         assert run.returncode == 2, run.stderr
     first = RouterProcess(free_port())
     try:
         first.wait_ready()
         busy = subprocess.run(
-            [sys.executable, "-m", "swarm.router", "--listen", first.endpoint],
+            [sys.executable, "-m", "swarm.app.router", "--listen", first.endpoint],
             capture_output=True,
             text=True,
             timeout=30,

@@ -8,7 +8,8 @@ import time
 
 import pytest
 
-from swarm.mavlink_link import decode_px4_custom_mode, new_codec
+from swarm.mavlink.codec import new_codec
+from swarm.mavlink.px4 import decode_px4_custom_mode
 
 pytestmark = [pytest.mark.integration, pytest.mark.system]
 

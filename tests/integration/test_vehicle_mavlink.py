@@ -26,8 +26,9 @@ os.environ.setdefault("MAVLINK20", "1")  # before mavutil is imported: speak MAV
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-from swarm.errors import LinkError  # noqa: E402
-from swarm.mavlink_link import PX4_AUTO_LOITER, PX4_OFFBOARD, MavlinkVehicleLink  # noqa: E402
+from swarm.core.errors import LinkError  # noqa: E402
+from swarm.mavlink.link import MavlinkVehicleLink  # noqa: E402
+from swarm.mavlink.px4 import PX4_AUTO_LOITER, PX4_OFFBOARD
 
 pytestmark = pytest.mark.integration
 
@@ -483,7 +484,7 @@ def test_cli_exit_codes(tmp_path):
     r = run("--help")
     assert r.returncode == 0 and "--signing-key" in r.stdout and "14580" in r.stdout
     r = run("--id", "300")
-    assert r.returncode == 2 and "agent_id" in r.stderr
+    assert r.returncode == 2 and "--id" in r.stderr and "(got 300)" in r.stderr
     r = run("--target", "nowhere")
     assert r.returncode == 2 and "HOST:PORT" in r.stderr
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as taken:

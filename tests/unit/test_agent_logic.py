@@ -2,8 +2,9 @@
 
 import numpy as np
 
-from swarm import agent_logic, dynamics
-from swarm.scenarios import load_scenario
+from swarm.app.scenarios import load_scenario
+from swarm.core import dynamics
+from swarm.runtime import agent_logic
 
 
 def _run_in_process(sc, steps_s: float, kill=None):

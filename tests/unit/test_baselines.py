@@ -5,28 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from swarm import baselines
-from swarm.baselines import (
-    MothParams,
-    Observation,
-    PSOParams,
-    PSOState,
-    RandomWalkParams,
-    follow,
-    moth_initial,
-    moth_step,
-    pso_step_plan,
-    random_walk_initial,
-    random_walk_step,
-    simulate_baseline,
-)
-from swarm.config import Scenario
-from swarm.decision import initial_decision
-from swarm.errors import ConfigError
-from swarm.graph import Graph
-from swarm.planning import CAST, IDLE, SEARCH, SURGE
-from swarm.scenarios import load_scenario
-from swarm.search_bench import (
+from swarm.app.scenarios import load_scenario
+from swarm.bench.search import (
     METHODS,
     bench_set_from_dict,
     builtin_sets,
@@ -36,7 +16,26 @@ from swarm.search_bench import (
     run_metrics,
     wilson_interval,
 )
-from swarm.simulator import RunResult
+from swarm.core.config import Scenario
+from swarm.core.decision import initial_decision
+from swarm.core.errors import ConfigError
+from swarm.core.graph import Graph, padded_in_neighbours
+from swarm.core.planning import CAST, IDLE, SEARCH, SURGE
+from swarm.policy import paper as baselines
+from swarm.policy.base import FollowerParams, Observation, follow
+from swarm.policy.baselines import (
+    MothParams,
+    PSOParams,
+    PSOState,
+    RandomWalkParams,
+    moth_initial,
+    moth_step,
+    pso_step_plan,
+    random_walk_initial,
+    random_walk_step,
+)
+from swarm.policy.methods import BaselineParams, make_policy
+from swarm.sim.simulator import RunResult, simulate
 
 NORTH = np.array([1.0, 0.0])
 
@@ -45,12 +44,17 @@ def obs(t, x, detected, wind=NORTH, readings=None, mask=None, dt=0.25):
     x = np.atleast_2d(np.array(x, dtype=float))
     n = x.shape[0]
     det = np.broadcast_to(np.array(detected, dtype=bool), (n,)).copy()
+    index, padded_mask = padded_in_neighbours(np.zeros((n, n), bool) if mask is None else mask)
     return Observation(
         t=t, positions=x,
         readings=np.where(det, 1.0, 0.0) if readings is None else np.array(readings, float),
         detected=det, wind=np.tile(wind, (n, 1)), sensing_dt=dt,
-        neighbour_mask=np.zeros((n, n), bool) if mask is None else mask,
+        neighbour_index=index, neighbour_mask=padded_mask,
     )
+
+
+def simulate_baseline(sc, method, params=None):
+    return simulate(sc, make_policy(method, sc, params))
 
 
 def unit(v):
@@ -63,13 +67,13 @@ def unit(v):
 def test_follower_caps_at_cruise_then_max_speed_keeping_direction():
     x = np.zeros((3, 2))
     wp = np.array([[10.0, 0.0], [0.0, 0.1], [30.0, 40.0]])
-    u = follow(baselines.FollowerParams(gain=2.0), x, wp, np.array([1.0, 1.0, np.inf]),
+    u = follow(FollowerParams(gain=2.0), x, wp, np.array([1.0, 1.0, np.inf]),
                np.zeros((3, 2)), max_speed=5.0)
     np.testing.assert_allclose(u[0], [1.0, 0.0])  # capped at cruise
     np.testing.assert_allclose(u[1], [0.0, 0.2])  # proportional inside the cap
     np.testing.assert_allclose(u[2], [3.0, 4.0])  # max_speed, same direction
     # the drift model is cancelled (the paper's controller cancels it too)
-    u2 = follow(baselines.FollowerParams(gain=2.0), x[:1], wp[:1], np.array([1.0]),
+    u2 = follow(FollowerParams(gain=2.0), x[:1], wp[:1], np.array([1.0]),
                 np.array([[0.0, 0.5]]), max_speed=5.0)
     np.testing.assert_allclose(u2[0], [1.0, -0.5])
 
@@ -319,11 +323,9 @@ ALL_OFF = baselines.PaperPlusParams(
 
 
 def test_paper_plus_with_every_fix_off_is_exactly_the_paper_simulator():
-    from swarm.simulator import simulate
-
     sc = load_scenario("plume-formation", duration_s=12.0)
     a = simulate(sc)
-    b = simulate_baseline(sc, "paper-consensus+", baselines.BaselineParams(paper_plus=ALL_OFF))
+    b = simulate_baseline(sc, "paper-consensus+", BaselineParams(paper_plus=ALL_OFF))
     for field in ("positions", "references", "u", "eps", "s", "modes", "concentration"):
         np.testing.assert_array_equal(getattr(a, field), getattr(b, field), err_msg=field)
 

@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 from scipy.integrate import quad
 
-from swarm import dynamics
-from swarm.config import DynamicsConfig, chirp_samples_per_period
-from swarm.errors import ConfigError
-from swarm.scenarios import builtin_names, load_scenario
+from swarm.app.scenarios import builtin_names, load_scenario
+from swarm.core import dynamics
+from swarm.core.config import DynamicsConfig, chirp_samples_per_period
+from swarm.core.errors import ConfigError
 
 
 def test_builtins_load():

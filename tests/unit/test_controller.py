@@ -1,9 +1,9 @@
 import numpy as np
 import pytest
 
-from swarm import controller
-from swarm.config import GainsConfig
-from swarm.graph import paper_graph, spanning_tree_graph
+from swarm.core import controller
+from swarm.core.config import GainsConfig
+from swarm.core.graph import paper_graph, spanning_tree_graph
 
 TABLE1 = GainsConfig(inverse="centralised", max_speed=None, gamma_floor=0.0)
 

@@ -1,6 +1,6 @@
 import numpy as np
 
-from swarm import decision, planning
+from swarm.core import decision, planning
 
 
 def test_oscillation_centre_and_psi_follow_the_equations():

@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from swarm.errors import GraphError
-from swarm.graph import Graph, paper_graph, spanning_tree_graph
+from swarm.core.errors import GraphError
+from swarm.core.graph import Graph, paper_graph, spanning_tree_graph
 
 
 def test_paper_matrices_exactly_as_printed():

@@ -2,16 +2,17 @@
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 
 import pytest
 from pydantic import ValidationError
 
-import swarm.transport as transport_module
-from swarm.errors import ConfigError, LinkError, MessageError
-from swarm.messages import (
+import swarm.net.transport as transport_module
+from swarm.app import shell
+from swarm.core.errors import ConfigError, LinkError, MessageError
+from swarm.net.keys import KeySpace, key_expr_matches
+from swarm.net.messages import (
     DROP_REASONS,
     MAX_FILAMENTS,
     MAX_SAMPLE_POINTS,
@@ -25,16 +26,9 @@ from swarm.messages import (
     drop_reason,
     encode,
 )
-from swarm.transport import (
-    InMemoryBus,
-    InMemoryTransport,
-    KeySpace,
-    NetworkConfig,
-    add_network_args,
-    key_expr_matches,
-    network_config_from_args,
-    to_zenoh_config,
-)
+from swarm.net.netconfig import NetworkConfig
+from swarm.net.transport import InMemoryBus, InMemoryTransport
+from swarm.net.zenoh_transport import to_zenoh_config
 
 
 def make_state(agent_id: int = 2, seq: int = 0, stamp: float | None = None, **kw) -> AgentState:
@@ -334,9 +328,9 @@ def test_key_expr_matching():
 
 
 def parse_network(argv: list[str]) -> NetworkConfig:
-    parser = argparse.ArgumentParser()
-    add_network_args(parser)
-    return network_config_from_args(parser.parse_args(argv))
+    parser = shell.OneLineParser(prog="test")
+    specs = shell.add_model_options(parser, NetworkConfig)
+    return shell.parse_model(NetworkConfig, parser, specs, argv)[0]
 
 
 def test_network_flags():

@@ -1,52 +1,114 @@
-"""Tests about the package itself: pure core, complete __all__, truthful CLI."""
+"""Tests about the package itself: the layers, no import circles, complete __all__, CLI."""
 
-import ast
 import importlib
 import pkgutil
+import shutil
+import subprocess
+import sys
 from pathlib import Path
 
+import grimp
 import pytest
 
 import swarm
-from swarm.cli import DELEGATED, build_parser
+from swarm.cli import PROCESS_COMMANDS, build_parser, process_command
 
-CORE = ["graph", "controller", "decision", "planning", "dynamics", "plume", "config",
-        "messages", "metrics", "simulator", "agent_logic", "errors", "baselines"]
-FORBIDDEN = {"zenoh", "pymavlink", "socket", "time", "subprocess", "threading", "os"}
-
-
-@pytest.mark.parametrize("name", CORE)
-def test_core_modules_do_no_io(name):
-    tree = ast.parse(Path(swarm.__file__).with_name(f"{name}.py").read_text())
-    imported = set()
-    for node in ast.walk(tree):
-        if isinstance(node, ast.Import):
-            imported |= {a.name.split(".")[0] for a in node.names}
-        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-            imported.add(node.module.split(".")[0])
-    assert not imported & FORBIDDEN, f"swarm.{name} imports {imported & FORBIDDEN}"
-    src = Path(swarm.__file__).with_name(f"{name}.py").read_text()
-    assert "open(" not in src and "print(" not in src
+ROOT = Path(__file__).resolve().parents[2]
+PACKAGES = ("swarm", "agents", "plume_server")
 
 
-def test_all_is_complete_and_resolvable():
-    for info in pkgutil.iter_modules(swarm.__path__):
-        mod = importlib.import_module(f"swarm.{info.name}")
-        names = getattr(mod, "__all__", None)
-        if names is None:
+def test_import_linter_contracts_hold():
+    # The layers (pyproject.toml [tool.importlinter]): core pure, no upward import,
+    # the library independent of agents/ and plume_server/.
+    exe = shutil.which("lint-imports")
+    assert exe is not None, "import-linter is a test dependency (pip install -e '.[test]')"
+    run = subprocess.run([exe, "--no-cache"], cwd=ROOT, capture_output=True, text=True)
+    assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-2000:]
+    assert "0 broken" in run.stdout
+
+
+def _cycle(graph) -> list[str] | None:
+    """One import cycle among the project's modules, or None (iterative DFS)."""
+    modules = sorted(m for m in graph.modules if m.split(".")[0] in PACKAGES)
+    state: dict[str, int] = {}  # 1 on the stack, 2 done
+    for start in modules:
+        if state.get(start):
             continue
-        for n in names:
-            assert hasattr(mod, n), f"swarm.{info.name}.__all__ names missing {n}"
-        public = {k for k, v in vars(mod).items()
-                  if not k.startswith("_") and getattr(v, "__module__", None) == mod.__name__
-                  and (isinstance(v, type) or callable(v))}
-        assert public <= set(names), f"swarm.{info.name}: not in __all__: {public - set(names)}"
+        stack = [(start, iter(sorted(graph.find_modules_directly_imported_by(start))))]
+        path = [start]
+        state[start] = 1
+        while stack:
+            node, children = stack[-1]
+            # (a module importing itself under __main__ is not a circle between modules)
+            child = next((c for c in children if c.split(".")[0] in PACKAGES and c != node),
+                         None)
+            if child is None:
+                state[node] = 2
+                stack.pop()
+                path.pop()
+                continue
+            if state.get(child) == 1:
+                return path[path.index(child):] + [child]
+            if not state.get(child):
+                state[child] = 1
+                path.append(child)
+                stack.append((child, iter(sorted(graph.find_modules_directly_imported_by(child)))))
+    return None
 
 
-def test_every_subcommand_is_listed_and_importable():
+def test_no_import_circles_between_modules():
+    graph = grimp.build_graph(*PACKAGES)
+    cycle = _cycle(graph)
+    assert cycle is None, " -> ".join(cycle)
+
+
+def test_cycle_finder_finds_a_planted_circle():
+    graph = grimp.ImportGraph()
+    for a, b in (("swarm.a", "swarm.b"), ("swarm.b", "swarm.c"), ("swarm.c", "swarm.a")):
+        graph.add_import(importer=a, imported=b)
+    assert _cycle(graph) == ["swarm.a", "swarm.b", "swarm.c", "swarm.a"]
+
+
+def _all_modules():
+    for pkg_name in PACKAGES:
+        pkg = importlib.import_module(pkg_name)
+        yield pkg_name
+        for info in pkgutil.walk_packages(pkg.__path__, prefix=f"{pkg_name}."):
+            if not info.name.endswith("__main__"):
+                yield info.name
+
+
+@pytest.mark.parametrize("name", sorted(_all_modules()))
+def test_all_is_complete_and_resolvable(name):
+    mod = importlib.import_module(name)
+    if mod.__file__ and mod.__file__.endswith("__init__.py") and not hasattr(mod, "__all__"):
+        public = {k for k, v in vars(mod).items() if not k.startswith("_")
+                  and getattr(v, "__module__", None) == name}
+        assert not public, f"{name} defines {public} but has no __all__"
+        return
+    names = getattr(mod, "__all__", None)
+    assert names is not None, f"{name} has no __all__"
+    for n in names:
+        assert hasattr(mod, n), f"{name}.__all__ names missing {n}"
+    public = {k for k, v in vars(mod).items()
+              if not k.startswith("_") and getattr(v, "__module__", None) == mod.__name__
+              and (isinstance(v, type) or callable(v))}
+    assert public <= set(names), f"{name}: not in __all__: {public - set(names)}"
+
+
+def test_every_subcommand_is_listed_and_each_process_command_is_installed():
     parser = build_parser()
     sub = next(a for a in parser._actions if a.dest == "command")
-    for name in ["simulate", "scenarios", "bench", *DELEGATED]:
+    for name in ["simulate", "scenarios", "bench", *PROCESS_COMMANDS]:
         assert name in sub.choices
-    for module, _ in DELEGATED.values():
-        assert hasattr(importlib.import_module(module), "main")
+    for name in PROCESS_COMMANDS:
+        assert callable(process_command(name)), f"no entry point for `swarm {name}`"
+    assert process_command("no-such-command") is None
+
+
+def test_version_is_the_installed_distributions():
+    run = subprocess.run([sys.executable, "-m", "swarm", "--version"], capture_output=True,
+                         text=True, timeout=60)
+    assert run.returncode == 0
+    assert run.stdout.strip() == f"swarm {swarm.__version__}"
+    assert swarm.__version__ != "0+unknown"

@@ -1,4 +1,4 @@
-"""Unit tests of swarm.plume: wind meander, filament plume, sensor, mean plume.
+"""Unit tests of swarm.core.plume: wind meander, filament plume, sensor, mean plume.
 
 Statistical tests use fixed seeds; each tolerance is several standard errors
 of the estimate it bounds (the standard error is given next to it), so a
@@ -15,10 +15,10 @@ import numpy as np
 import pytest
 from scipy.integrate import quad
 
-import swarm.plume as plume
-from swarm.config import PlumeConfig, SensorConfig, WindConfig
-from swarm.errors import ConfigError
-from swarm.plume import (
+import swarm.core.plume as plume
+from swarm.core.config import PlumeConfig, SensorConfig, WindConfig
+from swarm.core.errors import ConfigError
+from swarm.core.plume import (
     concentration,
     filament_mean_concentration,
     filament_radius_sq,

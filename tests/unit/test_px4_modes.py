@@ -14,36 +14,33 @@ import pytest
 from pydantic import ValidationError
 from pymavlink.dialects.v20 import common as mavlink
 
-from agents.vehicle import (
-    CAPABILITIES,
-    VehicleConfig,
-    VehicleEndpoint,
-    VehicleModel,
-    base_mode_flags,
-    build_parser,
-    config_from_args,
-    main,
-    velocity_setpoint_accepted,
-)
-from swarm.config import DynamicsConfig
-from swarm.errors import ConfigError, LinkError
-from swarm.mavlink_link import (
+from agents.vehicle import config_from_args, main
+from swarm.core.config import DynamicsConfig
+from swarm.core.errors import ConfigError, LinkError
+from swarm.mavlink.codec import new_codec
+from swarm.mavlink.fake import InMemoryVehicleLink
+from swarm.mavlink.link import MavlinkVehicleLink, VehicleLink
+from swarm.mavlink.px4 import (
     PX4_AUTO_LOITER,
     PX4_OFFBOARD,
     PX4_POSCTL,
     TYPE_MASK_VELOCITY,
     TYPE_MASK_VELOCITY_YAW,
     TYPE_MASK_VELOCITY_YAW_RATE,
-    InMemoryVehicleLink,
-    MavlinkVehicleLink,
     Px4Mode,
-    VehicleLink,
     decode_px4_custom_mode,
     encode_px4_custom_mode,
-    new_codec,
     parse_udp_address,
     px4_mode_name,
     px4_sitl_ports,
+)
+from swarm.mavlink.vehicle import (
+    CAPABILITIES,
+    VehicleConfig,
+    VehicleEndpoint,
+    VehicleModel,
+    base_mode_flags,
+    velocity_setpoint_accepted,
 )
 
 GCS = (255, 190)  # (system, component) of the sender in these tests
@@ -240,7 +237,7 @@ def test_config_is_frozen_and_forbids_unknown_fields():
 def test_bad_arguments_exit_2_with_a_message(capsys):
     assert main(["--id", "0"]) == 2
     err = capsys.readouterr().err
-    assert "agent_id" in err and "got 0" in err
+    assert "swarm vehicle: error: --id:" in err and "(got 0)" in err and "agent_id" not in err
     assert main(["--no-such-flag"]) == 2
     assert "unrecognized arguments" in capsys.readouterr().err
     assert main(["--start", "1"]) == 2
@@ -268,7 +265,7 @@ def test_help_tells_the_flags(capsys):
 
 
 def test_flags_build_the_dynamics():
-    args = build_parser().parse_args(
+    cfg = config_from_args(
         [
             "--id",
             "4",
@@ -287,7 +284,6 @@ def test_flags_build_the_dynamics():
             "0.5",
         ]
     )
-    cfg = config_from_args(args)
     assert cfg.agent_id == 4 and cfg.start == (5.0, -6.0)
     assert cfg.dynamics.drift == "zero" and cfg.dynamics.disturbance == "zero"
     assert cfg.dynamics.velocity_lag_s == 0.2 and cfg.dynamics.vehicle_max_speed == 3.0
@@ -295,24 +291,23 @@ def test_flags_build_the_dynamics():
 
 
 def test_scenario_supplies_dynamics_and_start():
-    scenarios = pytest.importorskip("swarm.scenarios")
+    scenarios = pytest.importorskip("swarm.app.scenarios")
     if not hasattr(scenarios, "load_scenario") or not hasattr(scenarios, "builtin_names"):
-        pytest.skip("swarm.scenarios.load_scenario is not there yet")
+        pytest.skip("swarm.app.scenarios.load_scenario is not there yet")
     names = scenarios.builtin_names()
     if not names:
         pytest.skip("no built-in scenarios yet")
     sc = scenarios.load_scenario(names[0])
-    cfg = config_from_args(build_parser().parse_args(["--id", "2", "--scenario", names[0]]))
+    cfg = config_from_args(["--id", "2", "--scenario", names[0]])
     assert cfg.dynamics == sc.dynamics
     assert cfg.start == tuple(sc.initial_positions[1])
     cfg = config_from_args(
-        build_parser().parse_args(
             ["--id", "2", "--scenario", names[0], "--drift", "zero", "--start", "1", "2"]
-        )
+
     )
     assert cfg.dynamics.drift == "zero" and cfg.start == (1.0, 2.0)
     with pytest.raises(ConfigError, match="--id 99"):
-        config_from_args(build_parser().parse_args(["--id", "99", "--scenario", names[0]]))
+        config_from_args(["--id", "99", "--scenario", names[0]])
 
 
 # --------------------------------------------------------------------------- the model
@@ -708,9 +703,9 @@ def test_in_memory_link_errors_name_what_failed():
 
 def test_all_is_complete():
     import agents.vehicle
-    import swarm.mavlink_link
+    import swarm.mavlink.link
 
-    for mod in (agents.vehicle, swarm.mavlink_link):
+    for mod in (agents.vehicle, swarm.mavlink.link):
         public = {
             n
             for n, v in vars(mod).items()

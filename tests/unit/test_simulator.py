@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from swarm.rundir import summary_of
-from swarm.scenarios import load_scenario
-from swarm.simulator import simulate
+from swarm.app.rundir import summary_of
+from swarm.app.scenarios import load_scenario
+from swarm.sim.simulator import simulate
 
 
 @pytest.fixture(scope="module")

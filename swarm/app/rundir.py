@@ -5,8 +5,8 @@ Layout (documented in the README):
                      mode (T, N) int8 (0 idle, 1 surge, 2 cast, 3 search), source (2,),
                      offsets (N, 2)
     timeseries.csv   the same, long format: one row per (t, agent)
-    summary.json     metrics (swarm.metrics) + the scenario as run
-    *.png            figures (swarm.figures)
+    summary.json     metrics (swarm.core.metrics) + the scenario as run
+    *.png            figures (swarm.app.figures)
 """
 
 from __future__ import annotations
@@ -17,9 +17,26 @@ from pathlib import Path
 
 import numpy as np
 
-from swarm.metrics import summarize
-from swarm.planning import MODE_NAMES
-from swarm.simulator import RunResult
+from swarm.core.errors import ConfigError
+from swarm.core.metrics import summarize
+from swarm.core.planning import MODE_NAMES
+from swarm.sim.simulator import RunResult
+
+
+def require_writable(out_dir: Path) -> Path:
+    """Make out_dir (and parents) and check a file can be written there, before a long run.
+
+    Raises ConfigError naming --out and the reason.
+    """
+    out_dir = Path(out_dir)
+    probe = out_dir / ".write-test"
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as err:
+        raise ConfigError(f"--out {out_dir}: cannot write there ({err.strerror or err})") from None
+    return out_dir
 
 
 def summary_of(result: RunResult, extra: dict | None = None) -> dict:
@@ -65,10 +82,10 @@ def write_run(result: RunResult, out_dir: Path, figures: bool = True,
     summary = summary_of(result, extra)
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     if figures:
-        from swarm.figures import write_all
+        from swarm.app.figures import write_all
 
         write_all(result, out_dir)
     return summary
 
 
-__all__ = ["summary_of", "write_run"]
+__all__ = ["require_writable", "summary_of", "write_run"]

@@ -6,7 +6,7 @@ non-finite floats, and carries a common header:
 - ``schema_version``: ``1``; a receiver rejects any other version.
 - ``sender``: agent id (>= 1), or 0 for the plume server and the launcher.
 - ``seq``: per-sender counter (>= 0), restarts at 0 when the sender restarts.
-- ``stamp``: sim time of the content, seconds (see ``swarm.clock``).
+- ``stamp``: sim time of the content, seconds (see ``swarm.runtime.clock``).
 
 Vectors (``Vec2``) are length-2 lists of finite floats: [north, east] in metres
 (positions) or metres per second (velocities, wind), local NED.
@@ -33,7 +33,7 @@ from pydantic import (
     model_validator,
 )
 
-from swarm.errors import MessageError
+from swarm.core.errors import MessageError
 
 SCHEMA_VERSION = 1
 MAX_FILAMENTS = 2000

@@ -16,107 +16,34 @@ from __future__ import annotations
 
 import argparse
 import logging
-import os
-import signal
-import socket
-import subprocess
 import sys
 import threading
 import time
 from pathlib import Path
 
 import numpy as np
+from pydantic import Field
 
-from swarm.errors import ConfigError, SwarmError
-from swarm.messages import AgentState, PlumeTruth
+from swarm.app import shell
+from swarm.app.processes import (
+    ProcessGroup,
+    free_tcp_port,
+    free_udp_base,
+    wait_for_members,
+    wait_for_router,
+)
+from swarm.app.report import print_summary
+from swarm.core.config import FrozenConfig
+from swarm.core.errors import SwarmError
+from swarm.net.messages import AgentState, PlumeTruth
 
 log = logging.getLogger("swarm.launch")
 
 STARTUP_DELAY_S = 6.0  # wall s between starting processes and sim t = 0
+STARTUP_GRACE_S = 10.0  # wall s after t = 0 to wait for every member's liveliness token
+#: How a child process runs a `swarm` command: the same interpreter, this package.
+SWARM_COMMAND = ("-m", "swarm")
 MODE_CODES = {"idle": 0, "surge": 1, "cast": 2, "search": 3, "hold": 0}
-
-
-def free_tcp_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def free_udp_base(count: int) -> int:
-    """A port base p such that p+i and p+40+i (i < count) are free UDP ports now."""
-    for _ in range(200):
-        base = int(np.random.default_rng().integers(20000, 60000))
-        ok = True
-        for port in [base + i for i in range(count)] + [base + 40 + i for i in range(count)]:
-            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-                try:
-                    s.bind(("127.0.0.1", port))
-                except OSError:
-                    ok = False
-                    break
-        if ok and count <= 40:
-            return base
-    raise SwarmError("no free UDP port range for the vehicles")
-
-
-class ProcessGroup:
-    """Child processes in their own sessions; stopped by signal, exit codes kept."""
-
-    def __init__(self, log_dir: Path) -> None:
-        self.log_dir = log_dir
-        self.procs: dict[str, subprocess.Popen] = {}
-        self.exit_codes: dict[str, int | None] = {}
-
-    def start(self, name: str, args: list[str], env: dict | None = None) -> subprocess.Popen:
-        with open(self.log_dir / f"{name}.log", "w") as out:  # the child keeps its own copy
-            proc = subprocess.Popen(
-                [sys.executable, *args], stdout=out, stderr=subprocess.STDOUT,
-                start_new_session=True,
-                env={**os.environ, **(env or {}), "PYTHONUNBUFFERED": "1"},
-            )
-        self.procs[name] = proc
-        return proc
-
-    def alive(self) -> list[str]:
-        return [n for n, p in self.procs.items() if p.poll() is None]
-
-    def stop(self, names: list[str], timeout_s: float = 10.0) -> None:
-        for n in names:
-            p = self.procs.get(n)
-            if p is not None and p.poll() is None:
-                p.send_signal(signal.SIGINT)
-        deadline = time.monotonic() + timeout_s
-        for n in names:
-            p = self.procs.get(n)
-            if p is None:
-                continue
-            try:
-                p.wait(timeout=max(0.1, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                log.warning("%s did not stop on SIGINT; killing it", n)
-                os.killpg(p.pid, signal.SIGKILL)
-                p.wait()
-            self.exit_codes[n] = p.returncode
-
-    def stop_all(self) -> None:
-        # Agents first (they hold and disarm their vehicles), then the rest.
-        agents = [n for n in self.procs if n.startswith("agent")]
-        vehicles = [n for n in self.procs if n.startswith("vehicle")]
-        others = [n for n in self.procs if n not in agents + vehicles and n != "router"]
-        for names in (agents, vehicles, others, ["router"]):
-            self.stop(names)
-
-
-def wait_for_line(path: Path, text: str, timeout_s: float, proc: subprocess.Popen) -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if path.exists() and text in path.read_text(errors="replace"):
-            return
-        if proc.poll() is not None:
-            raise SwarmError(f"{path.stem} exited with {proc.returncode}: "
-                             f"{path.read_text(errors='replace')[-500:]}")
-        time.sleep(0.05)
-    raise SwarmError(f"{path.stem} did not print {text!r} within {timeout_s} s")
 
 
 class Recorder:
@@ -168,10 +95,11 @@ def launch(scenario_name: str, out_dir: Path, time_scale: float = 1.0,
            port_base: int | None = None, progress_every_s: float = 2.0,
            stop_event: threading.Event | None = None, extra_env: dict | None = None) -> dict:
     """Run the swarm; returns the summary dict written to out_dir/summary.json."""
-    from swarm.rundir import write_run
-    from swarm.scenarios import load_scenario
-    from swarm.simulator import RunResult
-    from swarm.transport import NetworkConfig, ZenohTransport
+    from swarm.app.rundir import write_run
+    from swarm.app.scenarios import load_scenario
+    from swarm.net.netconfig import NetworkConfig
+    from swarm.net.zenoh_transport import ZenohTransport
+    from swarm.sim.simulator import RunResult
 
     sc = load_scenario(scenario_name, duration_s=duration_s)
     n = sc.n_agents
@@ -189,19 +117,19 @@ def launch(scenario_name: str, out_dir: Path, time_scale: float = 1.0,
     t_wall0 = time.monotonic()
     summary: dict = {}
     try:
-        router = group.start("router", ["-m", "swarm.router", "--listen", endpoint])
-        wait_for_line(logs / "router.log", "listening", 15.0, router)
+        router = group.start("router", [*SWARM_COMMAND, "router", "--listen", endpoint])
+        wait_for_router(endpoint, 15.0, router, logs / "router.log")
         epoch = time.time() + STARTUP_DELAY_S
         clock_args = ["--epoch", repr(epoch), "--time-scale", repr(time_scale)]
         if sc.mode == "plume":
-            group.start("plume", ["-m", "plume_server", "--scenario", scen_arg, *net,
+            group.start("plume", [*SWARM_COMMAND, "plume-server", "--scenario", scen_arg, *net,
                                   *clock_args], extra_env)
         for aid in range(1, n + 1):
-            group.start(f"vehicle{aid}", ["-m", "agents.vehicle", "--id", str(aid),
+            group.start(f"vehicle{aid}", [*SWARM_COMMAND, "vehicle", "--id", str(aid),
                                           "--scenario", scen_arg, "--port-base", str(base),
                                           *clock_args], extra_env)
         for aid in range(1, n + 1):
-            group.start(f"agent{aid}", ["-m", "agents.agent", "--id", str(aid),
+            group.start(f"agent{aid}", [*SWARM_COMMAND, "agent", "--id", str(aid),
                                         "--scenario", scen_arg, "--port-base", str(base),
                                         *net, *clock_args], extra_env)
         recorder = Recorder()
@@ -210,6 +138,16 @@ def launch(scenario_name: str, out_dir: Path, time_scale: float = 1.0,
             tr.declare_alive_role("recorder")
             tr.subscribe(tr.keys.all_states(), AgentState, recorder.on_state, maxlen=1)
             tr.subscribe(tr.keys.truth(), PlumeTruth, recorder.on_truth, maxlen=1)
+            # Ready when every member holds its liveliness token (agents declare theirs
+            # once their vehicle answers); a late one is reported, not fatal.
+            roles = ["plume"] if sc.mode == "plume" else []
+            try:
+                wait_for_members(tr, range(1, n + 1), roles,
+                                 max(1.0, epoch - time.time()) + STARTUP_GRACE_S, group)
+            except SwarmError as err:
+                if any(p.poll() is not None for p in group.procs.values()):
+                    raise
+                log.warning("%s; going on", err)
             source = np.array(sc.reference if sc.mode == "fixed" else sc.plume.source, float)
             offsets = np.array(sc.offsets(), float)
             last_print = 0.0
@@ -269,69 +207,75 @@ def launch(scenario_name: str, out_dir: Path, time_scale: float = 1.0,
     return summary
 
 
-def build_parser(prog: str = "swarm launch") -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+class LaunchOptions(FrozenConfig):
+    """The options of `swarm launch` (its command line, built by swarm.app.shell)."""
+
+    scenario: str = Field("plume-consensus", description="built-in scenario or TOML file")
+    out: Path | None = Field(None, description="run directory (default: runs/NAME-launch)",
+                             json_schema_extra={"metavar": "DIR"})
+    time_scale: float = Field(2.0, gt=0.0, le=1000.0, description="sim seconds per wall "
+                              "second for the simulated vehicles (1.0 is real time)",
+                              json_schema_extra={"metavar": "X"})
+    duration_s: float | None = Field(None, gt=0.0, description="override the scenario's "
+                                     "duration, sim s")
+    router_port: int | None = Field(None, ge=1, le=65535, description="TCP port of the router "
+                                    "(default: a free one)", json_schema_extra={"metavar": "P"})
+    port_base: int | None = Field(None, ge=1, le=65535 - 295, description="MAVLink port base "
+                                  "(default: a free range; PX4 SITL uses 14540)",
+                                  json_schema_extra={"metavar": "P"})
+
+
+def build_parser(prog: str = "swarm launch") -> tuple[argparse.ArgumentParser, list]:
+    p = shell.OneLineParser(
         prog=prog, description="Launch the swarm as separate processes (router, plume server, "
-        "vehicles, agents), show progress, and write a run directory like `swarm simulate`.")
-    p.add_argument("scenario", nargs="?", default="plume-consensus",
+        "vehicles, agents), show progress, and write a run directory like `swarm simulate`. "
+        "Exit 0 when the run is written, 1 when a process or link fails, 2 on bad input "
+        "(a bad scenario is refused before anything starts).")
+    p.add_argument("scenario", nargs="?", default=argparse.SUPPRESS,
                    help="built-in scenario or TOML file (default: plume-consensus)")
-    p.add_argument("--out", help="run directory (default: runs/NAME-launch)")
-    p.add_argument("--time-scale", type=float, default=2.0,
-                   help="sim seconds per wall second for the simulated vehicles (default 2.0; "
-                   "1.0 is real time)")
-    p.add_argument("--duration", type=float, help="override the scenario's duration, sim s")
-    p.add_argument("--router-port", type=int, help="TCP port of the router (default: a free one)")
-    p.add_argument("--port-base", type=int,
-                   help="MAVLink port base (default: a free range; PX4 SITL uses 14540)")
-    return p
+    specs = shell.add_model_options(p, LaunchOptions, skip=("scenario",))
+    p.set_defaults(log_level="INFO")
+    return p, specs
 
 
-def main(argv: list[str] | None = None) -> int:
-    ns = build_parser().parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(message)s")
-    if ns.time_scale <= 0:
-        print("swarm launch: error: --time-scale must be > 0", file=sys.stderr)
-        return 2
-    stop = threading.Event()
+def _positional(data: dict, ns: argparse.Namespace) -> dict:
+    if hasattr(ns, "scenario"):
+        data["scenario"] = ns.scenario
+    return data
 
-    def handler(signum, frame):
-        print("\nstopping the swarm ...", flush=True)
-        stop.set()
 
-    signal.signal(signal.SIGINT, handler)
-    signal.signal(signal.SIGTERM, handler)
-    try:
-        from swarm.scenarios import load_scenario
+def _launch(opts: LaunchOptions, stop: threading.Event) -> int:
+    from swarm.app.rundir import require_writable
+    from swarm.app.scenarios import load_scenario
 
-        name = load_scenario(ns.scenario).name
-        out = Path(ns.out) if ns.out else Path("runs") / f"{name}-launch"
-        summary = launch(ns.scenario, out, ns.time_scale, ns.duration, ns.router_port,
-                         ns.port_base, stop_event=stop)
-    except ConfigError as err:
-        print(f"swarm launch: error: {err}", file=sys.stderr)
-        return 2
-    except SwarmError as err:
-        print(f"swarm launch: failed: {err}", file=sys.stderr)
-        return 1
-    from swarm.cli import _print_summary
-
-    _print_summary(summary, out)
+    sc = load_scenario(opts.scenario, duration_s=opts.duration_s)  # refuses a bad graph
+    out = opts.out or Path("runs") / f"{sc.name}-launch"
+    require_writable(out)
+    summary = launch(opts.scenario, out, opts.time_scale, opts.duration_s, opts.router_port,
+                     opts.port_base, stop_event=stop)
+    print_summary(summary, out)
     bad = {k: v for k, v in summary["exit_codes"].items() if v != 0}
     if bad:
         print(f"warning: non-zero exit codes {bad}", file=sys.stderr)
     return 0
 
 
+def main(argv: list[str] | None = None) -> int:
+    parser, specs = build_parser()
+    return shell.run_process(
+        parser.prog,
+        lambda: shell.parse_model(LaunchOptions, parser, specs, argv, prepare=_positional),
+        _launch,
+    )
+
+
 __all__ = [
-    "ProcessGroup",
+    "LaunchOptions",
     "Recorder",
     "build_parser",
-    "free_tcp_port",
-    "free_udp_base",
     "launch",
     "main",
     "resample",
-    "wait_for_line",
 ]
 
 

@@ -16,10 +16,10 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from swarm import controller, decision, dynamics, planning
-from swarm.config import GainsConfig, Scenario
-from swarm.graph import Graph
-from swarm.messages import AgentState
+from swarm.core import controller, decision, dynamics, planning
+from swarm.core.config import GainsConfig, Scenario
+from swarm.core.graph import Graph
+from swarm.net.messages import AgentState
 
 
 @dataclass(frozen=True)

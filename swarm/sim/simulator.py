@@ -1,8 +1,9 @@
 """The batch simulator: every agent, vehicle and the plume in one process.
 
-Pure and deterministic for a scenario's seed: no I/O, no clock. Progress is
-reported through an optional callback. The same core functions run in the
-distributed agent processes.
+One run loop (``simulate``) over a policy (``swarm.policy``): the paper's
+hierarchy by default, or any other search method. Pure and deterministic for
+a scenario's seed: no I/O, no clock. Progress is reported through an optional
+callback. The same core functions run in the distributed agent processes.
 """
 
 from __future__ import annotations
@@ -12,9 +13,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from swarm import controller, decision, dynamics, planning, plume
-from swarm.config import Scenario
-from swarm.graph import Graph
+from swarm.core import controller, dynamics, plume
+from swarm.core.config import Scenario
+from swarm.core.graph import Graph
+from swarm.policy.base import Observation, Policy, follow
+from swarm.policy.paper import PaperPolicy
 
 
 @dataclass(frozen=True)
@@ -123,12 +126,30 @@ class SeriesRecorder:
 
 def simulate(
     scenario: Scenario,
+    policy: Policy | None = None,
     graph: Graph | None = None,
     progress: Callable[[float, float], None] | None = None,
     record: bool = True,
 ) -> RunResult:
-    """Run a scenario to its duration. graph overrides scenario.graph (benchmarks)."""
+    """Run a scenario to its duration with one policy (default: the paper's hierarchy).
+
+    The one batch loop of the project: plume warm-up, then per physics step the
+    plume (every plume.dt), sensing and the policy (every 1 / sensing_hz),
+    control (every 1 / control_hz: the sliding-mode controller or the waypoint
+    follower, as the policy says), recording, physics. Random streams are
+    spawned from the seed (wind, plume, sensor, planning), so for one scenario
+    every policy meets the same wind, filaments and sensor noise; only the
+    planning stream is the policy's. Sliding-mode policies keep the scenario's
+    formation offsets; follower policies gather on the source (no offsets).
+    A fixed-reference scenario (mode "fixed") runs the control layer alone.
+    graph overrides scenario.graph (benchmarks): starts on a 40 m ring, no offsets.
+    """
     sc = scenario
+    policy = policy or PaperPolicy(sc)
+    fixed = sc.mode == "fixed"
+    sliding = policy.flown_by == "sliding-mode"
+    if fixed and not sliding:
+        raise ValueError(f"mode: policy {policy.name!r} needs a plume scenario, got 'fixed'")
     g = graph or Graph(np.array(sc.graph.adjacency), np.array(sc.graph.pinning))
     g.require_leader_reaches_all()
     n = g.n
@@ -140,7 +161,7 @@ def simulate(
 
     if graph is None:
         x = np.array(sc.initial_positions, dtype=float)
-        offsets = np.array(sc.offsets(), dtype=float)
+        offsets = np.array(sc.offsets(), dtype=float) if sliding else np.zeros((n, 2))
     else:  # a benchmark graph of any size: starts spread on a ring
         ang = np.linspace(0, 2 * np.pi, n, endpoint=False)
         x = 40.0 * np.column_stack([np.cos(ang), np.sin(ang)]) + np.array(sc.reference)
@@ -148,18 +169,15 @@ def simulate(
     v = np.zeros((n, 2))
     u = np.zeros((n, 2))
     jacobi = np.zeros((n, 2))
-    fixed = sc.mode == "fixed"
     reference = np.tile(np.array(sc.reference, float), (n, 1)) if fixed else x.copy()
+    cruise = np.full(n, np.inf)
     source = np.array(sc.reference if fixed else sc.plume.source, float)
     inverse = controller.CentralisedInverse(g) if gains.inverse == "centralised" else None
 
     wind_state = plume.initial_wind(sc.wind)
     plume_state = plume.initial_plume(sc.plume)
-    dstate = decision.initial_decision(
-        n, decision.history_length(sc.planning.wind_horizon_s, sensing_dt),
-        start_positions=x - offsets,
-    )
     if not fixed:
+        policy_state = policy.initial(x - offsets, sensing_dt, plan_rng)
         for _ in range(int(round(sc.plume.warmup_s / plume_dt))):
             wind_state, plume_state = step_environment(
                 wind_state, plume_state, sc, plume_dt, wind_rng, plume_rng)
@@ -181,31 +199,23 @@ def simulate(
             true_c = plume.concentration(plume_state, sc.plume, x)
             true_w = plume.wind_at(wind_state, sc.wind, x)
             reading, detected, wind_meas = plume.sense(true_c, true_w, sc.sensor, sensor_rng)
-            # In-neighbours' published decision state from the previous instant.
-            cand_pos = dstate.best_position[neighbour_index]
-            cand_val = dstate.best_value[neighbour_index]
-            heard_t = dstate.last_detection_time[neighbour_index]
             # Decide and plan in the formation frame (x_i - o_i): the formation's
             # centre seeks the source, each agent keeps its offset from it.
-            centred = x - offsets
-            dstate, psi = decision.decide(
-                dstate, t=t, positions=centred, readings=reading, detected=detected, wind=wind_meas,
-                sensing_dt=sensing_dt, c1=gains.c1, alpha1=gains.alpha1, alpha2=gains.alpha2,
-                estimate_smoothing=sc.planning.estimate_smoothing,
-                candidate_positions=cand_pos, candidate_values=cand_val,
-                candidate_mask=neighbour_mask, heard_detection_times=heard_t,
-            )
-            since = t - np.nan_to_num(dstate.last_detection_time, nan=0.0)
-            reference, modes = planning.plan(
-                centred, psi, detected, since, sc.planning.delta0_s, sc.planning.search_sigma,
-                np.array(sc.planning.search_mean), plan_rng,
-            )
+            obs = Observation(t, x - offsets, reading, detected, wind_meas, sensing_dt,
+                              neighbour_index, neighbour_mask)
+            policy_state, plan = policy.step(policy_state, obs, plan_rng)
+            reference, cruise, modes = plan.waypoints, plan.cruise, plan.modes
         if k % ctrl_every == 0:
-            out = controller.swarm_control(
-                g, gains, x, reference, offsets, dynamics.controller_drift(dyn, x, t),
-                previous_jacobi=jacobi, inverse=inverse,
-            )
-            u, jacobi, eps, s_val = out.u, out.jacobi_term, out.eps, out.s
+            f_hat = dynamics.controller_drift(dyn, x, t)
+            if sliding:
+                out = controller.swarm_control(
+                    g, gains, x, reference, offsets, f_hat, previous_jacobi=jacobi,
+                    inverse=inverse,
+                )
+                u, jacobi, eps, s_val = out.u, out.jacobi_term, out.eps, out.s
+            else:
+                u = follow(policy.follower, x, reference, cruise, f_hat, gains.max_speed)
+                eps = x - reference
         rec.maybe_add(k, t, x, reference, eps, s_val, u, reading, modes)
         if progress is not None and k % report_every == 0:
             progress(t, sc.duration_s)

@@ -10,7 +10,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402  (backend must be chosen first)
 import numpy as np  # noqa: E402
 
-from swarm.simulator import RunResult  # noqa: E402
+from swarm.sim.simulator import RunResult  # noqa: E402
 
 
 def _agent_colors(n: int):
@@ -20,7 +20,7 @@ def _agent_colors(n: int):
 
 def _plume_field(result: RunResult, extent):
     """Concentration on a grid from the final filaments (for the background)."""
-    from swarm import plume
+    from swarm.core import plume
 
     sc = result.scenario
     if sc.mode != "plume" or result.final_filaments.size == 0:

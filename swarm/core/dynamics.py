@@ -14,7 +14,7 @@ import math
 import numpy as np
 from scipy.special import fresnel
 
-from swarm.config import DynamicsConfig
+from swarm.core.config import DynamicsConfig
 
 _SQRT_2PI = math.sqrt(2.0 * math.pi)
 

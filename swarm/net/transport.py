@@ -1,34 +1,12 @@
-"""The message transport: Eclipse Zenoh, and an in-memory fake beside it (a shell module).
+"""The message transport interface, and an in-memory fake beside it (no zenoh import).
 
-This module and ``swarm.router`` are the only ones that import zenoh. Agents,
-the plume server and tools talk through the ``Transport`` interface; unit tests
-use ``InMemoryTransport`` on a shared ``InMemoryBus``, integration tests use
-``ZenohTransport`` on real sessions.
-
-Key space (``{swarm}`` is ``NetworkConfig.swarm``, default ``swarm``; ids are
-decimal, no leading zeros; payloads are the compact JSON of ``swarm.messages``;
-writers 0 are the plume server and the launcher):
-
-| Key                         | Payload                        | Writer       | Readers            |
-|-----------------------------|--------------------------------|--------------|--------------------|
-| `{swarm}/agent/{id}/state`  | `AgentState`, sender = id      | agent id     | out-neighbours (1) |
-| `{swarm}/agent/{id}/sensor` | `SensorReading`, agent_id = id | plume server | agent id           |
-| `{swarm}/plume/truth`       | `PlumeTruth`                   | plume server | recorder (2)       |
-| `{swarm}/plume/sample`      | queryable (3)                  | plume server | tools, tests       |
-| `{swarm}/launcher/command`  | `LauncherCommand`              | launcher     | every process      |
-| `{swarm}/alive/agent/{id}`  | liveliness token               | agent id     | launcher, recorder |
-| `{swarm}/alive/{role}`      | liveliness token (4)           | plume server | launcher, recorder |
-
-(1) Each agent subscribes to the exact keys of its in-neighbours (a_ij > 0), so
-    other agents' states never reach it; the plume server, the recorder and the
-    launcher read ``{swarm}/agent/*/state``.
-(2) Ground truth, for evaluation and display only: no agent subscribes to it.
-(3) ``get`` with a ``SampleRequest`` payload (points, metres); the reply is a
-    ``SampleReply`` (one concentration per point) or an error reply with a reason.
-(4) role: ``plume`` (plume server), ``launcher``, ``recorder``.
+Agents, the plume server and tools talk through the ``Transport`` interface;
+unit tests use ``InMemoryTransport`` on a shared ``InMemoryBus``, integration
+tests use ``swarm.net.zenoh_transport.ZenohTransport`` on real sessions. The
+key space is ``swarm.net.keys``.
 
 A receiver drops (and counts in ``Transport.dropped``, by reason) any sample
-that fails ``swarm.messages.decode``: too large, not JSON, non-finite, wrong
+that fails ``swarm.net.messages.decode``: too large, not JSON, non-finite, wrong
 schema version, invalid field, sender not the id in the key (spoofed),
 agent_id not the sender or the key. It also drops a state or sensor reading
 older than the one it holds (``out_of_order``): a message is kept if its seq is
@@ -43,26 +21,22 @@ a put right after a remote subscribe can be lost (``wait_for_subscribers``).
 
 from __future__ import annotations
 
-import argparse
 import collections
 import itertools
-import json
 import logging
-import re
 import threading
 import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
-from pathlib import Path
-from typing import Any, Generic, Literal, Protocol, Self, TypeVar
+from typing import Any, Generic, Protocol, Self, TypeVar
 
-import zenoh
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import ValidationError
 
-from swarm.config import format_validation_error
-from swarm.errors import ConfigError, LinkError, MessageError
-from swarm.messages import (
+from swarm.core.config import format_validation_error
+from swarm.core.errors import ConfigError, LinkError, MessageError
+from swarm.net.keys import KeySpace, key_expr_matches
+from swarm.net.messages import (
     AgentState,
     Message,
     SampleReply,
@@ -75,251 +49,7 @@ from swarm.messages import (
 
 _log = logging.getLogger(__name__)
 
-ZENOH_DEFAULT_PORT = 7447
-"""The port zenohd listens on by default (its own default endpoint is tcp/[::]:7447)."""
-
-_ENDPOINT = re.compile(r"^[a-z][a-z0-9+-]*/\S+$")
-_SWARM_NAME = re.compile(r"^[A-Za-z0-9_.-]+(/[A-Za-z0-9_.-]+)*$")
-_ROLE = re.compile(r"^[A-Za-z][A-Za-z0-9_-]*$")
-_ZENOH_SOURCE = re.compile(r"\s+at\s+\S+\.rs:\d+\.?")
-
 _M = TypeVar("_M", bound=Message)
-
-
-def _zenoh_text(err: Exception) -> str:
-    # ZError texts end with the Rust source location, which says nothing to a user.
-    return _ZENOH_SOURCE.sub("", str(err)).strip()
-
-
-# --------------------------------------------------------------------------- network config
-
-
-class NetworkConfig(BaseModel):
-    """How a process joins the Zenoh network.
-
-    mode: zenoh session mode (agents: "client" or "peer"; the site router: "router").
-    connect / listen: endpoints such as "tcp/127.0.0.1:7447".
-    scouting_multicast: multicast discovery; off unless True (a config file cannot turn
-        it on by itself: the flag always wins, so tests and containers stay explicit).
-    config_file: a zenoh JSON5 config file loaded first; the fields set explicitly here
-        (and non-empty endpoint lists) override its values.
-    swarm: key prefix of every key this swarm uses (one or more chunks, no wildcards).
-    """
-
-    model_config = ConfigDict(frozen=True, extra="forbid")
-
-    mode: Literal["peer", "client", "router"] = "peer"
-    connect: list[str] = Field(default_factory=list)
-    listen: list[str] = Field(default_factory=list)
-    scouting_multicast: bool = False
-    config_file: Path | None = None
-    swarm: str = "swarm"
-
-    @field_validator("connect", "listen")
-    @classmethod
-    def _endpoints(cls, value: list[str]) -> list[str]:
-        for ep in value:
-            if not _ENDPOINT.match(ep):
-                raise ValueError(
-                    f"endpoint {ep!r} is not <protocol>/<address>, e.g. tcp/127.0.0.1:7447"
-                )
-        return value
-
-    @field_validator("swarm")
-    @classmethod
-    def _swarm_name(cls, value: str) -> str:
-        if not _SWARM_NAME.match(value):
-            raise ValueError(
-                f"swarm name {value!r} must be key chunks of letters, digits, '_', '.', '-' "
-                "separated by '/' (no wildcards, no leading or trailing '/')"
-            )
-        return value
-
-
-def add_network_args(parser: argparse.ArgumentParser) -> None:
-    """Add the shared zenoh flags (--mode --connect --listen --cfg --multicast-scouting --swarm)."""
-    group = parser.add_argument_group("zenoh network")
-    group.add_argument(
-        "--mode",
-        choices=["peer", "client", "router"],
-        default=None,
-        help="zenoh session mode (default: peer, or the --cfg file's)",
-    )
-    group.add_argument(
-        "--connect",
-        metavar="ENDPOINT",
-        action="append",
-        default=None,
-        help="endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)",
-    )
-    group.add_argument(
-        "--listen",
-        metavar="ENDPOINT",
-        action="append",
-        default=None,
-        help="endpoint to listen on, e.g. tcp/0.0.0.0:7448 (repeatable)",
-    )
-    group.add_argument(
-        "--cfg",
-        metavar="FILE",
-        default=None,
-        help="zenoh JSON5 config file; the flags above override its values",
-    )
-    group.add_argument(
-        "--multicast-scouting",
-        action="store_true",
-        default=False,
-        help="enable multicast scouting (default: off; connect explicitly)",
-    )
-    group.add_argument(
-        "--swarm",
-        metavar="NAME",
-        default=None,
-        help="key prefix of this swarm (default: swarm)",
-    )
-
-
-def network_config_from_args(ns: argparse.Namespace) -> NetworkConfig:
-    """Validate the flags of ``add_network_args``; ConfigError names the bad flag and value."""
-    given: dict[str, Any] = {
-        "mode": ns.mode,
-        "connect": ns.connect,
-        "listen": ns.listen,
-        "config_file": ns.cfg,
-        "swarm": ns.swarm,
-    }
-    data = {k: v for k, v in given.items() if v is not None}
-    data["scouting_multicast"] = bool(ns.multicast_scouting)
-    try:
-        return NetworkConfig.model_validate(data)
-    except ValidationError as err:
-        raise ConfigError(format_validation_error(err, "network flags")) from None
-
-
-def to_zenoh_config(cfg: NetworkConfig) -> zenoh.Config:
-    """A zenoh.Config for ``cfg``: file first (if any), then the explicit fields on top."""
-    if cfg.config_file is not None:
-        try:
-            conf = zenoh.Config.from_file(str(cfg.config_file))
-        except zenoh.ZError as err:
-            raise ConfigError(
-                f"config_file: cannot load zenoh config {str(cfg.config_file)!r}: "
-                f"{_zenoh_text(err)}"
-            ) from None
-    else:
-        conf = zenoh.Config()
-    items: list[tuple[str, str, Any]] = []
-    if cfg.config_file is None or "mode" in cfg.model_fields_set:
-        items.append(("mode", "mode", cfg.mode))
-    if cfg.connect:
-        items.append(("connect", "connect/endpoints", cfg.connect))
-    if cfg.listen:
-        items.append(("listen", "listen/endpoints", cfg.listen))
-    items.append(("scouting_multicast", "scouting/multicast/enabled", cfg.scouting_multicast))
-    for field, key, value in items:
-        try:
-            conf.insert_json5(key, json.dumps(value))
-        except zenoh.ZError as err:
-            raise ConfigError(f"{field}: zenoh rejected {value!r}: {_zenoh_text(err)}") from None
-    return conf
-
-
-# --------------------------------------------------------------------------- key space
-
-
-@dataclass(frozen=True)
-class KeySpace:
-    """Builds and parses the keys of one swarm (see the module docstring's table)."""
-
-    swarm: str = "swarm"
-
-    def __post_init__(self) -> None:
-        if not _SWARM_NAME.match(self.swarm):
-            raise ConfigError(f"swarm: {self.swarm!r} is not a valid key prefix")
-
-    @staticmethod
-    def _id(agent_id: int) -> int:
-        if isinstance(agent_id, bool) or not isinstance(agent_id, int) or agent_id < 1:
-            raise ConfigError(f"agent id: expected an int >= 1, got {agent_id!r}")
-        return agent_id
-
-    def state(self, agent_id: int) -> str:
-        return f"{self.swarm}/agent/{self._id(agent_id)}/state"
-
-    def all_states(self) -> str:
-        """Key expression matching every agent's state (recorders, not agents)."""
-        return f"{self.swarm}/agent/*/state"
-
-    def sensor(self, agent_id: int) -> str:
-        return f"{self.swarm}/agent/{self._id(agent_id)}/sensor"
-
-    def truth(self) -> str:
-        return f"{self.swarm}/plume/truth"
-
-    def sample(self) -> str:
-        return f"{self.swarm}/plume/sample"
-
-    def command(self) -> str:
-        return f"{self.swarm}/launcher/command"
-
-    def alive_agent(self, agent_id: int) -> str:
-        return f"{self.swarm}/alive/agent/{self._id(agent_id)}"
-
-    def alive_role(self, role: str) -> str:
-        if not _ROLE.match(role) or role == "agent":
-            raise ConfigError(f"role: {role!r} is not a valid liveliness role (e.g. 'plume')")
-        return f"{self.swarm}/alive/{role}"
-
-    def alive_all(self) -> str:
-        return f"{self.swarm}/alive/**"
-
-    def _chunks(self, key: str) -> list[str] | None:
-        prefix = self.swarm + "/"
-        return key[len(prefix) :].split("/") if key.startswith(prefix) else None
-
-    @staticmethod
-    def _parse_int(text: str) -> int | None:
-        # Canonical decimal only: "02" or "+2" would be a different key than "2".
-        if text.isdigit() and text.isascii() and not text.startswith("0"):
-            return int(text)
-        return None
-
-    def parse_agent_id(self, key: str) -> int:
-        """The agent id in ``{swarm}/agent/{id}/...`` or ``{swarm}/alive/agent/{id}``.
-
-        Raises MessageError if the key is not such a key of this swarm.
-        """
-        chunks = self._chunks(key)
-        agent_id = None
-        if chunks and len(chunks) >= 3 and chunks[0] == "agent":
-            agent_id = self._parse_int(chunks[1])
-        elif chunks and len(chunks) == 3 and chunks[:2] == ["alive", "agent"]:
-            agent_id = self._parse_int(chunks[2])
-        if agent_id is None:
-            raise MessageError(f"key {key!r}: not an agent key of swarm {self.swarm!r}")
-        return agent_id
-
-    def expected_ids(self, key: str) -> tuple[int | None, int | None]:
-        """(sender, agent_id) a message on ``key`` must carry; None where the key says nothing.
-
-        ``agent/{id}/state`` -> (id, None); ``agent/{id}/sensor`` -> (0, id);
-        ``plume/...`` and ``launcher/...`` -> (0, None).
-        """
-        chunks = self._chunks(key)
-        if not chunks:
-            return None, None
-        if chunks[0] == "agent" and len(chunks) == 3:
-            agent_id = self._parse_int(chunks[1])
-            if agent_id is None:
-                return None, None
-            if chunks[2] == "state":
-                return agent_id, None
-            if chunks[2] == "sensor":
-                return 0, agent_id
-            return None, None
-        if chunks[0] in ("plume", "launcher"):
-            return 0, None
-        return None, None
 
 
 # --------------------------------------------------------------------------- interface
@@ -460,10 +190,9 @@ class Transport(ABC):
             raise LinkError(f"{type(self).__name__} is closed")
 
     def _undeclare(self, handle: _Handle) -> None:
-        try:
-            handle.undeclare()
-        except zenoh.ZError as err:  # the session may already be gone; nothing to undo
-            _log.debug("undeclare failed: %s", _zenoh_text(err))
+        # Implementations whose handles can fail to undeclare (a session already
+        # gone) override this; there is nothing to undo then.
+        handle.undeclare()
 
     def _keep(self, handle: _Handle) -> _Handle:
         with self._lock:
@@ -488,7 +217,7 @@ class Transport(ABC):
 
     @property
     def dropped(self) -> dict[str, int]:
-        """Samples dropped, by reason (``swarm.messages.DROP_REASONS``, ``out_of_order``,
+        """Samples dropped, by reason (``swarm.net.messages.DROP_REASONS``, ``out_of_order``,
         ``delete``, ``callback_error``, ``queue_full``, ``bad_query``, ``handler_error``)."""
         with self._lock:
             return dict(self._dropped)
@@ -825,186 +554,6 @@ class Transport(ABC):
         return list(reply.concentrations)
 
 
-# --------------------------------------------------------------------------- zenoh
-
-
-class _ZenohToken:
-    def __init__(self, token: Any) -> None:
-        self._token = token
-
-    def undeclare(self) -> None:
-        self._token.undeclare()
-
-
-class ZenohTransport(Transport):
-    """``Transport`` over an Eclipse Zenoh session.
-
-    network: how to join (see ``NetworkConfig``); its ``swarm`` is the key prefix.
-    session: an already open session to use instead (not closed by ``close()``).
-    express: send states and sensor readings without batching (lower latency).
-
-    Opening is all or nothing: if a declaration fails, the session is closed and
-    LinkError raised. Use as a context manager.
-    """
-
-    def __init__(
-        self,
-        network: NetworkConfig,
-        *,
-        session: zenoh.Session | None = None,
-        express: bool = True,
-        reset_after_s: float = 2.0,
-    ) -> None:
-        super().__init__(network.swarm, reset_after_s=reset_after_s)
-        self.network = network
-        self._express = express
-        self._publishers: dict[str, zenoh.Publisher] = {}
-        self._owns_session = session is None
-        if session is None:
-            conf = to_zenoh_config(network)
-            try:
-                session = zenoh.open(conf)
-            except zenoh.ZError as err:
-                raise LinkError(
-                    f"cannot open zenoh session (mode {network.mode}, connect "
-                    f"{network.connect}, listen {network.listen}): {_zenoh_text(err)}"
-                ) from None
-        self._session = session
-        try:
-            self._start()
-        except Exception:
-            self._closed = True
-            if self._owns_session:
-                self._session.close()
-            raise
-
-    @property
-    def session(self) -> zenoh.Session:
-        return self._session
-
-    def _publisher(self, key: str) -> zenoh.Publisher:
-        with self._lock:
-            pub = self._publishers.get(key)
-        if pub is None:
-            pub = self._session.declare_publisher(key, express=self._express)
-            with self._lock:
-                # Another thread may have declared it meanwhile; keep one.
-                existing = self._publishers.setdefault(key, pub)
-            if existing is not pub:
-                pub.undeclare()
-                pub = existing
-        return pub
-
-    def _raw_put(self, key: str, data: bytes) -> None:
-        try:
-            self._publisher(key).put(data)
-        except zenoh.ZError as err:
-            raise LinkError(f"put on {key} failed: {_zenoh_text(err)}") from None
-
-    def _raw_subscribe(self, key_expr: str, callback: _RawCallback) -> _Handle:
-        def on_sample(sample: zenoh.Sample) -> None:
-            if sample.kind == zenoh.SampleKind.DELETE:
-                callback(str(sample.key_expr), None)
-            else:
-                callback(str(sample.key_expr), sample.payload.to_bytes())
-
-        try:
-            return self._session.declare_subscriber(key_expr, on_sample)
-        except zenoh.ZError as err:
-            raise LinkError(f"cannot subscribe to {key_expr}: {_zenoh_text(err)}") from None
-
-    def _raw_token(self, key: str) -> _Handle:
-        try:
-            return _ZenohToken(self._session.liveliness().declare_token(key))
-        except zenoh.ZError as err:
-            raise LinkError(f"cannot declare liveliness token {key}: {_zenoh_text(err)}") from None
-
-    def _raw_alive_subscribe(self, key_expr: str, callback: Callable[[str, bool], None]) -> _Handle:
-        def on_sample(sample: zenoh.Sample) -> None:
-            callback(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
-
-        try:
-            return self._session.liveliness().declare_subscriber(key_expr, on_sample, history=True)
-        except zenoh.ZError as err:
-            raise LinkError(
-                f"cannot subscribe to liveliness {key_expr}: {_zenoh_text(err)}"
-            ) from None
-
-    def _raw_queryable(self, key_expr: str, handler: _QueryHandler) -> _Handle:
-        def on_query(query: zenoh.Query) -> None:
-            try:
-                payload = None if query.payload is None else query.payload.to_bytes()
-                ok, data = handler(payload)
-                if ok:
-                    query.reply(query.key_expr, data)
-                else:
-                    query.reply_err(data)
-            except zenoh.ZError as err:  # e.g. the querier is gone: nothing to answer
-                self._drop("reply_failed", f"{key_expr}: {_zenoh_text(err)}")
-
-        try:
-            return self._session.declare_queryable(key_expr, self._guarded(key_expr, on_query))
-        except zenoh.ZError as err:
-            raise LinkError(f"cannot declare queryable {key_expr}: {_zenoh_text(err)}") from None
-
-    def _raw_get(self, key: str, payload: bytes, timeout_s: float) -> list[tuple[bool, bytes]]:
-        out: list[tuple[bool, bytes]] = []
-        try:
-            for reply in self._session.get(key, payload=payload, timeout=timeout_s):
-                if reply.ok is not None:
-                    out.append((True, reply.ok.payload.to_bytes()))
-                elif reply.err is not None:
-                    out.append((False, reply.err.payload.to_bytes()))
-        except zenoh.ZError as err:
-            raise LinkError(f"query on {key} failed: {_zenoh_text(err)}") from None
-        return out
-
-    def _raw_matching(self, key: str, timeout_s: float) -> bool:
-        pub = self._publisher(key)
-        matched = threading.Event()
-
-        def on_status(status: zenoh.MatchingStatus) -> None:
-            if status.matching:
-                matched.set()
-
-        listener = pub.declare_matching_listener(on_status)
-        try:
-            # Publisher.matching_status is a MatchingStatus object (always truthy): read
-            # .matching. Checked after declaring the listener so no change is missed.
-            if pub.matching_status.matching:
-                return True
-            return matched.wait(timeout_s)
-        finally:
-            listener.undeclare()
-
-    def _raw_close(self) -> None:
-        with self._lock:
-            publishers = list(self._publishers.values())
-            self._publishers.clear()
-        for pub in publishers:
-            self._undeclare(pub)
-        if self._owns_session:
-            self._session.close()
-
-
-# --------------------------------------------------------------------------- in memory
-
-
-def key_expr_matches(key_expr: str, key: str) -> bool:
-    """Zenoh key-expression matching for a concrete key: ``*`` is one chunk, ``**`` any."""
-
-    def match(pattern: list[str], chunks: list[str]) -> bool:
-        if not pattern:
-            return not chunks
-        head = pattern[0]
-        if head == "**":
-            return any(match(pattern[1:], chunks[i:]) for i in range(len(chunks) + 1))
-        if not chunks:
-            return False
-        return (head == "*" or head == chunks[0]) and match(pattern[1:], chunks[1:])
-
-    return match(key_expr.split("/"), key.split("/"))
-
 
 class _BusHandle:
     def __init__(self, release: Callable[[], None]) -> None:
@@ -1137,17 +686,10 @@ class InMemoryTransport(Transport):
         return None
 
 
+
 __all__ = [
-    "ZENOH_DEFAULT_PORT",
     "InMemoryBus",
     "InMemoryTransport",
-    "KeySpace",
-    "NetworkConfig",
     "Subscription",
     "Transport",
-    "ZenohTransport",
-    "add_network_args",
-    "key_expr_matches",
-    "network_config_from_args",
-    "to_zenoh_config",
 ]

@@ -6,8 +6,10 @@ import tomllib
 from importlib import resources
 from pathlib import Path
 
-from swarm.config import Scenario, scenario_from_dict
-from swarm.errors import ConfigError
+import tomli_w
+
+from swarm.core.config import NONE_WORD, Scenario, scenario_from_dict
+from swarm.core.errors import ConfigError
 
 _PACKAGE_DIR = "scenario_files"
 
@@ -52,28 +54,23 @@ def describe_builtins() -> list[tuple[str, str]]:
     return [(n, load_scenario(n).description) for n in builtin_names()]
 
 
+def _none_to_word(value: object) -> object:
+    if value is None:
+        return NONE_WORD
+    if isinstance(value, dict):
+        return {k: _none_to_word(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_none_to_word(v) for v in value]
+    return value
 
 
+def scenario_to_toml(scenario: Scenario) -> str:
+    """A TOML text (tomli-w) that `load_scenario` reads back to an equal Scenario.
 
-def _toml_value(v: object) -> str:
-    import json
-
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, int | float):
-        return repr(float(v)) if isinstance(v, float) else str(v)
-    return json.dumps(v)  # strings and (nested) lists of numbers are valid TOML as JSON
+    TOML has no null: a field that is None is written as the string "none",
+    which the config models read back as None (``swarm.core.config.NONE_WORD``).
+    """
+    return tomli_w.dumps(_none_to_word(scenario.model_dump(mode="json")))
 
 
-def scenario_to_toml(scenario) -> str:
-    """A TOML text that `load_scenario` reads back to an equal Scenario."""
-    data = scenario.model_dump(mode="json")
-    top = [f"{k} = {_toml_value(v)}" for k, v in data.items()
-           if v is not None and not isinstance(v, dict)]
-    tables = []
-    for k, v in data.items():
-        if isinstance(v, dict):
-            rows = [f"{kk} = {_toml_value(vv)}" for kk, vv in v.items() if vv is not None]
-            tables.append(f"[{k}]\n" + "\n".join(rows))
-    return "\n".join(top) + "\n\n" + "\n\n".join(tables) + "\n"
 __all__ = ["builtin_names", "describe_builtins", "load_scenario", "scenario_to_toml"]

@@ -26,9 +26,9 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
-from swarm.config import GainsConfig
-from swarm.dynamics import limit_norm
-from swarm.graph import Graph
+from swarm.core.config import GainsConfig
+from swarm.core.dynamics import limit_norm
+from swarm.core.graph import Graph
 
 
 @dataclass(frozen=True)

@@ -49,13 +49,13 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from swarm import plume
-from swarm.baselines import BaselineParams, simulate_baseline
-from swarm.config import GraphConfig, Scenario, format_validation_error, scenario_from_dict
-from swarm.errors import ConfigError, SwarmError
-from swarm.graph import spanning_tree_graph
-from swarm.metrics import summarize
-from swarm.simulator import RunResult, simulate
+from swarm.core import plume
+from swarm.core.config import GraphConfig, Scenario, format_validation_error, scenario_from_dict
+from swarm.core.errors import ConfigError, SwarmError
+from swarm.core.graph import spanning_tree_graph
+from swarm.core.metrics import summarize
+from swarm.policy.methods import BaselineParams, make_policy
+from swarm.sim.simulator import RunResult, simulate
 
 #: Every method the benchmark knows, in table order.
 METHODS = (
@@ -319,9 +319,7 @@ def method_scenario(method: str, sc: Scenario, bench: BenchSet) -> Scenario:
 def run_method(method: str, sc: Scenario, bench: BenchSet) -> RunResult:
     """One run of `method` (a name in METHODS) on scenario sc."""
     scm = method_scenario(method, sc, bench)
-    if method in ("paper-consensus", "paper-formation"):
-        return simulate(scm)
-    return simulate_baseline(scm, method, bench.baselines)
+    return simulate(scm, make_policy(method, scm, bench.baselines))
 
 
 def run_metrics(result: RunResult) -> dict:
@@ -740,7 +738,7 @@ def main_search(argv: Sequence[str] | None = None) -> int:
         methods = _parse_methods(ns.methods, bench)
         if ns.scenarios is not None:
             bench = bench.model_copy(update={"n_scenarios": min(ns.scenarios, bench.n_scenarios)})
-        from swarm.scenarios import load_scenario
+        from swarm.app.scenarios import load_scenario
 
         base = load_scenario(bench.base_scenario)
         scenarios = generate_scenarios(bench, base)
@@ -808,7 +806,7 @@ __all__ = [
 
 if __name__ == "__main__":
     # Run the imported module's main, not this __main__ copy: the spawned workers
-    # then unpickle tasks against swarm.search_bench, the module they import.
-    from swarm.search_bench import main_search as _main
+    # then unpickle tasks against swarm.bench.search, the module they import.
+    from swarm.bench.search import main_search as _main
 
     sys.exit(_main(sys.argv[1:]))

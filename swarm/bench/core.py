@@ -10,11 +10,11 @@ import time
 
 import numpy as np
 
-from swarm import plume
-from swarm.config import PlumeConfig, WindConfig
-from swarm.graph import spanning_tree_graph
-from swarm.scenarios import load_scenario
-from swarm.simulator import simulate
+from swarm.app.scenarios import load_scenario
+from swarm.core import plume
+from swarm.core.config import PlumeConfig, WindConfig
+from swarm.core.graph import spanning_tree_graph
+from swarm.sim.simulator import simulate
 
 
 def _best_of(fn, repeats: int) -> float:

@@ -13,7 +13,23 @@ from functools import cached_property
 
 import numpy as np
 
-from swarm.errors import GraphError
+from swarm.core.errors import GraphError
+
+
+def padded_in_neighbours(heard: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rows of an (N, N) bool matrix (heard[i, j]: i uses j's data) as padded lists.
+
+    Returns (index (N, K) int, mask (N, K) bool), K the largest row count;
+    padding has index 0 and mask False.
+    """
+    rows = [np.flatnonzero(r) for r in np.asarray(heard, dtype=bool)]
+    k = max((len(r) for r in rows), default=0)
+    index = np.zeros((len(rows), k), dtype=int)
+    mask = np.zeros((len(rows), k), dtype=bool)
+    for i, r in enumerate(rows):
+        index[i, : len(r)] = r
+        mask[i, : len(r)] = True
+    return index, mask
 
 
 @dataclass(frozen=True, eq=False)
@@ -80,14 +96,7 @@ class Graph:
 
     def padded_in_neighbours(self) -> tuple[np.ndarray, np.ndarray]:
         """(index (N, K) int, mask (N, K) bool): each row's in-neighbours, K = max in-degree."""
-        rows = [np.flatnonzero(self.adjacency[i] > 0) for i in range(self.n)]
-        k = max((len(r) for r in rows), default=0)
-        index = np.zeros((self.n, k), dtype=int)
-        mask = np.zeros((self.n, k), dtype=bool)
-        for i, r in enumerate(rows):
-            index[i, : len(r)] = r
-            mask[i, : len(r)] = True
-        return index, mask
+        return padded_in_neighbours(self.adjacency > 0)
 
     @cached_property
     def h_diagonal(self) -> np.ndarray:
@@ -182,4 +191,4 @@ def spanning_tree_graph(n: int, rng: np.random.Generator, extra_edges: int = 0) 
     return Graph(A, b)
 
 
-__all__ = ["Graph", "paper_graph", "spanning_tree_graph"]
+__all__ = ["Graph", "padded_in_neighbours", "paper_graph", "spanning_tree_graph"]

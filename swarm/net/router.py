@@ -1,6 +1,6 @@
 """The site's Zenoh router, as a Python process (no zenohd binary needed; a shell module).
 
-``python -m swarm.router`` (or ``swarm router``) opens a zenoh session in mode
+``run_router`` (the command is ``swarm router``, ``swarm.app.router``) opens a zenoh session in mode
 "router" listening on ``tcp/0.0.0.0:7447`` by default (7447 is zenohd's port;
 zenohd itself listens on ``tcp/[::]:7447``, which fails where IPv6 is off),
 with multicast scouting off unless ``--multicast-scouting``. Agents, vehicles
@@ -15,9 +15,7 @@ arguments.
 
 from __future__ import annotations
 
-import argparse
 import json
-import signal
 import sys
 import threading
 from collections.abc import Sequence
@@ -27,9 +25,10 @@ from typing import IO
 import zenoh
 from pydantic import ValidationError
 
-from swarm.config import format_validation_error
-from swarm.errors import ConfigError, LinkError
-from swarm.transport import ZENOH_DEFAULT_PORT, NetworkConfig, _zenoh_text, to_zenoh_config
+from swarm.core.config import format_validation_error
+from swarm.core.errors import ConfigError, LinkError
+from swarm.net.netconfig import NetworkConfig
+from swarm.net.zenoh_transport import ZENOH_DEFAULT_PORT, to_zenoh_config, zerror_text
 
 DEFAULT_LISTEN = (f"tcp/0.0.0.0:{ZENOH_DEFAULT_PORT}",)
 READY_PREFIX = "zenoh router listening on"
@@ -76,7 +75,7 @@ def run_router(
         session = zenoh.open(conf)
     except zenoh.ZError as err:
         raise LinkError(
-            f"zenoh router could not open on {_listening(conf)}: {_zenoh_text(err)}"
+            f"zenoh router could not open on {_listening(conf)}: {zerror_text(err)}"
         ) from None
     stop = threading.Event() if stop_event is None else stop_event
     with session:
@@ -88,79 +87,4 @@ def run_router(
             pass
 
 
-def build_parser(prog: str | None = None) -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog=prog or "swarm router",
-        description=(
-            "Run the swarm's zenoh router in this process until SIGINT/SIGTERM. "
-            "Prints 'zenoh router listening on ...' once open."
-        ),
-    )
-    parser.add_argument(
-        "--listen",
-        metavar="ENDPOINT",
-        action="append",
-        default=None,
-        help=(
-            "endpoint to listen on (repeatable; default: "
-            f"{DEFAULT_LISTEN[0]}, or the --cfg file's when one is given)"
-        ),
-    )
-    parser.add_argument(
-        "--connect",
-        metavar="ENDPOINT",
-        action="append",
-        default=None,
-        help="another router to connect to, e.g. tcp/10.0.0.2:7447 (repeatable)",
-    )
-    parser.add_argument(
-        "--cfg",
-        metavar="FILE",
-        default=None,
-        help="zenoh JSON5 config file; --listen/--connect/--multicast-scouting override it",
-    )
-    parser.add_argument(
-        "--multicast-scouting",
-        action="store_true",
-        default=False,
-        help="answer multicast scouting (default: off; clients connect explicitly)",
-    )
-    return parser
-
-
-def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
-    """CLI entry: 0 on SIGINT/SIGTERM, 1 if the router cannot open, 2 on bad arguments."""
-    parser = build_parser(prog)
-    args = parser.parse_args(argv)
-    listen = args.listen if args.listen else (None if args.cfg else list(DEFAULT_LISTEN))
-    zenoh.init_log_from_env_or("error")
-    stop = threading.Event()
-    installed = {}
-    for signum in (signal.SIGINT, signal.SIGTERM):
-        try:
-            installed[signum] = signal.signal(signum, lambda *_: stop.set())
-        except ValueError:  # not the main thread: the caller handles signals
-            pass
-    try:
-        run_router(
-            listen,
-            stop,
-            connect=args.connect or (),
-            config_file=args.cfg,
-            multicast_scouting=args.multicast_scouting,
-        )
-    except ConfigError as err:
-        parser.error(str(err))  # exits 2
-    except LinkError as err:
-        print(f"{parser.prog}: error: {err}", file=sys.stderr)
-        return 1
-    finally:
-        for signum, previous in installed.items():
-            signal.signal(signum, previous)
-    return 0
-
-
-__all__ = ["DEFAULT_LISTEN", "READY_PREFIX", "build_parser", "main", "run_router"]
-
-if __name__ == "__main__":
-    sys.exit(main(prog="python -m swarm.router"))
+__all__ = ["DEFAULT_LISTEN", "READY_PREFIX", "run_router"]

@@ -9,10 +9,11 @@ implementations ship together (STYLE habit 3):
   from (PX4 SITL: 14580 + i), or at an explicit `vehicle=` address. A reader
   thread keeps the latest heartbeat, position, acks and status texts; every
   public method is thread-safe.
-- `InMemoryVehicleLink`: the same protocol code wired to an in-process
-  simulated vehicle (`agents.vehicle.VehicleEndpoint`, same state machine and
-  dynamics as the UDP vehicle). Sim time passes only in `step()` / `advance_to()`
-  or while a call waits, so agent-logic tests are deterministic and instant.
+- `InMemoryVehicleLink` (``swarm.mavlink.fake``): the same protocol code wired
+  to an in-process simulated vehicle (``swarm.mavlink.vehicle.VehicleEndpoint``,
+  the state machine and dynamics the UDP vehicle process runs). Sim time passes
+  only in `step()` / `advance_to()` or while a call waits, so agent-logic tests
+  are deterministic and instant.
 
 Protocol facts (common.xml / PX4, checked against pymavlink 2.4.50):
 - PX4 HEARTBEAT.custom_mode = main_mode << 16 | sub_mode << 24
@@ -45,206 +46,18 @@ from typing import Any, NamedTuple, Protocol, runtime_checkable
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from swarm.errors import ConfigError, LinkError
-
-DEFAULT_PORT_BASE = 14540  # PX4 SITL: offboard API of instance i at 14540 + i
-VEHICLE_PORT_OFFSET = 40  # ... and the vehicle itself at 14580 + i
-
-# PX4 main modes (px4_custom_mode.h) and the AUTO sub modes.
-PX4_MAIN_MODES = {
-    1: "MANUAL",
-    2: "ALTCTL",
-    3: "POSCTL",
-    4: "AUTO",
-    5: "ACRO",
-    6: "OFFBOARD",
-    7: "STABILIZED",
-    8: "RATTITUDE",
-    9: "TERMINATION",
-}
-PX4_AUTO_SUB_MODES = {
-    1: "READY",
-    2: "TAKEOFF",
-    3: "LOITER",
-    4: "MISSION",
-    5: "RTL",
-    6: "LAND",
-    8: "FOLLOW_TARGET",
-    9: "PRECLAND",
-    10: "VTOL_TAKEOFF",
-}
-
-# type_mask values of SET_POSITION_TARGET_LOCAL_NED (POSITION_TARGET_TYPEMASK bits).
-TYPE_MASK_VELOCITY = 3527  # ignore position, acceleration, yaw, yaw rate
-TYPE_MASK_VELOCITY_YAW = 2503  # ... but use yaw
-TYPE_MASK_VELOCITY_YAW_RATE = 1479  # ... but use yaw rate
-
-_SIGNING_EPOCH = 1420070400  # MAVLink signing timestamps count from 2015-01-01 UTC
-
-
-# --------------------------------------------------------------------------- PX4 modes
-
-
-def encode_px4_custom_mode(main: int, sub: int = 0) -> int:
-    """HEARTBEAT / SET_MODE custom_mode for a PX4 (main, sub) mode: main << 16 | sub << 24."""
-    if not (0 <= main <= 255 and 0 <= sub <= 255):
-        raise ValueError(f"PX4 main and sub modes are bytes, got main={main!r} sub={sub!r}")
-    return (main << 16) | (sub << 24)
-
-
-def decode_px4_custom_mode(custom_mode: int) -> tuple[int, int]:
-    """(main, sub) from a PX4 custom_mode; the low 16 bits are reserved."""
-    return (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
-
-
-def px4_mode_name(main: int, sub: int = 0) -> str:
-    """PX4's name of a mode: 'OFFBOARD', 'POSCTL', 'AUTO.LOITER', or 'UNKNOWN(m.s)'."""
-    name = PX4_MAIN_MODES.get(main)
-    if name is None:
-        return f"UNKNOWN({main}.{sub})"
-    if name == "AUTO":
-        sub_name = PX4_AUTO_SUB_MODES.get(sub)
-        return f"AUTO.{sub_name}" if sub_name else f"UNKNOWN({main}.{sub})"
-    return name if sub == 0 else f"{name}.{sub}"
-
-
-@dataclass(frozen=True)
-class Px4Mode:
-    """A PX4 flight mode as (main mode, sub mode)."""
-
-    main: int
-    sub: int = 0
-
-    @property
-    def custom_mode(self) -> int:
-        return encode_px4_custom_mode(self.main, self.sub)
-
-    @property
-    def name(self) -> str:
-        return px4_mode_name(self.main, self.sub)
-
-    @classmethod
-    def from_custom_mode(cls, custom_mode: int) -> Px4Mode:
-        return cls(*decode_px4_custom_mode(custom_mode))
-
-
-PX4_POSCTL = Px4Mode(3, 0)
-PX4_AUTO_LOITER = Px4Mode(4, 3)
-PX4_OFFBOARD = Px4Mode(6, 0)
-
-
-# --------------------------------------------------------------------------- addresses
-
-
-def px4_sitl_ports(instance: int, port_base: int = DEFAULT_PORT_BASE) -> tuple[int, int]:
-    """(offboard port, vehicle port) of PX4 SITL instance i: (base + i, base + 40 + i)."""
-    offboard, vehicle = port_base + instance, port_base + VEHICLE_PORT_OFFSET + instance
-    if instance < 0 or not (1 <= offboard <= 65535 and 1 <= vehicle <= 65535):
-        raise ConfigError(
-            f"instance {instance} with port base {port_base} gives ports {offboard}/{vehicle}, "
-            "outside 1..65535"
-        )
-    return offboard, vehicle
-
-
-def parse_udp_address(text: str | tuple[str, int]) -> tuple[str, int]:
-    """'HOST:PORT' (or a (host, port) pair) -> (host, port); port 0..65535. Raises ConfigError."""
-    if isinstance(text, tuple):
-        host, port_text = text[0], str(text[1])
-    else:
-        host, sep, port_text = str(text).rpartition(":")
-        if not sep:
-            raise ConfigError(f"udp address must be HOST:PORT, got {text!r}")
-    try:
-        port = int(port_text)
-    except ValueError:
-        raise ConfigError(f"udp address {text!r}: port {port_text!r} is not a number") from None
-    if not host or not 0 <= port <= 65535:
-        raise ConfigError(f"udp address {text!r}: need a host and a port in 0..65535")
-    return host, port
-
-
-def signing_timestamp_now() -> int:
-    """A MAVLink 2 signing timestamp for now: 10 us units since 2015-01-01 (reads the clock)."""
-    return int(max(time.time() - _SIGNING_EPOCH, 0.0) * 100_000)
-
-
-# --------------------------------------------------------------------------- codec helpers
-
-
-class PacketBuffer:
-    """The 'file' a pymavlink MAVLink object writes packed packets to."""
-
-    def __init__(self) -> None:
-        self.packets: list[bytes] = []
-
-    def write(self, buf: bytes) -> None:
-        self.packets.append(bytes(buf))
-
-    def take(self) -> list[bytes]:
-        out, self.packets = self.packets, []
-        return out
-
-
-def _reject_unsigned(mav: Any, msg_id: int) -> bool:
-    return False
-
-
-def new_codec(src_system: int, src_component: int, signing_key: bytes | None = None) -> Any:
-    """A MAVLink 2 codec (robust parsing) writing into a PacketBuffer at `.file`.
-
-    With a 32-byte signing key it signs what it sends and rejects every unsigned
-    or wrongly signed message it parses.
-    """
-    mav = mavlink.MAVLink(PacketBuffer(), srcSystem=src_system, srcComponent=src_component)
-    mav.robust_parsing = True
-    if signing_key is not None:
-        if len(signing_key) != 32:
-            raise ConfigError(f"signing key must be 32 bytes, got {len(signing_key)}")
-        mav.signing.secret_key = bytes(signing_key)
-        mav.signing.sign_outgoing = True
-        mav.signing.allow_unsigned_callback = _reject_unsigned
-        mav.signing.link_id = 0
-        mav.signing.timestamp = signing_timestamp_now()
-    return mav
-
-
-def decode_datagram(mav: Any, data: bytes) -> tuple[list[Any], Counter[str]]:
-    """Parse one UDP datagram; return its valid messages and counts of what was dropped.
-
-    Drop reasons: 'malformed' (bad CRC, garbage, truncated), 'signature_rejected'
-    (unsigned or badly signed when the codec has a key), 'unknown_message'.
-    The parser is reset afterwards: a packet never spans datagrams, so leftover
-    bytes are a truncated packet, not the start of the next one.
-    """
-    dropped: Counter[str] = Counter()
-    rejected_before = mav.signing.reject_count + mav.signing.badsig_count
-    try:
-        msgs = mav.parse_buffer(data) or []
-    except (mavlink.MAVError, ValueError, IndexError):  # robust parsing should not raise
-        msgs = [mavlink.MAVLink_bad_data(bytearray(data), "undecodable")]
-    if mav.buf_len() > 0:
-        msgs.append(mavlink.MAVLink_bad_data(mav.buf[mav.buf_index :], "truncated"))
-    mav.buf = bytearray()
-    mav.buf_index = 0
-    mav.expected_length = mavlink.HEADER_LEN_V1 + 2
-    mav.have_prefix_error = False
-    rejected = mav.signing.reject_count + mav.signing.badsig_count - rejected_before
-    good = []
-    for msg in msgs:
-        kind = msg.get_type()
-        if kind == "BAD_DATA":
-            if rejected > 0 and "signature" in str(getattr(msg, "reason", "")).lower():
-                rejected -= 1
-                dropped["signature_rejected"] += 1
-            else:
-                dropped["malformed"] += 1
-        elif kind.startswith("UNKNOWN_"):
-            dropped["unknown_message"] += 1
-        else:
-            good.append(msg)
-    return good, dropped
-
+from swarm.core.errors import ConfigError, LinkError
+from swarm.mavlink.codec import decode_datagram, new_codec
+from swarm.mavlink.px4 import (
+    DEFAULT_PORT_BASE,
+    PX4_AUTO_LOITER,
+    PX4_OFFBOARD,
+    TYPE_MASK_VELOCITY,
+    TYPE_MASK_VELOCITY_YAW,
+    Px4Mode,
+    parse_udp_address,
+    px4_sitl_ports,
+)
 
 # --------------------------------------------------------------------------- snapshots
 
@@ -885,157 +698,13 @@ def _resolve(host: str) -> str:
         raise LinkError(f"cannot resolve host {host!r}: {err}") from None
 
 
-# --------------------------------------------------------------------------- in-memory fake
-
-
-class InMemoryVehicleLink(_LinkBase):
-    """The same link code wired to an in-process simulated vehicle (a test fake).
-
-    The vehicle is `agents.vehicle.VehicleEndpoint` (imported when opened): the UDP
-    vehicle's state machine and dynamics, fed the very bytes the link packs. Sim
-    time starts at t0 and advances only through step(dt) / advance_to(t) or while a
-    call waits (a wait of 1 s is 1 s of sim time). `vehicle_model` exposes the
-    simulated truth for assertions. Not thread-safe beyond the base's locking:
-    drive it from one thread.
-    """
-
-    def __init__(
-        self,
-        agent_id: int = 1,
-        *,
-        start: tuple[float, float] = (0.0, 0.0),
-        dynamics: Any = None,
-        t0: float = 0.0,
-        altitude_m: float = 10.0,
-        offboard_loss_timeout_s: float = 1.0,
-        physics_hz: float = 200.0,
-        position_hz: float = 50.0,
-        hold_gain: float = 1.0,
-        signing_key: bytes | None = None,
-        command_timeout_s: float = 1.0,
-        command_retries: int = 3,
-        setpoint_hz: float = 20.0,
-        heartbeat_timeout_s: float = 2.5,
-    ) -> None:
-        self._t = float(t0)
-        super().__init__(
-            agent_id,
-            source_system=None,
-            source_component=mavlink.MAV_COMP_ID_ONBOARD_COMPUTER,
-            signing_key=signing_key,
-            clock=lambda: self._t,
-            command_timeout_s=command_timeout_s,
-            command_retries=command_retries,
-            setpoint_hz=setpoint_hz,
-            heartbeat_timeout_s=heartbeat_timeout_s,
-        )
-        self._vehicle_options: dict[str, Any] = {
-            "agent_id": self.agent_id,
-            "start": tuple(start),
-            "altitude_m": altitude_m,
-            "offboard_loss_timeout_s": offboard_loss_timeout_s,
-            "physics_hz": physics_hz,
-            "hold_gain": hold_gain,
-            "rates": {"local_position_hz": position_hz},
-            "signing_key": None if signing_key is None else bytes(signing_key).hex(),
-        }
-        if dynamics is not None:
-            self._vehicle_options["dynamics"] = dynamics
-        self._endpoint: Any = None
-
-    def open(self) -> InMemoryVehicleLink:
-        if self._endpoint is None:
-            # Lazy: the simulated vehicle lives with the vehicle process (agents/).
-            from agents.vehicle import VehicleConfig, VehicleEndpoint
-
-            config = VehicleConfig.model_validate(self._vehicle_options)
-            self._endpoint = VehicleEndpoint(config, self._t)
-            self._deliver(self._endpoint.tick(self._t))
-        return self
-
-    def close(self) -> None:
-        self._endpoint = None
-
-    @property
-    def vehicle_model(self) -> Any:
-        """The simulated vehicle's VehicleModel (ground truth for tests)."""
-        if self._endpoint is None:
-            raise LinkError(f"in-memory vehicle link {self.agent_id} is not open")
-        return self._endpoint.model
-
-    def now(self) -> float:
-        """Sim time, s."""
-        return self._t
-
-    def step(self, dt: float) -> None:
-        """Let dt sim seconds pass: vehicle physics, heartbeats and telemetry."""
-        if not (math.isfinite(dt) and dt >= 0.0):
-            raise ValueError(f"step: dt must be finite and >= 0, got {dt!r}")
-        self.advance_to(self._t + dt)
-
-    def advance_to(self, t: float) -> None:
-        if self._endpoint is None:
-            raise LinkError(f"in-memory vehicle link {self.agent_id} is not open")
-        if t > self._t:
-            self._t = t
-        self._deliver(self._endpoint.tick(self._t))
-
-    def _deliver(self, packets: list[bytes]) -> None:
-        for packet in packets:
-            self._ingest(packet)
-
-    def _transmit(self, packet: bytes) -> None:
-        if self._endpoint is None:
-            raise LinkError(f"in-memory vehicle link {self.agent_id} is not open")
-        self._deliver(self._endpoint.receive(packet, self._t).replies)
-
-    def _wait_until(
-        self,
-        predicate: Callable[[], bool],
-        timeout: float,
-        keepalive: Callable[[], None] | None = None,
-    ) -> bool:
-        deadline = self._t + timeout
-        next_keepalive = self._t + self.setpoint_period_s
-        while True:
-            with self._cond:
-                if predicate():
-                    return True
-            if self._t >= deadline - 1e-12:
-                return False
-            target = deadline if keepalive is None else min(deadline, next_keepalive)
-            self.advance_to(min(target, self._t + self.setpoint_period_s))
-            if keepalive is not None and self._t >= next_keepalive - 1e-12:
-                next_keepalive += self.setpoint_period_s
-                keepalive()
 
 
 __all__ = [
-    "DEFAULT_PORT_BASE",
-    "PX4_AUTO_LOITER",
-    "PX4_AUTO_SUB_MODES",
-    "PX4_MAIN_MODES",
-    "PX4_OFFBOARD",
-    "PX4_POSCTL",
-    "TYPE_MASK_VELOCITY",
-    "TYPE_MASK_VELOCITY_YAW",
-    "TYPE_MASK_VELOCITY_YAW_RATE",
-    "VEHICLE_PORT_OFFSET",
     "CommandAck",
     "Heartbeat",
-    "InMemoryVehicleLink",
     "LocalPosition",
     "MavlinkVehicleLink",
-    "PacketBuffer",
     "PositionFix",
-    "Px4Mode",
     "VehicleLink",
-    "decode_datagram",
-    "decode_px4_custom_mode",
-    "encode_px4_custom_mode",
-    "new_codec",
-    "parse_udp_address",
-    "px4_mode_name",
-    "px4_sitl_ports",
-    "signing_timestamp_now",
 ]

@@ -60,8 +60,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from swarm.config import PlumeConfig, SensorConfig, WindConfig
-from swarm.errors import ConfigError
+from swarm.core.config import PlumeConfig, SensorConfig, WindConfig
+from swarm.core.errors import ConfigError
 
 #: Extra ring-buffer slots beyond ceil(rate * max_age): the live count is at most
 #: floor(rate * max_age) + 1, and one more absorbs rounding of accumulated ages.

@@ -26,13 +26,22 @@ from pathlib import Path
 
 import numpy as np
 
-from swarm.launcher import ProcessGroup, free_tcp_port, free_udp_base, wait_for_line
+from swarm.app.launcher import SWARM_COMMAND
+from swarm.app.processes import (
+    ProcessGroup,
+    free_tcp_port,
+    free_udp_base,
+    wait_for_router,
+    wait_until,
+)
+
+PONG_ALIVE_KEY = "bench/alive/pong"
 
 
 def bench_scenario(n: int, control_hz: float):
     """A fixed-reference scenario of n agents on a random spanning-tree graph."""
-    from swarm.graph import spanning_tree_graph
-    from swarm.scenarios import load_scenario
+    from swarm.app.scenarios import load_scenario
+    from swarm.core.graph import spanning_tree_graph
 
     base = load_scenario("paper-consensus")
     g = spanning_tree_graph(n, np.random.default_rng(n))
@@ -65,7 +74,7 @@ def _proc_cpu_rss(pid: int) -> tuple[float, float]:
 def run_swarm(n: int, control_hz: float, duration_s: float, work: Path,
               ping: bool = False) -> dict:
     """Router + n vehicles + n agents for duration_s (real time); per-process figures."""
-    from swarm.scenarios import scenario_to_toml
+    from swarm.app.scenarios import scenario_to_toml
 
     work.mkdir(parents=True, exist_ok=True)
     sc = bench_scenario(n, control_hz)
@@ -78,15 +87,15 @@ def run_swarm(n: int, control_hz: float, duration_s: float, work: Path,
     net = ["--mode", "client", "--connect", endpoint]
     result: dict = {"agents": n, "control_hz": control_hz}
     try:
-        router = group.start("router", ["-m", "swarm.router", "--listen", endpoint])
-        wait_for_line(work / "router.log", "listening", 15.0, router)
+        router = group.start("router", [*SWARM_COMMAND, "router", "--listen", endpoint])
+        wait_for_router(endpoint, 15.0, router, work / "router.log")
         epoch = time.time() + 4.0 + 0.15 * n
         clock = ["--epoch", repr(epoch), "--time-scale", "1.0"]
         for i in range(1, n + 1):
-            group.start(f"vehicle{i}", ["-m", "agents.vehicle", "--id", str(i), "--scenario",
+            group.start(f"vehicle{i}", [*SWARM_COMMAND, "vehicle", "--id", str(i), "--scenario",
                                         str(scen), "--port-base", str(base), *clock])
         for i in range(1, n + 1):
-            group.start(f"agent{i}", ["-m", "agents.agent", "--id", str(i), "--scenario",
+            group.start(f"agent{i}", [*SWARM_COMMAND, "agent", "--id", str(i), "--scenario",
                                       str(scen), "--port-base", str(base), *net, *clock,
                                       "--duration", repr(duration_s),
                                       "--stats-file", str(work / f"agent{i}.json")])
@@ -142,16 +151,22 @@ def raw_ping(endpoint: str, work: Path, count: int = 500) -> dict:
     """One-way latency floor: zenoh-python ping-pong with a child process, RTT / 2."""
     import zenoh
 
-    from swarm.transport import NetworkConfig, to_zenoh_config
+    from swarm.net.netconfig import NetworkConfig
+    from swarm.net.zenoh_transport import to_zenoh_config
 
     group = ProcessGroup(work)
-    pong = group.start("pong", ["-m", "swarm.bench_system", "--pong", endpoint])
+    pong = group.start("pong", ["-m", "swarm.bench.system", "--pong", endpoint])
     try:
-        wait_for_line(work / "pong.log", "pong ready", 15.0, pong)
         conf = to_zenoh_config(NetworkConfig(mode="client", connect=[endpoint]))
         rtts = []
         with zenoh.open(conf) as session:
             import threading
+
+            # Ready when the pong's liveliness token is seen (declared after its subscriber).
+            wait_until(lambda: any(r.ok is not None for r in
+                                   session.liveliness().get(PONG_ALIVE_KEY, timeout=1.0)),
+                       15.0, "the pong process", alive=lambda: None if pong.poll() is None
+                       else f"pong exited with {pong.returncode}")
 
             got = threading.Event()
             sub = session.declare_subscriber("bench/pong", lambda _s: got.set())
@@ -177,7 +192,8 @@ def _pong(endpoint: str) -> int:
 
     import zenoh
 
-    from swarm.transport import NetworkConfig, to_zenoh_config
+    from swarm.net.netconfig import NetworkConfig
+    from swarm.net.zenoh_transport import to_zenoh_config
 
     stop = threading.Event()
     signal.signal(signal.SIGINT, lambda *_: stop.set())
@@ -187,8 +203,9 @@ def _pong(endpoint: str) -> int:
         pub = session.declare_publisher("bench/pong", express=True)
         sub = session.declare_subscriber("bench/ping",
                                          lambda s: pub.put(s.payload.to_bytes()))
-        print("pong ready", flush=True)
+        token = session.liveliness().declare_token(PONG_ALIVE_KEY)
         stop.wait()
+        token.undeclare()
         sub.undeclare()
         pub.undeclare()
     return 0

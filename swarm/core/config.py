@@ -7,27 +7,59 @@ that names the field. Positions are 2-D (north, east) in metres, local NED.
 from __future__ import annotations
 
 import math
+import typing
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+import numpy as np
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    ValidationInfo,
+    field_validator,
+    model_validator,
+)
 
-from swarm.errors import ConfigError
+from swarm.core.errors import ConfigError, GraphError
+from swarm.core.graph import Graph
 
 Vec2 = Annotated[list[float], Field(min_length=2, max_length=2)]
 
 
-class _Frozen(BaseModel):
+#: How a TOML file says "no value" (TOML has no null) for a field that allows None.
+NONE_WORD = "none"
+
+
+def _admits_none(annotation: object) -> bool:
+    return annotation is None or type(None) in typing.get_args(annotation)
+
+
+class FrozenConfig(BaseModel):
+    """Base of every config model: frozen, unknown fields and NaN / inf refused, and the
+    word "none" read as None where a field allows None (TOML and the command line
+    have no null)."""
+
     model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
+    @field_validator("*", mode="before")
+    @classmethod
+    def _none_word(cls, value: object, info: ValidationInfo) -> object:
+        # `max_speed = "none"` in a scenario file is None (paper-exact: no bound).
+        if isinstance(value, str) and value.strip().lower() == NONE_WORD and info.field_name:
+            if _admits_none(cls.model_fields[info.field_name].annotation):
+                return None
+        return value
 
-class GraphConfig(_Frozen):
+
+class GraphConfig(FrozenConfig):
     """Directed communication graph: a_ij > 0 means agent i hears agent j."""
 
     adjacency: list[list[float]]
     pinning: list[float] = Field(description="b_i > 0: agent i is pinned to the virtual leader")
 
 
-class GainsConfig(_Frozen):
+class GainsConfig(FrozenConfig):
     """Decision and control gains; defaults are the paper's Table 1."""
 
     c1: float = Field(0.5, gt=0.0, lt=1.0, description="weight of the PSO centre in psi")
@@ -51,7 +83,7 @@ class GainsConfig(_Frozen):
     jacobi_sweeps: int = Field(1, ge=1, description="sweeps per control tick (distributed form)")
 
 
-class DynamicsConfig(_Frozen):
+class DynamicsConfig(FrozenConfig):
     """x_dot = f(x, t) + u + disturbance, with the paper's f and disturbance by default."""
 
     drift: Literal["paper", "zero"] = "paper"
@@ -64,11 +96,14 @@ class DynamicsConfig(_Frozen):
         "exact", description="the controller's model of f: exact, or zero to test robustness"
     )
     velocity_lag_s: float = Field(0.0, ge=0.0, description="first-order lag of the vehicle")
-    vehicle_max_speed: float | None = Field(None, gt=0.0, description="m/s")
-    vehicle_max_accel: float | None = Field(None, gt=0.0, description="m/s^2")
+    vehicle_max_speed: float | None = Field(None, gt=0.0, description="vehicle speed limit, m/s",
+                                            json_schema_extra={"flag": "--max-speed"})
+    vehicle_max_accel: float | None = Field(None, gt=0.0, description="vehicle acceleration "
+                                            "limit, m/s^2",
+                                            json_schema_extra={"flag": "--max-accel"})
 
 
-class WindConfig(_Frozen):
+class WindConfig(FrozenConfig):
     """Spatially uniform wind: a mean that turns slowly plus coloured gusts."""
 
     speed: float = Field(1.0, gt=0.0, le=5.0, description="m/s, mean airflow (paper: <= 1)")
@@ -80,7 +115,7 @@ class WindConfig(_Frozen):
     gust_tau_s: float = Field(2.0, gt=0.0)
 
 
-class PlumeConfig(_Frozen):
+class PlumeConfig(FrozenConfig):
     """Filament (puff) plume after Farrell et al. 2002."""
 
     source: Vec2 = Field(default_factory=lambda: [0.0, 0.0], description="m, ground truth")
@@ -95,14 +130,14 @@ class PlumeConfig(_Frozen):
     warmup_s: float = Field(60.0, ge=0.0, description="s the plume develops before t = 0")
 
 
-class SensorConfig(_Frozen):
+class SensorConfig(FrozenConfig):
     threshold: float = Field(0.003, ge=0.0, description="detection threshold, mass/m^3")
     additive_noise_std: float = Field(0.0003, ge=0.0)
     multiplicative_noise_std: float = Field(0.1, ge=0.0)
     wind_noise_std: float = Field(0.05, ge=0.0, description="m/s, anemometer noise")
 
 
-class PlanningConfig(_Frozen):
+class PlanningConfig(FrozenConfig):
     """Surge / cast / search-and-exploration (paper section IV-B)."""
 
     delta0_s: float = Field(10.0, gt=0.0, description="no-detection timeout before searching")
@@ -116,14 +151,14 @@ class PlanningConfig(_Frozen):
     )
 
 
-class RatesConfig(_Frozen):
+class RatesConfig(FrozenConfig):
     sensing_hz: float = Field(2.0, gt=0.0, description="t_k: decision and planning rate")
     control_hz: float = Field(50.0, gt=0.0)
     physics_hz: float = Field(1000.0, gt=0.0)
     record_hz: float = Field(20.0, gt=0.0)
 
 
-class Scenario(_Frozen):
+class Scenario(FrozenConfig):
     """A whole run: graph, gains, dynamics, environment, starts, rates, duration."""
 
     name: str = "custom"
@@ -143,7 +178,7 @@ class Scenario(_Frozen):
     planning: PlanningConfig = PlanningConfig()
     rates: RatesConfig = RatesConfig()
     duration_s: float = Field(30.0, gt=0.0)
-    seed: int = 0
+    seed: int = Field(0, ge=0, description="seeds every random stream (numpy SeedSequence)")
     success_radius_m: float = Field(2.0, gt=0.0)
     theta: float = Field(1e-3, gt=0.0, description="m, consensus accuracy (paper)")
 
@@ -194,11 +229,31 @@ def format_validation_error(err: ValidationError, source: str) -> str:
 
 
 def scenario_from_dict(data: dict, source: str = "<scenario>") -> Scenario:
-    """Validate a plain dict; raise ConfigError naming each bad field and value."""
+    """Validate a plain dict; raise ConfigError naming each bad field and value.
+
+    A graph in which the virtual leader does not reach every agent (H = L + B
+    singular: the controller would divide by zero) raises GraphError naming the
+    unreachable agents and the fields to change, before anything runs.
+    """
     try:
-        return Scenario.model_validate(data)
+        scenario = Scenario.model_validate(data)
     except ValidationError as err:
         raise ConfigError(format_validation_error(err, source)) from None
+    require_spanning_tree(scenario, source)
+    return scenario
+
+
+def require_spanning_tree(scenario: Scenario, source: str = "<scenario>") -> None:
+    """GraphError unless the leader reaches every agent of scenario's graph."""
+    g = Graph(np.array(scenario.graph.adjacency, float), np.array(scenario.graph.pinning, float))
+    missing = g.unreachable_from_leader()
+    if missing:
+        names = ", ".join(str(i + 1) for i in missing)
+        raise GraphError(
+            f"{source}: graph.pinning / graph.adjacency: agent(s) {names} not reachable from "
+            "the virtual leader (no directed spanning tree; H = L + B is singular): pin one "
+            "of them (graph.pinning) or add an edge to it from a reached agent (graph.adjacency)"
+        )
 
 
 def chirp_samples_per_period(physics_hz: float, duration_s: float) -> float:
@@ -208,6 +263,9 @@ def chirp_samples_per_period(physics_hz: float, duration_s: float) -> float:
 
 
 __all__ = [
+    "NONE_WORD",
+    "FrozenConfig",
+    "require_spanning_tree",
     "DynamicsConfig",
     "GainsConfig",
     "GraphConfig",

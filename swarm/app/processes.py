@@ -1,0 +1,175 @@
+"""Child processes of a launch or a benchmark, and waiting until they are ready.
+
+``ProcessGroup`` starts children with subprocess (never fork: DESIGN section 6)
+in their own sessions, one log file each, and stops them by SIGINT (agents
+first, so they hold and disarm), killing what does not stop. Readiness is
+read from the network, not from log lines: ``wait_for_router`` opens a client
+session until the router accepts it, ``wait_for_members`` waits for the
+liveliness tokens the processes declare.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterable
+from pathlib import Path
+
+import numpy as np
+
+from swarm.core.errors import LinkError, SwarmError
+
+log = logging.getLogger("swarm.processes")
+
+
+def free_tcp_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def free_udp_base(count: int) -> int:
+    """A port base p such that p+i and p+40+i (i < count) are free UDP ports now."""
+    for _ in range(200):
+        base = int(np.random.default_rng().integers(20000, 60000))
+        ok = True
+        for port in [base + i for i in range(count)] + [base + 40 + i for i in range(count)]:
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+                try:
+                    s.bind(("127.0.0.1", port))
+                except OSError:
+                    ok = False
+                    break
+        if ok and count <= 40:
+            return base
+    raise SwarmError("no free UDP port range for the vehicles")
+
+
+class ProcessGroup:
+    """Child processes in their own sessions; stopped by signal, exit codes kept."""
+
+    def __init__(self, log_dir: Path) -> None:
+        self.log_dir = Path(log_dir)
+        self.procs: dict[str, subprocess.Popen] = {}
+        self.exit_codes: dict[str, int | None] = {}
+
+    def start(self, name: str, args: list[str], env: dict | None = None) -> subprocess.Popen:
+        with open(self.log_dir / f"{name}.log", "w") as out:  # the child keeps its own copy
+            proc = subprocess.Popen(
+                [sys.executable, *args], stdout=out, stderr=subprocess.STDOUT,
+                start_new_session=True,
+                env={**os.environ, **(env or {}), "PYTHONUNBUFFERED": "1"},
+            )
+        self.procs[name] = proc
+        return proc
+
+    def alive(self) -> list[str]:
+        return [n for n, p in self.procs.items() if p.poll() is None]
+
+    def stop(self, names: list[str], timeout_s: float = 10.0) -> None:
+        for n in names:
+            p = self.procs.get(n)
+            if p is not None and p.poll() is None:
+                p.send_signal(signal.SIGINT)
+        deadline = time.monotonic() + timeout_s
+        for n in names:
+            p = self.procs.get(n)
+            if p is None:
+                continue
+            try:
+                p.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                log.warning("%s did not stop on SIGINT; killing it", n)
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait()
+            self.exit_codes[n] = p.returncode
+
+    def stop_all(self) -> None:
+        # Agents first (they hold and disarm their vehicles), then the rest.
+        agents = [n for n in self.procs if n.startswith("agent")]
+        vehicles = [n for n in self.procs if n.startswith("vehicle")]
+        others = [n for n in self.procs if n not in agents + vehicles and n != "router"]
+        for names in (agents, vehicles, others, ["router"]):
+            self.stop(names)
+
+
+def wait_until(
+    condition: Callable[[], bool], timeout_s: float, what: str, poll_s: float = 0.05,
+    alive: Callable[[], str | None] | None = None,
+) -> None:
+    """Return once condition() holds; SwarmError naming `what` after timeout_s wall s.
+
+    alive() may return a reason to give up early (a child that exited), or None.
+    """
+    deadline = time.monotonic() + timeout_s
+    while True:
+        if condition():
+            return
+        reason = alive() if alive is not None else None
+        if reason is not None:
+            raise SwarmError(f"gave up waiting for {what}: {reason}")
+        if time.monotonic() >= deadline:
+            raise SwarmError(f"{what} not within {timeout_s:g} s")
+        time.sleep(poll_s)
+
+
+def _exited(proc: subprocess.Popen, log_path: Path) -> str | None:
+    if proc.poll() is None:
+        return None
+    tail = log_path.read_text(errors="replace")[-500:] if log_path.exists() else ""
+    return f"{log_path.stem} exited with {proc.returncode}: {tail}"
+
+
+def wait_for_router(endpoint: str, timeout_s: float, proc: subprocess.Popen,
+                    log_path: Path) -> None:
+    """Until a client session to endpoint opens (the router accepts members)."""
+    from swarm.net.netconfig import NetworkConfig
+    from swarm.net.zenoh_transport import ZenohTransport
+
+    def accepts() -> bool:
+        try:
+            with ZenohTransport(NetworkConfig(mode="client", connect=[endpoint])):
+                return True
+        except LinkError:
+            return False
+
+    wait_until(accepts, timeout_s, f"the router at {endpoint}", poll_s=0.1,
+               alive=lambda: _exited(proc, log_path))
+
+
+def wait_for_members(transport, agent_ids: Iterable[int], roles: Iterable[str],
+                     timeout_s: float, group: ProcessGroup | None = None) -> None:
+    """Until every agent id and role holds its liveliness token on transport."""
+    want_ids, want_roles = set(agent_ids), set(roles)
+
+    def missing() -> str:
+        ids = sorted(want_ids - transport.alive_members())
+        roles_left = sorted(want_roles - transport.alive_roles())
+        return ", ".join([*(f"agent {i}" for i in ids), *roles_left])
+
+    def dead() -> str | None:
+        if group is None:
+            return None
+        gone = [n for n, p in group.procs.items() if p.poll() is not None]
+        return f"process(es) exited: {', '.join(gone)}" if gone else None
+
+    try:
+        wait_until(lambda: not missing(), timeout_s, "the swarm's members", alive=dead)
+    except SwarmError as err:
+        raise SwarmError(f"{err} (still missing: {missing() or 'none'})") from None
+
+
+
+__all__ = [
+    "ProcessGroup",
+    "free_tcp_port",
+    "free_udp_base",
+    "wait_for_members",
+    "wait_for_router",
+    "wait_until",
+]

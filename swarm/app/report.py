@@ -1,0 +1,38 @@
+"""What a person reads at the end of a run: the summary, named as in summary.json."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+def _time(v: float | None) -> str:
+    return "never" if v is None else f"{v:.2f} s"
+
+
+def summary_lines(summary: dict, out: Path, figures: bool) -> list[str]:
+    """Lines for a run directory's summary (swarm.app.rundir.summary_of's keys)."""
+    wrote = "summary.json, timeseries.npz/.csv" + (", figures" if figures else "")
+    dists = ", ".join(f"{d:.2f}" for d in summary["final_distance_to_source_m"][:8])
+    more = " ..." if len(summary["final_distance_to_source_m"]) > 8 else ""
+    within = summary["time_to_within_s"].get("0.01")
+    radius = summary["success_radius_m"]
+    return [
+        f"wrote {out}/ ({wrote})",
+        f"  final_tracking_error_m          {summary['final_tracking_error_m']:.3g} "
+        f"(steady rms {summary['steady_tracking_error_rms_m']:.3g})",
+        f"  final_consensus_spread_m        {summary['final_consensus_spread_m']:.3g}",
+        f"  time_to_consensus_s             {_time(summary['time_to_consensus_s'])} "
+        f"(theta = {summary['theta_m']:g} m); within 0.01 m: {_time(within)}",
+        f"  final_distance_to_source_m      [{dists}{more}]",
+        f"  first_time_all_within_radius_s  {_time(summary['first_time_all_within_radius_s'])} "
+        f"(all agents first within {radius:g} m of the source)",
+        f"  time_to_locate_s                {_time(summary['time_to_locate_s'])} "
+        f"(all within {radius:g} m from then to the end)",
+    ]
+
+
+def print_summary(summary: dict, out: Path, figures: bool = True) -> None:
+    print("\n".join(summary_lines(summary, out, figures)), flush=True)
+
+
+__all__ = ["print_summary", "summary_lines"]

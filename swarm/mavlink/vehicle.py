@@ -1,0 +1,881 @@
+"""The simulated PX4-like quadrotor: its state machine, physics and MAVLink codec (no sockets).
+
+It speaks the subset of PX4's MAVLink interface an offboard program or a ground
+station needs (DESIGN.md section 5), at a fixed altitude, with the paper's 2-D
+dynamics (`swarm.core.dynamics.step`) integrated on the launch's shared sim clock.
+
+Layers, from pure to I/O::
+
+    velocity_setpoint_accepted, ...   pure helpers
+    VehicleModel                      PX4 state machine + physics; takes decoded
+                                      messages and sim time, returns messages to send
+    VehicleEndpoint                   bytes in / bytes out around a VehicleModel:
+                                      MAVLink 2 codec, signing, malformed-packet counts
+
+The UDP loop and the CLI around them are the vehicle process, ``agents/vehicle.py``
+(``swarm vehicle``); ``swarm.mavlink.fake.InMemoryVehicleLink`` runs the same
+endpoint in-process for tests.
+
+Ports follow PX4 SITL's offboard-API convention: instance i (default agent id - 1)
+listens on udp 14580 + i and sends to 14540 + i, where the offboard program
+(MAVSDK, MAVROS, `swarm.mavlink.link.MavlinkVehicleLink`) listens. Like PX4 it
+also answers whoever sends it valid MAVLink, so a ground station that connects
+to the listen port is served too.
+
+Behaviour that mirrors PX4 (and where it is simpler):
+- boots in POSCTL, disarmed; arming is always accepted (there are no pre-arm
+  checks) and the vehicle is "in the air" at the fixed altitude as soon as armed;
+- OFFBOARD is refused (TEMPORARILY_REJECTED) unless a valid setpoint arrived in
+  the last 0.5 s (a > 2 Hz stream); it can be entered armed or disarmed;
+- in OFFBOARD, COM_OF_LOSS_T (default 1 s) without a setpoint switches to
+  AUTO.LOITER, with a heartbeat and a STATUSTEXT at once;
+- hold modes (POSCTL, AUTO.LOITER) command v = hold_gain * (hold point - x),
+  i.e. zero velocity at the hold point; hold_gain 0 is a literal zero command,
+  under which the paper's drift and disturbance would carry the vehicle away;
+- disarmed, the vehicle sits still (physics does not run);
+- only horizontal velocity is flown; vz, positions and accelerations are ignored.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import re
+from collections import Counter
+from struct import error as struct_error
+from typing import Any, NamedTuple
+
+import numpy as np
+from pydantic import Field, field_validator, model_validator
+from pymavlink.dialects.v20 import common as mavlink
+
+from swarm.core import dynamics
+from swarm.core.config import DynamicsConfig, FrozenConfig
+from swarm.mavlink.codec import decode_datagram, new_codec
+from swarm.mavlink.px4 import (
+    DEFAULT_PORT_BASE,
+    PX4_AUTO_LOITER,
+    PX4_OFFBOARD,
+    PX4_POSCTL,
+    Px4Mode,
+    parse_udp_address,
+    px4_sitl_ports,
+)
+
+log = logging.getLogger("swarm.vehicle")
+
+AUTOPILOT_COMPONENT = mavlink.MAV_COMP_ID_AUTOPILOT1
+ARM_FORCE_MAGIC = 21196  # param2 of MAV_CMD_COMPONENT_ARM_DISARM that forces the action
+
+# SET_POSITION_TARGET_*.type_mask bits (POSITION_TARGET_TYPEMASK in common.xml).
+_POSITION_IGNORE = (
+    mavlink.POSITION_TARGET_TYPEMASK_X_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_Y_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_Z_IGNORE
+)
+_VELOCITY_XY_IGNORE = (
+    mavlink.POSITION_TARGET_TYPEMASK_VX_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_VY_IGNORE
+)
+_YAW_IGNORE = mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE
+_YAW_RATE_IGNORE = mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
+
+# Frames a velocity setpoint may be given in; body frames are rotated by the yaw.
+_WORLD_FRAMES = {mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_OFFSET_NED}
+_BODY_FRAMES = {mavlink.MAV_FRAME_BODY_NED, mavlink.MAV_FRAME_BODY_OFFSET_NED}
+
+_SUPPORTED_MODES = (PX4_POSCTL, PX4_AUTO_LOITER, PX4_OFFBOARD)
+_HOLD_MODES = (PX4_POSCTL, PX4_AUTO_LOITER)
+
+# Capabilities the simulated vehicle really has (MAV_PROTOCOL_CAPABILITY in standard.xml).
+CAPABILITIES = (
+    mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+    | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+    | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+    | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+)
+# flight_sw_version: major.minor.patch.type, one byte each (type DEV = 0).
+FLIGHT_SW_VERSION = (1 << 24) | (14 << 16) | (0 << 8) | mavlink.FIRMWARE_VERSION_TYPE_DEV
+
+# Telemetry streams whose rate SET_MESSAGE_INTERVAL may change.
+STREAM_IDS = {
+    "local_position_hz": mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+    "attitude_hz": mavlink.MAVLINK_MSG_ID_ATTITUDE,
+    "sys_status_hz": mavlink.MAVLINK_MSG_ID_SYS_STATUS,
+    "extended_sys_state_hz": mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
+    "global_position_hz": mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+}
+HEARTBEAT_PERIOD_S = 1.0
+_EARTH_RADIUS_M = 6_378_137.0
+_PEER_TIMEOUT_S = 10.0  # wall seconds a ground station stays served after its last message
+_MAX_INTERVAL_US = 2**31 - 1  # MESSAGE_INTERVAL.interval_us is an int32
+_MAX_LOSS_TIMEOUT_S = 60.0  # PX4's upper bound on COM_OF_LOSS_T
+_MAX_CATCHUP_S = 5.0  # sim seconds of physics replayed after a stall, at most
+_MAX_PEERS = 8  # bound on reply destinations, so spoofed sources cannot amplify traffic
+
+
+# --------------------------------------------------------------------------- pure helpers
+
+
+def velocity_setpoint_accepted(type_mask: int) -> bool:
+    """True if a SET_POSITION_TARGET type_mask asks for a velocity setpoint this vehicle flies.
+
+    The rule: all three position bits ignored, vx and vy used. 3527 (velocity),
+    2503 (velocity + yaw) and 1479 (velocity + yaw rate) pass; vz, acceleration,
+    yaw and yaw-rate bits may be either way.
+    """
+    return (type_mask & _POSITION_IGNORE) == _POSITION_IGNORE and (
+        type_mask & _VELOCITY_XY_IGNORE
+    ) == 0
+
+
+def base_mode_flags(mode: Px4Mode, armed: bool) -> int:
+    """HEARTBEAT.base_mode as PX4 reports it: custom-mode flag always, SAFETY_ARMED when armed."""
+    flags = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
+    if mode.main == PX4_POSCTL.main:
+        flags |= mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+    else:
+        flags |= mavlink.MAV_MODE_FLAG_AUTO_ENABLED | mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
+    if armed:
+        flags |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+    return flags
+
+
+def _finite(*values: float) -> bool:
+    return all(isinstance(v, int | float) and math.isfinite(v) for v in values)
+
+
+def _as_int(value: float) -> int | None:
+    """A command parameter as an integer, or None when it is not a finite whole number."""
+    if not _finite(value) or value != round(value):
+        return None
+    return int(value)
+
+
+def _clamp_int(value: float, lo: int, hi: int) -> int:
+    if not math.isfinite(value):
+        return hi
+    return int(min(max(round(value), lo), hi))
+
+
+def _wrap_pi(angle: float) -> float:
+    return (angle + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def _text(s: str, size: int) -> bytes:
+    return s.encode("ascii", "replace")[:size]
+
+
+# --------------------------------------------------------------------------- configuration
+
+
+def _check_address(value: str | None, *, allow_port_zero: bool) -> str | None:
+    if value is not None:
+        host, port = parse_udp_address(value)
+        if port == 0 and not allow_port_zero:
+            raise ValueError(f"port 0 is not a destination (got {value!r})")
+    return value
+
+
+class _Frozen(FrozenConfig):
+    pass
+
+
+class StreamRates(_Frozen):
+    """Default telemetry rates, Hz of sim time; 0 turns a stream off (SET_MESSAGE_INTERVAL can)."""
+
+    local_position_hz: float = Field(30.0, ge=0.0, le=1000.0, description="LOCAL_POSITION_NED",
+                                     json_schema_extra={"flag": "--position-hz"})
+    attitude_hz: float = Field(10.0, ge=0.0, le=1000.0, description="ATTITUDE")
+    sys_status_hz: float = Field(1.0, ge=0.0, le=1000.0, description="SYS_STATUS")
+    extended_sys_state_hz: float = Field(1.0, ge=0.0, le=1000.0, description="EXTENDED_SYS_STATE")
+    global_position_hz: float = Field(5.0, ge=0.0, le=1000.0, description="GLOBAL_POSITION_INT")
+
+
+class VehicleConfig(_Frozen):
+    """Everything one simulated vehicle needs. Times are sim seconds; positions metres, NED."""
+
+    agent_id: int = Field(1, ge=1, le=255, description="agent id = MAVLink system id",
+                          json_schema_extra={"flag": "--id", "env": "AGENT_ID", "metavar": "N"})
+    instance: int | None = Field(None, ge=0, description="PX4 SITL instance; default agent_id - 1")
+    port_base: int = Field(
+        DEFAULT_PORT_BASE, ge=1, le=65535, description="offboard port of instance 0 (the "
+        "vehicle listens 40 above)", json_schema_extra={"env": "PORT_BASE", "metavar": "P"}
+    )
+    listen: str | None = Field(
+        None, description="HOST:PORT to bind; default 0.0.0.0:port_base+40+i"
+    )
+    target: str | None = Field(
+        None, description="HOST:PORT to send to; default 127.0.0.1:port_base+i"
+    )
+    gcs: str | None = Field(
+        "127.0.0.1:14550",
+        description="HOST:PORT of a ground station that also gets telemetry, as PX4 SITL "
+        "sends to QGroundControl's 14550; None = none",
+    )
+    start: tuple[float, float] = Field((0.0, 0.0), description="initial (north, east), m",
+                                       json_schema_extra={"metavars": ["N", "E"]})
+    altitude_m: float = Field(
+        10.0, description="fixed altitude above the origin, m (z = -altitude)"
+    )
+    dynamics: DynamicsConfig = DynamicsConfig()
+    physics_hz: float = Field(200.0, gt=0.0, le=100_000.0, description="physics rate, sim Hz")
+    epoch: float | None = Field(
+        None, description="UNIX time of sim t = 0 shared by the launch; default: when run "
+        "starts", json_schema_extra={"env": "SWARM_EPOCH", "metavar": "UNIX_S"}
+    )
+    time_scale: float = Field(1.0, gt=0.0, le=1000.0, description="sim seconds per wall second",
+                              json_schema_extra={"env": "TIME_SCALE", "metavar": "X"})
+    offboard_loss_timeout_s: float = Field(1.0, gt=0.0, le=60.0, description="PX4 COM_OF_LOSS_T")
+    setpoint_fresh_s: float = Field(
+        0.5, gt=0.0, description="OFFBOARD needs a setpoint this recent"
+    )
+    hold_gain: float = Field(1.0, ge=0.0, description="1/s, position hold in POSCTL / AUTO.LOITER")
+    rates: StreamRates = StreamRates()
+    origin: tuple[float, float, float] = Field(
+        (47.397742, 8.545594, 488.0), description="lat deg, lon deg, alt m AMSL of local "
+        "(0, 0, 0), for GLOBAL_POSITION_INT", json_schema_extra={"metavars": ["LAT", "LON", "ALT"]}
+    )
+    signing_key: str | None = Field(None, repr=False, description="MAVLink 2 signing key, 64 hex")
+
+    @field_validator("listen")
+    @classmethod
+    def _listen_ok(cls, v: str | None) -> str | None:
+        return _check_address(v, allow_port_zero=True)
+
+    @field_validator("target", "gcs")
+    @classmethod
+    def _target_ok(cls, v: str | None) -> str | None:
+        return _check_address(v, allow_port_zero=False)
+
+    @field_validator("signing_key")
+    @classmethod
+    def _key_ok(cls, v: str | None) -> str | None:
+        if v is not None and not re.fullmatch(r"[0-9a-fA-F]{64}", v):
+            raise ValueError(f"must be 64 hex digits (32 bytes), got {len(v)} characters")
+        return v
+
+    @model_validator(mode="after")
+    def _ports_fit(self) -> VehicleConfig:
+        if self.listen is None or self.target is None:
+            px4_sitl_ports(self.sitl_instance, self.port_base)  # raises ConfigError if > 65535
+        return self
+
+    @property
+    def sitl_instance(self) -> int:
+        return self.agent_id - 1 if self.instance is None else self.instance
+
+    def listen_address(self) -> tuple[str, int]:
+        if self.listen is not None:
+            return parse_udp_address(self.listen)
+        return ("0.0.0.0", px4_sitl_ports(self.sitl_instance, self.port_base)[1])
+
+    def target_address(self) -> tuple[str, int]:
+        if self.target is not None:
+            return parse_udp_address(self.target)
+        return ("127.0.0.1", px4_sitl_ports(self.sitl_instance, self.port_base)[0])
+
+    def signing_key_bytes(self) -> bytes | None:
+        return None if self.signing_key is None else bytes.fromhex(self.signing_key)
+
+
+# --------------------------------------------------------------------------- the model
+
+
+class VehicleModel:
+    """PX4-like state machine and physics of one vehicle, without I/O.
+
+    `handle(msg, now, source)` and `tick(now)` first integrate the physics up to
+    sim time `now` (fixed steps of 1 / physics_hz), then return the pymavlink
+    message objects to send (replies, heartbeats, due telemetry), in order.
+    `now` is sim seconds on the launch's clock; it never goes backwards here
+    (an earlier `now` is treated as the current time).
+
+    State (read freely): position (1, 2) m, velocity (1, 2) m/s, armed, mode,
+    counters (setpoints accepted / dropped by reason, commands, ...).
+    """
+
+    def __init__(self, config: VehicleConfig, t0: float) -> None:
+        self.config = config
+        self.sysid = config.agent_id
+        self.dt = 1.0 / config.physics_hz
+        self.t0 = float(t0)
+        self._steps = 0
+        self.position = np.array([list(config.start)], dtype=float)
+        self.velocity = np.zeros((1, 2))  # actuated velocity (dynamics state)
+        self.ground_velocity = np.zeros((1, 2))  # d position / dt over the last step, m/s
+        self.yaw = 0.0
+        self.yaw_rate = 0.0
+        self.armed = False
+        self.mode: Px4Mode = PX4_POSCTL
+        self.hold_point = self.position.copy()
+        self.velocity_setpoint = np.zeros((1, 2))
+        self._yaw_setpoint: float | None = None
+        self._yaw_rate_setpoint = 0.0
+        self.last_setpoint_t = -math.inf
+        self.offboard_loss_timeout_s = config.offboard_loss_timeout_s  # settable: COM_OF_LOSS_T
+        self.counters: Counter[str] = Counter()
+        self._outbox: list[Any] = []
+        self.intervals: dict[int, float | None] = {}
+        self._next_due: dict[int, float] = {}
+        for field, msg_id in STREAM_IDS.items():
+            self.intervals[msg_id] = self._default_interval(field)
+        self._next_heartbeat = self.t0
+
+    # -- time -----------------------------------------------------------------
+
+    @property
+    def t(self) -> float:
+        """Sim time the physics has reached, s."""
+        return self.t0 + self._steps * self.dt
+
+    def time_boot_ms(self) -> int:
+        """Sim milliseconds since the launch epoch (sim t = 0), clamped at 0, uint32-wrapped.
+
+        All vehicles of a launch 'boot' at the shared epoch, so their stamps agree.
+        """
+        return int(max(self.t, 0.0) * 1000.0) % (1 << 32)
+
+    def _default_interval(self, field: str) -> float | None:
+        hz = getattr(self.config.rates, field)
+        return None if hz <= 0.0 else 1.0 / hz
+
+    # -- entry points -----------------------------------------------------------
+
+    def tick(self, now: float) -> list[Any]:
+        """Advance to `now`; return due heartbeats, telemetry and state-change messages."""
+        self._advance(now)
+        self._emit_due(now)
+        return self._drain()
+
+    def handle(self, msg: Any, now: float, source: tuple[int, int] = (255, 0)) -> list[Any]:
+        """Process one decoded message from (system, component) `source` at sim time `now`."""
+        self._advance(now)
+        kind = msg.get_type()
+        handler = _HANDLERS.get(kind)
+        if handler is None:
+            self.counters["ignored_" + kind.lower()] += 1
+        else:
+            handler(self, msg, now, source)
+        return self._drain()
+
+    def _drain(self) -> list[Any]:
+        out, self._outbox = self._outbox, []
+        return out
+
+    # -- physics ------------------------------------------------------------------
+
+    def _advance(self, now: float) -> None:
+        pending = int(math.floor((now - self.t) / self.dt + 1e-9))
+        cap = max(int(_MAX_CATCHUP_S / self.dt), 1)
+        if pending > cap:
+            # The process was stalled (suspended, overloaded): rather than burn CPU
+            # replaying the gap, the vehicle's time jumps over it, standing still.
+            skipped = pending - cap
+            self.t0 += skipped * self.dt
+            pending = cap
+            self.counters["physics_steps_skipped"] += skipped
+            log.warning("vehicle %d: physics %.2f s behind; skipped", self.sysid, skipped * self.dt)
+        for _ in range(max(pending, 0)):
+            ts = self.t
+            if (
+                self.mode == PX4_OFFBOARD
+                and ts - self.last_setpoint_t > self.offboard_loss_timeout_s
+            ):
+                self._offboard_lost(ts)
+            if self.armed:
+                u = self._command()
+                x_next, v_next = dynamics.step(
+                    self.config.dynamics, self.position, self.velocity, u, ts, self.dt
+                )
+                self.ground_velocity = (x_next - self.position) / self.dt
+                self.position, self.velocity = x_next, v_next
+                self._integrate_yaw()
+            else:
+                self.velocity[:] = 0.0
+                self.ground_velocity[:] = 0.0
+            self._steps += 1
+
+    def _command(self) -> np.ndarray:
+        if self.mode == PX4_OFFBOARD:
+            return self.velocity_setpoint
+        return self.config.hold_gain * (self.hold_point - self.position)
+
+    def _integrate_yaw(self) -> None:
+        if self.mode == PX4_OFFBOARD:
+            if self._yaw_setpoint is not None:
+                self.yaw, self.yaw_rate = self._yaw_setpoint, 0.0
+            else:
+                self.yaw_rate = self._yaw_rate_setpoint
+                self.yaw = _wrap_pi(self.yaw + self.yaw_rate * self.dt)
+        else:
+            self.yaw_rate = 0.0
+
+    # -- state changes ------------------------------------------------------------
+
+    def _set_mode(self, mode: Px4Mode, now: float) -> None:
+        changed = mode != self.mode
+        self.mode = mode
+        if mode in _HOLD_MODES and changed:
+            self.hold_point = self.position.copy()
+        if changed:
+            log.info("vehicle %d: mode %s", self.sysid, mode.name)
+        self._queue_heartbeat()
+
+    def _offboard_lost(self, ts: float) -> None:
+        self.counters["offboard_loss"] += 1
+        self.velocity_setpoint = np.zeros((1, 2))
+        self._set_mode(PX4_AUTO_LOITER, ts)
+        text = "Offboard signal lost: switching to AUTO.LOITER"
+        log.warning(
+            "vehicle %d: %s (no setpoint for %.2f s)", self.sysid, text, ts - self.last_setpoint_t
+        )
+        self._statustext(mavlink.MAV_SEVERITY_WARNING, text)
+
+    def _queue_heartbeat(self) -> None:
+        # Reported at once, so a mode or arming change is in the very next heartbeat.
+        self._outbox.append(self.heartbeat())
+        self._next_heartbeat = self.t + HEARTBEAT_PERIOD_S
+
+    def _statustext(self, severity: int, text: str) -> None:
+        self._outbox.append(mavlink.MAVLink_statustext_message(severity, _text(text, 50)))
+
+    def _ack(self, command: int, result: int, source: tuple[int, int]) -> None:
+        self.counters[f"ack_{mavlink.enums['MAV_RESULT'][result].name.lower()}"] += 1
+        self._outbox.append(
+            mavlink.MAVLink_command_ack_message(command, result, 0, 0, source[0], source[1])
+        )
+
+    # -- telemetry ----------------------------------------------------------------
+
+    def _emit_due(self, now: float) -> None:
+        if now >= self._next_heartbeat:
+            self._outbox.append(self.heartbeat())
+            due = self._next_heartbeat + HEARTBEAT_PERIOD_S
+            self._next_heartbeat = due if due > now else now + HEARTBEAT_PERIOD_S
+        for msg_id, interval in self.intervals.items():
+            if interval is None:
+                continue
+            due = self._next_due.get(msg_id, self.t0)
+            if now >= due:
+                self._outbox.append(self.telemetry(msg_id))
+                due += interval
+                self._next_due[msg_id] = due if due > now else now + interval
+
+    def heartbeat(self) -> Any:
+        status = mavlink.MAV_STATE_ACTIVE if self.armed else mavlink.MAV_STATE_STANDBY
+        return mavlink.MAVLink_heartbeat_message(
+            mavlink.MAV_TYPE_QUADROTOR,
+            mavlink.MAV_AUTOPILOT_PX4,
+            base_mode_flags(self.mode, self.armed),
+            self.mode.custom_mode,
+            status,
+            3,
+        )
+
+    def telemetry(self, msg_id: int) -> Any:
+        """The current value of a producible message, or None."""
+        north, east = (float(c) for c in self.position[0])
+        vn, ve = (float(c) for c in self.ground_velocity[0])
+        down = -self.config.altitude_m
+        ms = self.time_boot_ms()
+        if msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
+            return self.heartbeat()
+        if msg_id == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            return mavlink.MAVLink_local_position_ned_message(ms, north, east, down, vn, ve, 0.0)
+        if msg_id == mavlink.MAVLINK_MSG_ID_ATTITUDE:
+            return mavlink.MAVLink_attitude_message(ms, 0.0, 0.0, self.yaw, 0.0, 0.0, self.yaw_rate)
+        if msg_id == mavlink.MAVLINK_MSG_ID_SYS_STATUS:
+            sensors = (
+                mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
+                | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+                | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG
+                | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+                | mavlink.MAV_SYS_STATUS_SENSOR_GPS
+            )
+            errors = _clamp_int(self.counters["malformed"], 0, 65535)
+            # voltage UINT16_MAX, current -1, remaining -1: no battery is simulated.
+            return mavlink.MAVLink_sys_status_message(
+                sensors, sensors, sensors, 0, 65535, -1, -1, 0, errors, 0, 0, 0, 0
+            )
+        if msg_id == mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
+            landed = (
+                mavlink.MAV_LANDED_STATE_IN_AIR
+                if self.armed
+                else mavlink.MAV_LANDED_STATE_ON_GROUND
+            )
+            return mavlink.MAVLink_extended_sys_state_message(mavlink.MAV_VTOL_STATE_MC, landed)
+        if msg_id == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
+            lat, lon, alt = self.geodetic(north, east, self.config.altitude_m)
+            hdg = _clamp_int(math.degrees(self.yaw) % 360.0 * 100.0, 0, 35999)
+            return mavlink.MAVLink_global_position_int_message(
+                ms,
+                _clamp_int(lat * 1e7, -900_000_000, 900_000_000),
+                _clamp_int(lon * 1e7, -1_800_000_000, 1_800_000_000),
+                _clamp_int(alt * 1000.0, -(2**31), 2**31 - 1),
+                _clamp_int(self.config.altitude_m * 1000.0, -(2**31), 2**31 - 1),
+                _clamp_int(vn * 100.0, -32768, 32767),
+                _clamp_int(ve * 100.0, -32768, 32767),
+                0,
+                hdg,
+            )
+        if msg_id == mavlink.MAVLINK_MSG_ID_HOME_POSITION:
+            n0, e0 = self.config.start
+            lat, lon, alt = self.geodetic(n0, e0, 0.0)
+            return mavlink.MAVLink_home_position_message(
+                _clamp_int(lat * 1e7, -900_000_000, 900_000_000),
+                _clamp_int(lon * 1e7, -1_800_000_000, 1_800_000_000),
+                _clamp_int(alt * 1000.0, -(2**31), 2**31 - 1),
+                n0,
+                e0,
+                0.0,
+                [1.0, 0.0, 0.0, 0.0],
+                0.0,
+                0.0,
+                0.0,
+            )
+        if msg_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            return mavlink.MAVLink_autopilot_version_message(
+                CAPABILITIES,
+                FLIGHT_SW_VERSION,
+                0,
+                0,
+                0,
+                list(b"odorswrm"),
+                [0] * 8,
+                [0] * 8,
+                0,
+                0,
+                self.sysid,
+            )
+        return None
+
+    def geodetic(self, north: float, east: float, up: float) -> tuple[float, float, float]:
+        """Local NED metres -> (lat deg, lon deg, alt m AMSL) about the configured origin."""
+        lat0, lon0, alt0 = self.config.origin
+        lat = lat0 + math.degrees(north / _EARTH_RADIUS_M)
+        lon = lon0 + math.degrees(east / (_EARTH_RADIUS_M * math.cos(math.radians(lat0))))
+        return lat, lon, alt0 + up
+
+    # -- message handlers -----------------------------------------------------------
+
+    def _on_setpoint(self, msg: Any, now: float, source: tuple[int, int]) -> None:
+        if msg.target_system != self.sysid:
+            self.counters["setpoint_not_for_us"] += 1
+            return
+        frame, mask = msg.coordinate_frame, msg.type_mask
+        if frame not in _WORLD_FRAMES and frame not in _BODY_FRAMES:
+            self.counters["setpoint_bad_frame"] += 1
+            return
+        if not velocity_setpoint_accepted(mask):
+            self.counters["setpoint_bad_type_mask"] += 1
+            return
+        if not _finite(msg.vx, msg.vy):
+            self.counters["setpoint_nonfinite"] += 1
+            return
+        vn, ve = float(msg.vx), float(msg.vy)
+        if frame in _BODY_FRAMES:
+            c, s = math.cos(self.yaw), math.sin(self.yaw)
+            vn, ve = c * vn - s * ve, s * vn + c * ve
+        self.velocity_setpoint = np.array([[vn, ve]])
+        self._yaw_setpoint = None
+        self._yaw_rate_setpoint = 0.0
+        if not mask & _YAW_IGNORE and _finite(msg.yaw):
+            self._yaw_setpoint = _wrap_pi(float(msg.yaw))
+        elif not mask & _YAW_RATE_IGNORE and _finite(msg.yaw_rate):
+            self._yaw_rate_setpoint = float(msg.yaw_rate)
+        self.last_setpoint_t = now
+        self.counters["setpoints"] += 1
+
+    def _addressed_to_us(self, target_system: int, target_component: int) -> bool:
+        return target_system in (0, self.sysid) and target_component in (0, AUTOPILOT_COMPONENT)
+
+    def _on_command_long(self, msg: Any, now: float, source: tuple[int, int]) -> None:
+        if not self._addressed_to_us(msg.target_system, msg.target_component):
+            self.counters["command_not_for_us"] += 1
+            return
+        params = (
+            msg.param1,
+            msg.param2,
+            msg.param3,
+            msg.param4,
+            msg.param5,
+            msg.param6,
+            msg.param7,
+        )
+        self._command_dispatch(msg.command, params, now, source)
+
+    def _on_command_int(self, msg: Any, now: float, source: tuple[int, int]) -> None:
+        if not self._addressed_to_us(msg.target_system, msg.target_component):
+            self.counters["command_not_for_us"] += 1
+            return
+        params = (msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z)
+        self._command_dispatch(msg.command, params, now, source)
+
+    def _on_set_mode(self, msg: Any, now: float, source: tuple[int, int]) -> None:
+        # SET_MODE (11) is deprecated but still sent by some tools; PX4 answers it
+        # as if it were MAV_CMD_DO_SET_MODE.
+        if msg.target_system != self.sysid:
+            self.counters["command_not_for_us"] += 1
+            return
+        mode = Px4Mode.from_custom_mode(msg.custom_mode)
+        self._do_set_mode(float(msg.base_mode), float(mode.main), float(mode.sub), now, source)
+
+    def _on_param_request_list(self, msg: Any, now: float, source: tuple[int, int]) -> None:
+        if self._addressed_to_us(msg.target_system, msg.target_component):
+            self._param_value()
+
+    def _on_param_request_read(self, msg: Any, now: float, source: tuple[int, int]) -> None:
+        if not self._addressed_to_us(msg.target_system, msg.target_component):
+            return
+        by_name = msg.param_index == -1 and _param_name(msg.param_id) == "COM_OF_LOSS_T"
+        if by_name or msg.param_index == 0:
+            self._param_value()
+
+    def _on_param_set(self, msg: Any, now: float, source: tuple[int, int]) -> None:
+        if not self._addressed_to_us(msg.target_system, msg.target_component):
+            return
+        if _param_name(msg.param_id) != "COM_OF_LOSS_T":
+            return
+        if _finite(msg.param_value) and 0.0 < msg.param_value <= _MAX_LOSS_TIMEOUT_S:
+            self.offboard_loss_timeout_s = float(msg.param_value)
+        self._param_value()  # the reply carries the value in force, accepted or not
+
+    def _param_value(self) -> None:
+        self._outbox.append(
+            mavlink.MAVLink_param_value_message(
+                b"COM_OF_LOSS_T", self.offboard_loss_timeout_s, mavlink.MAV_PARAM_TYPE_REAL32, 1, 0
+            )
+        )
+
+    def _command_dispatch(
+        self, command: int, p: tuple[float, ...], now: float, source: tuple[int, int]
+    ) -> None:
+        self.counters["commands"] += 1
+        if command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
+            self._arm_disarm(p[0], p[1], source)
+        elif command == mavlink.MAV_CMD_DO_SET_MODE:
+            self._do_set_mode(p[0], p[1], p[2], now, source)
+        elif command == mavlink.MAV_CMD_REQUEST_MESSAGE:
+            self._request_message(p[0], source)
+        elif command == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            if _as_int(p[0]) == 1:
+                self._ack(command, mavlink.MAV_RESULT_ACCEPTED, source)
+                self._outbox.append(self.telemetry(mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION))
+            else:
+                self._ack(command, mavlink.MAV_RESULT_DENIED, source)
+        elif command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+            self._set_message_interval(p[0], p[1], source)
+        elif command == mavlink.MAV_CMD_GET_MESSAGE_INTERVAL:
+            self._get_message_interval(p[0], source)
+        else:
+            self.counters["command_unsupported"] += 1
+            self._ack(command, mavlink.MAV_RESULT_UNSUPPORTED, source)
+
+    def _arm_disarm(self, p1: float, p2: float, source: tuple[int, int]) -> None:
+        cmd = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
+        want = _as_int(p1)
+        if want not in (0, 1):
+            self._ack(cmd, mavlink.MAV_RESULT_DENIED, source)
+            return
+        # Forcing (param2 = 21196) is accepted and changes nothing: there are no
+        # pre-arm checks to bypass, and disarming "in the air" is always allowed
+        # because the simulated vehicle lands instantly.
+        arm = want == 1
+        changed = arm != self.armed
+        self.armed = arm
+        if arm and changed:
+            self.hold_point = self.position.copy()
+        if not arm:
+            self.velocity[:] = 0.0
+            self.ground_velocity[:] = 0.0
+        self._ack(cmd, mavlink.MAV_RESULT_ACCEPTED, source)
+        self._queue_heartbeat()
+        if changed:
+            log.info("vehicle %d: %s", self.sysid, "armed" if arm else "disarmed")
+            self._statustext(
+                mavlink.MAV_SEVERITY_INFO,
+                "Armed by external command" if arm else "Disarmed by external command",
+            )
+
+    def _do_set_mode(
+        self, p1: float, p2: float, p3: float, now: float, source: tuple[int, int]
+    ) -> None:
+        cmd = mavlink.MAV_CMD_DO_SET_MODE
+        base, main, sub = _as_int(p1), _as_int(p2), _as_int(p3)
+        if (
+            base is None
+            or main is None
+            or sub is None
+            or not base & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+            or not (0 <= main <= 255 and 0 <= sub <= 255)
+        ):
+            self._ack(cmd, mavlink.MAV_RESULT_DENIED, source)
+            return
+        mode = Px4Mode(main, sub)
+        if mode not in _SUPPORTED_MODES:
+            self._ack(cmd, mavlink.MAV_RESULT_DENIED, source)
+            self._statustext(mavlink.MAV_SEVERITY_WARNING, f"Mode {mode.name} not supported")
+            return
+        if mode == PX4_OFFBOARD and now - self.last_setpoint_t > self.config.setpoint_fresh_s:
+            # PX4 enters OFFBOARD only while a setpoint stream (> 2 Hz) is alive.
+            self.counters["offboard_denied"] += 1
+            self._ack(cmd, mavlink.MAV_RESULT_TEMPORARILY_REJECTED, source)
+            self._statustext(mavlink.MAV_SEVERITY_WARNING, "Offboard denied: no setpoint stream")
+            return
+        self._ack(cmd, mavlink.MAV_RESULT_ACCEPTED, source)
+        self._set_mode(mode, now)
+
+    def _request_message(self, p1: float, source: tuple[int, int]) -> None:
+        cmd = mavlink.MAV_CMD_REQUEST_MESSAGE
+        msg_id = _as_int(p1)
+        reply = None if msg_id is None else self.telemetry(msg_id)
+        if reply is None:
+            self._ack(cmd, mavlink.MAV_RESULT_DENIED, source)
+            return
+        self._ack(cmd, mavlink.MAV_RESULT_ACCEPTED, source)
+        self._outbox.append(reply)
+
+    def _set_message_interval(self, p1: float, p2: float, source: tuple[int, int]) -> None:
+        cmd = mavlink.MAV_CMD_SET_MESSAGE_INTERVAL
+        msg_id, interval_us = _as_int(p1), _as_int(p2)
+        if (
+            msg_id not in self.intervals
+            or interval_us is None
+            or not -1 <= interval_us <= _MAX_INTERVAL_US
+        ):
+            self._ack(cmd, mavlink.MAV_RESULT_DENIED, source)
+            return
+        if interval_us == -1:
+            self.intervals[msg_id] = None
+        elif interval_us == 0:
+            field = next(f for f, i in STREAM_IDS.items() if i == msg_id)
+            self.intervals[msg_id] = self._default_interval(field)
+        else:
+            # Nothing can be sent more often than the physics loop ticks.
+            self.intervals[msg_id] = max(interval_us * 1e-6, self.dt)
+        self._next_due[msg_id] = self.t
+        self._ack(cmd, mavlink.MAV_RESULT_ACCEPTED, source)
+
+    def _get_message_interval(self, p1: float, source: tuple[int, int]) -> None:
+        cmd = mavlink.MAV_CMD_GET_MESSAGE_INTERVAL
+        msg_id = _as_int(p1)
+        if msg_id is None or not 0 <= msg_id <= 0xFFFF:
+            self._ack(cmd, mavlink.MAV_RESULT_DENIED, source)
+            return
+        if msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
+            interval_us = int(HEARTBEAT_PERIOD_S * 1e6)
+        elif msg_id in self.intervals:
+            interval = self.intervals[msg_id]
+            interval_us = -1 if interval is None else int(round(interval * 1e6))
+        else:
+            interval_us = 0  # "not available" in MESSAGE_INTERVAL
+        self._ack(cmd, mavlink.MAV_RESULT_ACCEPTED, source)
+        self._outbox.append(mavlink.MAVLink_message_interval_message(msg_id, interval_us))
+
+
+def _param_name(raw: Any) -> str:
+    if isinstance(raw, bytes):
+        raw = raw.decode("ascii", "replace")
+    return str(raw).rstrip("\x00")
+
+
+_HANDLERS = {
+    "SET_POSITION_TARGET_LOCAL_NED": VehicleModel._on_setpoint,
+    "COMMAND_LONG": VehicleModel._on_command_long,
+    "COMMAND_INT": VehicleModel._on_command_int,
+    "SET_MODE": VehicleModel._on_set_mode,
+    "PARAM_REQUEST_LIST": VehicleModel._on_param_request_list,
+    "PARAM_REQUEST_READ": VehicleModel._on_param_request_read,
+    "PARAM_SET": VehicleModel._on_param_set,
+    "HEARTBEAT": lambda self, msg, now, source: None,  # a peer's heartbeat needs no answer
+}
+
+
+# --------------------------------------------------------------------------- the codec
+
+
+class Inbound(NamedTuple):
+    """What a datagram produced: packets to send, and whether it held any valid message."""
+
+    replies: list[bytes]
+    valid: bool
+
+
+class VehicleEndpoint:
+    """A VehicleModel behind a MAVLink 2 codec: datagrams in, packed packets out.
+
+    Each UDP datagram is parsed on its own (a packet never spans datagrams);
+    bad CRCs, truncated packets, garbage and, with a signing key, unsigned or
+    badly signed packets are counted in `counters` and dropped.
+    """
+
+    def __init__(self, config: VehicleConfig, t0: float) -> None:
+        self.model = VehicleModel(config, t0)
+        self._mav = new_codec(config.agent_id, AUTOPILOT_COMPONENT, config.signing_key_bytes())
+        self.signed = config.signing_key is not None
+
+    @property
+    def counters(self) -> Counter[str]:
+        return self.model.counters
+
+    def tick(self, now: float) -> list[bytes]:
+        """Advance the model to sim time `now`; the packets it wants sent."""
+        return self._pack(self.model.tick(now))
+
+    def receive(self, data: bytes, now: float) -> Inbound:
+        """Handle one datagram received at sim time `now`."""
+        counters = self.model.counters
+        counters["datagrams"] += 1
+        msgs, dropped = decode_datagram(self._mav, data)
+        counters.update(dropped)
+        if dropped["malformed"]:
+            n = counters["malformed"]
+            if n <= 3 or n % 1000 == 0:  # rate-limited: a flood must not flood the log
+                log.warning("vehicle %d: dropped malformed packet (%d so far)", self.model.sysid, n)
+        if dropped["signature_rejected"]:
+            log.debug(
+                "vehicle %d: rejected %d unsigned/badly signed packet(s)",
+                self.model.sysid,
+                dropped["signature_rejected"],
+            )
+        replies: list[Any] = []
+        for msg in msgs:
+            source = (msg.get_srcSystem(), msg.get_srcComponent())
+            try:
+                replies.extend(self.model.handle(msg, now, source))
+            except (ValueError, TypeError, OverflowError, AttributeError) as err:
+                # A message that decodes but carries values the handlers cannot
+                # use must not stop the vehicle; it is counted and dropped.
+                counters["handler_errors"] += 1
+                log.warning("vehicle %d: dropped %s: %s", self.model.sysid, msg.get_type(), err)
+        return Inbound(self._pack(replies), bool(msgs))
+
+    def _pack(self, msgs: list[Any]) -> list[bytes]:
+        for msg in msgs:
+            if msg is None:
+                continue
+            try:
+                self._mav.send(msg)
+            except (struct_error, ValueError, TypeError) as err:
+                self.model.counters["encode_errors"] += 1
+                log.warning(
+                    "vehicle %d: could not encode %s: %s", self.model.sysid, msg.get_type(), err
+                )
+        return self._mav.file.take()
+
+
+__all__ = [
+    "ARM_FORCE_MAGIC",
+    "AUTOPILOT_COMPONENT",
+    "CAPABILITIES",
+    "FLIGHT_SW_VERSION",
+    "HEARTBEAT_PERIOD_S",
+    "STREAM_IDS",
+    "Inbound",
+    "StreamRates",
+    "VehicleConfig",
+    "VehicleEndpoint",
+    "VehicleModel",
+    "base_mode_flags",
+    "velocity_setpoint_accepted",
+]

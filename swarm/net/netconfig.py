@@ -1,0 +1,68 @@
+"""How a process joins the Zenoh network: ``NetworkConfig`` (no zenoh import)."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+from swarm.net.keys import SWARM_NAME
+
+_ENDPOINT = re.compile(r"^[a-z][a-z0-9+-]*/\S+$")
+
+
+class NetworkConfig(BaseModel):
+    """How a process joins the Zenoh network.
+
+    mode: zenoh session mode (agents: "client" or "peer"; the site router: "router").
+    connect / listen: endpoints such as "tcp/127.0.0.1:7447".
+    scouting_multicast: multicast discovery; off unless True (a config file cannot turn
+        it on by itself: the flag always wins, so tests and containers stay explicit).
+    config_file: a zenoh JSON5 config file loaded first; the fields set explicitly here
+        (and non-empty endpoint lists) override its values.
+    swarm: key prefix of every key this swarm uses (one or more chunks, no wildcards).
+    """
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    mode: Literal["peer", "client", "router"] = Field(
+        "peer", description="zenoh session mode", json_schema_extra={"flag": "--mode"})
+    connect: list[str] = Field(
+        default_factory=list, description="endpoint to connect to, e.g. tcp/127.0.0.1:7447 "
+        "(repeatable)", json_schema_extra={"metavar": "ENDPOINT"})
+    listen: list[str] = Field(
+        default_factory=list, description="endpoint to listen on, e.g. tcp/0.0.0.0:7448 "
+        "(repeatable)", json_schema_extra={"metavar": "ENDPOINT"})
+    scouting_multicast: bool = Field(
+        False, description="enable multicast scouting (off: connect explicitly)",
+        json_schema_extra={"flag": "--multicast-scouting"})
+    config_file: Path | None = Field(
+        None, description="zenoh JSON5 config file; the options above override its values",
+        json_schema_extra={"flag": "--cfg", "metavar": "FILE"})
+    swarm: str = Field("swarm", description="key prefix of this swarm",
+                       json_schema_extra={"metavar": "NAME"})
+
+    @field_validator("connect", "listen")
+    @classmethod
+    def _endpoints(cls, value: list[str]) -> list[str]:
+        for ep in value:
+            if not _ENDPOINT.match(ep):
+                raise ValueError(
+                    f"endpoint {ep!r} is not <protocol>/<address>, e.g. tcp/127.0.0.1:7447"
+                )
+        return value
+
+    @field_validator("swarm")
+    @classmethod
+    def _swarm_name(cls, value: str) -> str:
+        if not SWARM_NAME.match(value):
+            raise ValueError(
+                f"swarm name {value!r} must be key chunks of letters, digits, '_', '.', '-' "
+                "separated by '/' (no wildcards, no leading or trailing '/')"
+            )
+        return value
+
+
+__all__ = ["NetworkConfig"]

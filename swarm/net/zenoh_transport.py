@@ -1,0 +1,237 @@
+"""The Zenoh transport: ``Transport`` on a real Zenoh session (a shell module).
+
+This module and ``swarm.net.router`` are the only ones that import zenoh.
+Zenoh facts respected here (DESIGN section 6): callbacks run on zenoh's threads,
+so they only decode, validate and store, and never raise; subscribers are
+undeclared before the session closes; multicast scouting is off unless asked;
+a put right after a remote subscribe can be lost (``wait_for_subscribers``).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import re
+import threading
+from collections.abc import Callable
+from typing import Any
+
+import zenoh
+
+from swarm.core.errors import ConfigError, LinkError
+from swarm.net.netconfig import NetworkConfig
+from swarm.net.transport import Transport, _Handle, _QueryHandler, _RawCallback
+
+_log = logging.getLogger(__name__)
+
+ZENOH_DEFAULT_PORT = 7447
+"""The port zenohd listens on by default (its own default endpoint is tcp/[::]:7447)."""
+
+_ZENOH_SOURCE = re.compile(r"\s+at\s+\S+\.rs:\d+\.?")
+
+
+def zerror_text(err: Exception) -> str:
+    """A ZError's text without the Rust source location, which says nothing to a user."""
+    return _ZENOH_SOURCE.sub("", str(err)).strip()
+
+
+def to_zenoh_config(cfg: NetworkConfig) -> zenoh.Config:
+    """A zenoh.Config for ``cfg``: file first (if any), then the explicit fields on top."""
+    if cfg.config_file is not None:
+        try:
+            conf = zenoh.Config.from_file(str(cfg.config_file))
+        except zenoh.ZError as err:
+            raise ConfigError(
+                f"config_file: cannot load zenoh config {str(cfg.config_file)!r}: "
+                f"{zerror_text(err)}"
+            ) from None
+    else:
+        conf = zenoh.Config()
+    items: list[tuple[str, str, Any]] = []
+    if cfg.config_file is None or "mode" in cfg.model_fields_set:
+        items.append(("mode", "mode", cfg.mode))
+    if cfg.connect:
+        items.append(("connect", "connect/endpoints", cfg.connect))
+    if cfg.listen:
+        items.append(("listen", "listen/endpoints", cfg.listen))
+    items.append(("scouting_multicast", "scouting/multicast/enabled", cfg.scouting_multicast))
+    for field, key, value in items:
+        try:
+            conf.insert_json5(key, json.dumps(value))
+        except zenoh.ZError as err:
+            raise ConfigError(f"{field}: zenoh rejected {value!r}: {zerror_text(err)}") from None
+    return conf
+
+
+
+# --------------------------------------------------------------------------- zenoh
+
+
+class _ZenohToken:
+    def __init__(self, token: Any) -> None:
+        self._token = token
+
+    def undeclare(self) -> None:
+        self._token.undeclare()
+
+
+class ZenohTransport(Transport):
+    """``Transport`` over an Eclipse Zenoh session.
+
+    network: how to join (see ``NetworkConfig``); its ``swarm`` is the key prefix.
+    session: an already open session to use instead (not closed by ``close()``).
+    express: send states and sensor readings without batching (lower latency).
+
+    Opening is all or nothing: if a declaration fails, the session is closed and
+    LinkError raised. Use as a context manager.
+    """
+
+    def __init__(
+        self,
+        network: NetworkConfig,
+        *,
+        session: zenoh.Session | None = None,
+        express: bool = True,
+        reset_after_s: float = 2.0,
+    ) -> None:
+        super().__init__(network.swarm, reset_after_s=reset_after_s)
+        self.network = network
+        self._express = express
+        self._publishers: dict[str, zenoh.Publisher] = {}
+        self._owns_session = session is None
+        if session is None:
+            conf = to_zenoh_config(network)
+            try:
+                session = zenoh.open(conf)
+            except zenoh.ZError as err:
+                raise LinkError(
+                    f"cannot open zenoh session (mode {network.mode}, connect "
+                    f"{network.connect}, listen {network.listen}): {zerror_text(err)}"
+                ) from None
+        self._session = session
+        try:
+            self._start()
+        except Exception:
+            self._closed = True
+            if self._owns_session:
+                self._session.close()
+            raise
+
+    @property
+    def session(self) -> zenoh.Session:
+        return self._session
+
+    def _publisher(self, key: str) -> zenoh.Publisher:
+        with self._lock:
+            pub = self._publishers.get(key)
+        if pub is None:
+            pub = self._session.declare_publisher(key, express=self._express)
+            with self._lock:
+                # Another thread may have declared it meanwhile; keep one.
+                existing = self._publishers.setdefault(key, pub)
+            if existing is not pub:
+                pub.undeclare()
+                pub = existing
+        return pub
+
+    def _undeclare(self, handle: _Handle) -> None:
+        try:
+            handle.undeclare()
+        except zenoh.ZError as err:  # the session may already be gone; nothing to undo
+            _log.debug("undeclare failed: %s", zerror_text(err))
+
+    def _raw_put(self, key: str, data: bytes) -> None:
+        try:
+            self._publisher(key).put(data)
+        except zenoh.ZError as err:
+            raise LinkError(f"put on {key} failed: {zerror_text(err)}") from None
+
+    def _raw_subscribe(self, key_expr: str, callback: _RawCallback) -> _Handle:
+        def on_sample(sample: zenoh.Sample) -> None:
+            if sample.kind == zenoh.SampleKind.DELETE:
+                callback(str(sample.key_expr), None)
+            else:
+                callback(str(sample.key_expr), sample.payload.to_bytes())
+
+        try:
+            return self._session.declare_subscriber(key_expr, on_sample)
+        except zenoh.ZError as err:
+            raise LinkError(f"cannot subscribe to {key_expr}: {zerror_text(err)}") from None
+
+    def _raw_token(self, key: str) -> _Handle:
+        try:
+            return _ZenohToken(self._session.liveliness().declare_token(key))
+        except zenoh.ZError as err:
+            raise LinkError(f"cannot declare liveliness token {key}: {zerror_text(err)}") from None
+
+    def _raw_alive_subscribe(self, key_expr: str, callback: Callable[[str, bool], None]) -> _Handle:
+        def on_sample(sample: zenoh.Sample) -> None:
+            callback(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
+
+        try:
+            return self._session.liveliness().declare_subscriber(key_expr, on_sample, history=True)
+        except zenoh.ZError as err:
+            raise LinkError(
+                f"cannot subscribe to liveliness {key_expr}: {zerror_text(err)}"
+            ) from None
+
+    def _raw_queryable(self, key_expr: str, handler: _QueryHandler) -> _Handle:
+        def on_query(query: zenoh.Query) -> None:
+            try:
+                payload = None if query.payload is None else query.payload.to_bytes()
+                ok, data = handler(payload)
+                if ok:
+                    query.reply(query.key_expr, data)
+                else:
+                    query.reply_err(data)
+            except zenoh.ZError as err:  # e.g. the querier is gone: nothing to answer
+                self._drop("reply_failed", f"{key_expr}: {zerror_text(err)}")
+
+        try:
+            return self._session.declare_queryable(key_expr, self._guarded(key_expr, on_query))
+        except zenoh.ZError as err:
+            raise LinkError(f"cannot declare queryable {key_expr}: {zerror_text(err)}") from None
+
+    def _raw_get(self, key: str, payload: bytes, timeout_s: float) -> list[tuple[bool, bytes]]:
+        out: list[tuple[bool, bytes]] = []
+        try:
+            for reply in self._session.get(key, payload=payload, timeout=timeout_s):
+                if reply.ok is not None:
+                    out.append((True, reply.ok.payload.to_bytes()))
+                elif reply.err is not None:
+                    out.append((False, reply.err.payload.to_bytes()))
+        except zenoh.ZError as err:
+            raise LinkError(f"query on {key} failed: {zerror_text(err)}") from None
+        return out
+
+    def _raw_matching(self, key: str, timeout_s: float) -> bool:
+        pub = self._publisher(key)
+        matched = threading.Event()
+
+        def on_status(status: zenoh.MatchingStatus) -> None:
+            if status.matching:
+                matched.set()
+
+        listener = pub.declare_matching_listener(on_status)
+        try:
+            # Publisher.matching_status is a MatchingStatus object (always truthy): read
+            # .matching. Checked after declaring the listener so no change is missed.
+            if pub.matching_status.matching:
+                return True
+            return matched.wait(timeout_s)
+        finally:
+            listener.undeclare()
+
+    def _raw_close(self) -> None:
+        with self._lock:
+            publishers = list(self._publishers.values())
+            self._publishers.clear()
+        for pub in publishers:
+            self._undeclare(pub)
+        if self._owns_session:
+            self._session.close()
+
+
+
+
+__all__ = ["ZENOH_DEFAULT_PORT", "ZenohTransport", "to_zenoh_config", "zerror_text"]

@@ -1,0 +1,314 @@
+"""Non-cooperative and swarm baselines, flown by the shared waypoint follower (pure).
+
+Every baseline meets the same vehicle dynamics, sensors, wind and filament
+plume as the paper's method: the run loop (``swarm.sim.simulator``) is one and
+the same; only the policy differs. Each is a pure step
+``(state, observation, params, rng) -> (state, plan)`` at each sensing instant,
+wrapped in a policy object (``swarm.policy.base.Policy``) that the loop flies
+with the follower
+
+    u_i = limit(limit(k (w_i - x_i), cruise_i) - f_hat(x_i, t), max_speed)
+
+k the follower gain (1/s), f_hat the controller's drift model (the paper's
+controller cancels the same f, so all methods face the same unmodelled
+disturbance 0.3 sin(pi^2 t^2)), max_speed = gains.max_speed as in the paper.
+
+- ``pso``: the paper's simple PSO (eq. vpso, xpso, upso via ``decision.pso_step``)
+  at each sensing instant, personal best = highest detection, neighbourhood best
+  over the same directed graph's in-neighbours; x(t_k+1) = x + v is the waypoint.
+  With no clue at all (no own or heard detection) upso is zero and the particle
+  would stall, so it keeps a constant-speed, slowly turning random velocity
+  (the exploration any practical PSO search needs; documented in docs/benchmarks.md).
+- ``moth``: independent surge / cast / spiral agents, no communication: surge
+  upwind (against the measured wind) while detecting and for hold_s after the
+  last detection; then cast crosswind in legs of growing amplitude (drifting
+  downwind after a loss); after lost_s without a detection, an Archimedean spiral.
+- ``random-walk``: a correlated random walk at constant speed that stops (holds
+  its position) at its first detection above threshold: the floor.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydantic import Field
+
+from swarm.core import decision, dynamics
+from swarm.core.planning import CAST, IDLE, SEARCH, SURGE
+from swarm.policy.base import (
+    FlownBy,
+    FollowerParams,
+    FrozenParams,
+    Observation,
+    Plan,
+    left_of,
+    sweep_point,
+    unit_rows,
+)
+
+
+class PSOParams(FrozenParams):
+    """Plain PSO (paper eq. vpso/xpso/upso). Velocities are metres per sensing step."""
+
+    inertia: float = Field(0.7, ge=0.0, lt=1.0, description="omega in vpso")
+    alpha1: float = Field(0.25, gt=0.0, description="pull to the personal best (Table 1)")
+    alpha2: float = Field(0.25, gt=0.0, description="pull to the neighbourhood best (Table 1)")
+    explore_speed: float = Field(2.0, gt=0.0, description="m/s of a particle with no clue")
+    explore_turn_std_deg: float = Field(
+        15.0, ge=0.0, description="heading change per sensing step with no clue"
+    )
+
+
+class MothParams(FrozenParams):
+    """Independent moth-style agents (surge / cast / spiral)."""
+
+    speed: float = Field(3.0, gt=0.0, description="m/s, cruise in every phase")
+    hold_s: float = Field(1.0, ge=0.0, description="keep surging this long after a detection")
+    cast_initial_m: float = Field(2.0, gt=0.0, description="first cast leg's half-width")
+    cast_growth: float = Field(1.5, ge=1.0, description="half-width ratio of successive legs")
+    cast_max_m: float = Field(30.0, gt=0.0, description="largest half-width")
+    cast_drift_m: float = Field(1.0, ge=0.0, description="downwind shift per leg after a loss")
+    lost_s: float = Field(40.0, gt=0.0, description="no detection this long -> spiral")
+    spiral_spacing_m: float = Field(4.0, gt=0.0, description="distance between spiral turns")
+    reach_m: float = Field(0.75, gt=0.0, description="a cast leg ends this close to its end")
+
+
+class RandomWalkParams(FrozenParams):
+    """A correlated random walk that stops at its first detection."""
+
+    speed: float = Field(2.0, gt=0.0, description="m/s")
+    turn_std_deg: float = Field(20.0, ge=0.0, description="heading change std per sensing step")
+
+
+
+# ------------------------------------------------------------------ random walk
+
+
+@dataclass(frozen=True)
+class RandomWalkState:
+    heading: np.ndarray  # (N,) rad from north
+    stopped: np.ndarray  # (N,) bool
+    hold: np.ndarray  # (N, 2) m where it stopped, NaN before
+
+
+def random_walk_initial(n: int, rng: np.random.Generator) -> RandomWalkState:
+    return RandomWalkState(
+        heading=rng.uniform(-math.pi, math.pi, n), stopped=np.zeros(n, dtype=bool),
+        hold=np.full((n, 2), np.nan),
+    )
+
+
+def random_walk_step(
+    state: RandomWalkState, obs: Observation, params: RandomWalkParams, rng: np.random.Generator
+) -> tuple[RandomWalkState, Plan]:
+    """Turn by N(0, turn_std) and walk on; stop for good at the first detection."""
+    n = obs.positions.shape[0]
+    turn = rng.normal(0.0, math.radians(params.turn_std_deg), n)  # drawn for all: stable stream
+    stop_now = obs.detected & ~state.stopped
+    stopped = state.stopped | obs.detected
+    hold = np.where(stop_now[:, None], obs.positions, state.hold)
+    heading = np.where(stopped, state.heading, state.heading + turn)
+    ahead = obs.positions + 10.0 * np.column_stack([np.cos(heading), np.sin(heading)])
+    waypoints = np.where(stopped[:, None], hold, ahead)
+    cruise = np.full(n, params.speed)
+    modes = np.where(stopped, IDLE, SEARCH)
+    return RandomWalkState(heading, stopped, hold), Plan(waypoints, cruise, modes)
+
+
+# ------------------------------------------------------------------------- moth
+
+
+@dataclass(frozen=True)
+class MothState:
+    last_detection: np.ndarray  # (N,) s, NaN if never
+    phase: np.ndarray  # (N,) IDLE (start), SURGE, CAST or SEARCH (spiral)
+    cast_origin: np.ndarray  # (N, 2) m
+    cast_axis: np.ndarray  # (N, 2) crosswind unit
+    cast_down: np.ndarray  # (N, 2) downwind unit at the loss
+    cast_leg: np.ndarray  # (N,) int
+    cast_side: np.ndarray  # (N,) +1 / -1, side of the first leg
+    spiral_origin: np.ndarray  # (N, 2) m
+    spiral_angle: np.ndarray  # (N,) rad
+
+
+def moth_initial(n: int) -> MothState:
+    z2 = np.zeros((n, 2))
+    return MothState(
+        last_detection=np.full(n, np.nan), phase=np.full(n, IDLE), cast_origin=z2,
+        cast_axis=z2, cast_down=z2, cast_leg=np.zeros(n, dtype=int), cast_side=np.ones(n),
+        spiral_origin=z2, spiral_angle=np.zeros(n),
+    )
+
+
+def moth_step(
+    state: MothState, obs: Observation, params: MothParams, rng: np.random.Generator
+) -> tuple[MothState, Plan]:
+    """Surge while detecting (and hold_s after), else cast, else (after lost_s) spiral.
+
+    Upwind is minus the agent's own measured wind. An agent that has never
+    detected casts from its start (that is how a moth finds a plume) and drifts
+    nowhere; after a loss the cast drifts downwind by cast_drift_m per leg, back
+    toward the plume an overshooting surge left behind.
+    """
+    t, x = obs.t, obs.positions
+    n = x.shape[0]
+    side_draw = rng.choice(np.array([-1.0, 1.0]), n)  # drawn for all: stable stream
+    up = -unit_rows(obs.wind)
+    last = np.where(obs.detected, t, state.last_detection)
+    ever = ~np.isnan(last)
+    since = t - np.nan_to_num(last, nan=0.0)  # never detected: the clock starts at t = 0
+    surge = ever & (since <= params.hold_s)
+    spiral = ~surge & (since > params.lost_s)
+    cast = ~surge & ~spiral
+
+    start_cast = cast & (state.phase != CAST)
+    origin = np.where(start_cast[:, None], x, state.cast_origin)
+    axis = np.where(start_cast[:, None], left_of(up), state.cast_axis)
+    down = np.where(start_cast[:, None], -up, state.cast_down)
+    leg = np.where(start_cast, 0, state.cast_leg)
+    side = np.where(start_cast, side_draw, state.cast_side)
+    shift = np.where(ever, params.cast_drift_m, 0.0)
+    end = sweep_point(origin, axis, down, leg, side, params.cast_initial_m, params.cast_growth,
+                       params.cast_max_m, shift)
+    reached = cast & (np.linalg.norm(end - x, axis=-1) < params.reach_m)
+    leg = np.where(reached, leg + 1, leg)
+    end = sweep_point(origin, axis, down, leg, side, params.cast_initial_m, params.cast_growth,
+                       params.cast_max_m, shift)
+
+    start_spiral = spiral & (state.phase != SEARCH)
+    s_origin = np.where(start_spiral[:, None], x, state.spiral_origin)
+    angle = np.where(start_spiral, 0.0, state.spiral_angle)
+    radius = params.spiral_spacing_m * angle / (2.0 * math.pi)
+    step = params.speed * obs.sensing_dt / np.maximum(radius, 0.5 * params.spiral_spacing_m)
+    angle = np.where(spiral, angle + step, angle)
+    radius = params.spiral_spacing_m * angle / (2.0 * math.pi)
+    s_point = s_origin + radius[:, None] * np.column_stack([np.cos(angle), np.sin(angle)])
+
+    waypoints = np.where(surge[:, None], x + 10.0 * up, np.where(cast[:, None], end, s_point))
+    phase = np.where(surge, SURGE, np.where(cast, CAST, SEARCH))
+    new = MothState(last, phase, origin, axis, down, leg, side, s_origin, angle)
+    return new, Plan(waypoints, np.full(n, params.speed), phase)
+
+
+# -------------------------------------------------------------------------- PSO
+
+
+@dataclass(frozen=True)
+class PSOState:
+    bests: decision.DecisionState  # x_l, x_g and their values (wind fields unused)
+    velocity: np.ndarray  # (N, 2) m per sensing step
+
+
+def pso_initial(
+    n: int, params: PSOParams, sensing_dt: float, rng: np.random.Generator
+) -> PSOState:
+    """No bests; a random initial velocity of explore_speed (the usual random PSO start)."""
+    heading = rng.uniform(-math.pi, math.pi, n)
+    v = params.explore_speed * sensing_dt * np.column_stack([np.cos(heading), np.sin(heading)])
+    return PSOState(bests=decision.initial_decision(n, 1), velocity=v)
+
+
+def pso_step_plan(
+    state: PSOState,
+    obs: Observation,
+    params: PSOParams,
+    max_speed: float | None,
+    rng: np.random.Generator,
+) -> tuple[PSOState, Plan]:
+    """One PSO iteration at a sensing instant; the PSO position update is the waypoint.
+
+    Neighbours' personal bests are those they published at the previous instant
+    (as in the simulator). |v| is clamped to max_speed * sensing_dt (the usual
+    PSO v_max), so the waypoint is reachable before the next instant.
+    """
+    x = obs.positions
+    n = x.shape[0]
+    turn = rng.normal(0.0, math.radians(params.explore_turn_std_deg), n)
+    prev = state.bests
+    cand_pos = prev.best_position[obs.neighbour_index]
+    cand_val = prev.best_value[obs.neighbour_index]
+    bests = decision.update_personal_best(prev, x, obs.readings, obs.detected)
+    bests = decision.update_neighbourhood_best(bests, cand_pos, cand_val, obs.neighbour_mask)
+    clue = ~np.isnan(bests.best_position[:, 0]) | ~np.isnan(bests.neighbourhood_best_position[:, 0])
+    _, v_pso = decision.pso_step(
+        x, state.velocity, bests.best_position, bests.neighbourhood_best_position,
+        params.inertia, params.alpha1, params.alpha2,
+    )
+    heading = np.arctan2(state.velocity[:, 1], state.velocity[:, 0]) + turn
+    v_explore = params.explore_speed * obs.sensing_dt * np.column_stack(
+        [np.cos(heading), np.sin(heading)]
+    )
+    v_next = np.where(clue[:, None], v_pso, v_explore)
+    if max_speed is not None:
+        v_next = dynamics.limit_norm(v_next, max_speed * obs.sensing_dt)
+    plan = Plan(x + v_next, np.full(n, np.inf), np.where(clue, SURGE, SEARCH))
+    return PSOState(bests=bests, velocity=v_next), plan
+
+
+# ------------------------------------------------------------------ policies
+
+
+@dataclass(frozen=True)
+class RandomWalkPolicy:
+    params: RandomWalkParams = field(default_factory=RandomWalkParams)
+    follower: FollowerParams = field(default_factory=FollowerParams)
+    name: str = "random-walk"
+    flown_by: FlownBy = "follower"
+
+    def initial(self, start, sensing_dt, rng) -> RandomWalkState:
+        return random_walk_initial(start.shape[0], rng)
+
+    def step(self, state, obs, rng) -> tuple[RandomWalkState, Plan]:
+        return random_walk_step(state, obs, self.params, rng)
+
+
+@dataclass(frozen=True)
+class MothPolicy:
+    params: MothParams = field(default_factory=MothParams)
+    follower: FollowerParams = field(default_factory=FollowerParams)
+    name: str = "moth"
+    flown_by: FlownBy = "follower"
+
+    def initial(self, start, sensing_dt, rng) -> MothState:
+        return moth_initial(start.shape[0])
+
+    def step(self, state, obs, rng) -> tuple[MothState, Plan]:
+        return moth_step(state, obs, self.params, rng)
+
+
+@dataclass(frozen=True)
+class PSOPolicy:
+    """max_speed: m/s, the PSO v_max per sensing step (the scenario's gains.max_speed)."""
+
+    max_speed: float | None
+    params: PSOParams = field(default_factory=PSOParams)
+    follower: FollowerParams = field(default_factory=FollowerParams)
+    name: str = "pso"
+    flown_by: FlownBy = "follower"
+
+    def initial(self, start, sensing_dt, rng) -> PSOState:
+        return pso_initial(start.shape[0], self.params, sensing_dt, rng)
+
+    def step(self, state, obs, rng) -> tuple[PSOState, Plan]:
+        return pso_step_plan(state, obs, self.params, self.max_speed, rng)
+
+
+__all__ = [
+    "MothParams",
+    "MothPolicy",
+    "MothState",
+    "PSOParams",
+    "PSOPolicy",
+    "PSOState",
+    "RandomWalkParams",
+    "RandomWalkPolicy",
+    "RandomWalkState",
+    "moth_initial",
+    "moth_step",
+    "pso_initial",
+    "pso_step_plan",
+    "random_walk_initial",
+    "random_walk_step",
+]

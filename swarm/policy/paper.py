@@ -1,0 +1,243 @@
+"""The paper's hierarchy as a policy, and the variant paper-consensus+ (pure).
+
+``PaperPolicy`` is the paper exactly: group decision (``decision.decide``:
+x_l, x_g over the in-neighbours, q_i from the wind history, psi_i, eq:xpp) and
+path planning (``planning.plan``: surge / cast / search with delta_0) at each
+sensing instant, flown by the sliding-mode controller (``flown_by =
+"sliding-mode"``). Neighbours' decision state is what they published at the
+previous sensing instant, as in the distributed runtime.
+
+``PaperPlusPolicy`` is the same hierarchy with three planning / decision fixes
+around it (``PaperPlusParams``), each for a failure measured on the benchmark.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from typing import Literal
+
+import numpy as np
+from pydantic import Field
+
+from swarm.core import decision, planning
+from swarm.core.config import Scenario
+from swarm.core.planning import CAST, SURGE
+from swarm.policy.base import (
+    FlownBy,
+    FollowerParams,
+    FrozenParams,
+    Observation,
+    Plan,
+    left_of,
+    sweep_point,
+    unit_rows,
+)
+
+
+def paper_decide(
+    prev: decision.DecisionState, obs: Observation, sc: Scenario
+) -> tuple[decision.DecisionState, np.ndarray]:
+    """decision.decide with the Table 1 gains; in-neighbours' bests and detection times
+    are their state from the previous instant. Returns (state, psi (N, 2) m)."""
+    gains = sc.gains
+    idx = obs.neighbour_index
+    return decision.decide(
+        prev, t=obs.t, positions=obs.positions, readings=obs.readings, detected=obs.detected,
+        wind=obs.wind, sensing_dt=obs.sensing_dt, c1=gains.c1, alpha1=gains.alpha1,
+        alpha2=gains.alpha2, estimate_smoothing=sc.planning.estimate_smoothing,
+        candidate_positions=prev.best_position[idx], candidate_values=prev.best_value[idx],
+        candidate_mask=obs.neighbour_mask, heard_detection_times=prev.last_detection_time[idx],
+    )
+
+
+def paper_plan(
+    dstate: decision.DecisionState, psi: np.ndarray, obs: Observation, sc: Scenario,
+    rng: np.random.Generator,
+) -> tuple[np.ndarray, np.ndarray]:
+    """planning.plan (surge / cast / search) toward psi; the no-detection clock runs
+    from the last own or heard detection. Returns (references (N, 2) m, modes (N,))."""
+    since = obs.t - np.nan_to_num(dstate.last_detection_time, nan=0.0)
+    return planning.plan(
+        obs.positions, psi, obs.detected, since, sc.planning.delta0_s, sc.planning.search_sigma,
+        np.array(sc.planning.search_mean), rng,
+    )
+
+
+def paper_initial(sc: Scenario, start: np.ndarray, sensing_dt: float) -> decision.DecisionState:
+    """The paper's decision memory at t = 0: x_l at the start (formation frame)."""
+    hist = decision.history_length(sc.planning.wind_horizon_s, sensing_dt)
+    return decision.initial_decision(start.shape[0], hist, start_positions=start)
+
+
+@dataclass(frozen=True)
+class PaperPolicy:
+    """The paper's hierarchy, exactly (decision, planning), for scenario sc."""
+
+    scenario: Scenario
+    name: str = "paper-consensus"
+    flown_by: FlownBy = "sliding-mode"
+    follower: FollowerParams = field(default_factory=FollowerParams)
+
+    def initial(self, start, sensing_dt, rng) -> decision.DecisionState:
+        return paper_initial(self.scenario, start, sensing_dt)
+
+    def step(self, state, obs, rng) -> tuple[decision.DecisionState, Plan]:
+        dstate, psi = paper_decide(state, obs, self.scenario)
+        reference, modes = paper_plan(dstate, psi, obs, self.scenario, rng)
+        return dstate, Plan(reference, np.full(reference.shape[0], np.inf), modes)
+
+
+class PaperPlusParams(FrozenParams):
+    """The paper's hierarchy with three planning / decision fixes (see ``paper_plus_step``).
+
+    Each fixes a failure measured on the benchmark (docs/benchmarks.md):
+    1. clueless_sweep: the paper's search target x_s + F re-draws F about the
+       same x_s at every sensing instant, and while nobody has detected anything
+       x_s is the start (eq. xl starts there): the swarm jitters at full speed
+       within ~sigma of its starts and never finds a plume it does not start in.
+       Here an agent that knows of no detection yet sweeps crosswind (across its
+       measured wind) in legs of growing half-width, advancing upwind each leg.
+    2. surge_upwind_m: surging to psi makes little upwind progress, because q_i
+       (5 s horizon) sits a few metres upwind of the detection and c1 halves
+       that. The surge reference is moved this far further upwind (a longer
+       horizon instead overshoots near the source: false convergence).
+    3. centre = "better": p_i = (alpha1 x_l + alpha2 x_g) / (alpha1 + alpha2)
+       keeps an agent half-way between its own poor best and the neighbour's
+       good one; here p_i is whichever of x_l, x_g has the higher reading.
+    Everything else (decision.decide, planning.plan, controller.swarm_control,
+    the gains, delta_0, the timing) is the paper's, unchanged.
+    """
+
+    sweep_initial_m: float = Field(4.0, gt=0.0, description="first half-width")
+    sweep_growth: float = Field(1.5, ge=1.0)
+    sweep_max_m: float = Field(40.0, gt=0.0)
+    sweep_upwind_m: float = Field(
+        2.0, ge=0.0, description="upwind advance per leg (moves the sweep toward the source)"
+    )
+    reach_m: float = Field(0.75, gt=0.0)
+    clueless_sweep: bool = Field(True, description="sweep crosswind until a clue is known")
+    surge_upwind_m: float = Field(
+        3.0, ge=0.0, description="surge reference this far upwind of psi (0: paper's psi)"
+    )
+    cast_from: Literal["position", "reference"] = Field(
+        "position", description="cast midpoint between x_s and the measured position "
+        "(paper) or the previous reference (tried: no measurable effect)"
+    )
+    centre: Literal["paper", "better"] = Field(
+        "better", description="p_i: the paper's alpha-weighted mean of x_l and x_g, or the "
+        "better (higher-valued) of the two"
+    )
+
+
+# ------------------------------------------------------------ paper-consensus+
+
+
+@dataclass(frozen=True)
+class PaperPlusState:
+    decision: decision.DecisionState
+    start: np.ndarray  # (N, 2) m, formation frame
+    sweep_axis: np.ndarray  # (N, 2) crosswind unit, NaN until the first sweep
+    sweep_up: np.ndarray  # (N, 2) upwind unit
+    sweep_leg: np.ndarray  # (N,) int
+    sweep_side: np.ndarray  # (N,) +1 / -1
+    reference: np.ndarray  # (N, 2) m, the last reference (formation frame)
+
+
+def paper_plus_initial(n: int, start: np.ndarray, history_len: int) -> PaperPlusState:
+    """Paper's initial decision memory; first sweep legs alternate sides by agent index.
+
+    (No random draw here: the planning stream stays exactly the simulator's.)
+    """
+    return PaperPlusState(
+        decision=decision.initial_decision(n, history_len, start_positions=start),
+        start=np.array(start, dtype=float), sweep_axis=np.full((n, 2), np.nan),
+        sweep_up=np.full((n, 2), np.nan), sweep_leg=np.zeros(n, dtype=int),
+        sweep_side=np.where(np.arange(n) % 2 == 0, 1.0, -1.0),
+        reference=np.array(start, dtype=float),
+    )
+
+
+def paper_plus_step(
+    state: PaperPlusState,
+    obs: Observation,
+    sc: Scenario,
+    params: PaperPlusParams,
+    rng: np.random.Generator,
+) -> tuple[PaperPlusState, np.ndarray, np.ndarray]:
+    """One sensing instant of paper-consensus+ for N agents (PaperPlusParams).
+
+    paper_decide (neighbours' state from the previous instant); with centre =
+    "better", psi is rebuilt from the better of x_l, x_g; paper_plan; then surge
+    references move surge_upwind_m upwind (minus the measured wind), and agents that know
+    of no detection (own or heard: decision.last_detection_time is NaN) get a
+    crosswind-sweep reference instead (mode CAST). obs.positions are in the
+    formation frame (x - o). Returns (state, references (N, 2), modes (N,)).
+    """
+    x = obs.positions
+    dstate, psi = paper_decide(state.decision, obs, sc)
+    if params.centre == "better":
+        xl, xg = dstate.best_position, dstate.neighbourhood_best_position
+        own = (dstate.best_value >= dstate.neighbourhood_best_value) | np.isnan(xg[:, 0])
+        p = np.where(own[:, None], xl, xg)
+        psi = decision.predicted_source(p, dstate.source_estimate, sc.gains.c1)
+    reference, modes = paper_plan(dstate, psi, obs, sc, rng)
+    if params.cast_from == "reference":
+        x_s = np.where(np.isnan(psi), x, psi)
+        reference = np.where((modes == CAST)[:, None], (state.reference + x_s) / 2, reference)
+    clueless = np.isnan(dstate.last_detection_time)
+    first = clueless & np.isnan(state.sweep_axis[:, 0])
+    up = -unit_rows(obs.wind)
+    axis = np.where(first[:, None], left_of(up), state.sweep_axis)
+    up_s = np.where(first[:, None], up, state.sweep_up)
+    leg = state.sweep_leg
+    end = sweep_point(state.start, axis, up_s, leg, state.sweep_side, params.sweep_initial_m,
+                       params.sweep_growth, params.sweep_max_m, params.sweep_upwind_m)
+    reached = clueless & (np.linalg.norm(end - x, axis=-1) < params.reach_m)
+    leg = np.where(reached, leg + 1, leg)
+    end = sweep_point(state.start, axis, up_s, leg, state.sweep_side, params.sweep_initial_m,
+                       params.sweep_growth, params.sweep_max_m, params.sweep_upwind_m)
+    # The reference is the leg's fixed end point, never a carrot moving with the
+    # agent: the consensus error eps = H (x - ref) couples an agent to its
+    # in-neighbours' tracking errors, and a carrot's error never shrinks, so a
+    # follower would be driven at a constant velocity forever.
+    if params.surge_upwind_m > 0.0:
+        surging = (modes == SURGE)[:, None]
+        reference = np.where(surging, reference + params.surge_upwind_m * up, reference)
+    if params.clueless_sweep:
+        reference = np.where(clueless[:, None], end, reference)
+        modes = np.where(clueless, CAST, modes)
+    new = replace(state, decision=dstate, sweep_axis=axis, sweep_up=up_s, sweep_leg=leg,
+                  reference=reference)
+    return new, reference, modes
+
+
+@dataclass(frozen=True)
+class PaperPlusPolicy:
+    """paper-consensus+ for scenario sc (see PaperPlusParams)."""
+
+    scenario: Scenario
+    params: PaperPlusParams = field(default_factory=lambda: PaperPlusParams())
+    name: str = "paper-consensus+"
+    flown_by: FlownBy = "sliding-mode"
+    follower: FollowerParams = field(default_factory=FollowerParams)
+
+    def initial(self, start, sensing_dt, rng) -> PaperPlusState:
+        hist = decision.history_length(self.scenario.planning.wind_horizon_s, sensing_dt)
+        return paper_plus_initial(start.shape[0], start, hist)
+
+    def step(self, state, obs, rng) -> tuple[PaperPlusState, Plan]:
+        state, reference, modes = paper_plus_step(state, obs, self.scenario, self.params, rng)
+        return state, Plan(reference, np.full(reference.shape[0], np.inf), modes)
+
+
+__all__ = [
+    "PaperPlusParams",
+    "PaperPlusPolicy",
+    "PaperPlusState",
+    "PaperPolicy",
+    "paper_decide",
+    "paper_initial",
+    "paper_plan",
+    "paper_plus_initial",
+    "paper_plus_step",
+]
