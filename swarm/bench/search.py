@@ -48,6 +48,9 @@ from typing import Annotated, Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from scipy.stats import binomtest
+from tabulate import tabulate
+from tqdm import tqdm
 
 from swarm.core import plume
 from swarm.core.config import GraphConfig, Scenario, format_validation_error, scenario_from_dict
@@ -389,21 +392,14 @@ def run_task(task: tuple[int, str, Scenario, BenchSet]) -> dict:
 # -------------------------------------------------------------- aggregation (pure)
 
 
-def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
-    """Wilson score interval of a binomial proportion (default 95 %); (0, 1) when n = 0."""
+def wilson_interval(successes: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion (scipy's binomtest); (0, 1) when n = 0."""
     if n <= 0:
         return 0.0, 1.0
     if not 0 <= successes <= n:
         raise ValueError(f"successes: must be in [0, {n}], got {successes}")
-    p = successes / n
-    z2 = z * z
-    denom = 1.0 + z2 / n
-    centre = (p + z2 / (2 * n)) / denom
-    half = z * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n)) / denom
-    # The bounds are exactly 0 at k = 0 and 1 at k = n; do not let rounding say otherwise.
-    lo = 0.0 if successes == 0 else max(0.0, centre - half)
-    hi = 1.0 if successes == n else min(1.0, centre + half)
-    return lo, hi
+    ci = binomtest(successes, n).proportion_ci(confidence_level=confidence, method="wilson")
+    return float(ci.low), float(ci.high)
 
 
 def _quantile(values: Sequence[float], q: float) -> float | None:
@@ -452,66 +448,58 @@ def _fmt(v: float | None, spec: str) -> str:
     return "-" if v is None else format(v, spec)
 
 
-def markdown_table(summary: Sequence[dict]) -> str:
-    """The per-method table in GitHub markdown."""
-    head = ("| method | runs | success (95 % CI) | time to locate median / p90 (s) | "
-            "final error median / p90 (m) | path / agent (m) | effort / agent ((m/s)^2 s) | "
-            "false convergence | one agent within R |")
-    lines = [head, "|" + "---|" * 9]
+TABLE_HEADERS = (
+    "method", "runs", "success (95 % CI)", "time to locate median / p90 (s)",
+    "final error median / p90 (m)", "path / agent (m)", "effort / agent ((m/s)^2 s)",
+    "false convergence", "one agent within R",
+)
+
+
+def table_rows(summary: Sequence[dict]) -> list[list[str]]:
+    """The per-method table's cells (strings), one row per method."""
+    rows = []
     for s in summary:
         lo, hi = s["success_ci95"]
-        lines.append(
-            f"| {s['method']} | {s['runs']} | {_fmt(s['success_rate'], '.2f')} "
-            f"[{lo:.2f}, {hi:.2f}] | {_fmt(s['time_to_locate_median_s'], '.1f')} / "
-            f"{_fmt(s['time_to_locate_p90_s'], '.1f')} | {_fmt(s['final_error_median_m'], '.2f')}"
-            f" / {_fmt(s['final_error_p90_m'], '.2f')} | {_fmt(s['path_length_median_m'], '.0f')}"
-            f" | {_fmt(s['control_effort_median'], '.0f')} | "
-            f"{_fmt(s['false_convergence_rate'], '.2f')} | {_fmt(s['any_agent_rate'], '.2f')} |"
-        )
-    return "\n".join(lines)
+        t_med, t_p90 = s["time_to_locate_median_s"], s["time_to_locate_p90_s"]
+        rows.append([
+            s["method"], str(s["runs"]), f"{_fmt(s['success_rate'], '.2f')} [{lo:.2f}, {hi:.2f}]",
+            f"{_fmt(t_med, '.1f')} / {_fmt(t_p90, '.1f')}",
+            f"{_fmt(s['final_error_median_m'], '.2f')} / {_fmt(s['final_error_p90_m'], '.2f')}",
+            _fmt(s["path_length_median_m"], ".0f"), _fmt(s["control_effort_median"], ".0f"),
+            _fmt(s["false_convergence_rate"], ".2f"), _fmt(s["any_agent_rate"], ".2f"),
+        ])
+    return rows
+
+
+def markdown_table(summary: Sequence[dict]) -> str:
+    """The per-method table in GitHub markdown (tabulate's "github" format)."""
+    return tabulate(table_rows(summary), headers=TABLE_HEADERS, tablefmt="github",
+                    disable_numparse=True)
 
 
 def text_table(summary: Sequence[dict]) -> str:
     """The per-method table for a terminal."""
-    lines = [f"{'method':18} {'runs':>4} {'success':>7} {'95% CI':>13} {'t med':>6} "
-             f"{'t p90':>6} {'err med':>7} {'path':>6} {'effort':>7} {'false':>5} {'one':>5}"]
-    for s in summary:
-        lo, hi = s["success_ci95"]
-        lines.append(
-            f"{s['method']:18} {s['runs']:>4} {_fmt(s['success_rate'], '.2f'):>7} "
-            f"{f'[{lo:.2f},{hi:.2f}]':>13} {_fmt(s['time_to_locate_median_s'], '.1f'):>6} "
-            f"{_fmt(s['time_to_locate_p90_s'], '.1f'):>6} "
-            f"{_fmt(s['final_error_median_m'], '.2f'):>7} "
-            f"{_fmt(s['path_length_median_m'], '.0f'):>6} "
-            f"{_fmt(s['control_effort_median'], '.0f'):>7} "
-            f"{_fmt(s['false_convergence_rate'], '.2f'):>5} {_fmt(s['any_agent_rate'], '.2f'):>5}"
-        )
-    return "\n".join(lines)
+    return tabulate(table_rows(summary), headers=TABLE_HEADERS, tablefmt="simple",
+                    disable_numparse=True)
 
 
 # ------------------------------------------------------------------ the pool (shell)
 
 
 class _Progress:
-    """completed/total, elapsed and ETA to stderr, at most every `every_s` wall seconds."""
+    """A tqdm bar of completed runs on stderr (ETA included), with the last run's outcome."""
 
-    def __init__(self, total: int, every_s: float = 2.0) -> None:
-        self.total, self.every_s = total, every_s
-        self.start = time.monotonic()
-        self.last = -math.inf
-        self.done = 0
+    def __init__(self, total: int) -> None:
+        self.bar = tqdm(total=total, unit="run", file=sys.stderr, disable=None,
+                        desc="bench search")
 
     def __call__(self, row: dict) -> None:
-        self.done += 1
-        now = time.monotonic()
-        if now - self.last < self.every_s and self.done < self.total:
-            return
-        self.last = now
-        elapsed = now - self.start
-        eta = elapsed / self.done * (self.total - self.done)
-        print(f"  [{self.done}/{self.total}] {row['method']} {row['name']}: "
-              f"{'located' if row['success'] else 'not located'}; {elapsed:.0f} s elapsed, "
-              f"ETA {eta:.0f} s", file=sys.stderr, flush=True)
+        self.bar.set_postfix_str(f"{row['method']} {row['name']}: "
+                                 f"{'located' if row['success'] else 'not located'}")
+        self.bar.update(1)
+
+    def close(self) -> None:
+        self.bar.close()
 
 
 def run_all(
@@ -751,11 +739,14 @@ def main_search(argv: Sequence[str] | None = None) -> int:
           f"= {total} runs of {bench.duration_s:g} s on {ns.workers} worker(s) -> {out}/",
           file=sys.stderr, flush=True)
     t0 = time.monotonic()
+    progress = _Progress(total)
     try:
-        rows = run_all(bench, scenarios, methods, ns.workers, on_row=_Progress(total))
+        rows = run_all(bench, scenarios, methods, ns.workers, on_row=progress)
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    finally:
+        progress.close()
     summary = aggregate(rows, methods)
     report = {
         "command": " ".join(["swarm bench search", *(argv if argv is not None else sys.argv[1:])]),
@@ -790,6 +781,7 @@ __all__ = [
     "line_abreast",
     "load_bench_set",
     "main_search",
+    "TABLE_HEADERS",
     "markdown_table",
     "method_scenario",
     "run_all",
@@ -797,6 +789,7 @@ __all__ = [
     "run_metrics",
     "run_task",
     "scenario_meta",
+    "table_rows",
     "text_table",
     "wilson_interval",
     "write_outputs",
