@@ -603,6 +603,15 @@ def write_outputs(out: Path, report: dict, plots: bool = True) -> list[Path]:
     return written
 
 
+def _boxes_with_points(ax, groups: Sequence[Sequence[float]], colour: str) -> None:
+    """A box per non-empty group at x = its index, with its points jittered over it."""
+    for j, values in enumerate(groups):
+        if values:
+            ax.boxplot([values], positions=[j], widths=0.6, showfliers=False)
+            jitter = np.linspace(-0.15, 0.15, len(values)) if len(values) > 1 else np.zeros(1)
+            ax.plot(j + jitter, values, "o", ms=3, alpha=0.5, color=colour)
+
+
 def write_plots(out: Path, report: dict) -> list[Path]:
     """success_time.png (success rate with Wilson CI, time to locate) and final_error.png."""
     import matplotlib
@@ -627,11 +636,7 @@ def write_plots(out: Path, report: dict) -> list[Path]:
     ax1.set_title(f"all agents within {radius:g} m of the source")
     times = [[r["time_to_locate_s"] for r in report["runs"] if r["method"] == m and r["success"]]
              for m in methods]
-    for j, t in enumerate(times):
-        if t:
-            ax2.boxplot([t], positions=[j], widths=0.6, showfliers=False)
-            jitter = np.linspace(-0.15, 0.15, len(t)) if len(t) > 1 else np.zeros(1)
-            ax2.plot(j + jitter, t, "o", ms=3, alpha=0.5, color="tab:orange")
+    _boxes_with_points(ax2, times, "tab:orange")
     ax2.set_xticks(xs, methods, rotation=30, ha="right")
     ax2.set_xlim(-0.6, len(methods) - 0.4)
     ax2.set_ylim(0, report["set"]["duration_s"])
@@ -645,11 +650,7 @@ def write_plots(out: Path, report: dict) -> list[Path]:
     fig, ax = plt.subplots(figsize=(8, 4.5))
     errors = [[max(r["final_error_m"], 1e-2) for r in report["runs"] if r["method"] == m]
               for m in methods]
-    for j, e in enumerate(errors):
-        if e:
-            ax.boxplot([e], positions=[j], widths=0.6, showfliers=False)
-            jitter = np.linspace(-0.15, 0.15, len(e)) if len(e) > 1 else np.zeros(1)
-            ax.plot(j + jitter, e, "o", ms=3, alpha=0.5, color="tab:green")
+    _boxes_with_points(ax, errors, "tab:green")
     ax.axhline(radius, color="k", ls="--", lw=1, label=f"success radius {radius:g} m")
     ax.set_yscale("log")
     ax.set_xticks(xs, methods, rotation=30, ha="right")

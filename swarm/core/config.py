@@ -21,7 +21,7 @@ from pydantic import (
     model_validator,
 )
 
-from swarm.core.errors import ConfigError, GraphError
+from swarm.core.errors import ConfigError
 from swarm.core.graph import Graph
 
 Vec2 = Annotated[list[float], Field(min_length=2, max_length=2)]
@@ -246,14 +246,7 @@ def scenario_from_dict(data: dict, source: str = "<scenario>") -> Scenario:
 def require_spanning_tree(scenario: Scenario, source: str = "<scenario>") -> None:
     """GraphError unless the leader reaches every agent of scenario's graph."""
     g = Graph(np.array(scenario.graph.adjacency, float), np.array(scenario.graph.pinning, float))
-    missing = g.unreachable_from_leader()
-    if missing:
-        names = ", ".join(str(i + 1) for i in missing)
-        raise GraphError(
-            f"{source}: graph.pinning / graph.adjacency: agent(s) {names} not reachable from "
-            "the virtual leader (no directed spanning tree; H = L + B is singular): pin one "
-            "of them (graph.pinning) or add an edge to it from a reached agent (graph.adjacency)"
-        )
+    g.require_leader_reaches_all(source)
 
 
 def chirp_samples_per_period(physics_hz: float, duration_s: float) -> float:

@@ -123,14 +123,17 @@ class Graph:
                     frontier.append(i)
         return [i for i in range(self.n) if i not in reached]
 
-    def require_leader_reaches_all(self) -> None:
-        """Raise GraphError naming (1-based) the agents the leader cannot reach."""
+    def require_leader_reaches_all(self, source: str = "") -> None:
+        """Raise GraphError naming (1-based) the agents the leader cannot reach, and the
+        scenario fields to change; source (a file name, say) prefixes the message."""
         missing = self.unreachable_from_leader()
         if missing:
             names = ", ".join(str(i + 1) for i in missing)
             raise GraphError(
-                f"H = L + B is singular: agent(s) {names} are not reachable from the "
-                "virtual leader (add a pinning b_i > 0 or an edge from a reached agent)"
+                f"{source + ': ' if source else ''}graph.pinning / graph.adjacency: agent(s) "
+                f"{names} are not reachable from the virtual leader (no directed spanning "
+                "tree; H = L + B is singular): pin one of them (graph.pinning) or add an edge "
+                "to it from a reached agent (graph.adjacency)"
             )
 
     def is_dag(self) -> bool:

@@ -30,7 +30,9 @@ disturbance 0.3 sin(pi^2 t^2)), max_speed = gains.max_speed as in the paper.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from pydantic import Field
@@ -251,60 +253,58 @@ def pso_step_plan(
 
 
 @dataclass(frozen=True)
-class RandomWalkPolicy:
-    params: RandomWalkParams = field(default_factory=RandomWalkParams)
+class FollowerPolicy:
+    """A baseline as a policy (``swarm.policy.base.Policy``), flown by the follower.
+
+    begin(start (N, 2) m, sensing_dt s, rng) -> state; plan(state, obs, rng) ->
+    (state, Plan). ``baseline_policy`` builds the three baselines.
+    """
+
+    name: str
+    begin: Callable[[np.ndarray, float, np.random.Generator], Any]
+    plan: Callable[[Any, Observation, np.random.Generator], tuple[Any, Plan]]
     follower: FollowerParams = field(default_factory=FollowerParams)
-    name: str = "random-walk"
     flown_by: FlownBy = "follower"
 
-    def initial(self, start, sensing_dt, rng) -> RandomWalkState:
-        return random_walk_initial(start.shape[0], rng)
+    def initial(self, start: np.ndarray, sensing_dt: float, rng: np.random.Generator) -> Any:
+        return self.begin(start, sensing_dt, rng)
 
-    def step(self, state, obs, rng) -> tuple[RandomWalkState, Plan]:
-        return random_walk_step(state, obs, self.params, rng)
-
-
-@dataclass(frozen=True)
-class MothPolicy:
-    params: MothParams = field(default_factory=MothParams)
-    follower: FollowerParams = field(default_factory=FollowerParams)
-    name: str = "moth"
-    flown_by: FlownBy = "follower"
-
-    def initial(self, start, sensing_dt, rng) -> MothState:
-        return moth_initial(start.shape[0])
-
-    def step(self, state, obs, rng) -> tuple[MothState, Plan]:
-        return moth_step(state, obs, self.params, rng)
+    def step(self, state: Any, obs: Observation, rng: np.random.Generator) -> tuple[Any, Plan]:
+        return self.plan(state, obs, rng)
 
 
-@dataclass(frozen=True)
-class PSOPolicy:
-    """max_speed: m/s, the PSO v_max per sensing step (the scenario's gains.max_speed)."""
-
-    max_speed: float | None
-    params: PSOParams = field(default_factory=PSOParams)
-    follower: FollowerParams = field(default_factory=FollowerParams)
-    name: str = "pso"
-    flown_by: FlownBy = "follower"
-
-    def initial(self, start, sensing_dt, rng) -> PSOState:
-        return pso_initial(start.shape[0], self.params, sensing_dt, rng)
-
-    def step(self, state, obs, rng) -> tuple[PSOState, Plan]:
-        return pso_step_plan(state, obs, self.params, self.max_speed, rng)
+def baseline_policy(
+    name: str,
+    params: PSOParams | MothParams | RandomWalkParams,
+    follower: FollowerParams,
+    max_speed: float | None = None,
+) -> FollowerPolicy:
+    """The policy of baseline `name` ("pso", "moth", "random-walk") with its params;
+    max_speed (m/s) bounds the PSO step (the scenario's gains.max_speed)."""
+    if name == "random-walk" and isinstance(params, RandomWalkParams):
+        return FollowerPolicy(name, lambda start, dt, rng: random_walk_initial(len(start), rng),
+                              lambda st, obs, rng: random_walk_step(st, obs, params, rng),
+                              follower)
+    if name == "moth" and isinstance(params, MothParams):
+        return FollowerPolicy(name, lambda start, dt, rng: moth_initial(len(start)),
+                              lambda st, obs, rng: moth_step(st, obs, params, rng), follower)
+    if name == "pso" and isinstance(params, PSOParams):
+        return FollowerPolicy(name, lambda start, dt, rng: pso_initial(len(start), params, dt,
+                                                                       rng),
+                              lambda st, obs, rng: pso_step_plan(st, obs, params, max_speed,
+                                                                 rng), follower)
+    raise ValueError(f"method: no baseline {name!r} with {type(params).__name__}")
 
 
 __all__ = [
+    "FollowerPolicy",
     "MothParams",
-    "MothPolicy",
     "MothState",
     "PSOParams",
-    "PSOPolicy",
     "PSOState",
     "RandomWalkParams",
-    "RandomWalkPolicy",
     "RandomWalkState",
+    "baseline_policy",
     "moth_initial",
     "moth_step",
     "pso_initial",

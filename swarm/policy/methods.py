@@ -9,14 +9,7 @@ from __future__ import annotations
 
 from swarm.core.config import Scenario
 from swarm.policy.base import FollowerParams, FrozenParams, Policy
-from swarm.policy.baselines import (
-    MothParams,
-    MothPolicy,
-    PSOParams,
-    PSOPolicy,
-    RandomWalkParams,
-    RandomWalkPolicy,
-)
+from swarm.policy.baselines import MothParams, PSOParams, RandomWalkParams, baseline_policy
 from swarm.policy.paper import PaperPlusParams, PaperPlusPolicy, PaperPolicy
 
 #: Methods flown by the sliding-mode controller (the paper's and its variant).
@@ -47,12 +40,9 @@ def make_policy(method: str, scenario: Scenario, params: BaselineParams | None =
         return PaperPolicy(scenario, name=method)
     if method == "paper-consensus+":
         return PaperPlusPolicy(scenario, p.paper_plus)
-    if method == "pso":
-        return PSOPolicy(scenario.gains.max_speed, p.pso, p.follower)
-    if method == "moth":
-        return MothPolicy(p.moth, p.follower)
-    if method == "random-walk":
-        return RandomWalkPolicy(p.random_walk, p.follower)
+    if method in BASELINE_METHODS:
+        params = {"pso": p.pso, "moth": p.moth, "random-walk": p.random_walk}[method]
+        return baseline_policy(method, params, p.follower, scenario.gains.max_speed)
     raise ValueError(f"method: unknown method {method!r} (known: {', '.join(METHODS)})")
 
 

@@ -8,26 +8,12 @@ import sys
 
 import pytest
 
-from swarm.app.scenarios import load_scenario, scenario_to_toml
-
 pytestmark = pytest.mark.system
 
 
 def swarm(*args: str, cwd=None, timeout: float = 120.0) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "swarm", *args], capture_output=True,
                           text=True, timeout=timeout, cwd=cwd)
-
-
-@pytest.fixture
-def cut_graph(tmp_path):
-    """plume-consensus with agents 3 and 4 unreachable from the virtual leader."""
-    sc = load_scenario("plume-consensus")
-    cut = sc.model_copy(update={"graph": sc.graph.model_copy(update={
-        "adjacency": [[0, 1, 0, 0], [0, 0, 0, 0], [0, 0, 0, 1], [0, 0, 1, 0]],
-        "pinning": [1, 1, 0, 0]})})
-    path = tmp_path / "cut.toml"
-    path.write_text(scenario_to_toml(cut))
-    return path
 
 
 def _one_error_line(run: subprocess.CompletedProcess, prefix: str) -> str:

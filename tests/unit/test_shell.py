@@ -123,15 +123,8 @@ def test_scenario_to_toml_keeps_none(tmp_path):
     assert back.gains.max_speed is None and back == exact
 
 
-def test_a_graph_without_a_spanning_tree_is_refused_naming_agents_and_fields(tmp_path):
-    sc = load_scenario("paper-consensus")
-    # Agent 4 hears only agent 3, and nobody reaches 3 and 4 from the pinned agents.
-    cut = sc.model_copy(update={"graph": sc.graph.model_copy(update={
-        "adjacency": [[0, 1, 0, 0], [0, 0, 0, 0], [0, 0, 0, 1], [0, 0, 1, 0]],
-        "pinning": [1, 1, 0, 0]})})
-    path = tmp_path / "cut.toml"
-    path.write_text(scenario_to_toml(cut))
+def test_a_graph_without_a_spanning_tree_is_refused_naming_agents_and_fields(cut_graph):
     with pytest.raises(GraphError) as info:
-        load_scenario(path)
+        load_scenario(cut_graph)
     text = str(info.value)
     assert "agent(s) 3, 4" in text and "graph.pinning" in text and "graph.adjacency" in text
