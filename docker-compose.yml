@@ -6,15 +6,22 @@
 #   docker compose build
 #   SWARM_EPOCH=$(date +%s) docker compose up
 #   SWARM_EPOCH=$(( $(date +%s) + 20 )) TIME_SCALE=2 SCENARIO=paper-consensus docker compose up
-#   SWARM_EPOCH=0 docker compose down -v     # every command reads the file, so needs a value
+#   docker compose down -v
 #
-# Variables, from the shell or an .env file beside this file:
-#   SWARM_EPOCH  REQUIRED. UNIX seconds of sim t = 0. Every process must run on
-#                one clock and Compose cannot compute "now", so there is no
-#                default: a fixed one would put sim t near 1.7e9 s, and one
-#                "now" per container would give each its own clock. A few
-#                seconds ahead lets the containers start first (agents arm and
-#                hold still until t = 0); an epoch in the past makes them join late.
+# Variables, from the shell or an .env file beside this file. Building, `config`,
+# `down` and the like need none of them; SWARM_EPOCH matters only to running:
+#   SWARM_EPOCH  required by `up`: UNIX seconds of sim t = 0. Every process must
+#                run on one clock and Compose cannot compute "now", so there is
+#                no default: a fixed one would put sim t near 1.7e9 s, and one
+#                "now" per container would give each its own clock. Compose
+#                passes it on (empty when unset) and the plume server, each
+#                vehicle and each agent checks it in its container before it
+#                starts: without it the command exits 2 with the one line
+#                "SWARM_EPOCH: set SWARM_EPOCH to the UNIX time of sim t = 0, ..."
+#                (then `up` reports the vehicles as failed dependencies of the
+#                agents; the router keeps no clock and needs none). A few seconds
+#                ahead lets the containers start first (agents arm and hold still
+#                until t = 0); an epoch in the past makes them join late.
 #   TIME_SCALE   sim seconds per wall second (default 1, real time). Faster
 #                runs need the CPU for it: the loops run at the scenario's rates
 #                in sim Hz (paper-consensus controls at 500 Hz), and a vehicle
@@ -30,6 +37,8 @@
 # Commands are `sh -c` strings so the service's environment (AGENT_ID, ...)
 # expands inside the container; `$$` is Compose's escape for a literal `$`.
 # `exec` replaces the shell with the swarm process, so stop signals reach it.
+# Before it, `: "$${SWARM_EPOCH:?...}"` stops the shell with that message when
+# SWARM_EPOCH is unset or empty (`\$$(date +%s)` prints as `$(date +%s)`).
 #
 # Zenoh: every process is a client connecting explicitly to the router service
 # (multicast scouting stays off, the package default). MAVLink: each agent sends
@@ -43,7 +52,7 @@
 # runs each service's command, with its environment, as a local process.
 
 x-swarm-env: &swarm-env
-  SWARM_EPOCH: ${SWARM_EPOCH:?set SWARM_EPOCH to the UNIX time of sim t = 0, e.g. with date +%s}
+  SWARM_EPOCH: ${SWARM_EPOCH:-}  # checked by the commands that need it (see the top)
   TIME_SCALE: ${TIME_SCALE:-1}
   SCENARIO: ${SCENARIO:-plume-consensus}
   ROUTER_PORT: ${ROUTER_PORT:-7447}
@@ -88,6 +97,7 @@ x-vehicle: &vehicle
     - sh
     - -c
     - >-
+      : "$${SWARM_EPOCH:?set SWARM_EPOCH to the UNIX time of sim t = 0, e.g. \$$(date +%s)}";
       exec swarm vehicle --id "$${AGENT_ID}" --scenario "$${SCENARIO}"
       --port-base "$${PORT_BASE}" --listen "0.0.0.0:$$((PORT_BASE + 40 + AGENT_ID - 1))"
       --epoch "$${SWARM_EPOCH}" --time-scale "$${TIME_SCALE}"
@@ -118,6 +128,7 @@ x-agent: &agent
     - sh
     - -c
     - >-
+      : "$${SWARM_EPOCH:?set SWARM_EPOCH to the UNIX time of sim t = 0, e.g. \$$(date +%s)}";
       exec swarm agent --id "$${AGENT_ID}" --scenario "$${SCENARIO}"
       --mode client --connect "tcp/router:$${ROUTER_PORT}"
       --port-base "$${PORT_BASE}" --vehicle "vehicle$${AGENT_ID}:$$((PORT_BASE + 40 + AGENT_ID - 1))"
@@ -166,6 +177,7 @@ services:
       - sh
       - -c
       - >-
+        : "$${SWARM_EPOCH:?set SWARM_EPOCH to the UNIX time of sim t = 0, e.g. \$$(date +%s)}";
         exec swarm plume-server --scenario "$${SCENARIO}"
         --mode client --connect "tcp/router:$${ROUTER_PORT}"
         --epoch "$${SWARM_EPOCH}" --time-scale "$${TIME_SCALE}"
@@ -244,6 +256,6 @@ services:
 
 volumes:
   # Run directories, kept across `down` unless `down -v`; for instance
-  # `SWARM_EPOCH=0 docker compose run --rm --no-deps router swarm simulate`
+  # `docker compose run --rm --no-deps router swarm simulate`
   # writes /app/runs/plume-consensus-seed7 here.
   runs:

@@ -137,7 +137,7 @@ def key_expr_matches(key_expr: str, key: str) -> bool:
     chunks, ``$*`` inside a chunk any run of characters (``a$*b``); a wildcard
     never matches a verbatim chunk (one starting with ``@``) unless the other side
     is the same chunk. Symmetric, like ``zenoh.KeyExpr.intersects``, against which
-    tests/integration/test_transport_zenoh.py checks it case by case.
+    tests/integration/test_keyexpr_fake.py checks it case by case.
     """
     return _intersect(tuple(key_expr.split("/")), tuple(key.split("/")))
 

@@ -17,6 +17,13 @@ what Compose would do, with plain processes on 127.0.0.1:
 Not emulated: restart policies (any early exit fails the test), published
 ports, init, volumes and the image itself (the processes use this interpreter
 and its installed ``swarm``).
+
+Also checked: Compose interpolates the whole file for every command (``build``
+and ``down`` included), so the file must interpolate with no run-time variable
+set, while each service that keeps the swarm's clock refuses, in its own
+container, to start without SWARM_EPOCH (its command exits non-zero naming it).
+Where a ``docker-compose`` binary or ``docker`` with the compose plugin exists,
+``config -q`` (which needs no engine) checks the same with Compose itself.
 """
 
 from __future__ import annotations
@@ -317,6 +324,119 @@ def _variables(router_port: int, port_base: int, epoch: float) -> dict[str, str]
     }
 
 
+# The services that keep the swarm's clock (all but the router) and the check
+# each one's command starts with, after Compose's interpolation ($$ -> $).
+EPOCH_SERVICES = ["plume", *(f"{kind}{i}" for kind in ("vehicle", "agent") for i in range(1, 5))]
+EPOCH_CHECK = (': "${SWARM_EPOCH:?set SWARM_EPOCH to the UNIX time of sim t = 0, '
+               'e.g. \\$(date +%s)}";')
+
+
+def _without_run_variables() -> dict[str, str]:
+    """This process's environment minus the file's variables, as a shell would have it
+    before `docker compose build`."""
+    names = {"SWARM_EPOCH", "TIME_SCALE", "SCENARIO", "ROUTER_PORT", "PORT_BASE"}
+    return {k: v for k, v in os.environ.items() if k not in names}
+
+
+@pytest.mark.parametrize(
+    ("text", "variables", "expected"),
+    [
+        ("a$$b $${X}", {}, "a$b ${X}"),
+        ("${X}|$X", {"X": "1"}, "1|1"),
+        ("${X}|$X", {}, "|"),
+        ("${X:-d}|${X-d}", {}, "d|d"),
+        ("${X:-d}|${X-d}", {"X": ""}, "d|"),
+        ("${X:-d}|${X-d}", {"X": "v"}, "v|v"),
+        ("${X?e}", {"X": ""}, ""),
+        ("${X:+a}|${X+a}", {"X": ""}, "|a"),
+        ("${X:?}", {"X": "v"}, "v"),
+    ],
+)
+def test_interpolation_rules(text, variables, expected):
+    """The emulation's interpolation follows Compose's (compose-spec, "Interpolation")."""
+    assert interpolate(text, variables) == expected
+
+
+@pytest.mark.parametrize(
+    ("text", "variables"),
+    [("${X:?need X}", {}), ("${X:?need X}", {"X": ""}), ("${X?need X}", {}),
+     ("$(date)", {}), ("print $0", {})],
+)
+def test_interpolation_errors(text, variables):
+    with pytest.raises(ComposeError):
+        interpolate(text, variables)
+
+
+def test_whole_file_interpolates_without_run_variables():
+    """`docker compose build`, `config` and `down` interpolate every value of the
+    file, extension fields included, before doing anything: with no SWARM_EPOCH
+    (nor any other variable of the file) that must work."""
+    document = yaml.safe_load(COMPOSE_FILE.read_text())
+    for variables in ({}, _without_run_variables()):
+        interpolated = interpolate(document, variables)  # raises ComposeError if it cannot
+        for name, service in interpolated["services"].items():
+            assert environment(service)["SWARM_EPOCH"] == "", name
+            assert environment(service)["TIME_SCALE"] == "1", name
+
+
+def _compose_command() -> list[str] | None:
+    """`docker-compose`, else `docker compose` if the plugin is installed, else None."""
+    if shutil.which("docker-compose"):
+        return ["docker-compose"]
+    if shutil.which("docker"):
+        probe = subprocess.run(["docker", "compose", "version"], capture_output=True,
+                               stdin=subprocess.DEVNULL, timeout=60)
+        if probe.returncode == 0:
+            return ["docker", "compose"]
+    return None
+
+
+def test_docker_compose_config_without_run_variables():
+    """The same with Compose itself (`config` parses and interpolates; no engine needed)."""
+    command = _compose_command()
+    if command is None:
+        pytest.skip("no docker-compose binary and no docker with the compose plugin on PATH "
+                    "(docker exists but `docker compose version` fails)" if shutil.which("docker")
+                    else "no docker-compose or docker binary on PATH")
+    result = subprocess.run(
+        [*command, "-f", str(COMPOSE_FILE), "config", "-q"], cwd=COMPOSE_FILE.parent,
+        env=_without_run_variables(), capture_output=True, text=True,
+        stdin=subprocess.DEVNULL, timeout=120,
+    )
+    assert result.returncode == 0, f"{' '.join(command)} config -q: {result.stderr}"
+
+
+@pytest.mark.parametrize("unset", [False, True], ids=["empty", "unset"])
+@pytest.mark.parametrize("name", EPOCH_SERVICES)
+def test_service_without_epoch_fails_naming_it(name, unset, tmp_path):
+    """Run without SWARM_EPOCH (Compose passes it on empty), a service's command must
+    stop at once with one line naming SWARM_EPOCH, not start on a clock of its own."""
+    sc = load_scenario("plume-consensus")
+    variables = {"ROUTER_PORT": str(free_tcp_port()), "PORT_BASE": str(free_udp_base(sc.n_agents))}
+    services = load_services(variables)
+    compose = LocalCompose(services, tmp_path)
+    env = compose.env(name)
+    assert env["SWARM_EPOCH"] == ""
+    if unset:
+        del env["SWARM_EPOCH"]
+    proc = subprocess.Popen(
+        ["/bin/sh", "-c", local_hosts(shell_script(services[name]))], env=env,
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL,
+        start_new_session=True, text=True,
+    )
+    try:
+        out, err = proc.communicate(timeout=10.0)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        out, err = proc.communicate()
+        pytest.fail(f"{name} ran without SWARM_EPOCH (killed after 10 s): {err[-1500:]}")
+    assert proc.returncode != 0, name
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "SWARM_EPOCH" in lines[0], f"{name}: stderr {err!r}"
+    assert "$(date +%s)" in lines[0], lines[0]
+    assert out == "", name
+
+
 def test_compose_file_layout():
     """The file's contract, without running anything."""
     services = load_services(_variables(7447, 14540, 0.0))
@@ -332,7 +452,12 @@ def test_compose_file_layout():
         if name.startswith(("agent", "vehicle")):
             assert env["AGENT_ID"] == name.removeprefix("agent").removeprefix("vehicle"), name
         script = shell_script(service)
-        assert script.startswith("exec swarm "), name  # signals reach the swarm process
+        # One command, the swarm process (exec: signals reach it), after the
+        # epoch check in each service that keeps the swarm's clock.
+        if name in EPOCH_SERVICES:
+            assert script.startswith(EPOCH_CHECK + " exec swarm "), name
+        else:
+            assert script.startswith("exec swarm "), name
         assert "--multicast-scouting" not in script, name
         if name != "router" and not name.startswith("vehicle"):
             assert '--mode client --connect "tcp/router:${ROUTER_PORT}"' in script, name
@@ -350,8 +475,7 @@ def test_compose_file_layout():
     for name, key in expected.items():
         test = services[name]["healthcheck"]["test"]
         assert test[-1].format(**environment(services[name])) == key, name
-    with pytest.raises(ComposeError, match="SWARM_EPOCH"):
-        load_services({})  # required: every process must share one clock
+    assert sorted(EPOCH_SERVICES) == sorted(["plume", *agents, *vehicles])
 
 
 @pytest.mark.system
