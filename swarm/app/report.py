@@ -9,6 +9,18 @@ def _time(v: float | None) -> str:
     return "never" if v is None else f"{v:.2f} s"
 
 
+def _settled(summary: dict) -> str:
+    if "settled" not in summary:
+        return "unknown"
+    stayed = summary["stayed_within_radius_s"]
+    window = summary["settle_window_s"]
+    if summary["settled"]:
+        return f"yes: all within the radius for the last {stayed:.1f} s (window {window:g} s)"
+    if stayed is not None:
+        return f"no: all within the radius only for the last {stayed:.1f} s (< {window:g} s)"
+    return "no: not all agents within the radius at the end"
+
+
 def summary_lines(summary: dict, out: Path, figures: bool) -> list[str]:
     """Lines for a run directory's summary (swarm.app.rundir.summary_of's keys)."""
     wrote = "summary.json, timeseries.npz/.csv" + (", figures" if figures else "")
@@ -28,6 +40,7 @@ def summary_lines(summary: dict, out: Path, figures: bool) -> list[str]:
         f"(all agents first within {radius:g} m of the source)",
         f"  time_to_locate_s                {_time(summary['time_to_locate_s'])} "
         f"(all within {radius:g} m from then to the end)",
+        f"  settled                         {_settled(summary)}",
     ]
 
 
