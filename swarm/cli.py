@@ -38,9 +38,7 @@ def process_command(name: str):
 
 
 def _cmd_simulate(ns: argparse.Namespace) -> int:
-    from tqdm import tqdm
-
-    from swarm.app.report import print_summary
+    from swarm.app.report import print_summary, progress_bar
     from swarm.app.rundir import require_writable, write_run
     from swarm.app.scenarios import load_scenario
     from swarm.sim.simulator import simulate
@@ -51,9 +49,9 @@ def _cmd_simulate(ns: argparse.Namespace) -> int:
     print(f"simulating {sc.name} ({sc.n_agents} agents, {sc.duration_s:g} s, seed {sc.seed})",
           flush=True)
     t0 = time.monotonic()
-    with tqdm(total=sc.duration_s, unit="sim s", desc=sc.name, file=sys.stderr,
-              bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:g} sim s "
-              "[{elapsed}<{remaining}]", disable=None) as bar:
+    with progress_bar(sc.duration_s, sc.name, unit="sim s",
+                      bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:g} sim s "
+                      "[{elapsed}<{remaining}]") as bar:
         def progress(t: float, total: float) -> None:
             bar.update(t - bar.n)
 

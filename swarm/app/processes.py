@@ -118,15 +118,17 @@ def wait_until(
         time.sleep(poll_s)
 
 
-def _exited(proc: subprocess.Popen, log_path: Path) -> str | None:
+def _exited(proc: subprocess.Popen, log_path: Path | None) -> str | None:
     if proc.poll() is None:
         return None
+    if log_path is None:
+        return f"the router exited with {proc.returncode}"
     tail = log_path.read_text(errors="replace")[-500:] if log_path.exists() else ""
     return f"{log_path.stem} exited with {proc.returncode}: {tail}"
 
 
 def wait_for_router(endpoint: str, timeout_s: float, proc: subprocess.Popen,
-                    log_path: Path) -> None:
+                    log_path: Path | None = None) -> None:
     """Until a client session to endpoint opens (the router accepts members)."""
     from swarm.net.netconfig import NetworkConfig
     from swarm.net.zenoh_transport import ZenohTransport

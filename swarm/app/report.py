@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
+from typing import Any
+
+from tqdm import tqdm
 
 
 def _time(v: float | None) -> str:
@@ -44,8 +48,15 @@ def summary_lines(summary: dict, out: Path, figures: bool) -> list[str]:
     ]
 
 
+def progress_bar(total: float, desc: str, **options: Any) -> tqdm:
+    """A tqdm bar on stderr that also shows in a log file (updated every 5 s there)."""
+    tty = sys.stderr.isatty()
+    return tqdm(total=total, desc=desc, file=sys.stderr, disable=False,
+                mininterval=0.1 if tty else 5.0, **options)
+
+
 def print_summary(summary: dict, out: Path, figures: bool = True) -> None:
     print("\n".join(summary_lines(summary, out, figures)), flush=True)
 
 
-__all__ = ["print_summary", "summary_lines"]
+__all__ = ["print_summary", "progress_bar", "summary_lines"]

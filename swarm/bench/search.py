@@ -50,8 +50,8 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 from scipy.stats import binomtest
 from tabulate import tabulate
-from tqdm import tqdm
 
+from swarm.app.report import progress_bar
 from swarm.core import plume
 from swarm.core.config import GraphConfig, Scenario, format_validation_error, scenario_from_dict
 from swarm.core.errors import ConfigError, SwarmError
@@ -490,8 +490,7 @@ class _Progress:
     """A tqdm bar of completed runs on stderr (ETA included), with the last run's outcome."""
 
     def __init__(self, total: int) -> None:
-        self.bar = tqdm(total=total, unit="run", file=sys.stderr, disable=None,
-                        desc="bench search")
+        self.bar = progress_bar(total, "bench search", unit="run")
 
     def __call__(self, row: dict) -> None:
         self.bar.set_postfix_str(f"{row['method']} {row['name']}: "

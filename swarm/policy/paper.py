@@ -34,6 +34,15 @@ from swarm.policy.base import (
 )
 
 
+def formation_offsets(sc: Scenario, n: int) -> np.ndarray | None:
+    """The scenario's formation offsets o_i (n, 2) m as the run loop flies them, or None
+    (consensus, or a run whose size is not the scenario's: the simulator's graph override
+    flies without offsets)."""
+    if sc.formation_offsets is None or len(sc.formation_offsets) != n:
+        return None
+    return np.array(sc.formation_offsets, dtype=float)
+
+
 def paper_decide(
     prev: decision.DecisionState, obs: Observation, sc: Scenario
 ) -> tuple[decision.DecisionState, np.ndarray]:
@@ -41,8 +50,13 @@ def paper_decide(
     are their state from the previous instant. Returns (state, psi (N, 2) m)."""
     gains = sc.gains
     idx = obs.neighbour_index
+    # A reading is taken where the vehicle is, x_i = (x_i - o_i) + o_i: the clues (x_l, x_g,
+    # the back-propagated q_i) and so psi_i are source positions in the field. psi_i is then
+    # the formation centre's reference, and agent i flies to psi_i + o_i (e_i = x - psi - o).
+    off = formation_offsets(sc, obs.positions.shape[0])
+    where = obs.positions if off is None else obs.positions + off
     return decision.decide(
-        prev, t=obs.t, positions=obs.positions, readings=obs.readings, detected=obs.detected,
+        prev, t=obs.t, positions=where, readings=obs.readings, detected=obs.detected,
         wind=obs.wind, sensing_dt=obs.sensing_dt, c1=gains.c1, alpha1=gains.alpha1,
         alpha2=gains.alpha2, estimate_smoothing=sc.planning.estimate_smoothing,
         candidate_positions=prev.best_position[idx], candidate_values=prev.best_value[idx],
@@ -66,7 +80,9 @@ def paper_plan(
 def paper_initial(sc: Scenario, start: np.ndarray, sensing_dt: float) -> decision.DecisionState:
     """The paper's decision memory at t = 0: x_l at the start (formation frame)."""
     hist = decision.history_length(sc.planning.wind_horizon_s, sensing_dt)
-    return decision.initial_decision(start.shape[0], hist, start_positions=start)
+    off = formation_offsets(sc, start.shape[0])
+    where = start if off is None else start + off
+    return decision.initial_decision(start.shape[0], hist, start_positions=where)
 
 
 @dataclass(frozen=True)
@@ -223,7 +239,9 @@ class PaperPlusPolicy:
 
     def initial(self, start, sensing_dt, rng) -> PaperPlusState:
         hist = decision.history_length(self.scenario.planning.wind_horizon_s, sensing_dt)
-        return paper_plus_initial(start.shape[0], start, hist)
+        state = paper_plus_initial(start.shape[0], start, hist)
+        # The decision memory is the paper's (x_l at the vehicle, not the formation frame).
+        return replace(state, decision=paper_initial(self.scenario, start, sensing_dt))
 
     def step(self, state, obs, rng) -> tuple[PaperPlusState, Plan]:
         state, reference, modes = paper_plus_step(state, obs, self.scenario, self.params, rng)
@@ -235,6 +253,7 @@ __all__ = [
     "PaperPlusPolicy",
     "PaperPlusState",
     "PaperPolicy",
+    "formation_offsets",
     "paper_decide",
     "paper_initial",
     "paper_plan",

@@ -15,13 +15,21 @@ import pytest
 from swarm.app.launcher import free_tcp_port  # noqa: F401  (re-exported to the tests)
 
 
-def wait_until(predicate: Callable[[], bool], timeout_s: float, step_s: float = 0.05) -> bool:
+def wait_until(predicate: Callable[[], bool], timeout_s: float, step_s: float = 0.01) -> bool:
+    """Poll predicate until it holds or timeout_s wall seconds pass; True if it held.
+
+    The one wait of the integration tests: what they wait for lives in another thread,
+    process or socket (a subscription callback, a log file, a router), so there is no
+    event to block on; polling every step_s against a deadline is the next best thing.
+    Callers assert the result, with a message saying what did not happen.
+    """
     deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(step_s)
-    return predicate()
+    while not predicate():
+        remaining = deadline - time.monotonic()
+        if remaining <= 0.0:
+            return False
+        time.sleep(min(step_s, remaining))
+    return True
 
 
 class Procs:

@@ -19,16 +19,17 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 
 import pytest
+from conftest import wait_until
 
 from plume_server.server import READY_PREFIX, PlumeServerConfig, main, run
+from swarm.app.processes import wait_for_router
 from swarm.app.scenarios import load_scenario
-from swarm.core.errors import LinkError
+from swarm.core.errors import LinkError, SwarmError
 from swarm.net.messages import AgentState, PlumeTruth, SensorReading
 from swarm.net.netconfig import NetworkConfig
-from swarm.net.router import READY_PREFIX as ROUTER_READY
 from swarm.net.zenoh_transport import ZenohTransport
 
 pytestmark = [pytest.mark.integration, pytest.mark.system]
@@ -44,15 +45,6 @@ def free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
-
-
-def wait_until(predicate: Callable[[], bool], timeout_s: float = DEADLINE_S) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.01)
-    return predicate()
 
 
 class Process:
@@ -179,11 +171,16 @@ class Collector:
 
 
 @pytest.fixture(scope="module")
-def router() -> Iterator[str]:
+def router(tmp_path_factory) -> Iterator[str]:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     proc = Process(["-m", "swarm.app.router", "--listen", endpoint])
+    no_log = tmp_path_factory.mktemp("router") / "none.log"  # its output is on pipes
     try:
-        proc.wait_line(ROUTER_READY)
+        # Ready when a client session opens (not when it prints its ready line).
+        try:
+            wait_for_router(endpoint, 15.0, proc.proc, no_log)
+        except SwarmError as err:
+            raise AssertionError(f"{err}; router stderr: {proc.stderr}") from None
         yield endpoint
     finally:
         assert proc.interrupt() == 0
@@ -220,7 +217,7 @@ def test_plume_server_process(router: str) -> None:
                 tr.subscribe(tr.keys.sensor(agent_id), SensorReading, sink)
             truths = Collector()
             tr.subscribe(tr.keys.truth(), PlumeTruth, truths)
-            assert wait_until(lambda: "plume" in tr.alive_roles())
+            assert wait_until(lambda: "plume" in tr.alive_roles(), DEADLINE_S)
 
             agents = FakeAgents(tr, epoch, {1: DOWNWIND, 2: UPWIND})
             agents.thread.start()
@@ -236,7 +233,7 @@ def test_plume_server_process(router: str) -> None:
             code = server.interrupt()
             assert code == 0, server.stderr
             assert not server.group_alive()
-            assert wait_until(lambda: "plume" not in tr.alive_roles())
+            assert wait_until(lambda: "plume" not in tr.alive_roles(), DEADLINE_S)
         assert any("dropped (not_json)" in line for line in server.stderr), server.stderr
     finally:
         server.kill()
@@ -248,7 +245,9 @@ def _check_readings(readings: dict[int, Collector]) -> None:
     assert wait_until(lambda: any(r.detected for r in readings[1].items), 15.0), [
         (r.stamp, r.concentration) for r in readings[1].items
     ]
-    assert wait_until(lambda: len(readings[1].items) >= 8 and len(readings[2].items) >= 8)
+    assert wait_until(
+        lambda: len(readings[1].items) >= 8 and len(readings[2].items) >= 8, DEADLINE_S
+    )
     for agent_id, pos in ((1, DOWNWIND), (2, UPWIND)):
         items = readings[agent_id].items
         assert all(r.agent_id == agent_id and r.sender == 0 for r in items)
@@ -268,7 +267,7 @@ def _check_readings(readings: dict[int, Collector]) -> None:
 
 
 def _check_truth(truths: Collector) -> None:
-    assert wait_until(lambda: len(truths.items) >= 2)
+    assert wait_until(lambda: len(truths.items) >= 2, DEADLINE_S)
     first = truths.items[0]
     assert first.source == [0.0, 0.0]
     assert 100 < len(first.filaments) <= 2000
@@ -292,7 +291,9 @@ def _check_malformed_dropped(tr: ZenohTransport, downwind: Collector) -> None:
     for payload in (b"{not json", b'{"schema_version": 1, "sender": 3}'):
         tr.session.put(tr.keys.state(3), payload)
     before = len(downwind.items)
-    assert wait_until(lambda: len(downwind.items) >= before + 4), "server stopped publishing"
+    assert wait_until(lambda: len(downwind.items) >= before + 4, DEADLINE_S), (
+        "server stopped publishing"
+    )
 
 
 def test_waits_before_epoch_then_stops(router: str) -> None:
@@ -310,17 +311,18 @@ def test_waits_before_epoch_then_stops(router: str) -> None:
         with ZenohTransport(NetworkConfig(mode="client", connect=[router], swarm="early")) as tr:
             truths = Collector()
             tr.subscribe(tr.keys.truth(), PlumeTruth, truths)
-            assert wait_until(lambda: "plume" in tr.alive_roles())
+            assert wait_until(lambda: "plume" in tr.alive_roles(), DEADLINE_S)
             # The token can be seen before the ready line is written: wait for both.
             assert wait_until(
-                lambda: out.getvalue().startswith(f"{READY_PREFIX} (scenario plume-consensus"))
+                lambda: out.getvalue().startswith(f"{READY_PREFIX} (scenario plume-consensus"),
+                DEADLINE_S)
             with pytest.raises(LinkError):
                 tr.query_samples([[5.0, 0.0]], timeout_s=0.5)
             assert truths.items == []
             stop.set()
             thread.join(timeout=10.0)
             assert result == [0]
-            assert wait_until(lambda: "plume" not in tr.alive_roles())
+            assert wait_until(lambda: "plume" not in tr.alive_roles(), DEADLINE_S)
     finally:
         stop.set()
         thread.join(timeout=10.0)
@@ -340,7 +342,7 @@ def test_joins_a_launch_late(router: str) -> None:
         tr.subscribe(tr.keys.truth(), PlumeTruth, truths)
         thread.start()
         try:
-            assert wait_until(lambda: len(truths.items) >= 1)
+            assert wait_until(lambda: len(truths.items) >= 1, DEADLINE_S)
             assert truths.items[0].stamp == pytest.approx(10_000.0, abs=5.0)
             # A renewed plume is a grown one: max_age_s of filaments at the release rate.
             assert len(truths.items[0].filaments) > 1000

@@ -13,6 +13,7 @@ import zenoh
 from conftest import free_tcp_port, wait_until
 
 from swarm.app.launcher import free_udp_base, launch
+from swarm.app.processes import wait_for_router
 from swarm.app.scenarios import load_scenario
 from swarm.core import controller, dynamics
 from swarm.mavlink.codec import new_codec
@@ -62,8 +63,9 @@ class Swarm:
         self.port = free_tcp_port()
         self.endpoint = f"tcp/127.0.0.1:{self.port}"
         self.base = free_udp_base(4)
-        procs.start("router", "swarm.app.router", "--listen", self.endpoint)
-        procs.wait_log("router", "listening")
+        router = procs.start("router", "swarm.app.router", "--listen", self.endpoint)
+        # Ready when a client session opens, not when a line is logged.
+        wait_for_router(self.endpoint, 30.0, router, procs.log_dir / "router.log")
         self.clock = SimClock.starting_now(time_scale, delay_s=4.0)
         self.clock_args = ["--epoch", repr(self.clock.epoch), "--time-scale", repr(time_scale)]
         for i in ids:
@@ -105,6 +107,13 @@ def _fake_state(agent_id: int, seq: int, t: float, error, jacobi) -> AgentState:
                       jacobi_term=list(jacobi))
 
 
+# Sim seconds after a phase starts before agent 1's states are checked: the fake states
+# of the new phase must have arrived, and in "none" agent 3's last one must have gone
+# stale (the agent's neighbour staleness is 1 s).
+SETTLE_S = {"three": 0.5, "all": 0.5, "none": 1.5}
+MIN_CHECKED = 20  # states of agent 1 checked in each phase
+
+
 def test_only_in_neighbours_affect_an_agent(procs):
     """Agent 1 hears agent 3 only (a_13 = 1): eps_1 = 2 e_1 - e_3, whatever 2 and 4 say."""
     swarm = Swarm(procs, "paper-consensus", [1])
@@ -128,14 +137,19 @@ def test_only_in_neighbours_affect_an_agent(procs):
                     for j in (2, 4):
                         tr.publish_state(_fake_state(j, seq, t, [100.0, 100.0], [50.0, 50.0]))
                 seq += 1
-                time.sleep(0.02)
+                stop.wait(0.02)  # paces the fake neighbours at 50 Hz; returns early on stop
 
         worker = threading.Thread(target=publish, daemon=True)
         worker.start()
         assert wait_until(lambda: log.last(1) is not None, 30.0), procs.log("agent1")[-2000:]
         for phase in ("three", "all", "none"):
-            phases.append((swarm.clock.now(), phase))
-            time.sleep(2.5)
+            start = swarm.clock.now()
+            phases.append((start, phase))
+            # A phase lasts until agent 1 has published enough states inside its checked
+            # window (below), which opens SETTLE_S[phase] after the phase starts.
+            opens = start + SETTLE_S[phase]
+            assert wait_until(lambda opens=opens: sum(st.stamp >= opens for st in log.of(1))
+                              > MIN_CHECKED + 5, 30.0), (phase, procs.log("agent1")[-2000:])
         stop.set()
         worker.join()
     starts = {name: t for t, name in phases}
@@ -153,16 +167,16 @@ def test_only_in_neighbours_affect_an_agent(procs):
     checked = {"three": 0, "all": 0, "none": 0}
     for st in log.of(1):
         for name, lo, hi, with_three in (
-            ("three", starts["three"] + 0.5, starts["all"], True),
-            ("all", starts["all"] + 0.5, starts["none"], True),
-            ("none", starts["none"] + 1.5, starts["none"] + 2.4, False),  # after staleness
+            ("three", starts["three"] + SETTLE_S["three"], starts["all"], True),
+            ("all", starts["all"] + SETTLE_S["all"], starts["none"], True),
+            ("none", starts["none"] + SETTLE_S["none"], np.inf, False),
         ):
             if lo <= st.stamp < hi:
                 exp = expected(st, with_three)
                 np.testing.assert_allclose(st.eps, exp.eps[0], atol=1e-9)
                 np.testing.assert_allclose(st.velocity, exp.u[0], atol=1e-9)
                 checked[name] += 1
-    assert all(n > 20 for n in checked.values()), checked
+    assert all(n > MIN_CHECKED for n in checked.values()), checked
     assert procs.interrupt("agent1") == 0
     assert procs.interrupt("vehicle1") == 0
     assert procs.interrupt("router") == 0
@@ -253,7 +267,7 @@ def test_garbage_on_every_agent_key_is_dropped_and_counted(procs):
                 for key in (state_key, sensor_key):
                     for payload in bad_payloads:
                         raw.put(key, payload)
-                time.sleep(0.2)
+                time.sleep(0.2)  # paces the three bursts, not waiting for anything
         seq_after = log.last(1).seq
         assert wait_until(lambda: log.last(1).seq > seq_after + 100, 20.0)
     assert procs.procs["agent1"].poll() is None
@@ -276,12 +290,18 @@ def test_stalled_agent_reclaims_offboard_after_failsafe(procs):
     log = StateLog()
     with ZenohTransport(swarm.network()) as tr:
         tr.subscribe(tr.keys.state(1), AgentState, log)
-        assert wait_until(lambda: log.last(1) is not None and swarm.clock.now() > 2.0, 30.0)
+        assert wait_until(lambda: log.last(1) is not None and swarm.clock.now() > 2.0, 30.0), \
+            procs.log("agent1")[-2000:]
         pid = procs.procs["agent1"].pid
+        lost = "Offboard signal lost: switching to AUTO.LOITER"
+        assert lost not in procs.log("vehicle1")
         os.kill(pid, signal.SIGSTOP)
-        time.sleep(2.5)
-        os.kill(pid, signal.SIGCONT)
-        procs.wait_log("vehicle1", "AUTO.LOITER", 5.0)
+        try:
+            # Stopped until the vehicle's failsafe fires (COM_OF_LOSS_T = 1 s sim), no longer.
+            assert wait_until(lambda: lost in procs.log("vehicle1"), 10.0), \
+                procs.log("vehicle1")[-2000:]
+        finally:
+            os.kill(pid, signal.SIGCONT)
         procs.wait_log("agent1", "back in OFFBOARD", 20.0)
         n = len(log.of(1))
         assert wait_until(lambda: len(log.of(1)) > n + 50, 20.0)

@@ -17,10 +17,11 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 
 import pytest
 import zenoh
+from conftest import wait_until
 
 from swarm.core.errors import LinkError, MessageError
 from swarm.net.messages import AgentState, SensorReading, encode
@@ -37,16 +38,6 @@ def free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
-
-
-def wait_until(predicate: Callable[[], bool], timeout_s: float = DEADLINE_S) -> bool:
-    """Poll ``predicate`` until true or the deadline passes."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.002)
-    return predicate()
 
 
 def make_state(agent_id: int = 2, seq: int = 0, **kw) -> AgentState:
@@ -223,7 +214,7 @@ def test_state_reaches_the_subscriber_of_that_agent(pair):
     seq = publish_until_heard(a, b)
     sent = make_state(2, seq, mode="cast", best_position=[3.0, 4.0], best_value=0.25)
     a.publish_state(sent)
-    assert wait_until(lambda: b.latest_states(0.0, math.inf)[2].seq == seq)
+    assert wait_until(lambda: b.latest_states(0.0, math.inf)[2].seq == seq, DEADLINE_S)
     assert b.latest_states(now=sent.stamp, staleness_s=0.5) == {2: sent}
     assert b.dropped == {}
 
@@ -236,7 +227,7 @@ def test_non_neighbour_does_not_receive(pair, client_config):
         seq = publish_until_heard(a, b)
         for s in range(seq, seq + 20):
             a.publish_state(make_state(2, s))
-        assert wait_until(lambda: b.latest_states(0.0, math.inf)[2].seq == seq + 19)
+        assert wait_until(lambda: b.latest_states(0.0, math.inf)[2].seq == seq + 19, DEADLINE_S)
         assert c.latest_states(0.0, math.inf) == {}
         assert c.received == {} and c.dropped == {}
 
@@ -280,7 +271,7 @@ def test_bad_puts_are_dropped_counted_and_the_next_valid_one_arrives(pair, raw_s
     for payload in bad.values():
         raw_session.put(key, payload)
     raw_session.put(key, encode(make_state(2, 2)))
-    assert wait_until(lambda: b.latest_states(0.0, math.inf)[2].seq == 2)
+    assert wait_until(lambda: b.latest_states(0.0, math.inf)[2].seq == 2, DEADLINE_S)
     assert b.dropped == {reason: 1 for reason in bad}
     assert b.latest_states(0.0, math.inf)[2] == make_state(2, 2)
 
@@ -291,10 +282,10 @@ def test_liveliness_member_appears_and_disappears_on_close(client_config, pair):
     try:
         agent.declare_alive(2)
         agent.declare_alive_role("plume")
-        assert wait_until(lambda: 2 in watcher.alive_members())
-        assert wait_until(lambda: "plume" in watcher.alive_roles())
+        assert wait_until(lambda: 2 in watcher.alive_members(), DEADLINE_S)
+        assert wait_until(lambda: "plume" in watcher.alive_roles(), DEADLINE_S)
         with ZenohTransport(client_config) as late:  # history: sees the existing token
-            assert wait_until(lambda: late.alive_members() == {2})
+            assert wait_until(lambda: late.alive_members() == {2}, DEADLINE_S)
     finally:
         agent.close()
     assert wait_until(lambda: 2 not in watcher.alive_members(), 2.0)

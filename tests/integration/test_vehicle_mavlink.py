@@ -21,6 +21,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
+from conftest import wait_until
 
 os.environ.setdefault("MAVLINK20", "1")  # before mavutil is imported: speak MAVLink 2
 from pymavlink import mavutil  # noqa: E402
@@ -56,15 +57,17 @@ class VehicleProcess:
 
     def listen_port(self, timeout: float = STARTUP_S) -> int:
         """The port the vehicle bound (it logs it), waiting for the log line."""
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            m = re.search(r"listening on [\d.]+:(\d+)", self.log())
-            if m:
-                return int(m.group(1))
-            if self.proc.poll() is not None:
-                break
-            time.sleep(0.02)  # polling a file: there is no event to wait on
-        pytest.fail(f"vehicle did not report its port; log:\n{self.log()}")
+
+        def port() -> re.Match | None:
+            return re.search(r"listening on [\d.]+:(\d+)", self.log())
+
+        # The log line is the only place the port bound to 0 is told; give up early if
+        # the vehicle exits.
+        wait_until(lambda: port() is not None or self.proc.poll() is not None, timeout)
+        m = port()
+        if m is None:
+            pytest.fail(f"vehicle did not report its port; log:\n{self.log()}")
+        return int(m.group(1))
 
     def stop(self, timeout: float = 10.0) -> int:
         """SIGINT, as a terminal would; return the exit code."""

@@ -142,7 +142,38 @@ def test_mode_names_follow_px4():
     assert px4_mode_name(42).startswith("UNKNOWN")
 
 
-def test_modes_agree_with_pymavlink_px4_table():
+# QGroundControl's names of pymavlink's px4_map modes: AUTO sub modes say they are AUTO.
+QGC_NAMES = {
+    "MANUAL": "MANUAL",
+    "STABILIZED": "STABILIZED",
+    "ACRO": "ACRO",
+    "RATTITUDE": "RATTITUDE",
+    "ALTCTL": "ALTCTL",
+    "POSCTL": "POSCTL",
+    "OFFBOARD": "OFFBOARD",
+    "LOITER": "AUTO.LOITER",
+    "MISSION": "AUTO.MISSION",
+    "RTL": "AUTO.RTL",
+    "LAND": "AUTO.LAND",
+    "RTGS": "AUTO.RTGS",
+    "FOLLOWME": "AUTO.FOLLOWME",
+    "TAKEOFF": "AUTO.TAKEOFF",
+}
+
+
+def test_every_pymavlink_px4_mode_round_trips_through_our_encoding():
+    from pymavlink import mavutil
+
+    assert set(mavutil.px4_map) <= set(QGC_NAMES), "pymavlink has a PX4 mode this test lacks"
+    for name, (base_mode, main_mode, sub) in mavutil.px4_map.items():
+        custom_mode = encode_px4_custom_mode(main_mode, sub)
+        assert mavutil.interpret_px4_mode(base_mode, custom_mode) == name, name
+        assert decode_px4_custom_mode(custom_mode) == (main_mode, sub), name
+        assert px4_mode_name(main_mode, sub) == QGC_NAMES[name], name
+        assert Px4Mode(main_mode, sub).name == QGC_NAMES[name], name
+
+
+def test_our_modes_and_base_mode_flags_match_pymavlink_px4_map():
     from pymavlink import mavutil
 
     for name, mode in (
@@ -150,9 +181,35 @@ def test_modes_agree_with_pymavlink_px4_table():
         ("LOITER", PX4_AUTO_LOITER),
         ("POSCTL", PX4_POSCTL),
     ):
-        _, main_mode, sub = mavutil.px4_map[name]
-        assert (main_mode, sub) == (mode.main, mode.sub)
-        assert mavutil.interpret_px4_mode(0, mode.custom_mode) == name
+        base_mode, main_mode, sub = mavutil.px4_map[name]
+        assert (mode.main, mode.sub) == (main_mode, sub), name
+        # px4_map's base_mode is what PX4 reports disarmed in that mode.
+        assert base_mode_flags(mode, False) == base_mode, name
+
+
+def test_vehicle_heartbeats_read_as_their_mode_to_pymavlink():
+    from pymavlink import mavutil
+
+    def as_pymavlink_sees_it(msgs: list) -> object:
+        # Through the wire format, decoded by a plain pymavlink parser (not our codec).
+        data = _packet(of_type(msgs, "HEARTBEAT")[-1], src=(1, 1))
+        (hb,) = mavlink.MAVLink(None).parse_buffer(data)
+        assert hb.get_type() == "HEARTBEAT" and hb.autopilot == mavlink.MAV_AUTOPILOT_PX4
+        name = mavutil.interpret_px4_mode(hb.base_mode, hb.custom_mode)
+        assert mavutil.mode_string_v10(hb) == name  # what mavlink_connection.flightmode says
+        return name
+
+    model = make_model()
+    assert as_pymavlink_sees_it(model.tick(0.0)) == "POSCTL"
+    arm(model, 0.1)
+    model.handle(setpoint(0.0, 0.0), 0.1, GCS)
+    out = model.handle(set_mode_cmd(PX4_OFFBOARD), 0.2, GCS)
+    assert as_pymavlink_sees_it(out) == "OFFBOARD"
+    model.handle(setpoint(0.0, 0.0), 0.9, GCS)
+    out = model.tick(1.2)  # the periodic heartbeat, still streaming
+    assert model.mode == PX4_OFFBOARD
+    assert as_pymavlink_sees_it(out) == "OFFBOARD"
+    assert as_pymavlink_sees_it(model.tick(3.0)) == "LOITER"  # setpoint loss: AUTO.LOITER
 
 
 # --------------------------------------------------------------------------- type_mask

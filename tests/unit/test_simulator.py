@@ -30,13 +30,28 @@ def test_paper_formation_holds_offsets():
     np.testing.assert_allclose(rel, r.offsets - r.offsets[0], atol=5e-3)
 
 
-def test_paper_exact_gamma_without_safeguards_does_not_converge():
-    sc = load_scenario("paper-consensus", duration_s=2.0)
-    gains = sc.gains.model_copy(update={"gamma_floor": 0.0, "max_speed": None})
+def test_only_the_safeguarded_gains_converge(consensus):
+    # The same full scenario twice: as shipped (Gamma floor and velocity bound on) and
+    # paper-exact (both off). From 50-70 m away Gamma = 1 - tanh^2 underflows to 0, the
+    # switching term mu asinh(..) / Gamma is inf, and with no speed bound the run diverges.
+    shipped = consensus.scenario
+    assert shipped.gains.gamma_floor > 0.0 and shipped.gains.max_speed is not None
+    exact_gains = shipped.gains.model_copy(update={"gamma_floor": 0.0, "max_speed": None})
+    exact_sc = shipped.model_copy(update={"gains": exact_gains})
     with np.errstate(all="ignore"):
-        r = simulate(sc.model_copy(update={"gains": gains}))
-    err = np.linalg.norm(r.positions[-1] - r.source, axis=1)
-    assert not np.all(np.isfinite(err)) or err.max() > 40.0
+        exact = simulate(exact_sc)
+    assert exact.times[-1] == pytest.approx(shipped.duration_s)
+    assert consensus.times[-1] == pytest.approx(shipped.duration_s)
+
+    assert summary_of(consensus)["final_tracking_error_m"] < 0.01
+    with np.errstate(all="ignore"):
+        start = np.linalg.norm(exact.positions[0] - exact.references[0], axis=1)
+        final = np.linalg.norm(exact.positions[-1] - exact.references[-1], axis=1)
+    final = np.nan_to_num(final, nan=np.inf)
+    # No agent gets anywhere near the reference: each one diverges or stalls, and ends
+    # more than 1 m off and no nearer than half its starting distance.
+    assert np.all(final > 1.0), final
+    assert np.all(final > 0.5 * start), (start, final)
 
 
 def test_robust_to_unmodelled_drift():
