@@ -7,49 +7,21 @@ that names the field. Positions are 2-D (north, east) in metres, local NED.
 from __future__ import annotations
 
 import math
-import typing
 from typing import Annotated, Literal
 
 import numpy as np
 from pydantic import (
-    BaseModel,
-    ConfigDict,
     Field,
     ValidationError,
-    ValidationInfo,
-    field_validator,
     model_validator,
 )
 
+from swarm.core.configbase import NONE_WORD, FrozenConfig
 from swarm.core.errors import ConfigError
 from swarm.core.graph import Graph
+from swarm.core.methods import MethodConfig
 
 Vec2 = Annotated[list[float], Field(min_length=2, max_length=2)]
-
-
-#: How a TOML file says "no value" (TOML has no null) for a field that allows None.
-NONE_WORD = "none"
-
-
-def _admits_none(annotation: object) -> bool:
-    return annotation is None or type(None) in typing.get_args(annotation)
-
-
-class FrozenConfig(BaseModel):
-    """Base of every config model: frozen, unknown fields and NaN / inf refused, and the
-    word "none" read as None where a field allows None (TOML and the command line
-    have no null)."""
-
-    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
-
-    @field_validator("*", mode="before")
-    @classmethod
-    def _none_word(cls, value: object, info: ValidationInfo) -> object:
-        # `max_speed = "none"` in a scenario file is None (paper-exact: no bound).
-        if isinstance(value, str) and value.strip().lower() == NONE_WORD and info.field_name:
-            if _admits_none(cls.model_fields[info.field_name].annotation):
-                return None
-        return value
 
 
 class GraphConfig(FrozenConfig):
@@ -181,6 +153,7 @@ class Scenario(FrozenConfig):
     seed: int = Field(0, ge=0, description="seeds every random stream (numpy SeedSequence)")
     success_radius_m: float = Field(2.0, gt=0.0)
     theta: float = Field(1e-3, gt=0.0, description="m, consensus accuracy (paper)")
+    method: MethodConfig = MethodConfig()
 
     @property
     def n_agents(self) -> int:

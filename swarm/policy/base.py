@@ -16,8 +16,14 @@ named by the policy's ``flown_by``:
 Policy objects hold only their parameters; the per-run state is explicit, a
 value returned by ``initial`` and threaded through ``step``:
 
-    state = policy.initial(start, sensing_dt, rng)           # start (N, 2) m
-    state, plan = policy.step(state, observation, rng)       # each sensing instant
+    state = policy.initial(start, sensing_dt, rng, members)       # start (N, 2) m
+    state, plan = policy.step(state, observation, rng)            # each sensing instant
+    policy.published(state)        # what the agents tell their out-neighbours
+
+The same policy objects run in both shells: the batch simulator steps all N
+agents at once and hands each the rows its in-neighbours published
+(``Heard.gather``); an agent process steps itself alone (N = 1) and hears what
+its in-neighbours' AgentState messages carry (``swarm.runtime.agent_logic``).
 
 No I/O, no clock: randomness only from the generator passed in.
 """
@@ -28,33 +34,75 @@ from dataclasses import dataclass
 from typing import Any, Literal, Protocol
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
 
 from swarm.core import dynamics
+from swarm.core.methods import FollowerParams
 
 FlownBy = Literal["sliding-mode", "follower"]
 
 
-class FrozenParams(BaseModel):
-    """Base of every policy's parameters: frozen, unknown keys and NaN refused."""
+@dataclass(frozen=True)
+class Published:
+    """What each of N agents tells its out-neighbours about its search (AgentState fields).
 
-    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+    best_position (N, 2) m, NaN where none (x_l); best_value (N,), -inf where none;
+    last_detection_time (N,) s, NaN where none (own or heard).
+    """
+
+    best_position: np.ndarray
+    best_value: np.ndarray
+    last_detection_time: np.ndarray
+
+    @staticmethod
+    def nothing(n: int) -> Published:
+        """What a non-communicating policy publishes: no clue at all."""
+        return Published(np.full((n, 2), np.nan), np.full(n, -np.inf), np.full(n, np.nan))
 
 
-class FollowerParams(FrozenParams):
-    """The shared saturated proportional waypoint follower."""
+@dataclass(frozen=True)
+class Heard:
+    """What each agent's fresh in-neighbours published, padded to K: shapes (N, K, ...).
 
-    gain: float = Field(4.0, gt=0.0, description="1/s, k in k (w - x); 63 % of a 0.25 s step")
+    best_position (N, K, 2), best_value (N, K), last_detection_time (N, K) as in
+    Published; mask (N, K) bool, False on the padding (and for silent neighbours).
+    """
+
+    best_position: np.ndarray
+    best_value: np.ndarray
+    last_detection_time: np.ndarray
+    mask: np.ndarray
+
+    @staticmethod
+    def gather(published: Published, index: np.ndarray, mask: np.ndarray) -> Heard:
+        """The batch shell's view: rows of published at the padded in-neighbour index (N, K)."""
+        return Heard(published.best_position[index], published.best_value[index],
+                     published.last_detection_time[index], np.asarray(mask, bool))
+
+
+@dataclass(frozen=True)
+class Members:
+    """Who a policy flies: index (N,) the agents' 0-based indices in the swarm (the batch
+    shell flies all, an agent process itself alone); offsets (N, 2) m their formation
+    offsets o_i (zeros in consensus and for follower policies)."""
+
+    index: np.ndarray
+    offsets: np.ndarray
+
+    @staticmethod
+    def all(offsets: np.ndarray) -> Members:
+        offsets = np.asarray(offsets, float)
+        return Members(np.arange(offsets.shape[0]), offsets)
+
 
 @dataclass(frozen=True)
 class Observation:
     """What the agents have at a sensing instant. N agents.
 
-    positions (N, 2) m; readings (N,) mass/m^3; detected (N,) bool; wind (N, 2)
-    m/s measured (the direction the air moves toward); sensing_dt s;
-    neighbour_index (N, K) int and neighbour_mask (N, K) bool: each agent's
-    in-neighbours (a_ij > 0) padded to the largest in-degree K
-    (``Graph.padded_in_neighbours``), mask False on the padding.
+    positions (N, 2) m, in the formation frame (x_i - o_i) for sliding-mode
+    policies; readings (N,) mass/m^3; detected (N,) bool; wind (N, 2) m/s
+    measured (the direction the air moves toward); sensing_dt s; heard: the
+    in-neighbours' published state from the previous sensing instant; offsets
+    (N, 2) m the formation offsets (the readings were taken at positions + offsets).
     """
 
     t: float
@@ -63,8 +111,8 @@ class Observation:
     detected: np.ndarray
     wind: np.ndarray
     sensing_dt: float
-    neighbour_index: np.ndarray
-    neighbour_mask: np.ndarray
+    heard: Heard
+    offsets: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -92,24 +140,6 @@ def follow(
     return dynamics.limit_norm(desired * scale[:, None] - drift_model, max_speed)
 
 
-def unit_rows(v: np.ndarray, fallback: np.ndarray | None = None) -> np.ndarray:
-    """Rows of v (N, 2) scaled to unit length; near-zero rows take fallback (default north)."""
-    n = np.linalg.norm(v, axis=-1, keepdims=True)
-    fb = np.array([1.0, 0.0]) if fallback is None else fallback
-    return np.where(n > 1e-9, v / np.maximum(n, 1e-300), fb)
-
-
-def left_of(u: np.ndarray) -> np.ndarray:
-    """Rows of u (N, 2) rotated by +90 degrees in the (north, east) plane."""
-    return np.column_stack([-u[:, 1], u[:, 0]])
-
-def sweep_point(origin, axis, along, leg, side, initial, growth, max_half, shift):
-    """End of cast leg `leg` (N,): origin + (+-) half-width * axis + shift * leg * along."""
-    half = np.minimum(initial * growth ** leg.astype(float), max_half)
-    sign = side * np.where(leg % 2 == 0, 1.0, -1.0)
-    return origin + (sign * half)[:, None] * axis + (shift * leg)[:, None] * along
-
-
 class Policy(Protocol):
     """A search method as the run loop sees it (see the module docstring)."""
 
@@ -120,8 +150,10 @@ class Policy(Protocol):
     #: The follower's gain, used when flown_by == "follower".
     follower: FollowerParams
 
-    def initial(self, start: np.ndarray, sensing_dt: float, rng: np.random.Generator) -> Any:
-        """Per-run state before the first sensing instant; start (N, 2) m."""
+    def initial(self, start: np.ndarray, sensing_dt: float, rng: np.random.Generator,
+                members: Members) -> Any:
+        """Per-run state before the first sensing instant; start (N, 2) m in the
+        observation's frame; members: who is flown (indices, offsets)."""
         ...
 
     def step(
@@ -130,16 +162,18 @@ class Policy(Protocol):
         """One sensing instant: (new state, plan)."""
         ...
 
+    def published(self, state: Any) -> Published:
+        """What the agents tell their out-neighbours after a step."""
+        ...
+
 
 __all__ = [
     "FlownBy",
-    "FollowerParams",
-    "FrozenParams",
+    "Heard",
+    "Members",
     "Observation",
     "Plan",
     "Policy",
+    "Published",
     "follow",
-    "left_of",
-    "sweep_point",
-    "unit_rows",
 ]

@@ -35,55 +35,12 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from pydantic import Field
 
 from swarm.core import decision, dynamics
+from swarm.core.methods import FollowerParams, MothParams, PSOParams, RandomWalkParams
 from swarm.core.planning import CAST, IDLE, SEARCH, SURGE
-from swarm.policy.base import (
-    FlownBy,
-    FollowerParams,
-    FrozenParams,
-    Observation,
-    Plan,
-    left_of,
-    sweep_point,
-    unit_rows,
-)
-
-
-class PSOParams(FrozenParams):
-    """Plain PSO (paper eq. vpso/xpso/upso). Velocities are metres per sensing step."""
-
-    inertia: float = Field(0.7, ge=0.0, lt=1.0, description="omega in vpso")
-    alpha1: float = Field(0.25, gt=0.0, description="pull to the personal best (Table 1)")
-    alpha2: float = Field(0.25, gt=0.0, description="pull to the neighbourhood best (Table 1)")
-    explore_speed: float = Field(2.0, gt=0.0, description="m/s of a particle with no clue")
-    explore_turn_std_deg: float = Field(
-        15.0, ge=0.0, description="heading change per sensing step with no clue"
-    )
-
-
-class MothParams(FrozenParams):
-    """Independent moth-style agents (surge / cast / spiral)."""
-
-    speed: float = Field(3.0, gt=0.0, description="m/s, cruise in every phase")
-    hold_s: float = Field(1.0, ge=0.0, description="keep surging this long after a detection")
-    cast_initial_m: float = Field(2.0, gt=0.0, description="first cast leg's half-width")
-    cast_growth: float = Field(1.5, ge=1.0, description="half-width ratio of successive legs")
-    cast_max_m: float = Field(30.0, gt=0.0, description="largest half-width")
-    cast_drift_m: float = Field(1.0, ge=0.0, description="downwind shift per leg after a loss")
-    lost_s: float = Field(40.0, gt=0.0, description="no detection this long -> spiral")
-    spiral_spacing_m: float = Field(4.0, gt=0.0, description="distance between spiral turns")
-    reach_m: float = Field(0.75, gt=0.0, description="a cast leg ends this close to its end")
-
-
-class RandomWalkParams(FrozenParams):
-    """A correlated random walk that stops at its first detection."""
-
-    speed: float = Field(2.0, gt=0.0, description="m/s")
-    turn_std_deg: float = Field(20.0, ge=0.0, description="heading change std per sensing step")
-
-
+from swarm.policy.base import FlownBy, Members, Observation, Plan, Published
+from swarm.policy.geometry import left_of, sweep_point, unit_rows
 
 # ------------------------------------------------------------------ random walk
 
@@ -222,17 +179,16 @@ def pso_step_plan(
     """One PSO iteration at a sensing instant; the PSO position update is the waypoint.
 
     Neighbours' personal bests are those they published at the previous instant
-    (as in the simulator). |v| is clamped to max_speed * sensing_dt (the usual
+    (obs.heard). |v| is clamped to max_speed * sensing_dt (the usual
     PSO v_max), so the waypoint is reachable before the next instant.
     """
     x = obs.positions
     n = x.shape[0]
     turn = rng.normal(0.0, math.radians(params.explore_turn_std_deg), n)
     prev = state.bests
-    cand_pos = prev.best_position[obs.neighbour_index]
-    cand_val = prev.best_value[obs.neighbour_index]
     bests = decision.update_personal_best(prev, x, obs.readings, obs.detected)
-    bests = decision.update_neighbourhood_best(bests, cand_pos, cand_val, obs.neighbour_mask)
+    bests = decision.update_neighbourhood_best(bests, obs.heard.best_position,
+                                               obs.heard.best_value, obs.heard.mask)
     clue = ~np.isnan(bests.best_position[:, 0]) | ~np.isnan(bests.neighbourhood_best_position[:, 0])
     _, v_pso = decision.pso_step(
         x, state.velocity, bests.best_position, bests.neighbourhood_best_position,
@@ -257,20 +213,35 @@ class FollowerPolicy:
     """A baseline as a policy (``swarm.policy.base.Policy``), flown by the follower.
 
     begin(start (N, 2) m, sensing_dt s, rng) -> state; plan(state, obs, rng) ->
-    (state, Plan). ``baseline_policy`` builds the three baselines.
+    (state, Plan); tell(state) -> Published. ``baseline_policy`` builds the three.
     """
 
     name: str
     begin: Callable[[np.ndarray, float, np.random.Generator], Any]
     plan: Callable[[Any, Observation, np.random.Generator], tuple[Any, Plan]]
+    tell: Callable[[Any], Published]
     follower: FollowerParams = field(default_factory=FollowerParams)
     flown_by: FlownBy = "follower"
 
-    def initial(self, start: np.ndarray, sensing_dt: float, rng: np.random.Generator) -> Any:
+    def initial(self, start: np.ndarray, sensing_dt: float, rng: np.random.Generator,
+                members: Members | None = None) -> Any:
         return self.begin(start, sensing_dt, rng)
 
     def step(self, state: Any, obs: Observation, rng: np.random.Generator) -> tuple[Any, Plan]:
         return self.plan(state, obs, rng)
+
+    def published(self, state: Any) -> Published:
+        return self.tell(state)
+
+
+def _silent(state: RandomWalkState | MothState) -> Published:
+    return Published.nothing(state.phase.shape[0] if isinstance(state, MothState)
+                             else state.heading.shape[0])
+
+
+def _pso_bests(state: PSOState) -> Published:
+    b = state.bests
+    return Published(b.best_position, b.best_value, b.last_detection_time)
 
 
 def baseline_policy(
@@ -284,25 +255,23 @@ def baseline_policy(
     if name == "random-walk" and isinstance(params, RandomWalkParams):
         return FollowerPolicy(name, lambda start, dt, rng: random_walk_initial(len(start), rng),
                               lambda st, obs, rng: random_walk_step(st, obs, params, rng),
-                              follower)
+                              _silent, follower)
     if name == "moth" and isinstance(params, MothParams):
         return FollowerPolicy(name, lambda start, dt, rng: moth_initial(len(start)),
-                              lambda st, obs, rng: moth_step(st, obs, params, rng), follower)
+                              lambda st, obs, rng: moth_step(st, obs, params, rng), _silent,
+                              follower)
     if name == "pso" and isinstance(params, PSOParams):
         return FollowerPolicy(name, lambda start, dt, rng: pso_initial(len(start), params, dt,
                                                                        rng),
                               lambda st, obs, rng: pso_step_plan(st, obs, params, max_speed,
-                                                                 rng), follower)
+                                                                 rng), _pso_bests, follower)
     raise ValueError(f"method: no baseline {name!r} with {type(params).__name__}")
 
 
 __all__ = [
     "FollowerPolicy",
-    "MothParams",
     "MothState",
-    "PSOParams",
     "PSOState",
-    "RandomWalkParams",
     "RandomWalkState",
     "baseline_policy",
     "moth_initial",

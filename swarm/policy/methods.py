@@ -1,49 +1,49 @@
-"""Every search method by name, and the parameters of all of them (pure).
+"""Every search method by name (pure): ``make_policy`` and a scenario's own ``policy_of``.
 
-``make_policy(method, scenario, params)`` is how the benchmark, the batch
-simulator and the CLI turn a method name into a policy object
-(``swarm.policy.base.Policy``).
+The benchmark, the batch simulator, the agent process and the CLI turn a
+method name into a policy object (``swarm.policy.base.Policy``) here. The
+parameters are the scenario's models (``swarm.core.methods``).
 """
 
 from __future__ import annotations
 
 from swarm.core.config import Scenario
-from swarm.policy.base import FollowerParams, FrozenParams, Policy
-from swarm.policy.baselines import MothParams, PSOParams, RandomWalkParams, baseline_policy
-from swarm.policy.paper import PaperPlusParams, PaperPlusPolicy, PaperPolicy
+from swarm.core.methods import MethodParams
+from swarm.policy.base import Policy
+from swarm.policy.baselines import baseline_policy
+from swarm.policy.paper import PaperPlusPolicy, PaperPolicy
 
-#: Methods flown by the sliding-mode controller (the paper's and its variant).
+#: Methods flown by the sliding-mode controller (the paper's and its variant), with the
+#: benchmark's names ("paper-formation" is the paper's method on formation offsets).
 COOPERATIVE_METHODS = ("paper-consensus", "paper-formation", "paper-consensus+")
 #: Methods flown by the waypoint follower.
 BASELINE_METHODS = ("pso", "moth", "random-walk")
 METHODS = COOPERATIVE_METHODS + BASELINE_METHODS
+#: Kept for bench sets: their [baselines] table holds every method's parameters.
+BaselineParams = MethodParams
 
 
-class BaselineParams(FrozenParams):
-    """Parameters of every method beyond the scenario's (a bench set's [baselines])."""
+def make_policy(method: str, scenario: Scenario, params: MethodParams | None = None) -> Policy:
+    """The policy of a method name for scenario; ValueError names unknown ones.
 
-    follower: FollowerParams = FollowerParams()
-    pso: PSOParams = PSOParams()
-    moth: MothParams = MothParams()
-    random_walk: RandomWalkParams = RandomWalkParams()
-    paper_plus: PaperPlusParams = PaperPlusParams()
-
-
-def make_policy(method: str, scenario: Scenario, params: BaselineParams | None = None) -> Policy:
-    """The policy of a method name in METHODS for scenario; ValueError names unknown ones.
-
-    "paper-consensus" and "paper-formation" are the same policy: the formation
-    is the scenario's offsets.
+    Names are the benchmark's (METHODS) or a scenario's [method] name ("paper" is
+    "paper-consensus"; "paper-formation" is the same policy: the formation is the
+    scenario's offsets). params default to the scenario's own [method] parameters.
     """
-    p = params or BaselineParams()
-    if method in ("paper-consensus", "paper-formation"):
-        return PaperPolicy(scenario, name=method)
+    p = params if params is not None else scenario.method
+    if method in ("paper", "paper-consensus", "paper-formation"):
+        return PaperPolicy(scenario, name="paper-consensus" if method == "paper" else method)
     if method == "paper-consensus+":
         return PaperPlusPolicy(scenario, p.paper_plus)
     if method in BASELINE_METHODS:
-        params = {"pso": p.pso, "moth": p.moth, "random-walk": p.random_walk}[method]
-        return baseline_policy(method, params, p.follower, scenario.gains.max_speed)
+        given = {"pso": p.pso, "moth": p.moth, "random-walk": p.random_walk}[method]
+        return baseline_policy(method, given, p.follower, scenario.gains.max_speed)
     raise ValueError(f"method: unknown method {method!r} (known: {', '.join(METHODS)})")
+
+
+def policy_of(scenario: Scenario) -> Policy:
+    """The policy the scenario's [method] names, with its parameters."""
+    return make_policy(scenario.method.name, scenario, scenario.method)
 
 
 __all__ = [
@@ -52,4 +52,5 @@ __all__ = [
     "METHODS",
     "BaselineParams",
     "make_policy",
+    "policy_of",
 ]

@@ -14,33 +14,15 @@ around it (``PaperPlusParams``), each for a failure measured on the benchmark.
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
-from typing import Literal
 
 import numpy as np
-from pydantic import Field
 
 from swarm.core import decision, planning
 from swarm.core.config import Scenario
+from swarm.core.methods import FollowerParams, PaperPlusParams
 from swarm.core.planning import CAST, SURGE
-from swarm.policy.base import (
-    FlownBy,
-    FollowerParams,
-    FrozenParams,
-    Observation,
-    Plan,
-    left_of,
-    sweep_point,
-    unit_rows,
-)
-
-
-def formation_offsets(sc: Scenario, n: int) -> np.ndarray | None:
-    """The scenario's formation offsets o_i (n, 2) m as the run loop flies them, or None
-    (consensus, or a run whose size is not the scenario's: the simulator's graph override
-    flies without offsets)."""
-    if sc.formation_offsets is None or len(sc.formation_offsets) != n:
-        return None
-    return np.array(sc.formation_offsets, dtype=float)
+from swarm.policy.base import FlownBy, Members, Observation, Plan, Published
+from swarm.policy.geometry import left_of, sweep_point, unit_rows
 
 
 def paper_decide(
@@ -48,19 +30,17 @@ def paper_decide(
 ) -> tuple[decision.DecisionState, np.ndarray]:
     """decision.decide with the Table 1 gains; in-neighbours' bests and detection times
     are their state from the previous instant. Returns (state, psi (N, 2) m)."""
-    gains = sc.gains
-    idx = obs.neighbour_index
+    gains, heard = sc.gains, obs.heard
     # A reading is taken where the vehicle is, x_i = (x_i - o_i) + o_i: the clues (x_l, x_g,
     # the back-propagated q_i) and so psi_i are source positions in the field. psi_i is then
     # the formation centre's reference, and agent i flies to psi_i + o_i (e_i = x - psi - o).
-    off = formation_offsets(sc, obs.positions.shape[0])
-    where = obs.positions if off is None else obs.positions + off
     return decision.decide(
-        prev, t=obs.t, positions=where, readings=obs.readings, detected=obs.detected,
-        wind=obs.wind, sensing_dt=obs.sensing_dt, c1=gains.c1, alpha1=gains.alpha1,
-        alpha2=gains.alpha2, estimate_smoothing=sc.planning.estimate_smoothing,
-        candidate_positions=prev.best_position[idx], candidate_values=prev.best_value[idx],
-        candidate_mask=obs.neighbour_mask, heard_detection_times=prev.last_detection_time[idx],
+        prev, t=obs.t, positions=obs.positions + obs.offsets, readings=obs.readings,
+        detected=obs.detected, wind=obs.wind, sensing_dt=obs.sensing_dt, c1=gains.c1,
+        alpha1=gains.alpha1, alpha2=gains.alpha2,
+        estimate_smoothing=sc.planning.estimate_smoothing,
+        candidate_positions=heard.best_position, candidate_values=heard.best_value,
+        candidate_mask=heard.mask, heard_detection_times=heard.last_detection_time,
     )
 
 
@@ -77,12 +57,17 @@ def paper_plan(
     )
 
 
-def paper_initial(sc: Scenario, start: np.ndarray, sensing_dt: float) -> decision.DecisionState:
-    """The paper's decision memory at t = 0: x_l at the start (formation frame)."""
+def paper_initial(sc: Scenario, start: np.ndarray, sensing_dt: float,
+                  members: Members) -> decision.DecisionState:
+    """The paper's decision memory at t = 0: x_l at the vehicle's start (start + o_i)."""
     hist = decision.history_length(sc.planning.wind_horizon_s, sensing_dt)
-    off = formation_offsets(sc, start.shape[0])
-    where = start if off is None else start + off
-    return decision.initial_decision(start.shape[0], hist, start_positions=where)
+    return decision.initial_decision(start.shape[0], hist,
+                                     start_positions=start + members.offsets)
+
+
+def decision_published(d: decision.DecisionState) -> Published:
+    """What the paper's agents publish: x_l, g(x_l), the last detection time known."""
+    return Published(d.best_position, d.best_value, d.last_detection_time)
 
 
 @dataclass(frozen=True)
@@ -94,55 +79,16 @@ class PaperPolicy:
     flown_by: FlownBy = "sliding-mode"
     follower: FollowerParams = field(default_factory=FollowerParams)
 
-    def initial(self, start, sensing_dt, rng) -> decision.DecisionState:
-        return paper_initial(self.scenario, start, sensing_dt)
+    def initial(self, start, sensing_dt, rng, members: Members) -> decision.DecisionState:
+        return paper_initial(self.scenario, start, sensing_dt, members)
 
     def step(self, state, obs, rng) -> tuple[decision.DecisionState, Plan]:
         dstate, psi = paper_decide(state, obs, self.scenario)
         reference, modes = paper_plan(dstate, psi, obs, self.scenario, rng)
         return dstate, Plan(reference, np.full(reference.shape[0], np.inf), modes)
 
-
-class PaperPlusParams(FrozenParams):
-    """The paper's hierarchy with three planning / decision fixes (see ``paper_plus_step``).
-
-    Each fixes a failure measured on the benchmark (docs/benchmarks.md):
-    1. clueless_sweep: the paper's search target x_s + F re-draws F about the
-       same x_s at every sensing instant, and while nobody has detected anything
-       x_s is the start (eq. xl starts there): the swarm jitters at full speed
-       within ~sigma of its starts and never finds a plume it does not start in.
-       Here an agent that knows of no detection yet sweeps crosswind (across its
-       measured wind) in legs of growing half-width, advancing upwind each leg.
-    2. surge_upwind_m: surging to psi makes little upwind progress, because q_i
-       (5 s horizon) sits a few metres upwind of the detection and c1 halves
-       that. The surge reference is moved this far further upwind (a longer
-       horizon instead overshoots near the source: false convergence).
-    3. centre = "better": p_i = (alpha1 x_l + alpha2 x_g) / (alpha1 + alpha2)
-       keeps an agent half-way between its own poor best and the neighbour's
-       good one; here p_i is whichever of x_l, x_g has the higher reading.
-    Everything else (decision.decide, planning.plan, controller.swarm_control,
-    the gains, delta_0, the timing) is the paper's, unchanged.
-    """
-
-    sweep_initial_m: float = Field(4.0, gt=0.0, description="first half-width")
-    sweep_growth: float = Field(1.5, ge=1.0)
-    sweep_max_m: float = Field(40.0, gt=0.0)
-    sweep_upwind_m: float = Field(
-        2.0, ge=0.0, description="upwind advance per leg (moves the sweep toward the source)"
-    )
-    reach_m: float = Field(0.75, gt=0.0)
-    clueless_sweep: bool = Field(True, description="sweep crosswind until a clue is known")
-    surge_upwind_m: float = Field(
-        3.0, ge=0.0, description="surge reference this far upwind of psi (0: paper's psi)"
-    )
-    cast_from: Literal["position", "reference"] = Field(
-        "position", description="cast midpoint between x_s and the measured position "
-        "(paper) or the previous reference (tried: no measurable effect)"
-    )
-    centre: Literal["paper", "better"] = Field(
-        "better", description="p_i: the paper's alpha-weighted mean of x_l and x_g, or the "
-        "better (higher-valued) of the two"
-    )
+    def published(self, state: decision.DecisionState) -> Published:
+        return decision_published(state)
 
 
 # ------------------------------------------------------------ paper-consensus+
@@ -159,8 +105,10 @@ class PaperPlusState:
     reference: np.ndarray  # (N, 2) m, the last reference (formation frame)
 
 
-def paper_plus_initial(n: int, start: np.ndarray, history_len: int) -> PaperPlusState:
-    """Paper's initial decision memory; first sweep legs alternate sides by agent index.
+def paper_plus_initial(n: int, start: np.ndarray, history_len: int,
+                       agent_index: np.ndarray | None = None) -> PaperPlusState:
+    """Paper's initial decision memory; first sweep legs alternate sides by agent index
+    (agent_index (N,) 0-based, default 0..N-1).
 
     (No random draw here: the planning stream stays exactly the simulator's.)
     """
@@ -168,7 +116,8 @@ def paper_plus_initial(n: int, start: np.ndarray, history_len: int) -> PaperPlus
         decision=decision.initial_decision(n, history_len, start_positions=start),
         start=np.array(start, dtype=float), sweep_axis=np.full((n, 2), np.nan),
         sweep_up=np.full((n, 2), np.nan), sweep_leg=np.zeros(n, dtype=int),
-        sweep_side=np.where(np.arange(n) % 2 == 0, 1.0, -1.0),
+        sweep_side=np.where((np.arange(n) if agent_index is None else agent_index) % 2 == 0,
+                            1.0, -1.0),
         reference=np.array(start, dtype=float),
     )
 
@@ -237,23 +186,25 @@ class PaperPlusPolicy:
     flown_by: FlownBy = "sliding-mode"
     follower: FollowerParams = field(default_factory=FollowerParams)
 
-    def initial(self, start, sensing_dt, rng) -> PaperPlusState:
+    def initial(self, start, sensing_dt, rng, members: Members) -> PaperPlusState:
         hist = decision.history_length(self.scenario.planning.wind_horizon_s, sensing_dt)
-        state = paper_plus_initial(start.shape[0], start, hist)
+        state = paper_plus_initial(start.shape[0], start, hist, members.index)
         # The decision memory is the paper's (x_l at the vehicle, not the formation frame).
-        return replace(state, decision=paper_initial(self.scenario, start, sensing_dt))
+        return replace(state, decision=paper_initial(self.scenario, start, sensing_dt, members))
 
     def step(self, state, obs, rng) -> tuple[PaperPlusState, Plan]:
         state, reference, modes = paper_plus_step(state, obs, self.scenario, self.params, rng)
         return state, Plan(reference, np.full(reference.shape[0], np.inf), modes)
 
+    def published(self, state: PaperPlusState) -> Published:
+        return decision_published(state.decision)
+
 
 __all__ = [
-    "PaperPlusParams",
     "PaperPlusPolicy",
     "PaperPlusState",
     "PaperPolicy",
-    "formation_offsets",
+    "decision_published",
     "paper_decide",
     "paper_initial",
     "paper_plan",

@@ -16,8 +16,8 @@ import numpy as np
 from swarm.core import controller, dynamics, plume
 from swarm.core.config import Scenario
 from swarm.core.graph import Graph
-from swarm.policy.base import Observation, Policy, follow
-from swarm.policy.paper import PaperPolicy
+from swarm.policy.base import Heard, Members, Observation, Policy, follow
+from swarm.policy.methods import policy_of
 
 
 @dataclass(frozen=True)
@@ -131,7 +131,7 @@ def simulate(
     progress: Callable[[float, float], None] | None = None,
     record: bool = True,
 ) -> RunResult:
-    """Run a scenario to its duration with one policy (default: the paper's hierarchy).
+    """Run a scenario to its duration with one policy (default: the scenario's [method]).
 
     The one batch loop of the project: plume warm-up, then per physics step the
     plume (every plume.dt), sensing and the policy (every 1 / sensing_hz),
@@ -145,7 +145,7 @@ def simulate(
     graph overrides scenario.graph (benchmarks): starts on a 40 m ring, no offsets.
     """
     sc = scenario
-    policy = policy or PaperPolicy(sc)
+    policy = policy or policy_of(sc)
     fixed = sc.mode == "fixed"
     sliding = policy.flown_by == "sliding-mode"
     if fixed and not sliding:
@@ -177,7 +177,7 @@ def simulate(
     wind_state = plume.initial_wind(sc.wind)
     plume_state = plume.initial_plume(sc.plume)
     if not fixed:
-        policy_state = policy.initial(x - offsets, sensing_dt, plan_rng)
+        policy_state = policy.initial(x - offsets, sensing_dt, plan_rng, Members.all(offsets))
         for _ in range(int(round(sc.plume.warmup_s / plume_dt))):
             wind_state, plume_state = step_environment(
                 wind_state, plume_state, sc, plume_dt, wind_rng, plume_rng)
@@ -201,8 +201,10 @@ def simulate(
             reading, detected, wind_meas = plume.sense(true_c, true_w, sc.sensor, sensor_rng)
             # Decide and plan in the formation frame (x_i - o_i): the formation's
             # centre seeks the source, each agent keeps its offset from it.
-            obs = Observation(t, x - offsets, reading, detected, wind_meas, sensing_dt,
-                              neighbour_index, neighbour_mask)
+            heard = Heard.gather(policy.published(policy_state), neighbour_index,
+                                 neighbour_mask)
+            obs = Observation(t, x - offsets, reading, detected, wind_meas, sensing_dt, heard,
+                              offsets)
             policy_state, plan = policy.step(policy_state, obs, plan_rng)
             reference, cruise, modes = plan.waypoints, plan.cruise, plan.modes
         if k % ctrl_every == 0:

@@ -16,18 +16,17 @@ from swarm.bench.search import (
     run_metrics,
     wilson_interval,
 )
+from swarm.core import methods as params
 from swarm.core.config import Scenario
 from swarm.core.decision import initial_decision
 from swarm.core.errors import ConfigError
 from swarm.core.graph import Graph, padded_in_neighbours
+from swarm.core.methods import FollowerParams, MothParams, PSOParams, RandomWalkParams
 from swarm.core.planning import CAST, IDLE, SEARCH, SURGE
 from swarm.policy import paper as baselines
-from swarm.policy.base import FollowerParams, Observation, follow
+from swarm.policy.base import Heard, Observation, Published, follow
 from swarm.policy.baselines import (
-    MothParams,
-    PSOParams,
     PSOState,
-    RandomWalkParams,
     moth_initial,
     moth_step,
     pso_step_plan,
@@ -40,16 +39,19 @@ from swarm.sim.simulator import RunResult, simulate
 NORTH = np.array([1.0, 0.0])
 
 
-def obs(t, x, detected, wind=NORTH, readings=None, mask=None, dt=0.25):
+def obs(t, x, detected, wind=NORTH, readings=None, mask=None, dt=0.25, published=None):
+    """An observation of N agents; heard: what `published` (default: nothing) says, seen
+    through `mask` (N, N) (default: nobody hears anybody)."""
     x = np.atleast_2d(np.array(x, dtype=float))
     n = x.shape[0]
     det = np.broadcast_to(np.array(detected, dtype=bool), (n,)).copy()
     index, padded_mask = padded_in_neighbours(np.zeros((n, n), bool) if mask is None else mask)
+    heard = Heard.gather(published or Published.nothing(n), index, padded_mask)
     return Observation(
         t=t, positions=x,
         readings=np.where(det, 1.0, 0.0) if readings is None else np.array(readings, float),
-        detected=det, wind=np.tile(wind, (n, 1)), sensing_dt=dt,
-        neighbour_index=index, neighbour_mask=padded_mask,
+        detected=det, wind=np.tile(wind, (n, 1)), sensing_dt=dt, heard=heard,
+        offsets=np.zeros((n, 2)),
     )
 
 
@@ -167,7 +169,9 @@ def test_pso_moves_toward_the_bests_by_the_paper_equations():
     assert list(plan.modes) == [SURGE, SEARCH]  # agent 2 has no clue yet: explores
     v2_before = st.velocity[1].copy()
     x2 = np.array([[10.0, 0.0], [0.0, 4.0]])
-    st, plan = pso_step_plan(st, obs(0.25, x2, False, mask=mask), p, max_speed=100.0, rng=rng)
+    told = Published(st.bests.best_position, st.bests.best_value, st.bests.last_detection_time)
+    st, plan = pso_step_plan(st, obs(0.25, x2, False, mask=mask, published=told), p,
+                             max_speed=100.0, rng=rng)
     # upso = alpha2 (x_g - x) for agent 2 (no personal best): vpso, xpso
     expected_v = 0.7 * v2_before + 0.25 * (np.array([10.0, 0.0]) - x2[1])
     np.testing.assert_allclose(st.velocity[1], expected_v)
@@ -317,7 +321,7 @@ def test_false_convergence_is_gathered_away_from_the_source():
 
 # ------------------------------------------------------------ paper-consensus+
 
-ALL_OFF = baselines.PaperPlusParams(
+ALL_OFF = params.PaperPlusParams(
     clueless_sweep=False, surge_upwind_m=0.0, centre="paper", cast_from="position"
 )
 
@@ -331,7 +335,8 @@ def test_paper_plus_with_every_fix_off_is_exactly_the_paper_simulator():
 
 
 def _plus_step(state, sc, t, x, detected, readings, params):
-    o = obs(t, x, detected, readings=readings, mask=np.array(sc.graph.adjacency) > 0)
+    o = obs(t, x, detected, readings=readings, mask=np.array(sc.graph.adjacency) > 0,
+            published=baselines.decision_published(state.decision))
     return baselines.paper_plus_step(state, o, sc, params, np.random.default_rng(0))
 
 
@@ -339,7 +344,7 @@ def test_paper_plus_sweeps_crosswind_until_a_clue_then_surges_upwind_of_psi():
     sc = load_scenario("plume-consensus")
     x = np.array(sc.initial_positions)
     st = baselines.paper_plus_initial(4, x, 20)
-    p = baselines.PaperPlusParams(surge_upwind_m=3.0, centre="paper")
+    p = params.PaperPlusParams(surge_upwind_m=3.0, centre="paper")
     st, ref, modes = _plus_step(st, sc, 0.0, x, False, np.zeros(4), p)
     assert list(modes) == [CAST] * 4
     np.testing.assert_allclose((ref - x)[:, 0], 0.0, atol=1e-12)  # wind north: sweep east-west
@@ -363,7 +368,7 @@ def test_paper_plus_sweep_stays_bounded_under_the_consensus_controller():
     sc = sc.model_copy(update={"plume": sc.plume.model_copy(update={"source": [300.0, 300.0]})})
     r = simulate_baseline(sc, "paper-consensus+")
     assert np.all(r.modes[1:] == CAST)
-    p = baselines.PaperPlusParams()
+    p = params.PaperPlusParams()
     away = np.linalg.norm(r.positions - r.positions[0], axis=-1).max()
     assert away < p.sweep_max_m + 10 * p.sweep_upwind_m + 5.0
 
@@ -373,7 +378,7 @@ def test_paper_plus_better_centre_follows_the_neighbours_better_best():
     x = np.array(sc.initial_positions)
     refs = {}
     for centre in ("paper", "better"):
-        p = baselines.PaperPlusParams(surge_upwind_m=0.0, centre=centre, clueless_sweep=False)
+        p = params.PaperPlusParams(surge_upwind_m=0.0, centre=centre, clueless_sweep=False)
         st = baselines.paper_plus_initial(4, x, 20)
         det = np.array([False, True, True, False])
         st, _, _ = _plus_step(st, sc, 0.0, x, det, np.array([0, 0.5, 0.01, 0]), p)

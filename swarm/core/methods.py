@@ -1,0 +1,129 @@
+"""The parameters of every search method, and a scenario's choice of method (pure models).
+
+A scenario names its method in ``[method]`` (``name``, default the paper's
+hierarchy) with the parameters of every method beside it; the policies of
+``swarm.policy`` are built from these models (``swarm.policy.methods``).
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field
+
+from swarm.core.configbase import FrozenConfig
+
+#: Methods a scenario may fly: the paper's hierarchy, its variant, and the baselines.
+METHOD_NAMES = ("paper", "paper-consensus+", "pso", "moth", "random-walk")
+
+
+class FollowerParams(FrozenConfig):
+    """The shared saturated proportional waypoint follower."""
+
+    gain: float = Field(4.0, gt=0.0, description="1/s, k in k (w - x); 63 % of a 0.25 s step")
+
+class PSOParams(FrozenConfig):
+    """Plain PSO (paper eq. vpso/xpso/upso). Velocities are metres per sensing step."""
+
+    inertia: float = Field(0.7, ge=0.0, lt=1.0, description="omega in vpso")
+    alpha1: float = Field(0.25, gt=0.0, description="pull to the personal best (Table 1)")
+    alpha2: float = Field(0.25, gt=0.0, description="pull to the neighbourhood best (Table 1)")
+    explore_speed: float = Field(2.0, gt=0.0, description="m/s of a particle with no clue")
+    explore_turn_std_deg: float = Field(
+        15.0, ge=0.0, description="heading change per sensing step with no clue"
+    )
+
+
+class MothParams(FrozenConfig):
+    """Independent moth-style agents (surge / cast / spiral)."""
+
+    speed: float = Field(3.0, gt=0.0, description="m/s, cruise in every phase")
+    hold_s: float = Field(1.0, ge=0.0, description="keep surging this long after a detection")
+    cast_initial_m: float = Field(2.0, gt=0.0, description="first cast leg's half-width")
+    cast_growth: float = Field(1.5, ge=1.0, description="half-width ratio of successive legs")
+    cast_max_m: float = Field(30.0, gt=0.0, description="largest half-width")
+    cast_drift_m: float = Field(1.0, ge=0.0, description="downwind shift per leg after a loss")
+    lost_s: float = Field(40.0, gt=0.0, description="no detection this long -> spiral")
+    spiral_spacing_m: float = Field(4.0, gt=0.0, description="distance between spiral turns")
+    reach_m: float = Field(0.75, gt=0.0, description="a cast leg ends this close to its end")
+
+
+class RandomWalkParams(FrozenConfig):
+    """A correlated random walk that stops at its first detection."""
+
+    speed: float = Field(2.0, gt=0.0, description="m/s")
+    turn_std_deg: float = Field(20.0, ge=0.0, description="heading change std per sensing step")
+
+
+
+class PaperPlusParams(FrozenConfig):
+    """The paper's hierarchy with three planning / decision fixes (see ``paper_plus_step``).
+
+    Each fixes a failure measured on the benchmark (docs/benchmarks.md):
+    1. clueless_sweep: the paper's search target x_s + F re-draws F about the
+       same x_s at every sensing instant, and while nobody has detected anything
+       x_s is the start (eq. xl starts there): the swarm jitters at full speed
+       within ~sigma of its starts and never finds a plume it does not start in.
+       Here an agent that knows of no detection yet sweeps crosswind (across its
+       measured wind) in legs of growing half-width, advancing upwind each leg.
+    2. surge_upwind_m: surging to psi makes little upwind progress, because q_i
+       (5 s horizon) sits a few metres upwind of the detection and c1 halves
+       that. The surge reference is moved this far further upwind (a longer
+       horizon instead overshoots near the source: false convergence).
+    3. centre = "better": p_i = (alpha1 x_l + alpha2 x_g) / (alpha1 + alpha2)
+       keeps an agent half-way between its own poor best and the neighbour's
+       good one; here p_i is whichever of x_l, x_g has the higher reading.
+    Everything else (decision.decide, planning.plan, controller.swarm_control,
+    the gains, delta_0, the timing) is the paper's, unchanged.
+    """
+
+    sweep_initial_m: float = Field(4.0, gt=0.0, description="first half-width")
+    sweep_growth: float = Field(1.5, ge=1.0)
+    sweep_max_m: float = Field(40.0, gt=0.0)
+    sweep_upwind_m: float = Field(
+        2.0, ge=0.0, description="upwind advance per leg (moves the sweep toward the source)"
+    )
+    reach_m: float = Field(0.75, gt=0.0)
+    clueless_sweep: bool = Field(True, description="sweep crosswind until a clue is known")
+    surge_upwind_m: float = Field(
+        3.0, ge=0.0, description="surge reference this far upwind of psi (0: paper's psi)"
+    )
+    cast_from: Literal["position", "reference"] = Field(
+        "position", description="cast midpoint between x_s and the measured position "
+        "(paper) or the previous reference (tried: no measurable effect)"
+    )
+    centre: Literal["paper", "better"] = Field(
+        "better", description="p_i: the paper's alpha-weighted mean of x_l and x_g, or the "
+        "better (higher-valued) of the two"
+    )
+
+
+
+class MethodParams(FrozenConfig):
+    """Parameters of every method beyond the scenario's (a bench set's [baselines])."""
+
+    follower: FollowerParams = FollowerParams()
+    pso: PSOParams = PSOParams()
+    moth: MothParams = MothParams()
+    random_walk: RandomWalkParams = RandomWalkParams()
+    paper_plus: PaperPlusParams = PaperPlusParams()
+
+
+class MethodConfig(MethodParams):
+    """A scenario's [method]: which one flies it, with every method's parameters."""
+
+    name: Literal["paper", "paper-consensus+", "pso", "moth", "random-walk"] = Field(
+        "paper", description="paper: the paper's hierarchy, exactly; paper-consensus+: the "
+        "variant (PaperPlusParams); pso / moth / random-walk: the baselines (follower)")
+
+
+__all__ = [
+    "METHOD_NAMES",
+    "FollowerParams",
+    "MethodConfig",
+    "MethodParams",
+    "MothParams",
+    "PSOParams",
+    "PaperPlusParams",
+    "RandomWalkParams",
+]
