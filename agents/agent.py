@@ -140,7 +140,7 @@ def _fly(sc, config, clock, transport, vehicle, stop, rng) -> int:
     vehicle.set_offboard()
     log.info("agent %d: armed, OFFBOARD", aid)
     fix = vehicle.latest_position()
-    memory = agent_logic.initial_memory(sc, aid, np.array([fix.north, fix.east]))
+    memory = agent_logic.initial_memory(sc, aid, np.array([fix.north, fix.east]), rng)
     period = 1.0 / sc.rates.control_hz
     sense_period = 1.0 / sc.rates.sensing_hz
     t_next = max(clock.now(), 0.0)

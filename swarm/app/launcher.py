@@ -36,6 +36,8 @@ from swarm.app.report import print_summary
 from swarm.core.config import FrozenConfig
 from swarm.core.errors import SwarmError
 from swarm.net.messages import AgentState, PlumeTruth
+from swarm.policy.methods import policy_of
+from swarm.sim.simulator import RunResult
 
 log = logging.getLogger("swarm.launch")
 
@@ -93,13 +95,15 @@ def resample(states: dict[int, list[AgentState]], n: int, times: np.ndarray) -> 
 def launch(scenario_name: str, out_dir: Path, time_scale: float = 1.0,
            duration_s: float | None = None, router_port: int | None = None,
            port_base: int | None = None, progress_every_s: float = 2.0,
-           stop_event: threading.Event | None = None, extra_env: dict | None = None) -> dict:
-    """Run the swarm; returns the summary dict written to out_dir/summary.json."""
+           stop_event: threading.Event | None = None, extra_env: dict | None = None,
+           return_result: bool = False) -> dict | tuple[dict, RunResult]:
+    """Run the swarm; returns the summary dict written to out_dir/summary.json (and the
+    recorded RunResult with it when return_result). The summary counts each agent's
+    control overruns (ticks that started a whole period late) from its stats file."""
     from swarm.app.rundir import write_run
     from swarm.app.scenarios import load_scenario
     from swarm.net.netconfig import NetworkConfig
     from swarm.net.zenoh_transport import ZenohTransport
-    from swarm.sim.simulator import RunResult
 
     sc = load_scenario(scenario_name, duration_s=duration_s)
     n = sc.n_agents
@@ -131,6 +135,7 @@ def launch(scenario_name: str, out_dir: Path, time_scale: float = 1.0,
         for aid in range(1, n + 1):
             group.start(f"agent{aid}", [*SWARM_COMMAND, "agent", "--id", str(aid),
                                         "--scenario", scen_arg, "--port-base", str(base),
+                                        "--stats-file", str(logs / f"agent{aid}.json"),
                                         *net, *clock_args], extra_env)
         recorder = Recorder()
         with ZenohTransport(NetworkConfig(mode="client", connect=[endpoint],
@@ -149,7 +154,10 @@ def launch(scenario_name: str, out_dir: Path, time_scale: float = 1.0,
                     raise
                 log.warning("%s; going on", err)
             source = np.array(sc.reference if sc.mode == "fixed" else sc.plume.source, float)
-            offsets = np.array(sc.offsets(), float)
+            # Follower policies (the baselines) gather on the source: no offsets.
+            flown = policy_of(sc).flown_by
+            offsets = np.array(sc.offsets(), float) if flown == "sliding-mode" else np.zeros(
+                (n, 2))
             last_print = 0.0
             print(f"launching {sc.name}: {n} agents + vehicles"
                   f"{' + plume server' if sc.mode == 'plume' else ''} + router at {endpoint}; "
@@ -199,12 +207,28 @@ def launch(scenario_name: str, out_dir: Path, time_scale: float = 1.0,
         offsets=offsets, final_filaments=filaments,
         wind_direction=float(np.deg2rad(sc.wind.direction_deg)),
     )
+    loops = _agent_loop_stats(logs, n)
     summary = write_run(result, out_dir, extra={
         "shell": "processes", "time_scale": time_scale, "exit_codes": codes,
         "states_recorded": {str(i): len(v) for i, v in states.items()},
         "recorder_drops": drops, "wall_s": time.monotonic() - t_wall0,
+        "agent_overruns": {str(i): s.get("overruns") for i, s in loops.items()},
+        "agent_jitter_ms_p99": {str(i): s.get("jitter_ms_p99") for i, s in loops.items()},
     })
-    return summary
+    return (summary, result) if return_result else summary
+
+
+def _agent_loop_stats(logs: Path, n: int) -> dict[int, dict]:
+    """Each agent's loop statistics (its --stats-file), {} for one that wrote none."""
+    import json
+
+    stats = {}
+    for aid in range(1, n + 1):
+        try:
+            stats[aid] = json.loads((logs / f"agent{aid}.json").read_text())
+        except (OSError, ValueError):
+            stats[aid] = {}
+    return stats
 
 
 class LaunchOptions(FrozenConfig):

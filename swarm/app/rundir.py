@@ -48,6 +48,7 @@ def summary_of(result: RunResult, extra: dict | None = None) -> dict:
         result.times, result.positions, result.references, result.u, result.offsets,
         result.source, sc.theta, sc.success_radius_m,
     )
+    summary["method"] = sc.method.name
     summary["n_agents"] = int(result.positions.shape[1])
     summary["located"] = summary["time_to_locate_s"] is not None
     # Settled: every agent within the success radius for the last SETTLE_WINDOW_S (or

@@ -56,6 +56,7 @@ from swarm.core import plume
 from swarm.core.config import GraphConfig, Scenario, format_validation_error, scenario_from_dict
 from swarm.core.errors import ConfigError, SwarmError
 from swarm.core.graph import spanning_tree_graph
+from swarm.core.methods import MethodConfig
 from swarm.core.metrics import summarize
 from swarm.policy.methods import BaselineParams, make_policy
 from swarm.sim.simulator import RunResult, simulate
@@ -389,6 +390,60 @@ def run_task(task: tuple[int, str, Scenario, BenchSet]) -> dict:
     return row
 
 
+def process_scenario(method: str, sc: Scenario, bench: BenchSet) -> Scenario:
+    """The scenario as the agent processes fly `method`: method_scenario's, with the
+    method (and the set's parameters of every method) as its own [method]."""
+    scm = method_scenario(method, sc, bench)
+    name = "paper" if method in ("paper-consensus", "paper-formation") else method
+    return scm.model_copy(update={"method": MethodConfig(
+        name=name, **bench.baselines.model_dump())})
+
+
+def run_over_processes(index: int, method: str, sc: Scenario, bench: BenchSet, work: Path,
+                       time_scale: float) -> dict:
+    """One run through `swarm launch` (real processes, Zenoh, MAVLink): a result row as
+    run_task's, plus the shell, the time scale and the agents' control overruns."""
+    from swarm.app.launcher import launch
+    from swarm.app.scenarios import scenario_to_toml
+
+    scm = process_scenario(method, sc, bench)
+    run_dir = work / f"{sc.name}-{method}"
+    run_dir.mkdir(parents=True, exist_ok=True)
+    path = run_dir / "scenario.toml"
+    path.write_text(scenario_to_toml(scm))
+    t0 = time.perf_counter()
+    summary, result = launch(str(path), run_dir, time_scale, return_result=True)
+    row = {"scenario": index, "name": sc.name, "method": method, **scenario_meta(sc)}
+    row.update(run_metrics(result))
+    overruns = [v for v in summary["agent_overruns"].values() if v is not None]
+    row.update({"wall_s": time.perf_counter() - t0, "shell": "processes",
+                "time_scale": time_scale, "overruns": int(sum(overruns)),
+                "agents_reporting": len(overruns)})
+    return row
+
+
+def shells_table(batch: Sequence[dict], processes: Sequence[dict]) -> str:
+    """Markdown: per method, success (Wilson 95 % CI) and median final error in each
+    shell on the same scenarios, and whether the intervals overlap."""
+    lines = ["| method | runs | batch success (95 % CI) | processes success (95 % CI) | "
+             "agree (CIs overlap) | final error median batch / processes (m) | "
+             "overruns (ticks) |", "|" + "---|" * 7]
+    for method in dict.fromkeys(r["method"] for r in processes):
+        b = [r for r in batch if r["method"] == method]
+        q = [r for r in processes if r["method"] == method]
+        (bl, bh), (pl, ph) = (wilson_interval(sum(r["success"] for r in rows), len(rows))
+                              for rows in (b, q))
+        rate_b = sum(r["success"] for r in b) / len(b) if b else float("nan")
+        rate_p = sum(r["success"] for r in q) / len(q) if q else float("nan")
+        err_b = _fmt(_quantile([r["final_error_m"] for r in b], 50), ".2f")
+        err_p = _fmt(_quantile([r["final_error_m"] for r in q], 50), ".2f")
+        lines.append(
+            f"| {method} | {len(q)} | {rate_b:.2f} [{bl:.2f}, {bh:.2f}] | {rate_p:.2f} "
+            f"[{pl:.2f}, {ph:.2f}] | {'yes' if bl <= ph and pl <= bh else 'no'} | {err_b} / "
+            f"{err_p} | {sum(r.get('overruns', 0) for r in q)} |")
+    return "\n".join(lines)
+
+
 # -------------------------------------------------------------- aggregation (pure)
 
 
@@ -693,6 +748,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenarios", type=int, metavar="N",
                    help="run only the first N scenarios of the set")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    p.add_argument("--shell", choices=("batch", "processes"), default="batch",
+                   help="batch: the batch simulator (default); processes: every run through "
+                   "`swarm launch` (router, plume server, vehicles, agents as processes), one "
+                   "at a time, beside the batch runs of the same scenarios (shells.md)")
+    p.add_argument("--time-scale", type=float, default=2.0,
+                   help="processes shell: sim seconds per wall second (default %(default)s); "
+                   "the agents' control overruns are counted and reported")
+    p.add_argument("--max-agents", type=int, default=4,
+                   help="processes shell: only scenarios with at most this many agents "
+                   "(default %(default)s: two cores run 4-agent swarms on time)")
     return p
 
 
@@ -729,10 +794,22 @@ def main_search(argv: Sequence[str] | None = None) -> int:
         from swarm.app.scenarios import load_scenario
 
         base = load_scenario(bench.base_scenario)
-        scenarios = generate_scenarios(bench, base)
+        if ns.shell == "processes":
+            if not (math.isfinite(ns.time_scale) and 0 < ns.time_scale <= 100):
+                raise ConfigError(f"--time-scale: must be in (0, 100], got {ns.time_scale}")
+            if ns.methods is None:
+                methods = ["paper-consensus", "paper-consensus+"]
+            # The first N scenarios of the whole set that are small enough to launch.
+            whole = load_bench_set("ci" if ns.quick else ns.set_name or "default")
+            small = [s for s in generate_scenarios(whole, base) if s.n_agents <= ns.max_agents]
+            scenarios = small[: ns.scenarios or len(small)]
+        else:
+            scenarios = generate_scenarios(bench, base)
     except SwarmError as err:
         print(f"{prog}: error: {err}", file=sys.stderr)
         return 2
+    if ns.shell == "processes":
+        return _main_processes(ns, bench, scenarios, methods, argv)
     out = Path(ns.out)
     total = len(scenarios) * len(methods)
     print(f"{prog}: set {bench.name!r}: {len(scenarios)} scenarios x {len(methods)} methods "
@@ -767,6 +844,56 @@ def main_search(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
+def _main_processes(ns: argparse.Namespace, bench: BenchSet, scenarios: Sequence[Scenario],
+                    methods: Sequence[str], argv: Sequence[str] | None) -> int:
+    """`--shell processes`: each run through `swarm launch`, beside the batch runs."""
+    out = Path(ns.out)
+    out.mkdir(parents=True, exist_ok=True)
+    total = len(scenarios) * len(methods)
+    print(f"swarm bench search: set {bench.name!r}, processes shell: {len(scenarios)} "
+          f"scenarios (<= {ns.max_agents} agents) x {len(methods)} methods = {total} launches "
+          f"at time scale {ns.time_scale:g} -> {out}/", file=sys.stderr, flush=True)
+    t0 = time.monotonic()
+    batch = run_all(bench, scenarios, methods, ns.workers)
+    progress = _Progress(total)
+    rows: list[dict] = []
+    csv_path = out / "runs_processes.csv"
+    try:
+        for i, sc in enumerate(scenarios):
+            for m in methods:
+                row = run_over_processes(i, m, sc, bench, out / "launches", ns.time_scale)
+                rows.append(row)
+                progress(row)
+                _write_rows(csv_path, rows)  # nothing lost if interrupted
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    finally:
+        progress.close()
+    table = shells_table(batch, rows)
+    report = {
+        "command": " ".join(["swarm bench search", *(argv if argv is not None else sys.argv[1:])]),
+        "set": bench.model_dump(mode="json"), "methods": list(methods),
+        "time_scale": ns.time_scale, "batch": batch, "processes": rows,
+        "wall_s": time.monotonic() - t0,
+    }
+    (out / "shells.json").write_text(json.dumps(report, indent=2) + "\n")
+    (out / "shells.md").write_text(table + "\n")
+    _write_rows(out / "runs_batch.csv", batch)
+    print(table)
+    print(f"\nwrote {out}/shells.md, shells.json, runs_batch.csv, runs_processes.csv "
+          f"({report['wall_s']:.0f} s)")
+    return 0
+
+
+def _write_rows(path: Path, rows: Sequence[dict]) -> None:
+    keys = list(dict.fromkeys(k for r in rows for k in r))
+    with open(path, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=keys)
+        w.writeheader()
+        w.writerows(rows)
+
+
 __all__ = [
     "BenchSet",
     "DrawRanges",
@@ -784,6 +911,9 @@ __all__ = [
     "TABLE_HEADERS",
     "markdown_table",
     "method_scenario",
+    "process_scenario",
+    "run_over_processes",
+    "shells_table",
     "run_all",
     "run_method",
     "run_metrics",

@@ -73,6 +73,13 @@ class PaperPlusParams(FrozenConfig):
     3. centre = "better": p_i = (alpha1 x_l + alpha2 x_g) / (alpha1 + alpha2)
        keeps an agent half-way between its own poor best and the neighbour's
        good one; here p_i is whichever of x_l, x_g has the higher reading.
+    4. clue_search_scale: after delta_0 without a detection the paper jumps to
+       x_s + F, F ~ N(phi, sigma^2) drawn anew each sensing instant (sigma 5 m).
+       At the source, where detections come and go with the filaments, that
+       flings a gathered swarm out of any 2 m radius every few tens of seconds,
+       so it never settles. An agent that knows a clue (psi defined) scales its
+       jump by this factor (0: hold at x_s = psi); clueless agents sweep (1.).
+       The draw itself is unchanged, so the random stream is the paper's.
     Everything else (decision.decide, planning.plan, controller.swarm_control,
     the gains, delta_0, the timing) is the paper's, unchanged.
     """
@@ -95,6 +102,10 @@ class PaperPlusParams(FrozenConfig):
     centre: Literal["paper", "better"] = Field(
         "better", description="p_i: the paper's alpha-weighted mean of x_l and x_g, or the "
         "better (higher-valued) of the two"
+    )
+    clue_search_scale: float = Field(
+        1.0, ge=0.0, le=1.0, description="search jump x_s + scale * F of an agent that knows "
+        "a clue (1: the paper's; 0: hold at psi)"
     )
 
 

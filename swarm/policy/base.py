@@ -52,6 +52,9 @@ class Published:
     best_position: np.ndarray
     best_value: np.ndarray
     last_detection_time: np.ndarray
+    #: x_g (N, 2) and its value (N,), for recorders (NaN / -inf where none).
+    neighbourhood_best_position: np.ndarray | None = None
+    neighbourhood_best_value: np.ndarray | None = None
 
     @staticmethod
     def nothing(n: int) -> Published:

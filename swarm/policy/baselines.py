@@ -241,7 +241,8 @@ def _silent(state: RandomWalkState | MothState) -> Published:
 
 def _pso_bests(state: PSOState) -> Published:
     b = state.bests
-    return Published(b.best_position, b.best_value, b.last_detection_time)
+    return Published(b.best_position, b.best_value, b.last_detection_time,
+                     b.neighbourhood_best_position, b.neighbourhood_best_value)
 
 
 def baseline_policy(

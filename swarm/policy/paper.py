@@ -20,7 +20,7 @@ import numpy as np
 from swarm.core import decision, planning
 from swarm.core.config import Scenario
 from swarm.core.methods import FollowerParams, PaperPlusParams
-from swarm.core.planning import CAST, SURGE
+from swarm.core.planning import CAST, SEARCH, SURGE
 from swarm.policy.base import FlownBy, Members, Observation, Plan, Published
 from swarm.policy.geometry import left_of, sweep_point, unit_rows
 
@@ -67,7 +67,8 @@ def paper_initial(sc: Scenario, start: np.ndarray, sensing_dt: float,
 
 def decision_published(d: decision.DecisionState) -> Published:
     """What the paper's agents publish: x_l, g(x_l), the last detection time known."""
-    return Published(d.best_position, d.best_value, d.last_detection_time)
+    return Published(d.best_position, d.best_value, d.last_detection_time,
+                     d.neighbourhood_best_position, d.neighbourhood_best_value)
 
 
 @dataclass(frozen=True)
@@ -168,6 +169,11 @@ def paper_plus_step(
     if params.surge_upwind_m > 0.0:
         surging = (modes == SURGE)[:, None]
         reference = np.where(surging, reference + params.surge_upwind_m * up, reference)
+    if params.clue_search_scale != 1.0:
+        x_s = np.where(np.isnan(psi), x, psi)
+        searching = ((modes == SEARCH) & ~np.isnan(psi[:, 0]))[:, None]
+        reference = np.where(searching, x_s + params.clue_search_scale * (reference - x_s),
+                             reference)
     if params.clueless_sweep:
         reference = np.where(clueless[:, None], end, reference)
         modes = np.where(clueless, CAST, modes)

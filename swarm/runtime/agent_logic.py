@@ -3,8 +3,11 @@
 The agent process calls `sensing_step` at each sensing instant t_k and
 `control_step` at each control tick with plain values: its position from
 telemetry, its latest sensor reading, and its fresh in-neighbours' published
-`AgentState`s. The same decision, planning and controller functions as the
-batch simulator run here with N = 1.
+`AgentState`s. The policy is the scenario's [method] (``policy_of``): the very
+policy objects the batch simulator flies, stepped here with N = 1, hearing what
+the in-neighbours' AgentState messages carry (``heard_from``). Sliding-mode
+policies are flown by the distributed sliding-mode controller, follower
+policies (the baselines) by the waypoint follower.
 
 Missing neighbours (stale or gone) are treated as on target: their e_j and v_j
 count as zero in eps_i and in the Jacobi sweep, and they add no best position.
@@ -13,26 +16,37 @@ count as zero in eps_i and in the Jacobi sweep, and they add no best position.
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 
-from swarm.core import controller, decision, dynamics, planning
+from swarm.core import controller, dynamics, planning
 from swarm.core.config import GainsConfig, Scenario
 from swarm.core.graph import Graph
 from swarm.net.messages import AgentState
+from swarm.policy.base import Heard, Members, Observation, Policy, follow
+from swarm.policy.methods import policy_of
 
 
 @dataclass(frozen=True)
 class AgentContext:
-    """What an agent derives once from the scenario (graph row, offset, gains)."""
+    """What an agent derives once from the scenario (graph row, offset, gains, policy)."""
 
     agent_id: int
     neighbour_ids: tuple[int, ...]  # 1-based in-neighbours (a_ij > 0)
     weights: dict[int, float]  # a_ij by 1-based neighbour id
     h_ii: float  # d_i + b_i
-    offset: np.ndarray  # (2,) m, formation offset o_i
+    offset: np.ndarray  # (2,) m, formation offset o_i (zeros for follower policies)
     control_gains: GainsConfig  # "centralised" replaced by "distributed" (one agent)
-    search_mean: np.ndarray  # (2,) m, phi
+    policy: Policy
+
+    @property
+    def members(self) -> Members:
+        return Members(np.array([self.agent_id - 1]), self.offset[None])
+
+    @property
+    def sliding(self) -> bool:
+        return self.policy.flown_by == "sliding-mode"
 
 
 def agent_context(scenario: Scenario, agent_id: int) -> AgentContext:
@@ -42,11 +56,13 @@ def agent_context(scenario: Scenario, agent_id: int) -> AgentContext:
     gains = scenario.gains
     if gains.inverse == "centralised":  # not available to one agent: exact distributed form
         gains = gains.model_copy(update={"inverse": "distributed"})
+    policy = policy_of(scenario)
+    sliding = policy.flown_by == "sliding-mode"
     return AgentContext(
         agent_id=agent_id, neighbour_ids=nbrs,
         weights={j: float(g.adjacency[i, j - 1]) for j in nbrs}, h_ii=float(g.h_diagonal[i]),
-        offset=np.array(scenario.offsets()[i], float), control_gains=gains,
-        search_mean=np.array(scenario.planning.search_mean, float),
+        offset=np.array(scenario.offsets()[i] if sliding else [0.0, 0.0], float),
+        control_gains=gains, policy=policy,
     )
 
 
@@ -55,8 +71,9 @@ class AgentMemory:
     """Everything one agent carries between ticks. Vectors (2,) m or m/s."""
 
     context: AgentContext
-    decision: decision.DecisionState  # N = 1
+    policy_state: Any  # the policy's state for N = 1 (None in fixed mode)
     reference: np.ndarray
+    cruise: float  # m/s, the follower's cap (inf: only max_speed)
     mode: int
     jacobi_term: np.ndarray
     concentration: float
@@ -76,21 +93,39 @@ def sensing_dt(scenario: Scenario) -> float:
     return 1.0 / scenario.rates.sensing_hz
 
 
-def initial_memory(scenario: Scenario, agent_id: int, position: np.ndarray) -> AgentMemory:
-    """Memory at start-up; position (2,) m is where the vehicle is."""
+def initial_memory(scenario: Scenario, agent_id: int, position: np.ndarray,
+                   rng: np.random.Generator | None = None) -> AgentMemory:
+    """Memory at start-up; position (2,) m is where the vehicle is; rng the agent's
+    planning stream (default: seeded from the scenario's seed and the id)."""
     ctx = agent_context(scenario, agent_id)
-    offset = ctx.offset
     pos = np.asarray(position, float)
-    hist = decision.history_length(scenario.planning.wind_horizon_s, sensing_dt(scenario))
-    dstate = decision.initial_decision(1, hist, start_positions=(pos - offset)[None])
-    reference = (np.array(scenario.reference, float) if scenario.mode == "fixed"
-                 else pos - offset)
-    return AgentMemory(context=ctx, decision=dstate, reference=reference, mode=planning.IDLE,
-                       jacobi_term=np.zeros(2), concentration=0.0)
+    start = pos - ctx.offset
+    rng = rng or np.random.default_rng(np.random.SeedSequence([scenario.seed, agent_id]))
+    fixed = scenario.mode == "fixed"
+    state = None if fixed else ctx.policy.initial(start[None], sensing_dt(scenario), rng,
+                                                  ctx.members)
+    reference = np.array(scenario.reference, float) if fixed else start
+    return AgentMemory(context=ctx, policy_state=state, reference=reference, cruise=np.inf,
+                       mode=planning.IDLE, jacobi_term=np.zeros(2), concentration=0.0)
 
 
 def _vec(v) -> np.ndarray:
     return np.full(2, np.nan) if v is None else np.asarray(v, float)
+
+
+def heard_from(ids: list[int], neighbours: dict[int, AgentState]) -> Heard:
+    """What the fresh in-neighbours `ids` published, as one agent's Heard (1, K)."""
+    k = len(ids)
+    return Heard(
+        best_position=np.array([_vec(neighbours[j].best_position) for j in ids],
+                               float).reshape(1, k, 2),
+        best_value=np.array([neighbours[j].best_value if neighbours[j].best_position
+                             is not None else -np.inf for j in ids], float).reshape(1, k),
+        last_detection_time=np.array([np.nan if neighbours[j].last_detection_time is None
+                                      else neighbours[j].last_detection_time for j in ids],
+                                     float).reshape(1, k),
+        mask=np.ones((1, k), dtype=bool),  # ids are in-neighbours with fresh data
+    )
 
 
 def sensing_step(
@@ -103,36 +138,25 @@ def sensing_step(
     neighbours: dict[int, AgentState],
     rng: np.random.Generator,
 ) -> AgentMemory:
-    """Decision + planning at t_k. reading: (concentration, detected, wind (2,)) or None.
+    """The policy's step at t_k. reading: (concentration, detected, wind (2,)) or None.
 
     Without a reading (plume server silent) the reference is kept. In fixed mode
     the reference is the scenario's and nothing is decided.
     """
     if scenario.mode == "fixed" or reading is None:
         return memory
-    sc, g, ctx = scenario, scenario.gains, memory.context
-    centred = (np.asarray(position, float) - ctx.offset)[None]
+    ctx = memory.context
     conc, detected, wind = reading
     ids = [j for j in ctx.neighbour_ids if j in neighbours]
-    cand_pos = np.array([[_vec(neighbours[j].best_position) for j in ids]]).reshape(1, -1, 2)
-    cand_val = np.array([[neighbours[j].best_value if neighbours[j].best_position is not None
-                          else -np.inf for j in ids]]).reshape(1, -1)
-    mask = np.ones((1, len(ids)), dtype=bool)  # ids are in-neighbours with fresh data
-    heard = np.array([[np.nan if neighbours[j].last_detection_time is None
-                       else neighbours[j].last_detection_time for j in ids]]).reshape(1, -1)
-    dstate, psi = decision.decide(
-        memory.decision, t=t, positions=centred, readings=np.array([conc]),
-        detected=np.array([bool(detected)]), wind=np.asarray(wind, float)[None],
-        sensing_dt=sensing_dt(sc), c1=g.c1, alpha1=g.alpha1, alpha2=g.alpha2,
-        estimate_smoothing=sc.planning.estimate_smoothing, candidate_positions=cand_pos,
-        candidate_values=cand_val, candidate_mask=mask, heard_detection_times=heard,
+    obs = Observation(
+        t=t, positions=(np.asarray(position, float) - ctx.offset)[None],
+        readings=np.array([conc], float), detected=np.array([bool(detected)]),
+        wind=np.asarray(wind, float)[None], sensing_dt=sensing_dt(scenario),
+        heard=heard_from(ids, neighbours), offsets=ctx.offset[None],
     )
-    since = t - np.nan_to_num(dstate.last_detection_time, nan=0.0)
-    target, modes = planning.plan(
-        centred, psi, np.array([bool(detected)]), since, sc.planning.delta0_s,
-        sc.planning.search_sigma, ctx.search_mean, rng,
-    )
-    return replace(memory, decision=dstate, reference=target[0], mode=int(modes[0]),
+    state, plan = ctx.policy.step(memory.policy_state, obs, rng)
+    return replace(memory, policy_state=state, reference=plan.waypoints[0],
+                   cruise=float(plan.cruise[0]), mode=int(plan.modes[0]),
                    concentration=float(conc))
 
 
@@ -149,18 +173,32 @@ def control_step(
     position: np.ndarray,
     neighbours: dict[int, AgentState],
 ) -> tuple[AgentMemory, controller.ControlOutput]:
-    """Sliding-mode command (local or distributed form) from fresh neighbour states."""
+    """The command: sliding-mode (local or distributed form) from fresh neighbour states,
+    or the waypoint follower for follower policies."""
     ctx = memory.context
+    pos = np.asarray(position, float)
+    drift = dynamics.controller_drift(scenario.dynamics, pos[None], t)
+    error = tracking_error(scenario, agent_id, memory, pos)
+    if not ctx.sliding:
+        u = follow(ctx.policy.follower, pos[None], memory.reference[None],
+                   np.array([memory.cruise]), drift, scenario.gains.max_speed)
+        zero = np.zeros((1, 2))
+        out = controller.ControlOutput(u=u, eps=error[None], s=zero, gamma=zero,
+                                       jacobi_term=zero, saturated=np.zeros(1, bool))
+        return replace(memory, last_output=out), out
     ids = [j for j in ctx.neighbour_ids if j in neighbours]
     weights = np.array([ctx.weights[j] for j in ids], float)
     n_err = np.array([neighbours[j].tracking_error for j in ids], float).reshape(-1, 2)
     n_jac = np.array([neighbours[j].jacobi_term for j in ids], float).reshape(-1, 2)
-    pos = np.asarray(position, float)
-    out = controller.agent_control(
-        ctx.control_gains, ctx.h_ii, tracking_error(scenario, agent_id, memory, pos), weights,
-        n_err, n_jac, dynamics.controller_drift(scenario.dynamics, pos[None], t)[0],
-    )
+    out = controller.agent_control(ctx.control_gains, ctx.h_ii, error, weights, n_err, n_jac,
+                                   drift[0])
     return replace(memory, jacobi_term=out.jacobi_term[0], last_output=out), out
+
+
+def _known(position: np.ndarray | None, value: np.ndarray | None) -> tuple[list | None, float]:
+    if position is None or value is None or not np.isfinite(value[0]):
+        return None, 0.0
+    return position[0].tolist(), float(value[0])
 
 
 def state_message(
@@ -169,13 +207,16 @@ def state_message(
 ) -> AgentState:
     """The AgentState this agent publishes after a control tick."""
     out = memory.last_output
-    d = memory.decision
-    best = d.best_position[0]
-    has_best = np.isfinite(d.best_value[0])
-    nbest = d.neighbourhood_best_position[0]
-    has_nbest = np.isfinite(d.neighbourhood_best_value[0])
-    ldt = d.last_detection_time[0]
     zero = [0.0, 0.0]
+    best, best_value = None, 0.0
+    nbest, nbest_value, last_detection = None, 0.0, None
+    if memory.policy_state is not None:
+        told = memory.context.policy.published(memory.policy_state)
+        best, best_value = _known(told.best_position, told.best_value)
+        nbest, nbest_value = _known(told.neighbourhood_best_position,
+                                    told.neighbourhood_best_value)
+        ldt = told.last_detection_time[0]
+        last_detection = None if np.isnan(ldt) else float(ldt)
     return AgentState(
         sender=agent_id, seq=seq, stamp=t, agent_id=agent_id,
         position=np.asarray(position, float).tolist(),
@@ -183,11 +224,9 @@ def state_message(
         reference=memory.reference.tolist(),
         tracking_error=tracking_error(scenario, agent_id, memory, position).tolist(),
         jacobi_term=memory.jacobi_term.tolist(),
-        best_position=best.tolist() if has_best else None,
-        best_value=float(d.best_value[0]) if has_best else 0.0,
-        neighbourhood_best_position=nbest.tolist() if has_nbest else None,
-        neighbourhood_best_value=float(d.neighbourhood_best_value[0]) if has_nbest else 0.0,
-        last_detection_time=None if np.isnan(ldt) else float(ldt),
+        best_position=best, best_value=max(0.0, best_value),
+        neighbourhood_best_position=nbest, neighbourhood_best_value=max(0.0, nbest_value),
+        last_detection_time=last_detection,
         mode=mode_override or planning.MODE_NAMES[memory.mode],
         concentration=max(0.0, memory.concentration),
         eps=out.eps[0].tolist() if out is not None else zero,
@@ -201,6 +240,7 @@ __all__ = [
     "agent_context",
     "control_step",
     "graph_of",
+    "heard_from",
     "in_neighbour_ids",
     "initial_memory",
     "sensing_dt",

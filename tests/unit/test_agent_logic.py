@@ -62,3 +62,41 @@ def test_state_message_round_trips_the_memory():
     assert msg.mode == "surge" and msg.best_value == 0.05
     assert msg.best_position == [20.0, 1.0] and msg.last_detection_time == 0.5
     np.testing.assert_allclose(msg.velocity, out.u[0])
+
+
+def test_an_agent_flies_its_scenarios_method_with_the_batch_policy_objects():
+    # The same policy objects: one agent stepping alone (N = 1) plans what the batch
+    # policy plans for it. At t = 0 nobody has a clue, so paper-consensus+ sweeps
+    # crosswind (no random draw), and the sweep side alternates by agent index.
+    from swarm.policy.base import Heard, Members, Observation, Published
+    from swarm.policy.methods import policy_of
+
+    sc = load_scenario("plume-consensus+")
+    x = np.array(sc.initial_positions, float)
+    wind = np.array([1.0, 0.0])
+    policy = policy_of(sc)
+    assert policy.name == "paper-consensus+" and policy.flown_by == "sliding-mode"
+    batch_state = policy.initial(x, 0.25, np.random.default_rng(0), Members.all(np.zeros((4, 2))))
+    index, mask = agent_logic.graph_of(sc).padded_in_neighbours()
+    obs = Observation(0.0, x, np.zeros(4), np.zeros(4, bool), np.tile(wind, (4, 1)), 0.25,
+                      Heard.gather(Published.nothing(4), index, mask), np.zeros((4, 2)))
+    _, plan = policy.step(batch_state, obs, np.random.default_rng(0))
+    for i in range(1, 5):
+        mem = agent_logic.initial_memory(sc, i, x[i - 1])
+        mem = agent_logic.sensing_step(sc, i, mem, 0.0, x[i - 1], (0.0, False, wind), {},
+                                       np.random.default_rng(i))
+        np.testing.assert_allclose(mem.reference, plan.waypoints[i - 1], atol=1e-12)
+        assert mem.mode == plan.modes[i - 1]
+
+
+def test_a_baseline_scenario_is_flown_by_the_follower_in_the_agent():
+    sc = load_scenario("plume-consensus")
+    moth = sc.model_copy(update={"method": sc.method.model_copy(update={"name": "moth"})})
+    mem = agent_logic.initial_memory(moth, 2, np.array([22.0, 2.0]))
+    assert mem.context.policy.flown_by == "follower"
+    mem = agent_logic.sensing_step(moth, 2, mem, 0.0, np.array([22.0, 2.0]),
+                                   (0.1, True, np.array([1.0, 0.0])), {},
+                                   np.random.default_rng(0))
+    assert mem.mode == 1  # surge: upwind, i.e. against the measured wind (south)
+    mem, out = agent_logic.control_step(moth, 2, mem, 0.0, np.array([22.0, 2.0]), {})
+    assert out.u[0, 0] < -1.0  # flying south at the moth's cruise speed, minus the drift
