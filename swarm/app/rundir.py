@@ -18,12 +18,9 @@ from pathlib import Path
 import numpy as np
 
 from swarm.core.errors import ConfigError
-from swarm.core.metrics import summarize
+from swarm.core.metrics import SETTLE_WINDOW_S, stayed_within, summarize
 from swarm.core.planning import MODE_NAMES
 from swarm.sim.simulator import RunResult
-
-#: A swarm has settled when all agents stayed within the success radius this long, s.
-SETTLE_WINDOW_S = 10.0
 
 
 def require_writable(out_dir: Path) -> Path:
@@ -54,7 +51,7 @@ def summary_of(result: RunResult, extra: dict | None = None) -> dict:
     # Settled: every agent within the success radius for the last SETTLE_WINDOW_S (or
     # longer) of the run, without leaving it again.
     end = float(result.times[-1]) if len(result.times) else 0.0
-    stayed = None if summary["time_to_locate_s"] is None else end - summary["time_to_locate_s"]
+    stayed = stayed_within(end, summary["time_to_locate_s"])
     summary["settle_window_s"] = SETTLE_WINDOW_S
     summary["stayed_within_radius_s"] = stayed
     summary["settled"] = stayed is not None and stayed >= SETTLE_WINDOW_S
@@ -99,4 +96,4 @@ def write_run(result: RunResult, out_dir: Path, figures: bool = True,
     return summary
 
 
-__all__ = ["SETTLE_WINDOW_S", "require_writable", "summary_of", "write_run"]
+__all__ = ["require_writable", "summary_of", "write_run"]

@@ -57,7 +57,7 @@ from swarm.core.config import GraphConfig, Scenario, format_validation_error, sc
 from swarm.core.errors import ConfigError, SwarmError
 from swarm.core.graph import spanning_tree_graph
 from swarm.core.methods import MethodConfig
-from swarm.core.metrics import summarize
+from swarm.core.metrics import SETTLE_WINDOW_S, stayed_within, summarize
 from swarm.policy.methods import BaselineParams, make_policy
 from swarm.sim.simulator import RunResult, simulate
 
@@ -350,6 +350,8 @@ def run_metrics(result: RunResult) -> dict:
         "path_length_m": float(path.mean()),
         "control_effort": float(np.mean(s["control_effort"])),
         "false_convergence": bool(spread <= radius and centre_error > radius),
+        "settled": bool((stayed_within(float(result.times[-1]), s["time_to_locate_s"]) or 0.0)
+                        >= SETTLE_WINDOW_S),
         "detected_fraction": float(detected.mean()),
         "any_agent_within_s": first_near,
     }
@@ -426,8 +428,8 @@ def shells_table(batch: Sequence[dict], processes: Sequence[dict]) -> str:
     """Markdown: per method, success (Wilson 95 % CI) and median final error in each
     shell on the same scenarios, and whether the intervals overlap."""
     lines = ["| method | runs | batch success (95 % CI) | processes success (95 % CI) | "
-             "agree (CIs overlap) | final error median batch / processes (m) | "
-             "overruns (ticks) |", "|" + "---|" * 7]
+             "agree (CIs overlap) | settled batch / processes | final error median batch / "
+             "processes (m) | overruns (ticks) |", "|" + "---|" * 8]
     for method in dict.fromkeys(r["method"] for r in processes):
         b = [r for r in batch if r["method"] == method]
         q = [r for r in processes if r["method"] == method]
@@ -437,10 +439,11 @@ def shells_table(batch: Sequence[dict], processes: Sequence[dict]) -> str:
         rate_p = sum(r["success"] for r in q) / len(q) if q else float("nan")
         err_b = _fmt(_quantile([r["final_error_m"] for r in b], 50), ".2f")
         err_p = _fmt(_quantile([r["final_error_m"] for r in q], 50), ".2f")
+        settled = " / ".join(f"{sum(r['settled'] for r in rows)}/{len(rows)}" for rows in (b, q))
         lines.append(
             f"| {method} | {len(q)} | {rate_b:.2f} [{bl:.2f}, {bh:.2f}] | {rate_p:.2f} "
-            f"[{pl:.2f}, {ph:.2f}] | {'yes' if bl <= ph and pl <= bh else 'no'} | {err_b} / "
-            f"{err_p} | {sum(r.get('overruns', 0) for r in q)} |")
+            f"[{pl:.2f}, {ph:.2f}] | {'yes' if bl <= ph and pl <= bh else 'no'} | {settled} | "
+            f"{err_b} / {err_p} | {sum(r.get('overruns', 0) for r in q)} |")
     return "\n".join(lines)
 
 
@@ -601,7 +604,7 @@ RUN_COLUMNS = (
     "meander_std_deg", "sensor_threshold", "start_distance_m", "start_bearing_deg",
     "start_in_plume_fraction", "success", "time_to_locate_s", "final_error_m",
     "final_error_max_m", "final_spread_m", "centre_error_m", "path_length_m", "control_effort",
-    "false_convergence", "detected_fraction", "any_agent_within_s", "wall_s",
+    "false_convergence", "settled", "detected_fraction", "any_agent_within_s", "wall_s",
 )
 
 SUMMARY_COLUMNS = (
@@ -748,6 +751,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenarios", type=int, metavar="N",
                    help="run only the first N scenarios of the set")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    p.add_argument("--duration", type=float, metavar="S",
+                   help="override the set's duration, sim s (both shells)")
     p.add_argument("--shell", choices=("batch", "processes"), default="batch",
                    help="batch: the batch simulator (default); processes: every run through "
                    "`swarm launch` (router, plume server, vehicles, agents as processes), one "
@@ -788,6 +793,10 @@ def main_search(argv: Sequence[str] | None = None) -> int:
         if ns.scenarios is not None and ns.scenarios < 1:
             raise ConfigError(f"--scenarios: must be >= 1, got {ns.scenarios}")
         bench = load_bench_set("ci" if ns.quick else ns.set_name or "default")
+        if ns.duration is not None:
+            if not (math.isfinite(ns.duration) and ns.duration > 0):
+                raise ConfigError(f"--duration: must be a positive number, got {ns.duration}")
+            bench = bench.model_copy(update={"duration_s": ns.duration})
         methods = _parse_methods(ns.methods, bench)
         if ns.scenarios is not None:
             bench = bench.model_copy(update={"n_scenarios": min(ns.scenarios, bench.n_scenarios)})
@@ -800,7 +809,8 @@ def main_search(argv: Sequence[str] | None = None) -> int:
             if ns.methods is None:
                 methods = ["paper-consensus", "paper-consensus+"]
             # The first N scenarios of the whole set that are small enough to launch.
-            whole = load_bench_set("ci" if ns.quick else ns.set_name or "default")
+            whole = bench.model_copy(update={"n_scenarios": load_bench_set(
+                "ci" if ns.quick else ns.set_name or "default").n_scenarios})
             small = [s for s in generate_scenarios(whole, base) if s.n_agents <= ns.max_agents]
             scenarios = small[: ns.scenarios or len(small)]
         else:

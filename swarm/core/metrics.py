@@ -16,6 +16,14 @@ from __future__ import annotations
 
 import numpy as np
 
+#: A swarm has settled when all agents stayed within the success radius this long, s.
+SETTLE_WINDOW_S = 10.0
+
+
+def stayed_within(end_s: float, time_to_locate_s: float | None) -> float | None:
+    """How long, s, all agents stayed within the radius at the end (None: not at the end)."""
+    return None if time_to_locate_s is None else end_s - time_to_locate_s
+
 
 def settle_time(times: np.ndarray, ok: np.ndarray) -> float | None:
     """Earliest time from which `ok` (T,) is True through the end; None if never."""
@@ -70,4 +78,9 @@ def summarize(
     }
 
 
-__all__ = ["settle_time", "summarize"]
+__all__ = [
+    "SETTLE_WINDOW_S",
+    "settle_time",
+    "stayed_within",
+    "summarize",
+]

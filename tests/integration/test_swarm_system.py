@@ -55,6 +55,18 @@ def test_launch_plume_consensus_over_processes(tmp_path):
     assert max(summary["final_distance_to_source_m"]) < sc.success_radius_m
 
 
+def test_the_best_method_flies_over_processes_and_settles_on_the_source(tmp_path):
+    # plume-consensus+ names paper-consensus+ in its [method]: every agent process flies
+    # that policy (the batch's objects, N = 1); the swarm must settle, not just pass by.
+    out = tmp_path / "run"
+    summary = launch("plume-consensus+", out, time_scale=2.0)
+    _check_launch(summary, out)
+    assert summary["method"] == "paper-consensus+"
+    assert summary["settled"], (summary["stayed_within_radius_s"],
+                                summary["final_distance_to_source_m"])
+    assert all(v is not None for v in summary["agent_overruns"].values())
+
+
 class Swarm:
     """Router + vehicles + agents of one scenario, sharing one clock."""
 
