@@ -28,7 +28,8 @@
 #                whose setpoints stop for 1 sim s (COM_OF_LOSS_T) falls back to
 #                AUTO.LOITER until its agent re-enters OFFBOARD (every 5 s).
 #   SCENARIO     built-in name or a TOML path inside the image (default
-#                plume-consensus); it must have 4 agents, as all built-ins do.
+#                plume-consensus+, the best method); it must have 4 agents, as all
+#                built-ins do.
 #   ROUTER_PORT  the router's TCP port (default 7447, zenohd's); also published
 #                on the host's 127.0.0.1 so tools there can connect to the swarm.
 #   PORT_BASE    MAVLink port base (default 14540, PX4 SITL's): agent i binds
@@ -54,7 +55,7 @@
 x-swarm-env: &swarm-env
   SWARM_EPOCH: ${SWARM_EPOCH:-}  # checked by the commands that need it (see the top)
   TIME_SCALE: ${TIME_SCALE:-1}
-  SCENARIO: ${SCENARIO:-plume-consensus}
+  SCENARIO: ${SCENARIO:-plume-consensus+}
   ROUTER_PORT: ${ROUTER_PORT:-7447}
   PORT_BASE: ${PORT_BASE:-14540}
 
@@ -257,5 +258,5 @@ services:
 volumes:
   # Run directories, kept across `down` unless `down -v`; for instance
   # `docker compose run --rm --no-deps router swarm simulate`
-  # writes /app/runs/plume-consensus-seed7 here.
+  # writes /app/runs/plume-consensus+-seed7 here.
   runs:

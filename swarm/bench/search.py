@@ -826,17 +826,13 @@ def main_search(argv: Sequence[str] | None = None) -> int:
           f"= {total} runs of {bench.duration_s:g} s on {ns.workers} worker(s) -> {out}/",
           file=sys.stderr, flush=True)
     t0 = time.monotonic()
-    progress = _Progress(total)
-    try:
-        rows = run_all(bench, scenarios, methods, ns.workers, on_row=progress)
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
+    rows = _with_progress(total, lambda progress: run_all(bench, scenarios, methods,
+                                                          ns.workers, on_row=progress))
+    if rows is None:
         return 130
-    finally:
-        progress.close()
     summary = aggregate(rows, methods)
     report = {
-        "command": " ".join(["swarm bench search", *(argv if argv is not None else sys.argv[1:])]),
+        "command": _command_line(argv),
         "set": bench.model_dump(mode="json"),
         "methods": methods,
         "summary": summary,
@@ -865,24 +861,22 @@ def _main_processes(ns: argparse.Namespace, bench: BenchSet, scenarios: Sequence
           f"at time scale {ns.time_scale:g} -> {out}/", file=sys.stderr, flush=True)
     t0 = time.monotonic()
     batch = run_all(bench, scenarios, methods, ns.workers)
-    progress = _Progress(total)
     rows: list[dict] = []
-    csv_path = out / "runs_processes.csv"
-    try:
+
+    def launch_all(progress: _Progress) -> list[dict]:
         for i, sc in enumerate(scenarios):
             for m in methods:
-                row = run_over_processes(i, m, sc, bench, out / "launches", ns.time_scale)
-                rows.append(row)
-                progress(row)
-                _write_rows(csv_path, rows)  # nothing lost if interrupted
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
+                rows.append(run_over_processes(i, m, sc, bench, out / "launches",
+                                               ns.time_scale))
+                progress(rows[-1])
+                _write_rows(out / "runs_processes.csv", rows)  # nothing lost if interrupted
+        return rows
+
+    if _with_progress(total, launch_all) is None:
         return 130
-    finally:
-        progress.close()
     table = shells_table(batch, rows)
     report = {
-        "command": " ".join(["swarm bench search", *(argv if argv is not None else sys.argv[1:])]),
+        "command": _command_line(argv),
         "set": bench.model_dump(mode="json"), "methods": list(methods),
         "time_scale": ns.time_scale, "batch": batch, "processes": rows,
         "wall_s": time.monotonic() - t0,
@@ -894,6 +888,22 @@ def _main_processes(ns: argparse.Namespace, bench: BenchSet, scenarios: Sequence
     print(f"\nwrote {out}/shells.md, shells.json, runs_batch.csv, runs_processes.csv "
           f"({report['wall_s']:.0f} s)")
     return 0
+
+
+def _with_progress(total: int, work: Callable[[_Progress], list[dict]]) -> list[dict] | None:
+    """work(progress) under a progress bar; None if interrupted (Ctrl-C)."""
+    progress = _Progress(total)
+    try:
+        return work(progress)
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return None
+    finally:
+        progress.close()
+
+
+def _command_line(argv: Sequence[str] | None) -> str:
+    return " ".join(["swarm bench search", *(argv if argv is not None else sys.argv[1:])])
 
 
 def _write_rows(path: Path, rows: Sequence[dict]) -> None:

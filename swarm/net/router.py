@@ -26,9 +26,9 @@ import zenoh
 from pydantic import ValidationError
 
 from swarm.core.config import format_validation_error
-from swarm.core.errors import ConfigError, LinkError
+from swarm.core.errors import ConfigError
 from swarm.net.netconfig import NetworkConfig
-from swarm.net.zenoh_transport import ZENOH_DEFAULT_PORT, to_zenoh_config, zerror_text
+from swarm.net.zenoh_transport import ZENOH_DEFAULT_PORT, open_session, to_zenoh_config
 
 DEFAULT_LISTEN = (f"tcp/0.0.0.0:{ZENOH_DEFAULT_PORT}",)
 READY_PREFIX = "zenoh router listening on"
@@ -71,12 +71,7 @@ def run_router(
     except ValidationError as err:
         raise ConfigError(format_validation_error(err, "router")) from None
     conf = to_zenoh_config(network)
-    try:
-        session = zenoh.open(conf)
-    except zenoh.ZError as err:
-        raise LinkError(
-            f"zenoh router could not open on {_listening(conf)}: {zerror_text(err)}"
-        ) from None
+    session = open_session(conf, f"zenoh router could not open on {_listening(conf)}")
     stop = threading.Event() if stop_event is None else stop_event
     with session:
         stream = sys.stdout if out is None else out

@@ -35,6 +35,14 @@ def zerror_text(err: Exception) -> str:
     return _ZENOH_SOURCE.sub("", str(err)).strip()
 
 
+def open_session(conf: zenoh.Config, failure: str) -> zenoh.Session:
+    """zenoh.open(conf); LinkError "failure: reason" when it cannot open."""
+    try:
+        return zenoh.open(conf)
+    except zenoh.ZError as err:
+        raise LinkError(f"{failure}: {zerror_text(err)}") from None
+
+
 def to_zenoh_config(cfg: NetworkConfig) -> zenoh.Config:
     """A zenoh.Config for ``cfg``: file first (if any), then the explicit fields on top."""
     if cfg.config_file is not None:
@@ -100,14 +108,9 @@ class ZenohTransport(Transport):
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._owns_session = session is None
         if session is None:
-            conf = to_zenoh_config(network)
-            try:
-                session = zenoh.open(conf)
-            except zenoh.ZError as err:
-                raise LinkError(
-                    f"cannot open zenoh session (mode {network.mode}, connect "
-                    f"{network.connect}, listen {network.listen}): {zerror_text(err)}"
-                ) from None
+            session = open_session(
+                to_zenoh_config(network), f"cannot open zenoh session (mode {network.mode}, "
+                f"connect {network.connect}, listen {network.listen})")
         self._session = session
         try:
             self._start()
@@ -234,4 +237,10 @@ class ZenohTransport(Transport):
 
 
 
-__all__ = ["ZENOH_DEFAULT_PORT", "ZenohTransport", "to_zenoh_config", "zerror_text"]
+__all__ = [
+    "ZENOH_DEFAULT_PORT",
+    "ZenohTransport",
+    "open_session",
+    "to_zenoh_config",
+    "zerror_text",
+]
