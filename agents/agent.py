@@ -2,10 +2,11 @@
 
 It connects to its vehicle over MAVLink (waits for the heartbeat, streams
 setpoints, arms, enters OFFBOARD, checks ACKs and the reported mode) and to
-Zenoh. Every sensing instant it runs decision and planning on its latest
-sensor reading; every control tick it runs the sliding-mode controller on its
-latest telemetry position and its in-neighbours' latest fresh states, sends the
-velocity setpoint and publishes its state. SIGINT/SIGTERM: hold, disarm, close,
+Zenoh. Every sensing instant it steps its scenario's [method] policy (the
+batch simulator's policy objects, N = 1) on its latest sensor reading; every
+control tick it runs the sliding-mode controller (or, for the baselines, the
+waypoint follower) on its latest telemetry position and its in-neighbours'
+latest fresh states, sends the velocity setpoint and publishes its state. SIGINT/SIGTERM: hold, disarm, close,
 exit 0. Bad arguments or config: one clear line, exit 2. Link failure: exit 1.
 """
 

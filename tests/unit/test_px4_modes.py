@@ -1,6 +1,6 @@
 """PX4 conventions of the simulated vehicle and the link, without sockets.
 
-The vehicle's logic (`agents.vehicle.VehicleModel`) takes decoded pymavlink
+The vehicle's logic (`swarm.mavlink.vehicle.VehicleModel`) takes decoded pymavlink
 messages and sim time and returns the messages it would send, so every PX4 rule
 is checked here by feeding it messages directly.
 """
