@@ -60,7 +60,7 @@ def test_the_best_method_flies_over_processes_and_settles_on_the_source(tmp_path
     # that policy (the batch's objects, N = 1); the swarm must settle, not just pass by.
     # "Settles" here: located, every agent within the radius at the end, and the whole
     # swarm within it for at least 90 % of the last 60 s. The summary's strict `settled`
-    # (never out for the last 10 s) held in 1 of 2 runs over processes: an agent
+    # (never out for the last 10 s) held in 3 of 4 runs over processes: an agent
     # hovering about 1.5 m downwind of the source grazes the 2 m radius for a sample or
     # two (2.07 m), which the batch run of the same scenario does not do.
     out = tmp_path / "run"
