@@ -6,8 +6,9 @@ Zenoh. Every sensing instant it steps its scenario's [method] policy (the
 batch simulator's policy objects, N = 1) on its latest sensor reading; every
 control tick it runs the sliding-mode controller (or, for the baselines, the
 waypoint follower) on its latest telemetry position and its in-neighbours'
-latest fresh states, sends the velocity setpoint and publishes its state. SIGINT/SIGTERM: hold, disarm, close,
-exit 0. Bad arguments or config: one clear line, exit 2. Link failure: exit 1.
+latest fresh states, sends the velocity setpoint and publishes its state.
+SIGINT/SIGTERM: hold, disarm, close, exit 0. Bad arguments or config: one clear
+line, exit 2. Link failure: exit 1.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from swarm.app import shell
 from swarm.core.errors import ConfigError, LinkError, SwarmError
+from swarm.mavlink.keys import key_file_warning, refuse_key_on_argv, signing_key_from
 from swarm.net.netconfig import NetworkConfig
 from swarm.runtime import agent_logic
 from swarm.runtime.clock import SimClock
@@ -51,8 +53,14 @@ class AgentConfig(BaseModel):
     port_base: int = Field(14540, ge=1, le=65535 - 255, description="PX4 offboard port base",
                            json_schema_extra={"env": "PORT_BASE", "metavar": "P"})
     signing_key: str | None = Field(
-        None, pattern=r"^[0-9A-Fa-f]{64}$", description="MAVLink 2 signing key, 64 hex "
-        "characters", json_schema_extra={"metavar": "HEX"})
+        None, pattern=r"^[0-9A-Fa-f]{64}$", repr=False, description="MAVLink 2 signing key, 64 "
+        "hex characters (never a command-line option: read from --signing-key-file or env "
+        "MAVLINK_SIGNING_KEY)", json_schema_extra={"metavar": "HEX"})
+    signing_key_file: str | None = Field(
+        None, description="file holding the 32-byte MAVLink 2 signing key as 64 hex "
+        "characters, mode 0600 (or set env MAVLINK_SIGNING_KEY to the hex); with a key the "
+        "link talks only to --vehicle (default 127.0.0.1:PORT_BASE+40+id-1)",
+        json_schema_extra={"metavar": "PATH"})
     epoch: float | None = Field(None, description="UNIX time of sim t = 0 shared by the launch "
                                 "(default: now)", json_schema_extra={"env": "SWARM_EPOCH",
                                                                      "metavar": "UNIX_S"})
@@ -112,6 +120,10 @@ def run(config: AgentConfig, stop_event: threading.Event | None = None,
         from swarm.mavlink.link import MavlinkVehicleLink
 
         key = bytes.fromhex(config.signing_key) if config.signing_key else None
+        if key is not None and config.signing_key_file is not None:
+            warning = key_file_warning(config.signing_key_file)
+            if warning is not None:
+                log.warning("agent %d: %s", aid, warning)
         vehicle = MavlinkVehicleLink(
             aid, listen=config.mavlink_listen, vehicle=config.vehicle_address,
             port_base=config.port_base, signing_key=key, clock=clock.now,
@@ -274,16 +286,30 @@ def build_parser(prog: str = "swarm agent") -> tuple[argparse.ArgumentParser, li
         prog=prog, description="Run one agent: decision, planning and sliding-mode control; "
         "neighbour states over Zenoh, velocity setpoints to its vehicle over MAVLink. "
         "SIGINT/SIGTERM: hold, disarm, exit 0; link failure: exit 1; bad input: exit 2.")
-    specs = shell.add_model_options(p, AgentConfig)
+    specs = shell.add_model_options(p, AgentConfig, skip=_NOT_OPTIONS)
+    refuse_key_on_argv(p)
     shell.add_log_option(p)
     return p, specs
+
+
+#: AgentConfig fields that must not be options: a key on argv is visible in `ps`.
+_NOT_OPTIONS = ("signing_key",)
+
+
+def _signing_key_from_file_or_env(data: dict, ns: argparse.Namespace) -> dict:
+    """Fill signing_key from --signing-key-file, else from env MAVLINK_SIGNING_KEY."""
+    key = signing_key_from(data.get("signing_key_file"))
+    if key is not None:
+        data["signing_key"] = key.hex()
+    return data
 
 
 def main(argv: list[str] | None = None) -> int:
     parser, specs = build_parser()
 
     def parse():
-        config, ns = shell.parse_model(AgentConfig, parser, specs, argv)
+        config, ns = shell.parse_model(AgentConfig, parser, specs, argv,
+                                       prepare=_signing_key_from_file_or_env)
         _validated(config)  # the scenario exists, has this agent, and its graph is sound
         return config, ns
 

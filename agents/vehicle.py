@@ -23,10 +23,18 @@ import sys
 import threading
 import time
 from collections import Counter
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 from swarm.app import shell
 from swarm.core.errors import ConfigError, LinkError
+from swarm.mavlink.keys import (
+    SIGNING_KEY_ENV,
+    key_file_warning,
+    load_signing_state,
+    refuse_key_on_argv,
+    save_signing_state,
+    signing_key_from,
+)
 from swarm.mavlink.px4 import parse_udp_address
 from swarm.mavlink.vehicle import (
     _MAX_PEERS,
@@ -88,7 +96,12 @@ def run(
             target[1],
             " (signed)" if endpoint.signed else "",
         )
-        _loop(sock, endpoint, clock, target, stop, gcs)
+        save = _signing_persistence(config, endpoint)
+        try:
+            _loop(sock, endpoint, clock, target, stop, gcs, on_idle=save)
+        finally:
+            if save is not None:
+                save(force=True)
     finally:
         sock.close()
     counters = endpoint.counters
@@ -100,6 +113,53 @@ def run(
     return counters
 
 
+def _signing_persistence(
+    config: VehicleConfig, endpoint: VehicleEndpoint
+) -> Callable[..., None] | None:
+    """With signing on: warn about a readable key file, load the saved signing state
+    into the endpoint, and return save(force=False), which writes the state at most
+    once per _STATE_SAVE_PERIOD_S wall seconds (always when forced). None unsigned."""
+    if not endpoint.signed:
+        return None
+    if config.signing_key_file is not None:
+        warning = key_file_warning(config.signing_key_file)
+        if warning is not None:
+            log.warning("vehicle %d: %s", config.agent_id, warning)
+    path = config.signing_state_path()
+    if path is None:
+        log.warning(
+            "vehicle %d: signing key from %s and no --signing-state-file: replay protection "
+            "does not survive a restart", config.agent_id, SIGNING_KEY_ENV)
+        return None
+    state = load_signing_state(path)
+    if state is not None:
+        endpoint.restore_signing_state(state)
+        log.info("vehicle %d: signing state restored from %s (%d streams)", config.agent_id,
+                 path, len(state.streams))
+    last_save = -float("inf")
+    last_saved: object = None
+
+    def save(force: bool = False) -> None:
+        nonlocal last_save, last_saved
+        now = time.monotonic()
+        if not force and now - last_save < _STATE_SAVE_PERIOD_S:
+            return
+        last_save = now
+        state = endpoint.signing_state()
+        if state == last_saved and not force:
+            return
+        try:
+            save_signing_state(path, state)
+            last_saved = state
+        except OSError as err:
+            endpoint.counters["signing_state_save_errors"] += 1
+            log.warning("vehicle %d: cannot save signing state to %s: %s", config.agent_id,
+                        path, err)
+
+    save(force=True)  # the file exists (and is writable) from the start
+    return save
+
+
 def _loop(
     sock: socket.socket,
     endpoint: VehicleEndpoint,
@@ -107,6 +167,7 @@ def _loop(
     target: tuple[str, int],
     stop: threading.Event,
     gcs: tuple[str, int] | None = None,
+    on_idle: Callable[[], None] | None = None,
 ) -> None:
     peers: dict[tuple[str, int], float] = {}  # address -> wall time of its last valid message
     wait_s = min(clock.wall_seconds(endpoint.model.dt), 0.02)
@@ -128,6 +189,8 @@ def _loop(
 
     while not stop.is_set():
         send(endpoint.tick(clock.now()))
+        if on_idle is not None:
+            on_idle()
         readable, _, _ = select.select([sock], [], [], wait_s)
         if not readable:
             continue
@@ -151,8 +214,10 @@ def _loop(
 
 # --------------------------------------------------------------------------- the CLI
 
-#: VehicleConfig fields that mean nothing to the vehicle process's user.
-_NOT_OPTIONS = ("dynamics.controller_drift",)
+#: VehicleConfig fields that mean nothing to the vehicle process's user, or that must
+#: not be options: a key on the command line is visible to every user in `ps`.
+_NOT_OPTIONS = ("dynamics.controller_drift", "signing_key")
+_STATE_SAVE_PERIOD_S = 1.0  # wall s between saves of the signing state (what kill -9 keeps)
 
 
 def build_parser() -> tuple[argparse.ArgumentParser, list[shell.OptionSpec]]:
@@ -174,17 +239,15 @@ def build_parser() -> tuple[argparse.ArgumentParser, list[shell.OptionSpec]]:
         help="take the dynamics and this agent's initial position from a scenario; the "
         "options below override it (env SCENARIO)",
     )
-    p.add_argument(
-        "--signing-key-file", metavar="PATH",
-        help="file holding the signing key as hex (keeps it out of the process list)",
-    )
     specs = shell.add_model_options(p, VehicleConfig, skip=_NOT_OPTIONS)
+    refuse_key_on_argv(p)
     shell.add_log_option(p)
     return p, specs
 
 
 def _from_scenario(data: dict, ns: argparse.Namespace) -> dict:
-    """Fill dynamics and start from --scenario (options win) and the key from its file."""
+    """Fill dynamics and start from --scenario (options win); the signing key from
+    --signing-key-file, else from the environment variable MAVLINK_SIGNING_KEY."""
     name = ns.scenario or os.environ.get("SCENARIO") or None
     if name is not None:
         from swarm.app.scenarios import load_scenario
@@ -201,14 +264,9 @@ def _from_scenario(data: dict, ns: argparse.Namespace) -> dict:
             raise ConfigError(f"--id {agent_id}: scenario {name!r} has {scenario.n_agents} "
                               "agents")
         data["dynamics"] = {**scenario.dynamics.model_dump(), **data.get("dynamics", {})}
-    if ns.signing_key_file is not None:
-        if "signing_key" in data:
-            raise ConfigError("--signing-key-file: give the key or its file, not both")
-        try:
-            with open(ns.signing_key_file, encoding="ascii") as f:
-                data["signing_key"] = f.read().strip()
-        except (OSError, UnicodeDecodeError) as err:
-            raise ConfigError(f"--signing-key-file {ns.signing_key_file}: {err}") from None
+    key = signing_key_from(data.get("signing_key_file"))
+    if key is not None:
+        data["signing_key"] = key.hex()
     return data
 
 

@@ -1,13 +1,27 @@
 """The MAVLink 2 codec: packing into buffers, signing, one-datagram parsing (no sockets).
 
-``new_codec`` makes pymavlink's MAVLink object with a ``PacketBuffer`` as its
+``new_codec`` makes a pymavlink MAVLink object with a ``PacketBuffer`` as its
 file; ``decode_datagram`` parses one UDP datagram into valid messages and
 counts what it dropped. Signing (MAVLink 2, 32-byte key) signs what is sent and
-rejects unsigned or badly signed input.
+rejects, and counts by reason, every frame it cannot accept:
+
+- ``unsigned``: a MAVLink 2 frame without a signature;
+- ``mavlink1``: a MAVLink 1 frame (MAVLink 1 has no signature block at all);
+- ``bad_signature``: the signature does not match the key;
+- ``replay``: a timestamp not newer than the stream's last accepted one;
+- ``stale_stream``: a new stream whose timestamp is over a minute behind ours.
+
+pymavlink's own ``check_signature`` records a stream's timestamp before it
+checks the signature, so one forged packet with a far-future timestamp would
+make every later genuine packet of that stream look like a replay; the check
+here verifies the signature first. Outgoing timestamps follow the spec: never
+behind the wall clock (pymavlink only adds 1 per packet), always increasing.
 """
 
 from __future__ import annotations
 
+import hashlib
+import hmac
 import time
 from collections import Counter
 from typing import Any
@@ -15,8 +29,12 @@ from typing import Any
 from pymavlink.dialects.v20 import common as mavlink
 
 from swarm.core.errors import ConfigError
+from swarm.mavlink.keys import SigningState
 
 _SIGNING_EPOCH = 1420070400  # MAVLink signing timestamps count from 2015-01-01 UTC
+_NEW_STREAM_WINDOW = 6_000_000  # 60 s in signing units (10 us), as in the spec / pymavlink
+_MAX_TIMESTAMP = 2**48 - 1
+SIGNATURE_REASONS = ("unsigned", "mavlink1", "bad_signature", "replay", "stale_stream")
 
 
 def signing_timestamp_now() -> int:
@@ -39,17 +57,64 @@ class PacketBuffer:
 
 
 def _reject_unsigned(mav: Any, msg_id: int) -> bool:
+    reason = "mavlink1" if getattr(mav, "_frame_is_v1", False) else "unsigned"
+    _rejections(mav.signing)[reason] += 1
     return False
+
+
+def _rejections(signing: Any) -> Counter[str]:
+    counter = getattr(signing, "rejections", None)
+    if counter is None:
+        counter = signing.rejections = Counter()
+    return counter
+
+
+class _Codec(mavlink.MAVLink):
+    """pymavlink's MAVLink with a signature check that verifies before it records."""
+
+    _frame_is_v1 = False
+
+    def decode(self, msgbuf: bytearray) -> Any:
+        self._frame_is_v1 = len(msgbuf) > 0 and msgbuf[0] == mavlink.PROTOCOL_MARKER_V1
+        return super().decode(msgbuf)
+
+    def check_signature(self, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:  # noqa: N803 (pymavlink's names)
+        signing = self.signing
+        reasons = _rejections(signing)
+        expected = hashlib.sha256(signing.secret_key + bytes(msgbuf[:-6])).digest()[:6]
+        if not hmac.compare_digest(expected, bytes(msgbuf[-6:])):
+            reasons["bad_signature"] += 1
+            return False
+        link_id = msgbuf[-13]
+        timestamp = int.from_bytes(bytes(msgbuf[-12:-6]), "little")
+        key = (link_id, srcSystem, srcComponent)
+        last = signing.stream_timestamps.get(key)
+        if last is not None and timestamp <= last:
+            reasons["replay"] += 1
+            return False
+        if last is None and timestamp + _NEW_STREAM_WINDOW < signing.timestamp:
+            reasons["stale_stream"] += 1
+            return False
+        signing.stream_timestamps[key] = timestamp
+        signing.timestamp = max(signing.timestamp, timestamp)
+        return True
+
+    def send(self, mavmsg: Any, force_mavlink1: bool = False) -> None:
+        if self.signing.sign_outgoing:
+            # Never behind the wall clock: receivers judge new streams against theirs.
+            self.signing.timestamp = max(self.signing.timestamp, signing_timestamp_now())
+        super().send(mavmsg, force_mavlink1=force_mavlink1)
 
 
 def new_codec(src_system: int, src_component: int, signing_key: bytes | None = None) -> Any:
     """A MAVLink 2 codec (robust parsing) writing into a PacketBuffer at `.file`.
 
-    With a 32-byte signing key it signs what it sends and rejects every unsigned
-    or wrongly signed message it parses.
+    With a 32-byte signing key it signs what it sends and rejects every unsigned,
+    MAVLink 1, wrongly signed or replayed message it parses.
     """
-    mav = mavlink.MAVLink(PacketBuffer(), srcSystem=src_system, srcComponent=src_component)
+    mav = _Codec(PacketBuffer(), srcSystem=src_system, srcComponent=src_component)
     mav.robust_parsing = True
+    _rejections(mav.signing)
     if signing_key is not None:
         if len(signing_key) != 32:
             raise ConfigError(f"signing key must be 32 bytes, got {len(signing_key)}")
@@ -61,27 +126,47 @@ def new_codec(src_system: int, src_component: int, signing_key: bytes | None = N
     return mav
 
 
+def signing_state(mav: Any) -> SigningState:
+    """A copy of codec mav's replay-protection state (to save across restarts)."""
+    return SigningState(int(mav.signing.timestamp), dict(mav.signing.stream_timestamps))
+
+
+def restore_signing_state(mav: Any, state: SigningState) -> None:
+    """Resume from a saved state: outgoing timestamp max(now, saved + 1); every saved
+    stream's last timestamp, so a packet captured before the restart is a replay."""
+    signing = mav.signing
+    signing.timestamp = min(
+        max(signing.timestamp, signing_timestamp_now(), state.timestamp + 1), _MAX_TIMESTAMP
+    )
+    for key, ts in state.streams.items():
+        signing.stream_timestamps[key] = max(signing.stream_timestamps.get(key, 0), ts)
+
+
 def decode_datagram(mav: Any, data: bytes) -> tuple[list[Any], Counter[str]]:
     """Parse one UDP datagram with codec mav; return its valid messages and drop counts.
 
     Drop reasons: 'malformed' (bad CRC, garbage, truncated), 'signature_rejected'
-    (unsigned or badly signed when the codec has a key), 'unknown_message'.
+    (with a key: any frame it cannot accept, also counted by reason as
+    'rejected_unsigned', 'rejected_mavlink1', 'rejected_bad_signature',
+    'rejected_replay', 'rejected_stale_stream'), 'unknown_message'.
     A packet never spans datagrams, so each datagram is parsed by a fresh parser
     that shares mav's signing state (key, replay timestamps, counters): bytes
     left over are a truncated packet, never the start of the next datagram's.
     """
     dropped: Counter[str] = Counter()
-    parser = mavlink.MAVLink(None, mav.srcSystem, mav.srcComponent)
+    parser = _Codec(None, mav.srcSystem, mav.srcComponent)
     parser.robust_parsing = True
     parser.signing = mav.signing
-    rejected_before = mav.signing.reject_count + mav.signing.badsig_count
+    reasons = _rejections(mav.signing)
+    reasons_before = Counter(reasons)
     try:
         msgs = parser.parse_buffer(data) or []
-    except (mavlink.MAVError, ValueError, IndexError):  # robust parsing should not raise
+    except (mavlink.MAVError, ValueError, IndexError, TypeError):  # robust parsing should not
         msgs = [mavlink.MAVLink_bad_data(bytearray(data), "undecodable")]
     if parser.buf_len() > 0:
         msgs.append(mavlink.MAVLink_bad_data(bytearray(data), "truncated"))
-    rejected = mav.signing.reject_count + mav.signing.badsig_count - rejected_before
+    new_reasons = reasons - reasons_before
+    rejected = sum(new_reasons.values())
     good = []
     for msg in msgs:
         kind = msg.get_type()
@@ -95,7 +180,17 @@ def decode_datagram(mav: Any, data: bytes) -> tuple[list[Any], Counter[str]]:
             dropped["unknown_message"] += 1
         else:
             good.append(msg)
+    for reason, n in new_reasons.items():
+        dropped["rejected_" + reason] += n
     return good, dropped
 
 
-__all__ = ["PacketBuffer", "decode_datagram", "new_codec", "signing_timestamp_now"]
+__all__ = [
+    "SIGNATURE_REASONS",
+    "PacketBuffer",
+    "decode_datagram",
+    "new_codec",
+    "restore_signing_state",
+    "signing_state",
+    "signing_timestamp_now",
+]

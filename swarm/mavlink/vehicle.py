@@ -51,7 +51,13 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from swarm.core import dynamics
 from swarm.core.config import DynamicsConfig, FrozenConfig
-from swarm.mavlink.codec import decode_datagram, new_codec
+from swarm.mavlink.codec import (
+    decode_datagram,
+    new_codec,
+    restore_signing_state,
+    signing_state,
+)
+from swarm.mavlink.keys import SigningState, default_state_path
 from swarm.mavlink.px4 import (
     DEFAULT_PORT_BASE,
     PX4_AUTO_LOITER,
@@ -111,6 +117,11 @@ _MAX_INTERVAL_US = 2**31 - 1  # MESSAGE_INTERVAL.interval_us is an int32
 _MAX_LOSS_TIMEOUT_S = 60.0  # PX4's upper bound on COM_OF_LOSS_T
 _MAX_CATCHUP_S = 5.0  # sim seconds of physics replayed after a stall, at most
 _MAX_PEERS = 8  # bound on reply destinations, so spoofed sources cannot amplify traffic
+_MIN_INTERVAL_S = 0.02  # SET_MESSAGE_INTERVAL floor: no stream faster than 50 Hz
+_ABSURD_VELOCITY = 1000.0  # m/s: a setpoint beyond this is an error, not a fast request
+_MAX_YAW_RATE = math.radians(400.0)  # rad/s: yaw-rate setpoints are clamped to this
+_FLOAT32_MAX = 3.4028234663852886e38
+_MAX_ENVELOPE = 100.0  # upper bound on MPC_XY_VEL_MAX and MPC_ACC_HOR, SI units
 
 
 # --------------------------------------------------------------------------- pure helpers
@@ -155,6 +166,22 @@ def _clamp_int(value: float, lo: int, hi: int) -> int:
     if not math.isfinite(value):
         return hi
     return int(min(max(round(value), lo), hi))
+
+
+def _f32(value: float) -> float:
+    """A float that packs as a finite float32: clamped to its range, NaN -> 0."""
+    if math.isnan(value):
+        return 0.0
+    return min(max(float(value), -_FLOAT32_MAX), _FLOAT32_MAX)
+
+
+def clamp_xy_velocity(vn: float, ve: float, max_speed: float) -> tuple[float, float, bool]:
+    """Scale (vn, ve), m/s, down to norm max_speed keeping its direction; (vn, ve, clamped)."""
+    speed = math.hypot(vn, ve)
+    if speed <= max_speed:
+        return vn, ve, False
+    scale = max_speed / speed
+    return vn * scale, ve * scale, True
 
 
 def _wrap_pi(angle: float) -> float:
@@ -235,7 +262,24 @@ class VehicleConfig(_Frozen):
         (47.397742, 8.545594, 488.0), description="lat deg, lon deg, alt m AMSL of local "
         "(0, 0, 0), for GLOBAL_POSITION_INT", json_schema_extra={"metavars": ["LAT", "LON", "ALT"]}
     )
-    signing_key: str | None = Field(None, repr=False, description="MAVLink 2 signing key, 64 hex")
+    signing_key: str | None = Field(
+        None, repr=False, description="MAVLink 2 signing key, 64 hex (never a command-line "
+        "option: the shell reads it from --signing-key-file or MAVLINK_SIGNING_KEY)")
+    signing_key_file: str | None = Field(
+        None, description="file holding the 32-byte MAVLink 2 signing key as 64 hex characters, "
+        "mode 0600 (or set env MAVLINK_SIGNING_KEY to the hex); signing rejects unsigned, "
+        "MAVLink 1, wrongly signed and replayed frames", json_schema_extra={"metavar": "PATH"})
+    signing_state_file: str | None = Field(
+        None, description="where the signing timestamps persist across restarts (replay "
+        "protection); default KEYFILE.timestamps.json", json_schema_extra={"metavar": "PATH"})
+    max_xy_velocity: float = Field(
+        12.0, gt=0.0, le=100.0, description="PX4 MPC_XY_VEL_MAX, m/s: faster velocity setpoints "
+        "are clamped to it", json_schema_extra={"flag": "--max-xy-vel", "metavar": "M_S"})
+    max_xy_accel: float | None = Field(
+        None, gt=0.0, le=100.0, description="PX4 MPC_ACC_HOR, m/s^2: horizontal acceleration "
+        "limit (the smaller of it and the dynamics' --max-accel applies); default none, as in "
+        "the paper's first-order model, reported as MPC_ACC_HOR = 0",
+        json_schema_extra={"flag": "--max-xy-accel", "metavar": "M_S2"})
 
     @field_validator("listen")
     @classmethod
@@ -277,6 +321,14 @@ class VehicleConfig(_Frozen):
     def signing_key_bytes(self) -> bytes | None:
         return None if self.signing_key is None else bytes.fromhex(self.signing_key)
 
+    def signing_state_path(self) -> str | None:
+        """The signing state file: explicit, else next to the key file, else None."""
+        if self.signing_state_file is not None:
+            return self.signing_state_file
+        if self.signing_key is not None and self.signing_key_file is not None:
+            return default_state_path(self.signing_key_file)
+        return None
+
 
 # --------------------------------------------------------------------------- the model
 
@@ -313,6 +365,9 @@ class VehicleModel:
         self._yaw_rate_setpoint = 0.0
         self.last_setpoint_t = -math.inf
         self.offboard_loss_timeout_s = config.offboard_loss_timeout_s  # settable: COM_OF_LOSS_T
+        self.max_xy_velocity = config.max_xy_velocity  # settable: MPC_XY_VEL_MAX, m/s
+        self.max_xy_accel = config.max_xy_accel  # settable: MPC_ACC_HOR, m/s^2, None = none
+        self._dynamics = self._effective_dynamics()
         self.counters: Counter[str] = Counter()
         self._outbox: list[Any] = []
         self.intervals: dict[int, float | None] = {}
@@ -385,8 +440,13 @@ class VehicleModel:
             if self.armed:
                 u = self._command()
                 x_next, v_next = dynamics.step(
-                    self.config.dynamics, self.position, self.velocity, u, ts, self.dt
+                    self._dynamics, self.position, self.velocity, u, ts, self.dt
                 )
+                if not (np.all(np.isfinite(x_next)) and np.all(np.isfinite(v_next))):
+                    # Cannot happen with bounded setpoints; if it does, stand still
+                    # rather than report a non-finite position.
+                    self.counters["physics_nonfinite"] += 1
+                    x_next, v_next = self.position.copy(), np.zeros((1, 2))
                 self.ground_velocity = (x_next - self.position) / self.dt
                 self.position, self.velocity = x_next, v_next
                 self._integrate_yaw()
@@ -398,7 +458,15 @@ class VehicleModel:
     def _command(self) -> np.ndarray:
         if self.mode == PX4_OFFBOARD:
             return self.velocity_setpoint
-        return self.config.hold_gain * (self.hold_point - self.position)
+        u = self.config.hold_gain * (self.hold_point - self.position)
+        vn, ve, _ = clamp_xy_velocity(float(u[0, 0]), float(u[0, 1]), self.max_xy_velocity)
+        return np.array([[vn, ve]])
+
+    def _effective_dynamics(self) -> DynamicsConfig:
+        """The dynamics with MPC_ACC_HOR applied (the smaller limit wins)."""
+        limits = [a for a in (self.config.dynamics.vehicle_max_accel, self.max_xy_accel) if a]
+        accel = min(limits) if limits else None
+        return self.config.dynamics.model_copy(update={"vehicle_max_accel": accel})
 
     def _integrate_yaw(self) -> None:
         if self.mode == PX4_OFFBOARD:
@@ -474,16 +542,18 @@ class VehicleModel:
 
     def telemetry(self, msg_id: int) -> Any:
         """The current value of a producible message, or None."""
-        north, east = (float(c) for c in self.position[0])
-        vn, ve = (float(c) for c in self.ground_velocity[0])
-        down = -self.config.altitude_m
+        north, east = (_f32(c) for c in self.position[0])
+        vn, ve = (_f32(c) for c in self.ground_velocity[0])
+        down = _f32(-self.config.altitude_m)
         ms = self.time_boot_ms()
         if msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
             return self.heartbeat()
         if msg_id == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
             return mavlink.MAVLink_local_position_ned_message(ms, north, east, down, vn, ve, 0.0)
         if msg_id == mavlink.MAVLINK_MSG_ID_ATTITUDE:
-            return mavlink.MAVLink_attitude_message(ms, 0.0, 0.0, self.yaw, 0.0, 0.0, self.yaw_rate)
+            return mavlink.MAVLink_attitude_message(
+                ms, 0.0, 0.0, _f32(self.yaw), 0.0, 0.0, _f32(self.yaw_rate)
+            )
         if msg_id == mavlink.MAVLINK_MSG_ID_SYS_STATUS:
             sensors = (
                 mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
@@ -573,16 +643,23 @@ class VehicleModel:
             self.counters["setpoint_nonfinite"] += 1
             return
         vn, ve = float(msg.vx), float(msg.vy)
+        if math.hypot(vn, ve) > _ABSURD_VELOCITY:
+            self.counters["setpoint_absurd"] += 1
+            return
         if frame in _BODY_FRAMES:
             c, s = math.cos(self.yaw), math.sin(self.yaw)
             vn, ve = c * vn - s * ve, s * vn + c * ve
+        vn, ve, clamped = clamp_xy_velocity(vn, ve, self.max_xy_velocity)
+        if clamped:
+            self.counters["setpoint_clamped"] += 1
         self.velocity_setpoint = np.array([[vn, ve]])
         self._yaw_setpoint = None
         self._yaw_rate_setpoint = 0.0
         if not mask & _YAW_IGNORE and _finite(msg.yaw):
             self._yaw_setpoint = _wrap_pi(float(msg.yaw))
         elif not mask & _YAW_RATE_IGNORE and _finite(msg.yaw_rate):
-            self._yaw_rate_setpoint = float(msg.yaw_rate)
+            rate = float(msg.yaw_rate)
+            self._yaw_rate_setpoint = min(max(rate, -_MAX_YAW_RATE), _MAX_YAW_RATE)
         self.last_setpoint_t = now
         self.counters["setpoints"] += 1
 
@@ -620,30 +697,71 @@ class VehicleModel:
         mode = Px4Mode.from_custom_mode(msg.custom_mode)
         self._do_set_mode(float(msg.base_mode), float(mode.main), float(mode.sub), now, source)
 
+    # Parameters, PX4-named, all MAV_PARAM_TYPE_REAL32, in index order.
+    PARAMS = ("COM_OF_LOSS_T", "MPC_XY_VEL_MAX", "MPC_ACC_HOR")
+
+    def param(self, name: str) -> float:
+        """The value in force of a parameter in PARAMS (SI units; MPC_ACC_HOR 0 = no limit)."""
+        if name == "COM_OF_LOSS_T":
+            return self.offboard_loss_timeout_s
+        if name == "MPC_XY_VEL_MAX":
+            return self.max_xy_velocity
+        if name == "MPC_ACC_HOR":
+            return self.max_xy_accel or 0.0
+        raise KeyError(name)
+
     def _on_param_request_list(self, msg: Any, now: float, source: tuple[int, int]) -> None:
         if self._addressed_to_us(msg.target_system, msg.target_component):
-            self._param_value()
+            for index in range(len(self.PARAMS)):
+                self._param_value(index)
 
     def _on_param_request_read(self, msg: Any, now: float, source: tuple[int, int]) -> None:
         if not self._addressed_to_us(msg.target_system, msg.target_component):
             return
-        by_name = msg.param_index == -1 and _param_name(msg.param_id) == "COM_OF_LOSS_T"
-        if by_name or msg.param_index == 0:
-            self._param_value()
+        if msg.param_index == -1:
+            name = _param_name(msg.param_id)
+            if name in self.PARAMS:
+                self._param_value(self.PARAMS.index(name))
+            else:
+                self.counters["param_unknown"] += 1
+        elif 0 <= msg.param_index < len(self.PARAMS):
+            self._param_value(msg.param_index)
+        else:
+            self.counters["param_unknown"] += 1
 
     def _on_param_set(self, msg: Any, now: float, source: tuple[int, int]) -> None:
         if not self._addressed_to_us(msg.target_system, msg.target_component):
             return
-        if _param_name(msg.param_id) != "COM_OF_LOSS_T":
+        name = _param_name(msg.param_id)
+        if name not in self.PARAMS:
+            self.counters["param_unknown"] += 1
             return
-        if _finite(msg.param_value) and 0.0 < msg.param_value <= _MAX_LOSS_TIMEOUT_S:
-            self.offboard_loss_timeout_s = float(msg.param_value)
-        self._param_value()  # the reply carries the value in force, accepted or not
+        value = msg.param_value
+        if name == "COM_OF_LOSS_T":
+            limit = _MAX_LOSS_TIMEOUT_S
+        else:
+            limit = _MAX_ENVELOPE
+        if _finite(value) and 0.0 < value <= limit:
+            if name == "COM_OF_LOSS_T":
+                self.offboard_loss_timeout_s = float(value)
+            elif name == "MPC_XY_VEL_MAX":
+                self.max_xy_velocity = float(value)
+            else:
+                self.max_xy_accel = float(value)
+                self._dynamics = self._effective_dynamics()
+        else:
+            self.counters["param_rejected"] += 1
+        self._param_value(self.PARAMS.index(name))  # the value in force, accepted or not
 
-    def _param_value(self) -> None:
+    def _param_value(self, index: int) -> None:
+        name = self.PARAMS[index]
         self._outbox.append(
             mavlink.MAVLink_param_value_message(
-                b"COM_OF_LOSS_T", self.offboard_loss_timeout_s, mavlink.MAV_PARAM_TYPE_REAL32, 1, 0
+                name.encode("ascii"),
+                _f32(self.param(name)),
+                mavlink.MAV_PARAM_TYPE_REAL32,
+                len(self.PARAMS),
+                index,
             )
         )
 
@@ -751,8 +869,8 @@ class VehicleModel:
             field = next(f for f, i in STREAM_IDS.items() if i == msg_id)
             self.intervals[msg_id] = self._default_interval(field)
         else:
-            # Nothing can be sent more often than the physics loop ticks.
-            self.intervals[msg_id] = max(interval_us * 1e-6, self.dt)
+            # Nothing faster than 50 Hz, nor than the physics loop ticks.
+            self.intervals[msg_id] = max(interval_us * 1e-6, _MIN_INTERVAL_S, self.dt)
         self._next_due[msg_id] = self.t
         self._ack(cmd, mavlink.MAV_RESULT_ACCEPTED, source)
 
@@ -818,6 +936,14 @@ class VehicleEndpoint:
     def counters(self) -> Counter[str]:
         return self.model.counters
 
+    def signing_state(self) -> SigningState:
+        """The codec's replay-protection timestamps, to save across restarts."""
+        return signing_state(self._mav)
+
+    def restore_signing_state(self, state: SigningState) -> None:
+        """Resume replay protection from a saved state (see codec.restore_signing_state)."""
+        restore_signing_state(self._mav, state)
+
     def tick(self, now: float) -> list[bytes]:
         """Advance the model to sim time `now`; the packets it wants sent."""
         return self._pack(self.model.tick(now))
@@ -833,11 +959,19 @@ class VehicleEndpoint:
             if n <= 3 or n % 1000 == 0:  # rate-limited: a flood must not flood the log
                 log.warning("vehicle %d: dropped malformed packet (%d so far)", self.model.sysid, n)
         if dropped["signature_rejected"]:
-            log.debug(
-                "vehicle %d: rejected %d unsigned/badly signed packet(s)",
-                self.model.sysid,
-                dropped["signature_rejected"],
-            )
+            n = counters["signature_rejected"]
+            if n <= 3 or n % 1000 == 0:  # rate-limited, as above
+                reasons = ", ".join(
+                    f"{k.removeprefix('rejected_')}={v}"
+                    for k, v in sorted(counters.items())
+                    if k.startswith("rejected_")
+                )
+                log.warning(
+                    "vehicle %d: rejected a frame by its signature (%d so far: %s)",
+                    self.model.sysid,
+                    n,
+                    reasons,
+                )
         replies: list[Any] = []
         for msg in msgs:
             source = (msg.get_srcSystem(), msg.get_srcComponent())
@@ -877,5 +1011,6 @@ __all__ = [
     "VehicleEndpoint",
     "VehicleModel",
     "base_mode_flags",
+    "clamp_xy_velocity",
     "velocity_setpoint_accepted",
 ]

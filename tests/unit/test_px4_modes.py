@@ -299,8 +299,10 @@ def test_bad_arguments_exit_2_with_a_message(capsys):
     assert "unrecognized arguments" in capsys.readouterr().err
     assert main(["--start", "1"]) == 2
     assert main(["--time-scale", "-1"]) == 2
-    assert main(["--signing-key", "xyz"]) == 2
-    assert "64 hex" in capsys.readouterr().err
+    capsys.readouterr()
+    assert main(["--signing-key", "ab" * 32]) == 2  # never on argv: it shows in `ps`
+    err = capsys.readouterr().err
+    assert "--signing-key-file" in err and "MAVLINK_SIGNING_KEY" in err and "ab" * 32 not in err
 
 
 def test_help_tells_the_flags(capsys):
