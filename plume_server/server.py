@@ -61,6 +61,8 @@ from swarm.app.scenarios import load_scenario
 from swarm.core import plume
 from swarm.core.config import Scenario
 from swarm.core.errors import MessageError
+from swarm.net.acl import PLUME_SERVER
+from swarm.net.admission import Admission
 from swarm.net.messages import MAX_FILAMENTS, AgentState, PlumeTruth, SensorReading
 from swarm.net.netconfig import NetworkConfig
 from swarm.net.transport import Transport
@@ -246,33 +248,40 @@ class PlumeEngine:
 
 @dataclass(frozen=True)
 class _Position:
+    seq: int
     stamp: float  # sim s
     position: tuple[float, float]
     received_at: float  # time.monotonic()
 
 
 class AgentPositions:
-    """Latest position per agent id, fed from zenoh's threads (short, locked)."""
+    """Latest position per agent id, fed from zenoh's threads (short, locked).
 
-    def __init__(self, reset_after_s: float) -> None:
+    A state replaces the held one by ``Admission``'s rule (seq order, restarts, no
+    forged huge seq or future stamp), so a forger cannot freeze an agent's readings.
+    """
+
+    def __init__(self, reset_after_s: float, sim_clock=None) -> None:
         self._lock = threading.Lock()
         self._held: dict[int, _Position] = {}
-        self._reset_after_s = reset_after_s
+        self._admission = Admission(reset_after_s=reset_after_s)
+        self.sim_clock = sim_clock  # () -> sim s, for the future-stamp check
+        self.dropped: dict[str, int] = {}
 
     def on_state(self, state: AgentState) -> None:
-        """Transport callback: keep the state if it is newer than the one held."""
+        """Transport callback: keep the state if Admission says so, else count why not."""
         now = time.monotonic()
-        new = _Position(state.stamp, (state.position[0], state.position[1]), now)
+        new = _Position(state.seq, state.stamp, (state.position[0], state.position[1]), now)
+        sim_now = None if self.sim_clock is None else self.sim_clock()
         with self._lock:
             held = self._held.get(state.agent_id)
-            # A held stamp that stopped advancing long ago (e.g. a new launch with
-            # another epoch) must not block newer-in-wall-time states forever.
-            if (
-                held is None
-                or state.stamp >= held.stamp
-                or now - held.received_at > self._reset_after_s
-            ):
+            reason = self._admission.verdict(
+                state.seq, state.stamp,
+                None if held is None else (held.seq, now - held.received_at), sim_now)
+            if reason is None:
                 self._held[state.agent_id] = new
+            else:
+                self.dropped[reason] = self.dropped.get(reason, 0) + 1
 
     def recent(self, now: float, staleness_s: float) -> tuple[list[int], np.ndarray]:
         """(ids, (P, 2) positions m) of agents whose stamp is within staleness_s of now."""
@@ -401,7 +410,7 @@ def run(
         time.monotonic() - t0,
         engine.n_filaments(),
     )
-    with ZenohTransport(config.network) as tr:
+    with ZenohTransport(config.network, identity=PLUME_SERVER, watch_all_alive=False) as tr:
         server = _Server(config, scenario, engine, tr)
         tr.declare_alive_role("plume")
         tr.subscribe(tr.keys.all_states(), AgentState, server.positions.on_state)
@@ -415,6 +424,7 @@ def run(
             epoch=time.time() if config.epoch is None else config.epoch,
             time_scale=config.time_scale,
         )
+        server.positions.sim_clock = clock.now
         _log.info(
             "epoch %.3f (sim t %.2f s now), time scale %g, seed %d, sensing %g Hz, truth %g Hz",
             clock.epoch,

@@ -28,6 +28,7 @@ PROCESS_COMMANDS = {
     "plume-server": "run the plume server (sensor readings over Zenoh)",
     "router": "run a Zenoh router (no zenohd binary needed)",
     "launch": "launch a whole swarm as separate processes",
+    "credentials": "make a swarm's credentials (CA, certificates, ACL, MAVLink keys)",
 }
 
 

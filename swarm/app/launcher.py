@@ -6,6 +6,19 @@ progress, stops everything at the end or on Ctrl-C (agents first, so they hold
 and disarm), leaves no process behind, and writes the same run directory as
 `swarm simulate` from the states the agents published.
 
+Trust: unless ``insecure``, each launch makes fresh credentials in
+``RUN/credentials/`` (``swarm.app.credentials``: a CA, a certificate per process,
+the router's ACL from the scenario's graph, a MAVLink signing key per vehicle;
+files mode 0600, passed to the children as paths, never as secrets on a command
+line). The router then takes only mutual-TLS sessions of the swarm's CA and
+lets each member put and read only its own keys; every MAVLink link is signed.
+
+Faults: a member that exits before the end is logged, recorded in the summary
+(``deaths``: which process, when, its exit code) and, with ``restart =
+"on-failure"`` (the default), started again after a back-off (1 s, doubling to
+8 s, at most 5 times); the rest of the swarm flies on. The launch fails (exit
+1) only if a member stayed dead at the end.
+
 All processes share one clock: an epoch a few seconds in the future (sim t = 0)
 and a time scale. Scale 1.0 is real time (real vehicles); a larger scale runs
 a simulated swarm faster, as long as the control loop still resolves the
@@ -20,6 +33,7 @@ import sys
 import threading
 import time
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 from pydantic import Field
@@ -92,16 +106,73 @@ def resample(states: dict[int, list[AgentState]], n: int, times: np.ndarray) -> 
     return {**out, "conc": conc, "modes": modes}
 
 
+class Supervisor:
+    """Watches a ProcessGroup during a launch: records deaths, restarts on failure.
+
+    policy "on-failure": a member that exits early is started again after a back-off
+    of backoff_s * 2**k wall s (k = restarts so far, at most max_backoff_s), up to
+    max_restarts times; "no": it stays dead. Never raises.
+    """
+
+    def __init__(self, group: ProcessGroup, policy: str = "on-failure",
+                 backoff_s: float = 1.0, max_backoff_s: float = 8.0,
+                 max_restarts: int = 5) -> None:
+        self.group, self.policy = group, policy
+        self.backoff_s, self.max_backoff_s, self.max_restarts = (
+            backoff_s, max_backoff_s, max_restarts)
+        self.deaths: list[dict] = []
+        self._restarts: dict[str, int] = {}
+        self._due: dict[str, tuple[float, dict]] = {}  # name -> (wall time, its death)
+
+    def check(self, sim_t: float) -> None:
+        """Record new deaths and start what is due (call every loop)."""
+        now = time.monotonic()
+        for name, proc in list(self.group.procs.items()):
+            code = proc.poll()
+            if code is None or name in self._due or self._recorded(name, proc):
+                continue
+            death = {"process": name, "at_s": round(sim_t, 2), "exit_code": code,
+                     "pid": proc.pid, "restarted_at_s": None}
+            self.deaths.append(death)
+            k = self._restarts.get(name, 0)
+            if self.policy == "on-failure" and k < self.max_restarts:
+                wait = min(self.backoff_s * 2**k, self.max_backoff_s)
+                log.warning("%s exited with %s at t = %.1f s; restarting in %.0f s", name,
+                            code, sim_t, wait)
+                self._due[name] = (now + wait, death)
+            else:
+                log.error("%s exited with %s at t = %.1f s; not restarted (policy %s, %d "
+                          "restarts)", name, code, sim_t, self.policy, k)
+        for name, (when, death) in list(self._due.items()):
+            if now >= when:
+                del self._due[name]
+                self._restarts[name] = self._restarts.get(name, 0) + 1
+                self.group.restart(name)
+                death["restarted_at_s"] = round(sim_t, 2)
+                log.info("%s restarted at t = %.1f s", name, sim_t)
+
+    def _recorded(self, name: str, proc) -> bool:
+        return any(d["process"] == name and d["pid"] == proc.pid for d in self.deaths)
+
+    def dead_at_end(self) -> list[str]:
+        """Members not running now (nor about to restart)."""
+        return sorted(n for n, p in self.group.procs.items() if p.poll() is not None)
+
+
 def launch(scenario_name: str, out_dir: Path, time_scale: float = 1.0,
            duration_s: float | None = None, router_port: int | None = None,
            port_base: int | None = None, progress_every_s: float = 2.0,
            stop_event: threading.Event | None = None, extra_env: dict | None = None,
-           return_result: bool = False) -> dict | tuple[dict, RunResult]:
+           return_result: bool = False, insecure: bool = False,
+           restart: str = "on-failure") -> dict | tuple[dict, RunResult]:
     """Run the swarm; returns the summary dict written to out_dir/summary.json (and the
     recorded RunResult with it when return_result). The summary counts each agent's
-    control overruns (ticks that started a whole period late) from its stats file."""
+    control overruns (ticks that started a whole period late) from its stats file,
+    and lists the members that died (``deaths``) and those dead at the end."""
+    from swarm.app.credentials import make_swarm_credentials, vehicle_key_file
     from swarm.app.rundir import write_run
     from swarm.app.scenarios import load_scenario
+    from swarm.net.acl import LAUNCHER
     from swarm.net.netconfig import NetworkConfig
     from swarm.net.zenoh_transport import ZenohTransport
 
@@ -113,16 +184,29 @@ def launch(scenario_name: str, out_dir: Path, time_scale: float = 1.0,
     stop = stop_event or threading.Event()
     port = router_port or free_tcp_port()
     base = port_base or free_udp_base(n)
-    endpoint = f"tcp/127.0.0.1:{port}"
-    net = ["--mode", "client", "--connect", endpoint]
+    if insecure:
+        log.warning("--insecure: the router takes any session and MAVLink is unsigned; "
+                    "anyone on this host's network can read and steer the swarm")
+        cred = None
+    else:
+        cred = make_swarm_credentials(sc, out_dir / "credentials")
+    endpoint = f"{'tcp' if insecure else 'tls'}/127.0.0.1:{port}"
+    cred_args = [] if cred is None else ["--credentials", str(cred)]
+    net = ["--mode", "client", "--connect", endpoint, *cred_args]
+
+    def signing(aid: int) -> list[str]:
+        return [] if cred is None else ["--signing-key-file", str(vehicle_key_file(cred, aid))]
+
     group = ProcessGroup(logs)
+    supervisor = Supervisor(group, restart)
     scen_arg = scenario_name if not Path(scenario_name).is_file() else str(
         Path(scenario_name).resolve())
     t_wall0 = time.monotonic()
     summary: dict = {}
     try:
-        router = group.start("router", [*SWARM_COMMAND, "router", "--listen", endpoint])
-        wait_for_router(endpoint, 15.0, router, logs / "router.log")
+        router = group.start("router", [*SWARM_COMMAND, "router", "--listen", endpoint,
+                                        *(cred_args or ["--insecure"])])
+        wait_for_router(endpoint, 15.0, router, logs / "router.log", cred)
         epoch = time.time() + STARTUP_DELAY_S
         clock_args = ["--epoch", repr(epoch), "--time-scale", repr(time_scale)]
         if sc.mode == "plume":
@@ -131,15 +215,15 @@ def launch(scenario_name: str, out_dir: Path, time_scale: float = 1.0,
         for aid in range(1, n + 1):
             group.start(f"vehicle{aid}", [*SWARM_COMMAND, "vehicle", "--id", str(aid),
                                           "--scenario", scen_arg, "--port-base", str(base),
-                                          *clock_args], extra_env)
+                                          *signing(aid), *clock_args], extra_env)
         for aid in range(1, n + 1):
             group.start(f"agent{aid}", [*SWARM_COMMAND, "agent", "--id", str(aid),
                                         "--scenario", scen_arg, "--port-base", str(base),
                                         "--stats-file", str(logs / f"agent{aid}.json"),
-                                        *net, *clock_args], extra_env)
+                                        *signing(aid), *net, *clock_args], extra_env)
         recorder = Recorder()
-        with ZenohTransport(NetworkConfig(mode="client", connect=[endpoint],
-                                          swarm="swarm")) as tr:
+        with ZenohTransport(NetworkConfig(mode="client", connect=[endpoint], swarm="swarm",
+                                          credentials=cred), identity=LAUNCHER) as tr:
             tr.declare_alive_role("recorder")
             tr.subscribe(tr.keys.all_states(), AgentState, recorder.on_state, maxlen=1)
             tr.subscribe(tr.keys.truth(), PlumeTruth, recorder.on_truth, maxlen=1)
@@ -150,8 +234,6 @@ def launch(scenario_name: str, out_dir: Path, time_scale: float = 1.0,
                 wait_for_members(tr, range(1, n + 1), roles,
                                  max(1.0, epoch - time.time()) + STARTUP_GRACE_S, group)
             except SwarmError as err:
-                if any(p.poll() is not None for p in group.procs.values()):
-                    raise
                 log.warning("%s; going on", err)
             source = np.array(sc.reference if sc.mode == "fixed" else sc.plume.source, float)
             # Follower policies (the baselines) gather on the source: no offsets.
@@ -166,10 +248,7 @@ def launch(scenario_name: str, out_dir: Path, time_scale: float = 1.0,
                 sim_t = (time.time() - epoch) * time_scale
                 if sim_t >= sc.duration_s:
                     break
-                dead = [name for name in group.procs if group.procs[name].poll() is not None]
-                if dead:
-                    raise SwarmError(f"process(es) exited early: {', '.join(dead)} "
-                                     f"(see {logs}/)")
+                supervisor.check(sim_t)
                 if time.monotonic() - last_print >= progress_every_s:
                     last_print = time.monotonic()
                     latest = recorder.latest()
@@ -189,6 +268,7 @@ def launch(scenario_name: str, out_dir: Path, time_scale: float = 1.0,
             states = {i: list(v) for i, v in recorder.states.items()}
             truth = recorder.truth
             drops = tr.dropped
+            dead_at_end = supervisor.dead_at_end()
     finally:
         group.stop_all()
     codes = dict(group.exit_codes)
@@ -214,6 +294,9 @@ def launch(scenario_name: str, out_dir: Path, time_scale: float = 1.0,
         "recorder_drops": drops, "wall_s": time.monotonic() - t_wall0,
         "agent_overruns": {str(i): s.get("overruns") for i, s in loops.items()},
         "agent_jitter_ms_p99": {str(i): s.get("jitter_ms_p99") for i, s in loops.items()},
+        "secure": not insecure, "restart_policy": restart,
+        "deaths": [{k: v for k, v in d.items() if k != "pid"} for d in supervisor.deaths],
+        "dead_at_end": dead_at_end,
     })
     return (summary, result) if return_result else summary
 
@@ -247,6 +330,11 @@ class LaunchOptions(FrozenConfig):
     port_base: int | None = Field(None, ge=1, le=65535 - 295, description="MAVLink port base "
                                   "(default: a free range; PX4 SITL uses 14540)",
                                   json_schema_extra={"metavar": "P"})
+    insecure: bool = Field(False, description="no credentials: an open router and unsigned "
+                           "MAVLink (logged as a warning)")
+    restart: Literal["on-failure", "no"] = Field(
+        "on-failure", description="what to do when a member exits early: start it again "
+        "after a back-off, or leave it dead")
 
 
 def build_parser(prog: str = "swarm launch") -> tuple[argparse.ArgumentParser, list]:
@@ -277,11 +365,20 @@ def _launch(opts: LaunchOptions, stop: threading.Event) -> int:
     out = opts.out or Path("runs") / f"{sc.name}-launch"
     require_writable(out)
     summary = launch(opts.scenario, out, opts.time_scale, opts.duration_s, opts.router_port,
-                     opts.port_base, stop_event=stop)
+                     opts.port_base, stop_event=stop, insecure=opts.insecure,
+                     restart=opts.restart)
     print_summary(summary, out)
     bad = {k: v for k, v in summary["exit_codes"].items() if v != 0}
     if bad:
         print(f"warning: non-zero exit codes {bad}", file=sys.stderr)
+    for d in summary["deaths"]:
+        back = (f"restarted at {d['restarted_at_s']:.1f} s" if d["restarted_at_s"] is not None
+                else "not restarted")
+        print(f"  {d['process']} died at t = {d['at_s']:.1f} s (exit {d['exit_code']}), {back}")
+    if summary["dead_at_end"]:
+        print(f"{'swarm launch'}: failed: dead at the end: {', '.join(summary['dead_at_end'])}",
+              file=sys.stderr)
+        return shell.EXIT_LINK_FAILURE
     return 0
 
 
@@ -297,6 +394,7 @@ def main(argv: list[str] | None = None) -> int:
 __all__ = [
     "LaunchOptions",
     "Recorder",
+    "Supervisor",
     "build_parser",
     "launch",
     "main",

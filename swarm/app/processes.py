@@ -57,9 +57,13 @@ class ProcessGroup:
         self.log_dir = Path(log_dir)
         self.procs: dict[str, subprocess.Popen] = {}
         self.exit_codes: dict[str, int | None] = {}
+        self._commands: dict[str, tuple[list[str], dict | None]] = {}
 
-    def start(self, name: str, args: list[str], env: dict | None = None) -> subprocess.Popen:
-        with open(self.log_dir / f"{name}.log", "w") as out:  # the child keeps its own copy
+    def start(self, name: str, args: list[str], env: dict | None = None,
+              append: bool = False) -> subprocess.Popen:
+        self._commands[name] = (list(args), env)
+        mode = "a" if append else "w"
+        with open(self.log_dir / f"{name}.log", mode) as out:  # the child keeps its own copy
             proc = subprocess.Popen(
                 [sys.executable, *args], stdout=out, stderr=subprocess.STDOUT,
                 start_new_session=True,
@@ -67,6 +71,11 @@ class ProcessGroup:
             )
         self.procs[name] = proc
         return proc
+
+    def restart(self, name: str) -> subprocess.Popen:
+        """Start name again with the command it was started with (its log appended)."""
+        args, env = self._commands[name]
+        return self.start(name, args, env, append=True)
 
     def alive(self) -> list[str]:
         return [n for n, p in self.procs.items() if p.poll() is None]
@@ -128,14 +137,18 @@ def _exited(proc: subprocess.Popen, log_path: Path | None) -> str | None:
 
 
 def wait_for_router(endpoint: str, timeout_s: float, proc: subprocess.Popen,
-                    log_path: Path | None = None) -> None:
-    """Until a client session to endpoint opens (the router accepts members)."""
+                    log_path: Path | None = None, credentials: Path | None = None) -> None:
+    """Until a client session to endpoint opens (the router accepts members); with
+    credentials, as the launcher (mutual TLS)."""
+    from swarm.net.acl import LAUNCHER
     from swarm.net.netconfig import NetworkConfig
     from swarm.net.zenoh_transport import ZenohTransport
 
+    network = NetworkConfig(mode="client", connect=[endpoint], credentials=credentials)
+
     def accepts() -> bool:
         try:
-            with ZenohTransport(NetworkConfig(mode="client", connect=[endpoint])):
+            with ZenohTransport(network, identity=LAUNCHER, watch_all_alive=False):
                 return True
         except LinkError:
             return False

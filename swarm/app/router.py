@@ -7,6 +7,7 @@ Exit codes: 0 clean stop (SIGINT / SIGTERM), 1 the router could not open
 from __future__ import annotations
 
 import argparse
+import logging
 import sys
 import threading
 from collections.abc import Sequence
@@ -14,8 +15,11 @@ from collections.abc import Sequence
 import zenoh
 
 from swarm.app import shell
+from swarm.core.errors import ConfigError
 from swarm.net.netconfig import NetworkConfig
-from swarm.net.router import DEFAULT_LISTEN, run_router
+from swarm.net.router import DEFAULT_LISTEN, DEFAULT_TLS_LISTEN, run_router
+
+log = logging.getLogger("swarm.router")
 
 
 def build_parser(prog: str | None = None) -> tuple[argparse.ArgumentParser, list]:
@@ -24,25 +28,39 @@ def build_parser(prog: str | None = None) -> tuple[argparse.ArgumentParser, list
         prog=prog or "swarm router",
         description=(
             "Run the swarm's zenoh router in this process until SIGINT/SIGTERM. "
-            f"Listens on {DEFAULT_LISTEN[0]} unless --listen or a --cfg file says otherwise; "
+            f"Listens on {DEFAULT_TLS_LISTEN[0]} with --credentials (mutual TLS and the "
+            f"swarm's access control), on {DEFAULT_LISTEN[0]} with --insecure, unless "
+            "--listen or a --cfg file says otherwise; "
             "--connect joins other sites' routers. Prints 'zenoh router listening on ...' "
             "once open. Exit 0 on a signal, 1 if it cannot open, 2 on bad arguments."
         ),
     )
-    specs = shell.add_model_options(parser, NetworkConfig, skip=("mode", "swarm"))
+    specs = shell.add_model_options(parser, NetworkConfig, skip=("mode", "swarm", "identity"))
+    parser.add_argument("--insecure", action="store_true",
+                        help="run without --credentials: any process that reaches the router "
+                        "may join, read and write everything (logged as a warning)")
     shell.add_log_option(parser)
     return parser, specs
 
 
 def _as_router(data: dict, ns: argparse.Namespace) -> dict:
+    if data.get("credentials") is None and not ns.insecure:
+        raise ConfigError("--credentials: give the swarm's credentials directory (swarm "
+                          "credentials make), or --insecure to run without authentication")
+    if data.get("credentials") is not None and ns.insecure:
+        raise ConfigError("--insecure: cannot be combined with --credentials")
     return {**data, "mode": "router"}
 
 
 def _serve(config: NetworkConfig, stop: threading.Event) -> int:
     zenoh.init_log_from_env_or("error")
-    listen = config.listen or (None if config.config_file else list(DEFAULT_LISTEN))
+    default = DEFAULT_TLS_LISTEN if config.credentials is not None else DEFAULT_LISTEN
+    listen = config.listen or (None if config.config_file else list(default))
+    if config.credentials is None:
+        log.warning("--insecure: no authentication; anyone who reaches this router may read "
+                    "and write every key")
     run_router(listen, stop, connect=config.connect, config_file=config.config_file,
-               multicast_scouting=config.scouting_multicast)
+               multicast_scouting=config.scouting_multicast, credentials=config.credentials)
     return 0
 
 

@@ -87,7 +87,8 @@ def run_swarm(n: int, control_hz: float, duration_s: float, work: Path,
     net = ["--mode", "client", "--connect", endpoint]
     result: dict = {"agents": n, "control_hz": control_hz}
     try:
-        router = group.start("router", [*SWARM_COMMAND, "router", "--listen", endpoint])
+        router = group.start("router", [*SWARM_COMMAND, "router", "--insecure",
+                                        "--listen", endpoint])
         wait_for_router(endpoint, 15.0, router, work / "router.log")
         epoch = time.time() + 4.0 + 0.15 * n
         clock = ["--epoch", repr(epoch), "--time-scale", "1.0"]

@@ -6,7 +6,7 @@ import re
 from pathlib import Path
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from swarm.net.keys import SWARM_NAME
 
@@ -16,13 +16,19 @@ _ENDPOINT = re.compile(r"^[a-z][a-z0-9+-]*/\S+$")
 class NetworkConfig(BaseModel):
     """How a process joins the Zenoh network.
 
-    mode: zenoh session mode (agents: "client" or "peer"; the site router: "router").
+    mode: zenoh session mode (agents: "client" or "peer"; the site router: "router");
+        "client" by default with credentials, where "peer" is refused.
     connect / listen: endpoints such as "tcp/127.0.0.1:7447".
     scouting_multicast: multicast discovery; off unless True (a config file cannot turn
         it on by itself: the flag always wins, so tests and containers stay explicit).
     config_file: a zenoh JSON5 config file loaded first; the fields set explicitly here
         (and non-empty endpoint lists) override its values.
     swarm: key prefix of every key this swarm uses (one or more chunks, no wildcards).
+    credentials: a credentials directory (``swarm credentials make``): the session
+        then speaks mutual TLS with the swarm's CA, presenting ``{identity}.pem``,
+        and every endpoint must be ``tls/...``; a router also loads ``acl.json5``.
+    identity: whose certificate to present; each process knows its own (agent i:
+        ``agent-{i}``), so set it only to act as another member (e.g. ``viewer``).
     """
 
     model_config = ConfigDict(frozen=True, extra="forbid")
@@ -43,6 +49,37 @@ class NetworkConfig(BaseModel):
         json_schema_extra={"flag": "--cfg", "metavar": "FILE"})
     swarm: str = Field("swarm", description="key prefix of this swarm",
                        json_schema_extra={"metavar": "NAME"})
+    credentials: Path | None = Field(
+        None, description="credentials directory (swarm credentials make): mutual TLS "
+        "with the swarm's CA and this process's certificate; endpoints must be tls/...",
+        json_schema_extra={"metavar": "DIR", "env": "SWARM_CREDENTIALS"})
+    identity: str | None = Field(
+        None, pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$",
+        description="certificate name to present from --credentials (default: this "
+        "process's own, e.g. agent-3)", json_schema_extra={"metavar": "NAME"})
+
+    @model_validator(mode="before")
+    @classmethod
+    def _client_under_credentials(cls, data: object) -> object:
+        # Peers connect to each other around the router and its access control: with
+        # credentials a member is a client unless it says otherwise (and then is refused).
+        if isinstance(data, dict) and data.get("credentials") is not None and "mode" not in data:
+            return {**data, "mode": "client"}
+        return data
+
+    @model_validator(mode="after")
+    def _tls_endpoints(self) -> NetworkConfig:
+        if self.credentials is not None:
+            if self.mode == "peer":
+                raise ValueError("mode: peer with credentials would let members connect to "
+                                 "each other around the router's access control; use client")
+            for field, endpoints in (("connect", self.connect), ("listen", self.listen)):
+                plain = [ep for ep in endpoints if not ep.startswith("tls/")]
+                if plain:
+                    raise ValueError(
+                        f"{field}: {plain[0]!r} is not a tls/ endpoint; with credentials "
+                        "every endpoint is TLS (e.g. tls/127.0.0.1:7447)")
+        return self
 
     @field_validator("connect", "listen")
     @classmethod

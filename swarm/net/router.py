@@ -7,6 +7,11 @@ with multicast scouting off unless ``--multicast-scouting``. Agents, vehicles
 and the plume server connect to it explicitly (``--connect tcp/HOST:7447``);
 routers of other sites connect to each other with ``--connect``.
 
+With ``credentials`` (a ``swarm credentials make`` directory) it listens on
+``tls/`` endpoints only, requires every session to present a certificate of the
+swarm's CA (mutual TLS) and enforces the directory's ``acl.json5`` (who may put
+and subscribe to what, generated from the scenario's graph: ``swarm.net.acl``).
+
 Once open it prints one line, ``zenoh router listening on ENDPOINT[, ...] (zid
 ZID)``, and runs until SIGINT or SIGTERM, then closes and exits 0. Exit codes:
 0 clean stop, 1 the router could not open (e.g. the port is taken), 2 bad
@@ -27,10 +32,12 @@ from pydantic import ValidationError
 
 from swarm.core.config import format_validation_error
 from swarm.core.errors import ConfigError
+from swarm.net.acl import ROUTER_PREFIX
 from swarm.net.netconfig import NetworkConfig
 from swarm.net.zenoh_transport import ZENOH_DEFAULT_PORT, open_session, to_zenoh_config
 
 DEFAULT_LISTEN = (f"tcp/0.0.0.0:{ZENOH_DEFAULT_PORT}",)
+DEFAULT_TLS_LISTEN = (f"tls/0.0.0.0:{ZENOH_DEFAULT_PORT}",)
 READY_PREFIX = "zenoh router listening on"
 
 
@@ -49,6 +56,7 @@ def run_router(
     connect: Sequence[str] = (),
     config_file: str | Path | None = None,
     multicast_scouting: bool = False,
+    credentials: str | Path | None = None,
     out: IO[str] | None = None,
 ) -> None:
     """Run a zenoh router until ``stop_event`` is set (forever if None).
@@ -57,6 +65,7 @@ def run_router(
         or to zenoh's router default when there is none.
     connect: other routers to connect to (multi-site).
     config_file: zenoh JSON5 config; the arguments above override it.
+    credentials: credentials directory: mutual TLS as ``router`` and its access control.
     out: where the ready line goes (default stdout), flushed.
     Raises ConfigError for a bad endpoint or file, LinkError if the router cannot open.
     """
@@ -67,10 +76,11 @@ def run_router(
             connect=list(connect),
             scouting_multicast=multicast_scouting,
             config_file=config_file,
+            credentials=credentials,
         )
     except ValidationError as err:
         raise ConfigError(format_validation_error(err, "router")) from None
-    conf = to_zenoh_config(network)
+    conf = to_zenoh_config(network, ROUTER_PREFIX)
     session = open_session(conf, f"zenoh router could not open on {_listening(conf)}")
     stop = threading.Event() if stop_event is None else stop_event
     with session:
@@ -82,4 +92,4 @@ def run_router(
             pass
 
 
-__all__ = ["DEFAULT_LISTEN", "READY_PREFIX", "run_router"]
+__all__ = ["DEFAULT_LISTEN", "DEFAULT_TLS_LISTEN", "READY_PREFIX", "run_router"]

@@ -8,10 +8,11 @@ key space is ``swarm.net.keys``.
 A receiver drops (and counts in ``Transport.dropped``, by reason) any sample
 that fails ``swarm.net.messages.decode``: too large, not JSON, non-finite, wrong
 schema version, invalid field, sender not the id in the key (spoofed),
-agent_id not the sender or the key. It also drops a state or sensor reading
-older than the one it holds (``out_of_order``): a message is kept if its seq is
-higher, or its stamp is newer (a restarted sender counts from 0 again), or the
-held one arrived more than ``reset_after_s`` wall seconds ago.
+agent_id not the sender or the key. Whether a state or sensor reading replaces
+the one held is ``swarm.net.admission.Admission``'s rule (``out_of_order``,
+``seq_jump``, ``future_stamp`` against ``sim_clock``); a neighbour whose
+liveliness token is re-declared (a restart) is forgotten, so its seq may start
+again from 0.
 
 Zenoh facts respected here (DESIGN section 6): callbacks run on zenoh's threads,
 so they only decode, validate and store, and never raise; subscribers are
@@ -35,6 +36,7 @@ from pydantic import ValidationError
 
 from swarm.core.config import format_validation_error
 from swarm.core.errors import ConfigError, LinkError, MessageError
+from swarm.net.admission import Admission
 from swarm.net.keys import KeySpace, key_expr_matches
 from swarm.net.messages import (
     AgentState,
@@ -102,14 +104,19 @@ class Transport(ABC):
     All times passed in (``now``, stamps) are sim seconds; ``staleness_s`` too.
     """
 
-    def __init__(self, swarm: str = "swarm", *, reset_after_s: float = 2.0) -> None:
+    def __init__(self, swarm: str = "swarm", *, reset_after_s: float = 2.0,
+                 watch_all_alive: bool = True) -> None:
         self.keys = KeySpace(swarm)
-        self.reset_after_s = reset_after_s
+        self.admission = Admission(reset_after_s=reset_after_s)
+        self.watch_all_alive = watch_all_alive
+        # The receiver's sim clock (s), for the future-stamp check; None: no check.
+        self.sim_clock: Callable[[], float] | None = None
         self._lock = threading.Lock()
         self._closed = False
         self._handles: list[_Handle] = []
         self._states: dict[int, _Held[AgentState]] = {}
         self._state_subs: dict[int, _Handle] = {}
+        self._alive_subs: dict[int, _Handle] = {}
         self._state_ids: set[int] = set()  # wanted; set before the subscribers are declared
         self._sensor: _Held[SensorReading] | None = None
         self._sensor_sub: _Handle | None = None
@@ -157,8 +164,11 @@ class Transport(ABC):
 
     def _start(self) -> None:
         """Declare what every transport holds from the start (called by subclasses)."""
-        on_alive = self._guarded("alive", self._on_alive)
-        self._handles.append(self._raw_alive_subscribe(self.keys.alive_all(), on_alive))
+        # An agent under access control may watch only its in-neighbours' tokens
+        # (subscribe_states does that); launchers and recorders watch every token.
+        if self.watch_all_alive:
+            on_alive = self._guarded("alive", self._on_alive)
+            self._handles.append(self._raw_alive_subscribe(self.keys.alive_all(), on_alive))
 
     @property
     def closed(self) -> bool:
@@ -262,15 +272,12 @@ class Transport(ABC):
 
         return run
 
-    def _is_newer(self, new: Message, held: _Held[Any] | None, now: float) -> bool:
-        if held is None:
-            return True
-        old = held.msg
-        return (
-            new.seq > old.seq
-            or new.stamp > old.stamp
-            or now - held.received_at > self.reset_after_s
-        )
+    def _verdict(self, new: Message, held: _Held[Any] | None, now: float) -> str | None:
+        """None to keep new in place of held, else the drop reason (Admission)."""
+        sim_now = None if self.sim_clock is None else self.sim_clock()
+        return self.admission.verdict(
+            new.seq, new.stamp, None if held is None else (held.msg.seq, now - held.received_at),
+            sim_now)
 
     # -- agent states --------------------------------------------------------------------
 
@@ -289,19 +296,31 @@ class Transport(ABC):
         wanted = {KeySpace._id(i) for i in agent_ids}
         with self._lock:
             gone = {i: h for i, h in self._state_subs.items() if i not in wanted}
+            gone_alive = [self._alive_subs.pop(i) for i in gone if i in self._alive_subs]
             new = wanted - set(self._state_subs)
             self._state_ids = set(wanted)
             for i in gone:
                 del self._state_subs[i]
                 self._states.pop(i, None)
-        for handle in gone.values():
+        for handle in [*gone.values(), *gone_alive]:
             self._release(handle)
+        on_alive = self._guarded("neighbour_alive", self._on_neighbour_alive)
         for i in sorted(new):
             handle = self._keep(
                 self._raw_subscribe(self.keys.state(i), self._guarded("state", self._on_state))
             )
+            alive = self._keep(self._raw_alive_subscribe(self.keys.alive_agent(i), on_alive))
             with self._lock:
                 self._state_subs[i] = handle
+                self._alive_subs[i] = alive
+
+    def _on_neighbour_alive(self, key: str, alive: bool) -> None:
+        """A neighbour's token (re)appeared: it restarted, so its seq starts again."""
+        self._on_alive(key, alive)
+        if alive:
+            agent_id = self.keys.parse_agent_id(key)
+            with self._lock:
+                self._states.pop(agent_id, None)
 
     def _on_state(self, key: str, data: bytes | None) -> None:
         msg = self._accept(AgentState, key, data)
@@ -311,16 +330,14 @@ class Transport(ABC):
         with self._lock:
             if msg.agent_id not in self._state_ids:
                 return  # unsubscribed while in flight
-            if not self._is_newer(msg, self._states.get(msg.agent_id), now):
-                stale = True
-            else:
-                stale = False
+            reason = self._verdict(msg, self._states.get(msg.agent_id), now)
+            if reason is None:
                 self._states[msg.agent_id] = _Held(msg, now)
                 self._received["state"] += 1
                 if self.latency_clock is not None:
                     self.state_latencies.append(self.latency_clock() - msg.stamp)
-        if stale:
-            self._drop("out_of_order", f"{key}: seq {msg.seq} stamp {msg.stamp}")
+        if reason is not None:
+            self._drop(reason, f"{key}: seq {msg.seq} stamp {msg.stamp}")
 
     def latest_states(self, now: float, staleness_s: float) -> dict[int, AgentState]:
         """Latest state of each subscribed agent whose stamp is within ``staleness_s`` of
@@ -364,12 +381,12 @@ class Transport(ABC):
         with self._lock:
             if msg.agent_id != self._sensor_agent:
                 return
-            stale = not self._is_newer(msg, self._sensor, now)
-            if not stale:
+            reason = self._verdict(msg, self._sensor, now)
+            if reason is None:
                 self._sensor = _Held(msg, now)
                 self._received["sensor"] += 1
-        if stale:
-            self._drop("out_of_order", f"{key}: seq {msg.seq} stamp {msg.stamp}")
+        if reason is not None:
+            self._drop(reason, f"{key}: seq {msg.seq} stamp {msg.stamp}")
 
     def latest_sensor(self) -> SensorReading | None:
         """The newest sensor reading received, or None before the first."""
@@ -655,9 +672,10 @@ class InMemoryTransport(Transport):
     """
 
     def __init__(
-        self, bus: InMemoryBus | None = None, swarm: str = "swarm", *, reset_after_s: float = 2.0
+        self, bus: InMemoryBus | None = None, swarm: str = "swarm", *, reset_after_s: float = 2.0,
+        watch_all_alive: bool = True,
     ) -> None:
-        super().__init__(swarm, reset_after_s=reset_after_s)
+        super().__init__(swarm, reset_after_s=reset_after_s, watch_all_alive=watch_all_alive)
         self.bus = InMemoryBus() if bus is None else bus
         self._start()
 

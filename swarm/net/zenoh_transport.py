@@ -19,6 +19,7 @@ from typing import Any
 import zenoh
 
 from swarm.core.errors import ConfigError, LinkError
+from swarm.net.credentials import credential_files, load_access_control
 from swarm.net.netconfig import NetworkConfig
 from swarm.net.transport import Transport, _Handle, _QueryHandler, _RawCallback
 
@@ -43,8 +44,28 @@ def open_session(conf: zenoh.Config, failure: str) -> zenoh.Session:
         raise LinkError(f"{failure}: {zerror_text(err)}") from None
 
 
-def to_zenoh_config(cfg: NetworkConfig) -> zenoh.Config:
-    """A zenoh.Config for ``cfg``: file first (if any), then the explicit fields on top."""
+def tls_section(cfg: NetworkConfig, identity: str | None) -> dict:
+    """transport/link/tls for mutual TLS from cfg.credentials as ``identity``.
+
+    The same certificate serves to connect and to listen (a router's peers and
+    clients check it against the swarm's CA and its host names)."""
+    name = cfg.identity or identity
+    if cfg.credentials is None:
+        return {}
+    if name is None:
+        raise ConfigError("identity: credentials given but no identity to present "
+                          "(--identity NAME, e.g. viewer)")
+    ca, cert, key = credential_files(cfg.credentials, name)
+    return {"root_ca_certificate": str(ca), "enable_mtls": True,
+            "connect_certificate": str(cert), "connect_private_key": str(key),
+            "listen_certificate": str(cert), "listen_private_key": str(key)}
+
+
+def to_zenoh_config(cfg: NetworkConfig, identity: str | None = None) -> zenoh.Config:
+    """A zenoh.Config for ``cfg``: file first (if any), then the explicit fields on top.
+
+    With cfg.credentials: mutual TLS as ``identity`` (cfg.identity wins), and for a
+    router the access control of the credentials' acl.json5. Raises ConfigError."""
     if cfg.config_file is not None:
         try:
             conf = zenoh.Config.from_file(str(cfg.config_file))
@@ -63,6 +84,10 @@ def to_zenoh_config(cfg: NetworkConfig) -> zenoh.Config:
     if cfg.listen:
         items.append(("listen", "listen/endpoints", cfg.listen))
     items.append(("scouting_multicast", "scouting/multicast/enabled", cfg.scouting_multicast))
+    if cfg.credentials is not None:
+        items.append(("credentials", "transport/link/tls", tls_section(cfg, identity)))
+        if cfg.mode == "router":
+            items.append(("credentials", "access_control", load_access_control(cfg.credentials)))
     for field, key, value in items:
         try:
             conf.insert_json5(key, json.dumps(value))
@@ -101,15 +126,19 @@ class ZenohTransport(Transport):
         session: zenoh.Session | None = None,
         express: bool = True,
         reset_after_s: float = 2.0,
+        watch_all_alive: bool = True,
+        identity: str | None = None,
     ) -> None:
-        super().__init__(network.swarm, reset_after_s=reset_after_s)
+        super().__init__(network.swarm, reset_after_s=reset_after_s,
+                         watch_all_alive=watch_all_alive)
         self.network = network
         self._express = express
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._owns_session = session is None
         if session is None:
             session = open_session(
-                to_zenoh_config(network), f"cannot open zenoh session (mode {network.mode}, "
+                to_zenoh_config(network, identity),
+                f"cannot open zenoh session (mode {network.mode}, "
                 f"connect {network.connect}, listen {network.listen})")
         self._session = session
         try:
@@ -241,6 +270,7 @@ __all__ = [
     "ZENOH_DEFAULT_PORT",
     "ZenohTransport",
     "open_session",
+    "tls_section",
     "to_zenoh_config",
     "zerror_text",
 ]

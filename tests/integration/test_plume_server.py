@@ -173,7 +173,7 @@ class Collector:
 @pytest.fixture(scope="module")
 def router(tmp_path_factory) -> Iterator[str]:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    proc = Process(["-m", "swarm.app.router", "--listen", endpoint])
+    proc = Process(["-m", "swarm.app.router", "--insecure", "--listen", endpoint])
     no_log = tmp_path_factory.mktemp("router") / "none.log"  # its output is on pipes
     try:
         # Ready when a client session opens (not when it prints its ready line).

@@ -75,7 +75,7 @@ class RouterProcess:
         self.endpoint = f"tcp/127.0.0.1:{port}"
         self.lines: queue.Queue[str] = queue.Queue()
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "swarm.app.router", "--listen", self.endpoint],
+            [sys.executable, "-m", "swarm.app.router", "--insecure", "--listen", self.endpoint],
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,
@@ -364,11 +364,15 @@ def test_router_process_cli():
             [sys.executable, "-m", "swarm.app.router", *bad], capture_output=True, text=True
         )
         assert run.returncode == 2, run.stderr
+    # Neither credentials nor an explicit --insecure: refused, naming the flag.
+    bare = subprocess.run([sys.executable, "-m", "swarm.app.router", "--listen",
+                           f"tcp/127.0.0.1:{free_port()}"], capture_output=True, text=True)
+    assert bare.returncode == 2 and "error: --credentials:" in bare.stderr, bare.stderr
     first = RouterProcess(free_port())
     try:
         first.wait_ready()
         busy = subprocess.run(
-            [sys.executable, "-m", "swarm.app.router", "--listen", first.endpoint],
+            [sys.executable, "-m", "swarm.app.router", "--insecure", "--listen", first.endpoint],
             capture_output=True,
             text=True,
             timeout=30,

@@ -467,23 +467,53 @@ def test_bad_samples_are_dropped_and_counted(bus, agents):
     assert me.received == {"state": 1}
 
 
-def test_out_of_order_and_restart(monkeypatch, agents):
+def test_out_of_order_and_restart(monkeypatch, bus, agents):
     me = agents[1]
     me.subscribe_states([2])
+    agents[2].declare_alive(2)
     agents[2].publish_state(make_state(2, seq=5, stamp=5.0))
     agents[2].publish_state(make_state(2, seq=3, stamp=3.0))  # late, older
     agents[2].publish_state(make_state(2, seq=5, stamp=5.0))  # duplicate
-    assert me.latest_states(now=5.0, staleness_s=1.0)[2].seq == 5
-    assert me.dropped == {"out_of_order": 2}
-    agents[2].publish_state(make_state(2, seq=0, stamp=6.0))  # restarted: seq 0, newer stamp
-    assert me.latest_states(now=6.0, staleness_s=1.0)[2].seq == 0
-    # A new launch restarts both seq and the clock: accepted once the held state is old.
+    agents[2].publish_state(make_state(2, seq=0, stamp=6.0))  # seq 0, newer stamp: no token
+    assert me.latest_states(now=6.0, staleness_s=2.0)[2].seq == 5
+    assert me.dropped == {"out_of_order": 3}
+    # A restart re-declares the liveliness token: the held state is forgotten, seq 0 kept.
+    agents[2].close()
+    restarted = InMemoryTransport(bus)
+    restarted.declare_alive(2)
+    restarted.publish_state(make_state(2, seq=0, stamp=6.1))
+    assert me.latest_states(now=6.1, staleness_s=1.0)[2].seq == 0
+    # A restart the token did not show (hidden by the lease): believed once nothing was
+    # kept from the sender for reset_after_s wall seconds.
     clock = iter([1000.0, 1000.5, 1010.0])
     monkeypatch.setattr(transport_module.time, "monotonic", lambda: next(clock))
-    agents[2].publish_state(make_state(2, seq=7, stamp=7.0))  # held at t=1000
-    agents[2].publish_state(make_state(2, seq=0, stamp=0.0))  # 0.5 s later: out of order
-    agents[2].publish_state(make_state(2, seq=1, stamp=0.1))  # 10 s later: a reset
+    restarted.publish_state(make_state(2, seq=7, stamp=7.0))  # held at t=1000
+    restarted.publish_state(make_state(2, seq=0, stamp=0.0))  # 0.5 s later: out of order
+    restarted.publish_state(make_state(2, seq=1, stamp=0.1))  # 10 s later: a reset
     assert me.latest_states(now=0.1, staleness_s=1.0)[2].seq == 1
+    restarted.close()
+
+
+def test_forged_future_stamp_and_huge_seq_do_not_displace_the_real_sender(bus, agents):
+    # The attack of the trust issue: a well-formed state of agent 2 (matching sender id),
+    # seq 10**12, stamp +3600 s, at 2 Hz, against the real agent 2 at 50 Hz.
+    me = agents[1]
+    sim_now = [10.0]
+    me.sim_clock = lambda: sim_now[0]
+    me.subscribe_states([2])
+    forger = InMemoryTransport(bus)
+    for k in range(100):
+        sim_now[0] = 10.0 + 0.02 * k
+        agents[2].publish_state(make_state(2, seq=500 + k, stamp=sim_now[0]))
+        if k % 25 == 0:
+            forger.publish_state(make_state(2, seq=10**12, stamp=sim_now[0] + 3600.0,
+                                            position=[-56.3, -67.9]))
+            forger.publish_state(make_state(2, seq=10**12 + k, stamp=sim_now[0] + 0.5,
+                                            position=[-56.3, -67.9]))
+        held = me.latest_states(now=sim_now[0], staleness_s=1.0)[2]
+        assert held.position == [1.5, -2.0] and held.seq == 500 + k
+    assert me.dropped == {"future_stamp": 4, "seq_jump": 4}
+    forger.close()
 
 
 def test_sensor_readings(agents):

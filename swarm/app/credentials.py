@@ -1,0 +1,105 @@
+"""`swarm credentials`: make a swarm's credentials (CA, certificates, ACL, MAVLink keys).
+
+``swarm credentials make --scenario S --out DIR`` writes what ``swarm launch``
+makes for itself on every run (``swarm.net.credentials`` for the layout), plus
+one MAVLink 2 signing key per vehicle (``vehicle-{i}.key.hex``, mode 0600), for
+deployments and the compose swarm. ``swarm credentials issue --out DIR --name
+agent-7`` adds one member's certificate from the same CA (a member that joins;
+the router's ACL must name it too, so re-make the ACL with the new graph).
+Nothing secret is ever printed or put on a command line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from swarm.app import shell
+from swarm.core.config import Scenario
+from swarm.core.errors import ConfigError
+from swarm.mavlink.keys import new_signing_key, write_signing_key
+from swarm.net.acl import access_control
+from swarm.net.credentials import DEFAULT_ROUTER_HOSTS, issue_member, make_credentials
+
+
+def vehicle_key_file(directory: Path, agent_id: int) -> Path:
+    """Where vehicle agent_id's MAVLink signing key (hex) lives in a credentials directory."""
+    return Path(directory) / f"vehicle-{agent_id}.key.hex"
+
+
+def make_swarm_credentials(sc: Scenario, directory: Path, swarm: str = "swarm",
+                           router_hosts: Sequence[str] = DEFAULT_ROUTER_HOSTS,
+                           days: int = 30) -> Path:
+    """Every credential of scenario sc's swarm in directory (fresh CA, certificates, the
+    ACL from sc's graph, a signing key per vehicle). Returns directory."""
+    ids = list(range(1, sc.n_agents + 1))
+    acl = access_control(swarm, np.array(sc.graph.adjacency, float), ids)
+    make_credentials(Path(directory), ids, acl, router_hosts=router_hosts, days=days)
+    for i in ids:
+        write_signing_key(vehicle_key_file(directory, i), new_signing_key())
+    return Path(directory)
+
+
+def build_parser(prog: str = "swarm credentials") -> argparse.ArgumentParser:
+    p = shell.OneLineParser(prog=prog, description=(
+        "Make a swarm's credentials: a fresh CA, one certificate per process (router, "
+        "launcher, plume-server, viewer, agent-N), the router's access control generated "
+        "from the scenario's graph, and a MAVLink signing key per vehicle. Private files "
+        "are mode 0600. Exit 0 when written, 2 on bad input."))
+    sub = p.add_subparsers(dest="action", required=True)
+    make = sub.add_parser("make", help="make every credential of a scenario's swarm")
+    make.add_argument("--scenario", default="plume-consensus+",
+                      help="built-in scenario or TOML file (its graph makes the ACL)")
+    make.add_argument("--out", required=True, type=Path, metavar="DIR",
+                      help="directory to write (created, mode 0700)")
+    make.add_argument("--swarm", default="swarm", metavar="NAME", help="key prefix")
+    make.add_argument("--router-host", action="append", metavar="HOST",
+                      help="a name or address clients use for the router (repeatable; "
+                      f"default {', '.join(DEFAULT_ROUTER_HOSTS)})")
+    make.add_argument("--days", type=int, default=30, help="validity, days (default 30)")
+    make.add_argument("--force", action="store_true", help="overwrite an existing set")
+    issue = sub.add_parser("issue", help="add one member's certificate from DIR's CA")
+    issue.add_argument("--out", required=True, type=Path, metavar="DIR")
+    issue.add_argument("--name", required=True, help="common name, e.g. agent-7 or viewer")
+    issue.add_argument("--days", type=int, default=30)
+    shell.add_log_option(p)
+    return p
+
+
+def _run(ns: argparse.Namespace, stop: object) -> int:
+    from swarm.app.scenarios import load_scenario
+
+    if ns.days < 1:
+        raise ConfigError(f"--days: must be >= 1, got {ns.days}")
+    if ns.action == "issue":
+        issue_member(ns.out, ns.name, ns.days)
+        print(f"issued {ns.name} in {ns.out}")
+        return 0
+    if (ns.out / "ca.pem").exists() and not ns.force:
+        raise ConfigError(f"--out: {ns.out} already holds credentials (--force replaces them)")
+    sc = load_scenario(ns.scenario)
+    make_swarm_credentials(sc, ns.out, ns.swarm, ns.router_host or DEFAULT_ROUTER_HOSTS,
+                           ns.days)
+    print(f"wrote credentials for {sc.name} ({sc.n_agents} agents) in {ns.out}")
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+
+    def parse() -> tuple[argparse.Namespace, argparse.Namespace]:
+        ns = parser.parse_args(argv)
+        return ns, ns
+
+    return shell.run_process(parser.prog, parse, _run)
+
+
+__all__ = ["build_parser", "main", "make_swarm_credentials", "vehicle_key_file"]
+
+
+if __name__ == "__main__":
+    sys.exit(main())
