@@ -57,8 +57,10 @@ class PacketBuffer:
 
 
 def _reject_unsigned(mav: Any, msg_id: int) -> bool:
-    reason = "mavlink1" if getattr(mav, "_frame_is_v1", False) else "unsigned"
-    _rejections(mav.signing)[reason] += 1
+    # pymavlink also asks after a failed signature check, already counted by its reason.
+    if not getattr(mav, "_signature_failed", False):
+        reason = "mavlink1" if getattr(mav, "_frame_is_v1", False) else "unsigned"
+        _rejections(mav.signing)[reason] += 1
     return False
 
 
@@ -73,12 +75,19 @@ class _Codec(mavlink.MAVLink):
     """pymavlink's MAVLink with a signature check that verifies before it records."""
 
     _frame_is_v1 = False
+    _signature_failed = False
 
     def decode(self, msgbuf: bytearray) -> Any:
         self._frame_is_v1 = len(msgbuf) > 0 and msgbuf[0] == mavlink.PROTOCOL_MARKER_V1
+        self._signature_failed = False
         return super().decode(msgbuf)
 
     def check_signature(self, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:  # noqa: N803 (pymavlink's names)
+        ok = self._check_signature(msgbuf, srcSystem, srcComponent)
+        self._signature_failed = not ok
+        return ok
+
+    def _check_signature(self, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:  # noqa: N803
         signing = self.signing
         reasons = _rejections(signing)
         expected = hashlib.sha256(signing.secret_key + bytes(msgbuf[:-6])).digest()[:6]

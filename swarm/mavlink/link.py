@@ -154,6 +154,7 @@ class VehicleLink(Protocol):
     def send_velocity(self, vn: float, ve: float, yaw: float | None = None) -> None: ...
     def latest_position(self) -> PositionFix | None: ...
     def latest_heartbeat(self) -> Heartbeat | None: ...
+    def silence_s(self) -> float: ...
     @property
     def mode(self) -> str | None: ...
     @property
@@ -193,6 +194,7 @@ class _LinkBase(ABC):
         self._heartbeat: Heartbeat | None = None
         self._heartbeats = 0
         self._local: LocalPosition | None = None
+        self._last_heard: float | None = None  # link clock at the last valid vehicle message
         self._acks: dict[int, CommandAck] = {}
         self._ack_counts: Counter[int] = Counter()
         self._texts: deque[tuple[float, int, str]] = deque(maxlen=64)
@@ -249,6 +251,8 @@ class _LinkBase(ABC):
                     continue
                 from_vehicle = True
                 self._on_message(msg)
+            if from_vehicle:
+                self._last_heard = self._clock()
             self._cond.notify_all()
         return from_vehicle
 
@@ -472,6 +476,13 @@ class _LinkBase(ABC):
         with self._cond:
             return self._heartbeat
 
+    def silence_s(self) -> float:
+        """Seconds on the link's clock since the last valid message from the vehicle
+        (heartbeat or telemetry); inf before the first."""
+        with self._cond:
+            heard = self._last_heard
+        return math.inf if heard is None else max(self._clock() - heard, 0.0)
+
     def latest_position(self) -> PositionFix | None:
         """(north, east, stamp) from the last LOCAL_POSITION_NED, or None before the first."""
         with self._cond:
@@ -507,7 +518,11 @@ class MavlinkVehicleLink(_LinkBase):
     listen: 'HOST:PORT' to bind (default 0.0.0.0:14540 + instance; port 0 picks a
     free one, see `local_address`). vehicle: where to send; default None = learn it
     from the vehicle's own packets (as an offboard program on PX4 SITL does). A
-    signing_key (32 bytes) signs every message sent and drops unsigned ones received.
+    signing_key (32 bytes) signs every message sent and drops unsigned ones received,
+    and pins the peer: the link then talks only to `vehicle` (default the SITL
+    address 127.0.0.1:14580 + instance) and drops every datagram from another
+    address (counted as 'wrong_source_address') before decoding it, so no packet,
+    whatever system id it claims, moves where setpoints go.
     Source ids default to (agent id, MAV_COMP_ID_ONBOARD_COMPUTER = 191).
     """
 
@@ -545,7 +560,10 @@ class MavlinkVehicleLink(_LinkBase):
             self._listen = ("0.0.0.0", px4_sitl_ports(inst, port_base)[0])
         else:
             self._listen = parse_udp_address(listen)
+        if vehicle is None and signing_key is not None:
+            vehicle = ("127.0.0.1", px4_sitl_ports(inst, port_base)[1])
         self._explicit_vehicle = None if vehicle is None else parse_udp_address(vehicle)
+        self._pinned = signing_key is not None  # only the configured address is heard
         self._vehicle_addr: tuple[str, int] | None = None
         self._heartbeat_period = 1.0 / heartbeat_hz if heartbeat_hz > 0 else None
         self._sock: socket.socket | None = None
@@ -644,6 +662,10 @@ class MavlinkVehicleLink(_LinkBase):
             except OSError:  # ICMP port-unreachable echoes, or closed
                 with self._cond:
                     self.counters["receive_errors"] += 1
+                continue
+            if self._pinned and addr != self._vehicle_addr:
+                with self._cond:
+                    self.counters["wrong_source_address"] += 1
                 continue
             if self._ingest(data) and self._explicit_vehicle is None:
                 with self._cond:

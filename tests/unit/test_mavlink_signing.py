@@ -115,6 +115,7 @@ def test_unsigned_mavlink1_and_wrongly_signed_frames_are_rejected_by_reason():
     for reason, data in cases.items():
         msgs, dropped = decode_datagram(rx, data)
         assert msgs == [] and dropped["signature_rejected"] == 1 and dropped[reason] == 1, reason
+        assert sum(n for k, n in dropped.items() if k.startswith("rejected_")) == 1, dropped
     # A signed sender's MAVLink 1 frame is unsigned too (MAVLink 1 has no signature).
     msgs, dropped = decode_datagram(rx, _packet(ARM, key=KEY, mavlink1=True))
     assert msgs == [] and dropped["rejected_mavlink1"] == 1
