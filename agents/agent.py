@@ -48,7 +48,8 @@ class AgentConfig(BaseModel):
         None, description="HOST:PORT this agent binds for MAVLink (default 0.0.0.0:"
         "PORT_BASE+id-1, the PX4 SITL offboard port)", json_schema_extra={"metavar": "HOST:PORT"})
     vehicle_address: str | None = Field(
-        None, description="HOST:PORT of the vehicle (default: learned from its packets)",
+        None, description="HOST:PORT of the vehicle (default: learned from its packets; with "
+        "a signing key 127.0.0.1:PORT_BASE+40+id-1, and only that address is heard)",
         json_schema_extra={"flag": "--vehicle", "metavar": "HOST:PORT"})
     port_base: int = Field(14540, ge=1, le=65535 - 255, description="PX4 offboard port base",
                            json_schema_extra={"env": "PORT_BASE", "metavar": "P"})
@@ -88,6 +89,10 @@ class AgentConfig(BaseModel):
     heartbeat_timeout_s: float = Field(15.0, gt=0.0, description="wall s to wait for the "
                                        "vehicle's first heartbeat and position",
                                        json_schema_extra={"metavar": "S"})
+    vehicle_timeout_s: float = Field(
+        1.0, gt=0.0, description="sim s without a heartbeat or telemetry after which the "
+        "vehicle is lost: the agent stops publishing its state (never a frozen position) "
+        "until it returns; lost at exit = exit 1", json_schema_extra={"metavar": "S"})
     network: NetworkConfig = NetworkConfig()
 
 
@@ -171,6 +176,7 @@ def _fly(sc, config, clock, transport, vehicle, stop, rng) -> int:
     lateness = BoundedStats()  # wall s each tick woke after its schedule
     t_reclaim = -np.inf
     left_offboard = False
+    vehicle_lost = False
     wall_start, cpu_start = time.monotonic(), time.process_time()
     if config.stats_file:
         transport.latency_clock = clock.now
@@ -181,6 +187,16 @@ def _fly(sc, config, clock, transport, vehicle, stop, rng) -> int:
             lateness.add(clock.wall_seconds(t - t_next))
             if config.duration_s is not None and t >= config.duration_s:
                 break
+            lost = vehicle.silence_s() > config.vehicle_timeout_s
+            if lost != vehicle_lost:
+                vehicle_lost = lost
+                _report_vehicle(aid, vehicle, lost, config)
+            if lost:
+                # Nothing to publish but a frozen position; the vehicle, if it only lost
+                # its downlink, is asked to stand still.
+                _hold_still(vehicle)
+                t_next = max(t_next + period, clock.now())
+                continue
             fix = vehicle.latest_position()
             position = np.array([fix.north, fix.east])
             neighbours = transport.latest_states(t, config.staleness_s)
@@ -240,17 +256,48 @@ def _fly(sc, config, clock, transport, vehicle, stop, rng) -> int:
                 overruns += 1
                 t_next = clock.now() + period
     finally:
-        log.info("agent %d: stopping (hold, disarm); %d overruns; drops %s", aid, overruns,
-                 transport.dropped)
+        vehicle_lost = vehicle_lost or vehicle.silence_s() > config.vehicle_timeout_s
+        log.info("agent %d: stopping (%s); %d overruns; drops %s", aid,
+                 "vehicle lost: not commanding it" if vehicle_lost else "hold, disarm",
+                 overruns, transport.dropped)
         if config.stats_file:
             _write_stats(config.stats_file, sc, lateness, overruns, wall_start, cpu_start,
                          list(transport.state_latencies), config.time_scale)
-        for action in (vehicle.hold, lambda: vehicle.disarm(force=True)):
+        # A lost vehicle would only time out each command (seconds apiece).
+        actions = () if vehicle_lost else (vehicle.hold, lambda: vehicle.disarm(force=True))
+        for action in actions:
             try:
                 action()
             except SwarmError as err:
                 log.warning("agent %d: %s", aid, err)
-    return 0
+    if vehicle_lost:
+        log.error("agent %d: vehicle lost at exit (silent for > %.1f s)", aid,
+                  config.vehicle_timeout_s)
+        return shell.EXIT_LINK_FAILURE
+    return shell.EXIT_OK
+
+
+def _report_vehicle(aid: int, vehicle, lost: bool, config: AgentConfig) -> None:
+    """Log a vehicle loss once, and its return; a returning vehicle that restarted
+    (disarmed) is armed again if the agent reclaims OFFBOARD."""
+    if lost:
+        log.warning("agent %d: vehicle silent for > %.1f s (no heartbeat or telemetry); "
+                    "not publishing state until it returns", aid, config.vehicle_timeout_s)
+        return
+    log.info("agent %d: vehicle is back", aid)
+    if config.reclaim_offboard and not vehicle.armed:
+        try:
+            vehicle.arm()
+            log.info("agent %d: vehicle re-armed", aid)
+        except SwarmError as err:
+            log.warning("agent %d: could not re-arm the vehicle: %s", aid, err)
+
+
+def _hold_still(vehicle) -> None:
+    try:
+        vehicle.send_velocity(0.0, 0.0)
+    except SwarmError:
+        pass  # the link is what failed; its loss is already reported
 
 
 def _write_stats(path, sc, lateness: BoundedStats, overruns, wall_start, cpu_start,
