@@ -153,8 +153,9 @@ def _signing_persistence(
             last_saved = state
         except OSError as err:
             endpoint.counters["signing_state_save_errors"] += 1
-            log.warning("vehicle %d: cannot save signing state to %s: %s", config.agent_id,
-                        path, err)
+            if endpoint.counters["signing_state_save_errors"] == 1:  # once, not every second
+                log.warning("vehicle %d: cannot save signing state to %s (its folder must be "
+                            "writable): %s", config.agent_id, path, err)
 
     save(force=True)  # the file exists (and is writable) from the start
     return save
