@@ -118,9 +118,14 @@ def run(config: AgentConfig, stop_event: threading.Event | None = None,
                      config.time_scale)
     aid = config.agent_id
     if transport is None:
+        from swarm.net.acl import agent_name
         from swarm.net.zenoh_transport import ZenohTransport
 
-        transport = ZenohTransport(config.network)
+        # Under access control an agent may watch only its in-neighbours' tokens.
+        transport = ZenohTransport(config.network, identity=agent_name(aid),
+                                   watch_all_alive=False)
+    # Neighbour states stamped beyond the clock tolerance in the future are dropped.
+    transport.sim_clock = clock.now
     if vehicle is None:
         from swarm.mavlink.link import MavlinkVehicleLink
 
@@ -191,6 +196,11 @@ def _fly(sc, config, clock, transport, vehicle, stop, rng) -> int:
             if lost != vehicle_lost:
                 vehicle_lost = lost
                 _report_vehicle(aid, vehicle, lost, config)
+                # Absent while the vehicle is: neighbours and the launcher see it go.
+                if lost:
+                    transport.withdraw_alive(aid)
+                else:
+                    transport.declare_alive(aid)
             if lost:
                 # Nothing to publish but a frozen position; the vehicle, if it only lost
                 # its downlink, is asked to stand still.

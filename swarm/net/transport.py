@@ -399,6 +399,15 @@ class Transport(ABC):
         """Hold the liveliness token ``{swarm}/alive/agent/{id}`` until close."""
         self._declare_token(self.keys.alive_agent(agent_id))
 
+    def withdraw_alive(self, agent_id: int) -> None:
+        """Undeclare the token of declare_alive (e.g. while its vehicle is lost), so
+        neighbours and the launcher see the agent as absent; declare_alive brings it back."""
+        key = self.keys.alive_agent(agent_id)
+        with self._lock:
+            handle = self._tokens.pop(key, None)
+        if handle is not None:
+            self._release(handle)
+
     def declare_alive_role(self, role: str) -> None:
         """Hold the liveliness token ``{swarm}/alive/{role}`` (e.g. "plume") until close."""
         self._declare_token(self.keys.alive_role(role))

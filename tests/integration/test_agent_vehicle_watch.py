@@ -7,8 +7,6 @@ the vehicle comes back: they resume; SIGTERM while the vehicle is gone: exit 1.
 from __future__ import annotations
 
 import signal
-import subprocess
-import sys
 import threading
 import time
 
@@ -26,13 +24,6 @@ pytestmark = [pytest.mark.integration, pytest.mark.system]
 
 STARTUP_S = 60.0
 LOSS_S = 1.0  # the agent's --vehicle-timeout, sim s (= wall s at time scale 1)
-
-
-def _router_args() -> list[str]:
-    """`--insecure` where the router has access control (it then refuses to start without)."""
-    out = subprocess.run([sys.executable, "-m", "swarm.app.router", "--help"],
-                         capture_output=True, text=True, timeout=60).stdout
-    return ["--insecure"] if "--insecure" in out else []
 
 
 class Arrivals:
@@ -54,7 +45,7 @@ class Arrivals:
 def test_agent_stops_publishing_while_its_vehicle_is_gone(procs):
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     base = free_udp_base(1)
-    router = procs.start("router", "swarm.app.router", *_router_args(), "--listen", endpoint)
+    router = procs.start("router", "swarm.app.router", "--insecure", "--listen", endpoint)
     wait_for_router(endpoint, 30.0, router, procs.log_dir / "router.log")
     clock = SimClock.starting_now(1.0, delay_s=2.0)
     common = ["--epoch", repr(clock.epoch), "--time-scale", "1.0"]
@@ -77,11 +68,14 @@ def test_agent_stops_publishing_while_its_vehicle_is_gone(procs):
         assert late == [], f"{len(late)} states after the vehicle died:\n{procs.log('agent')}"
         assert arrivals.since(killed), "states stopped before the vehicle died"
         assert procs.log("agent").count("vehicle silent for") == 1
+        # ... and it withdrew its liveliness token: the swarm sees it as absent.
+        assert wait_until(lambda: 1 not in tr.alive_members(), 5.0), tr.alive_members()
 
         procs.start("vehicle-again", *vehicle_args)
         back = time.monotonic()
         assert wait_until(lambda: len(arrivals.since(back)) > 20, STARTUP_S), procs.log("agent")
         assert "vehicle is back" in procs.log("agent")
+        assert wait_until(lambda: 1 in tr.alive_members(), 5.0), "its token did not return"
         assert agent.poll() is None
 
         procs.kill9("vehicle-again")
