@@ -131,8 +131,8 @@ class Supervisor:
             code = proc.poll()
             if code is None or name in self._due or self._recorded(name, proc):
                 continue
-            death = {"process": name, "at_s": round(sim_t, 2), "exit_code": code,
-                     "pid": proc.pid, "restarted_at_s": None}
+            death = {"process": name, "at_s": round(sim_t, 2), "at_unix_s": time.time(),
+                     "exit_code": code, "pid": proc.pid, "restarted_at_s": None}
             self.deaths.append(death)
             k = self._restarts.get(name, 0)
             if self.policy == "on-failure" and k < self.max_restarts:
@@ -149,6 +149,7 @@ class Supervisor:
                 self._restarts[name] = self._restarts.get(name, 0) + 1
                 self.group.restart(name)
                 death["restarted_at_s"] = round(sim_t, 2)
+                death["restarted_at_unix_s"] = time.time()
                 log.info("%s restarted at t = %.1f s", name, sim_t)
 
     def _recorded(self, name: str, proc) -> bool:

@@ -28,6 +28,10 @@ _log = logging.getLogger(__name__)
 ZENOH_DEFAULT_PORT = 7447
 """The port zenohd listens on by default (its own default endpoint is tcp/[::]:7447)."""
 
+#: How often a session retries its connect endpoints after losing them (zenoh's default
+#: backs off to 4 s, so a member came back up to 4 s after its router did).
+RECONNECT = {"period_init_ms": 200, "period_max_ms": 500, "period_increase_factor": 1.5}
+
 _ZENOH_SOURCE = re.compile(r"\s+at\s+\S+\.rs:\d+\.?")
 
 
@@ -84,6 +88,8 @@ def to_zenoh_config(cfg: NetworkConfig, identity: str | None = None) -> zenoh.Co
     if cfg.listen:
         items.append(("listen", "listen/endpoints", cfg.listen))
     items.append(("scouting_multicast", "scouting/multicast/enabled", cfg.scouting_multicast))
+    if cfg.config_file is None:
+        items.append(("connect", "connect/retry", RECONNECT))
     if cfg.credentials is not None:
         items.append(("credentials", "transport/link/tls", tls_section(cfg, identity)))
         if cfg.mode == "router":
@@ -267,6 +273,7 @@ class ZenohTransport(Transport):
 
 
 __all__ = [
+    "RECONNECT",
     "ZENOH_DEFAULT_PORT",
     "ZenohTransport",
     "open_session",

@@ -1,0 +1,141 @@
+"""Lose any part, keep flying: kill -9 of each kind of process during a secure launch.
+
+One `swarm launch` of plume-consensus+ (credentials, ACL, signed MAVLink) runs on a
+thread; the test kills, one after the other, an agent, a vehicle, the plume server
+and the router, each with SIGKILL, and checks that the launcher recorded each death,
+restarted the process, and that the whole swarm was flying again afterwards. The
+figures (time to detect, time to resume) are printed for docs/reliability.md.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import free_tcp_port, wait_until
+
+from swarm.app.launcher import free_udp_base, launch
+from swarm.net.acl import VIEWER
+from swarm.net.messages import AgentState
+from swarm.net.netconfig import NetworkConfig
+from swarm.net.zenoh_transport import ZenohTransport
+
+pytestmark = [pytest.mark.integration, pytest.mark.system]
+
+TIME_SCALE = 2.0
+
+
+def _pids(*needles: str) -> list[int]:
+    """PIDs of processes whose command line contains every needle."""
+    out = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            cmd = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode()
+        except OSError:
+            continue
+        if all(n in cmd for n in needles) and int(entry.name) != os.getpid():
+            out.append(int(entry.name))
+    return out
+
+
+def _kill9(*needles: str) -> tuple[float, float]:
+    """SIGKILL the one process matching needles; (monotonic, UNIX) time of the kill."""
+    pids = _pids(*needles)
+    assert len(pids) == 1, (needles, pids)
+    os.kill(pids[0], signal.SIGKILL)
+    return time.monotonic(), time.time()
+
+
+def test_kill9_of_each_kind_of_process_leaves_the_swarm_flying(tmp_path):
+    out = tmp_path / "run"
+    port, base = free_tcp_port(), free_udp_base(4)
+    result: dict = {}
+    stop = threading.Event()
+
+    def run() -> None:
+        try:
+            result["summary"] = launch("plume-consensus+", out, time_scale=TIME_SCALE,
+                                       duration_s=150.0, router_port=port, port_base=base,
+                                       stop_event=stop)
+        except Exception as err:  # surfaced below
+            result["error"] = err
+
+    thread = threading.Thread(target=run, daemon=True)
+    thread.start()
+    try:
+        _kill_each_kind(out, port, base, result, thread)
+    finally:  # a failed check must not leave the launch's processes behind
+        stop.set()
+        thread.join(timeout=120.0)
+
+
+def _kill_each_kind(out: Path, port: int, base: int, result: dict, thread) -> None:
+    stats = out / "logs" / "agent2.json"
+    # The agents start once the router accepts sessions.
+    assert wait_until(lambda: (out / "logs" / "agent1.log").exists(), 60.0)
+    arrivals: dict[int, list[float]] = {i: [] for i in range(1, 5)}
+    viewer = ZenohTransport(NetworkConfig(connect=[f"tls/127.0.0.1:{port}"],
+                                          credentials=out / "credentials"), identity=VIEWER,
+                            watch_all_alive=False)
+    viewer.subscribe(viewer.keys.all_states(), AgentState,
+                     lambda m: arrivals[m.agent_id].append(time.monotonic()), maxlen=1)
+    assert wait_until(lambda: all(len(v) > 50 for v in arrivals.values()), 90.0), (
+        {i: len(v) for i, v in arrivals.items()})
+    time.sleep(5.0)
+    victims = [
+        ("agent2", ("-m swarm agent", "--id 2", str(stats))),
+        ("vehicle3", ("-m swarm vehicle", "--id 3", f"--port-base {base}")),
+        ("plume", ("-m swarm plume-server", f"127.0.0.1:{port}")),
+        ("router", ("-m swarm router", f"tls/127.0.0.1:{port}")),
+    ]
+    killed_at = {}
+    for name, needles in victims:
+        killed_at[name] = _kill9(*needles)
+        # Back when a process with the same command line runs again.
+        assert wait_until(lambda n=needles: len(_pids(*n)) == 1, 30.0), f"{name} not restarted"
+        time.sleep(8.0)
+    thread.join(timeout=300.0)
+    viewer.close()
+    assert "error" not in result, result.get("error")
+    summary = result["summary"]
+    # The first death of each victim is the kill (a member may die again of a kill:
+    # a plume server that opens its session while the router is down exits 1).
+    deaths: dict[str, dict] = {}
+    for d in summary["deaths"]:
+        deaths.setdefault(d["process"], d)
+    assert set(deaths) == {name for name, _ in victims}, summary["deaths"]
+    assert all(d["restarted_at_s"] is not None for d in summary["deaths"]), summary["deaths"]
+    assert summary["dead_at_end"] == []
+    # Every agent kept publishing to the end (the recorder heard all four lately).
+    series = np.load(out / "timeseries.npz")
+    assert np.isfinite(series["x"][-1]).all()
+    end = summary["states_recorded"]
+    assert all(int(end[str(i)]) > 100 for i in range(1, 5)), end
+    # Time to resume (wall s): from the kill to the end of the first gap > 0.3 s in
+    # each agent's states; 0 where no agent's states paused.
+    for name, d in deaths.items():
+        mono, unix = killed_at[name]
+        resume = max(_resumed_after(arrivals[i], mono) for i in range(1, 5))
+        print(f"{name}: killed at t = {d['at_s']:.1f} s sim, death seen "
+              f"{d['at_unix_s'] - unix:.2f} s wall after, restarted at "
+              f"{d['restarted_at_s']:.1f} s sim; states flowing again {resume:.2f} s wall "
+              f"after the kill, {resume - (d['restarted_at_unix_s'] - unix):.2f} s after "
+              "the restart")
+        assert resume < 15.0, (name, resume)
+    assert all(v[-1] > killed_at["router"][0] + 5.0 for v in arrivals.values())
+
+
+def _resumed_after(times: list[float], t_kill: float, gap_s: float = 0.3) -> float:
+    """Wall s from t_kill to the end of the first pause > gap_s in times that starts
+    within 5 s after it; 0.0 if the stream did not pause."""
+    t = np.array(times)
+    t = t[t >= t_kill - gap_s]
+    gaps = np.flatnonzero((np.diff(t) > gap_s) & (t[:-1] < t_kill + 5.0))
+    return float(t[gaps[0] + 1] - t_kill) if gaps.size else 0.0
