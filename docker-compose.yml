@@ -155,7 +155,7 @@ services:
     command:
       - sh
       - -c
-      - exec swarm router --listen "tcp/0.0.0.0:$${ROUTER_PORT}"
+      - exec swarm router --insecure --listen "tcp/0.0.0.0:$${ROUTER_PORT}"
     ports:
       - "127.0.0.1:${ROUTER_PORT:-7447}:${ROUTER_PORT:-7447}"
     healthcheck:

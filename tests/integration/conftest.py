@@ -40,8 +40,12 @@ class Procs:
         self.procs: dict[str, subprocess.Popen] = {}
 
     def start(self, name: str, *args: str) -> subprocess.Popen:
+        return self.start_cmd(name, [sys.executable, "-m", *args])
+
+    def start_cmd(self, name: str, argv: list[str]) -> subprocess.Popen:
+        """Start argv (e.g. `ip netns exec NS python -m ...`) with its log in log_dir."""
         log = open(self.log_dir / f"{name}.log", "a")  # noqa: SIM115 (closed with the child)
-        proc = subprocess.Popen([sys.executable, "-m", *args], stdout=log,
+        proc = subprocess.Popen(argv, stdout=log,
                                 stderr=subprocess.STDOUT, start_new_session=True,
                                 env={**os.environ, "PYTHONUNBUFFERED": "1"})
         log.close()
