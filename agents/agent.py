@@ -31,6 +31,8 @@ from swarm.runtime import agent_logic
 from swarm.runtime.clock import SimClock
 from swarm.runtime.loopstats import BoundedStats
 
+#: The vehicle-loss timeout is never shorter than this, wall s (see vehicle_timeout_s).
+VEHICLE_LOSS_WALL_FLOOR_S = 1.0
 log = logging.getLogger("swarm.agent")
 
 
@@ -92,7 +94,9 @@ class AgentConfig(BaseModel):
     vehicle_timeout_s: float = Field(
         1.0, gt=0.0, description="sim s without a heartbeat or telemetry after which the "
         "vehicle is lost: the agent stops publishing its state (never a frozen position) "
-        "until it returns; lost at exit = exit 1", json_schema_extra={"metavar": "S"})
+        "until it returns; lost at exit = exit 1 (never less than 1 wall s: a sped-up "
+        "run on a busy host must not call a scheduling stall a loss)",
+        json_schema_extra={"metavar": "S"})
     network: NetworkConfig = NetworkConfig()
 
 
@@ -182,6 +186,8 @@ def _fly(sc, config, clock, transport, vehicle, stop, rng) -> int:
     t_reclaim = -np.inf
     left_offboard = False
     vehicle_lost = False
+    # Sim s of silence that mean a lost vehicle: the option, at least 1 wall s.
+    loss_after_s = max(config.vehicle_timeout_s, VEHICLE_LOSS_WALL_FLOOR_S * clock.time_scale)
     wall_start, cpu_start = time.monotonic(), time.process_time()
     if config.stats_file:
         transport.latency_clock = clock.now
@@ -192,7 +198,7 @@ def _fly(sc, config, clock, transport, vehicle, stop, rng) -> int:
             lateness.add(clock.wall_seconds(t - t_next))
             if config.duration_s is not None and t >= config.duration_s:
                 break
-            lost = vehicle.silence_s() > config.vehicle_timeout_s
+            lost = vehicle.silence_s() > loss_after_s
             if lost != vehicle_lost:
                 vehicle_lost = lost
                 _report_vehicle(aid, vehicle, lost, config)
@@ -266,7 +272,7 @@ def _fly(sc, config, clock, transport, vehicle, stop, rng) -> int:
                 overruns += 1
                 t_next = clock.now() + period
     finally:
-        vehicle_lost = vehicle_lost or vehicle.silence_s() > config.vehicle_timeout_s
+        vehicle_lost = vehicle_lost or vehicle.silence_s() > loss_after_s
         log.info("agent %d: stopping (%s); %d overruns; drops %s", aid,
                  "vehicle lost: not commanding it" if vehicle_lost else "hold, disarm",
                  overruns, transport.dropped)

@@ -76,6 +76,10 @@ def _cmd_bench(ns: argparse.Namespace) -> int:
         from swarm.bench.system import main as system_main
 
         return system_main(ns.rest)
+    if ns.suite == "soak":
+        from swarm.bench.soak import main as soak_main
+
+        return soak_main(ns.rest)
     if ns.suite == "search":
         from swarm.bench.search import main_search
 
@@ -114,8 +118,10 @@ def build_parser() -> argparse.ArgumentParser:
         "throughput, simulator agent-steps/s at 4/64/1024 agents. search: localization "
         "benchmark of the paper's method against baselines (`swarm bench search --help`). "
         "system: Zenoh latency, control-loop jitter, CPU/memory per process, largest swarm "
-        "(`swarm bench system --help`).")
-    p.add_argument("suite", nargs="?", choices=["core", "search", "system"], default="core",
+        "(`swarm bench system --help`). soak: each process's memory over a long secure "
+        "launch (`swarm bench soak --help`).")
+    p.add_argument("suite", nargs="?", choices=["core", "search", "system", "soak"],
+                   default="core",
                    help="which benchmark (default core)")
     p.add_argument("rest", nargs=argparse.REMAINDER, help="options of the search/system suite")
     p.set_defaults(func=_cmd_bench)

@@ -56,7 +56,8 @@ yaml = pytest.importorskip("yaml")  # PyYAML: only this test needs it
 
 COMPOSE_FILE = Path(__file__).resolve().parents[2] / "docker-compose.yml"
 
-TIME_SCALE = 3.0  # sim s per wall s: the 170 s deadline is 57 s of wall time
+TIME_SCALE = 2.0  # sim s per wall s: the 170 s deadline is 85 s of wall time (at 3 the
+# 10 processes of a busy 2-core VM fell behind their loops and the search with them)
 STARTUP_S = 10.0  # wall s from launch to sim t = 0 (the test's SWARM_EPOCH)
 DEADLINE_SIM_S = 170.0  # converged by this sim time (the scenario lasts 180 s; seen: 66-109 s)
 HEALTHY_TIMEOUT_S = 30.0  # wall s for a dependency to pass its healthcheck
@@ -448,7 +449,7 @@ def test_compose_file_layout():
     assert vehicles == [f"vehicle{i}" for i in range(1, sc.n_agents + 1)]
     for name, service in services.items():
         env = environment(service)
-        assert env["SWARM_EPOCH"] == "0.000" and env["TIME_SCALE"] == "3", name
+        assert env["SWARM_EPOCH"] == "0.000" and env["TIME_SCALE"] == f"{TIME_SCALE:g}", name
         if name.startswith(("agent", "vehicle")):
             assert env["AGENT_ID"] == name.removeprefix("agent").removeprefix("vehicle"), name
         script = shell_script(service)
