@@ -17,7 +17,12 @@ from pathlib import Path
 import pytest
 from conftest import wait_until
 from pymavlink.dialects.v20 import common as mavlink
-from test_vehicle_mavlink import STARTUP_S, STILL, VehicleProcess
+from test_vehicle_mavlink import (  # noqa: F401  (start_vehicle: the shared fixture)
+    STARTUP_S,
+    STILL,
+    VehicleProcess,
+    start_vehicle,
+)
 
 from swarm.mavlink.codec import decode_datagram, new_codec
 from swarm.mavlink.keys import default_state_path, write_signing_key
@@ -86,20 +91,6 @@ class Station:
 
     def close(self) -> None:
         self.sock.close()
-
-
-@pytest.fixture
-def start_vehicle(tmp_path):
-    started: list[VehicleProcess] = []
-
-    def start(*args: str) -> VehicleProcess:
-        vp = VehicleProcess(list(args), tmp_path / f"vehicle-{len(started)}.log")
-        started.append(vp)
-        return vp
-
-    yield start
-    for vp in started:  # nothing is left running, whatever the test did
-        vp.cleanup()
 
 
 @pytest.fixture
