@@ -62,47 +62,70 @@ SWARM_COMMAND = ("-m", "swarm")
 MODE_CODES = {"idle": 0, "surge": 1, "cast": 2, "search": 3, "hold": 0}
 
 
+#: Columns of a recorded state row (Recorder.rows): sim s, m, m, m, m, m/s, -, code.
+ROW_FIELDS = ("stamp", "x_n", "x_e", "ref_n", "ref_e", "eps_n", "eps_e", "s_n", "s_e",
+              "u_n", "u_e", "concentration", "mode")
+
+
+def state_row(msg: AgentState) -> tuple[float, ...]:
+    """One AgentState as a row of ROW_FIELDS (about 10x smaller than the message)."""
+    return (msg.stamp, *msg.position, *msg.reference, *msg.eps, *msg.s, *msg.velocity,
+            msg.concentration, float(MODE_CODES.get(msg.mode, 0)))
+
+
 class Recorder:
-    """Keeps every AgentState heard on the wire (callbacks only append)."""
+    """Keeps every AgentState heard on the wire as a compact row (callbacks only append).
+
+    Rows, not messages: a launch records every state of every agent (200 per
+    second for 4 agents at 50 Hz), and a pydantic message per state grew the
+    launcher by tens of MB a minute."""
 
     def __init__(self) -> None:
         self.lock = threading.Lock()
-        self.states: dict[int, list[AgentState]] = {}
+        self.rows: dict[int, list[tuple[float, ...]]] = {}
+        self.last: dict[int, AgentState] = {}
         self.truth: PlumeTruth | None = None
 
     def on_state(self, msg: AgentState) -> None:
+        row = state_row(msg)
         with self.lock:
-            self.states.setdefault(msg.agent_id, []).append(msg)
+            self.rows.setdefault(msg.agent_id, []).append(row)
+            self.last[msg.agent_id] = msg
 
     def on_truth(self, msg: PlumeTruth) -> None:
         self.truth = msg
 
     def latest(self) -> dict[int, AgentState]:
         with self.lock:
-            return {i: v[-1] for i, v in self.states.items() if v}
+            return dict(self.last)
+
+    def arrays(self) -> dict[int, np.ndarray]:
+        """{agent id: (K, len(ROW_FIELDS)) rows sorted by stamp}."""
+        with self.lock:
+            items = {i: list(v) for i, v in self.rows.items() if v}
+        out = {}
+        for i, rows in items.items():
+            arr = np.array(rows, dtype=float)
+            out[i] = arr[np.argsort(arr[:, 0], kind="stable")]
+        return out
 
 
-def resample(states: dict[int, list[AgentState]], n: int, times: np.ndarray) -> dict:
-    """Latest-before values of each agent on a uniform time grid."""
+def resample(states: dict[int, np.ndarray], n: int, times: np.ndarray) -> dict:
+    """Latest-before values of each agent on a uniform time grid; states from
+    Recorder.arrays()."""
     out = {k: np.full((times.size, n, 2), np.nan) for k in ("x", "ref", "eps", "s", "u")}
     conc = np.zeros((times.size, n))
     modes = np.zeros((times.size, n), dtype=np.int8)
-    for aid, seq in states.items():
-        if not 1 <= aid <= n or not seq:
+    cols = {"x": 1, "ref": 3, "eps": 5, "s": 7, "u": 9}
+    for aid, rows in states.items():
+        if not 1 <= aid <= n or rows.size == 0:
             continue
-        seq = sorted(seq, key=lambda m: m.stamp)
-        stamps = np.array([m.stamp for m in seq])
-        idx = np.searchsorted(stamps, times, side="right") - 1
-        i = aid - 1
-        for k, j in enumerate(idx):
-            m = seq[max(j, 0)]
-            out["x"][k, i] = m.position
-            out["ref"][k, i] = m.reference
-            out["eps"][k, i] = m.eps
-            out["s"][k, i] = m.s
-            out["u"][k, i] = m.velocity
-            conc[k, i] = m.concentration
-            modes[k, i] = MODE_CODES.get(m.mode, 0)
+        idx = np.maximum(np.searchsorted(rows[:, 0], times, side="right") - 1, 0)
+        picked = rows[idx]
+        for k, c in cols.items():
+            out[k][:, aid - 1] = picked[:, c:c + 2]
+        conc[:, aid - 1] = picked[:, 11]
+        modes[:, aid - 1] = picked[:, 12].astype(np.int8)
     return {**out, "conc": conc, "modes": modes}
 
 
@@ -266,7 +289,7 @@ def launch(scenario_name: str, out_dir: Path, time_scale: float = 1.0,
                     print(f"  t = {max(sim_t, 0):6.1f} / {sc.duration_s:g} s  connected "
                           f"{members}  {info}", flush=True)
                 time.sleep(0.05)
-            states = {i: list(v) for i, v in recorder.states.items()}
+            states = recorder.arrays()
             truth = recorder.truth
             drops = tr.dropped
             dead_at_end = supervisor.dead_at_end()
@@ -277,7 +300,7 @@ def launch(scenario_name: str, out_dir: Path, time_scale: float = 1.0,
         raise SwarmError(f"no agent state was recorded (see {logs}/)")
     dt = 1.0 / sc.rates.record_hz
     times = np.arange(0.0, sc.duration_s + 1e-9, dt)
-    first = min(s[0].stamp for s in states.values() if s)
+    first = min(float(rows[0, 0]) for rows in states.values())
     times = times[times >= first]
     rs = resample(states, n, times)
     filaments = (np.array(truth.filaments, float).reshape(-1, 2) if truth is not None
@@ -393,6 +416,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 __all__ = [
+    "ROW_FIELDS",
     "LaunchOptions",
     "Recorder",
     "Supervisor",
@@ -400,6 +424,7 @@ __all__ = [
     "launch",
     "main",
     "resample",
+    "state_row",
 ]
 
 
