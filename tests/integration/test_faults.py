@@ -9,6 +9,7 @@ figures (time to detect, time to resume) are printed for docs/reliability.md.
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import threading
@@ -20,6 +21,7 @@ import pytest
 from conftest import free_tcp_port, wait_until
 
 from swarm.app.launcher import free_udp_base, launch
+from swarm.core.errors import LinkError
 from swarm.net.acl import VIEWER
 from swarm.net.messages import AgentState
 from swarm.net.netconfig import NetworkConfig
@@ -70,13 +72,14 @@ def test_kill9_of_each_kind_of_process_leaves_the_swarm_flying(tmp_path):
     thread = threading.Thread(target=run, daemon=True)
     thread.start()
     try:
-        _kill_each_kind(out, port, base, result, thread)
+        _kill_each_kind(out, port, base, result, thread, tmp_path)
     finally:  # a failed check must not leave the launch's processes behind
         stop.set()
         thread.join(timeout=120.0)
 
 
-def _kill_each_kind(out: Path, port: int, base: int, result: dict, thread) -> None:
+def _kill_each_kind(out: Path, port: int, base: int, result: dict, thread,
+                    tmp_dir: Path) -> None:
     stats = out / "logs" / "agent2.json"
     # The agents start once the router accepts sessions.
     assert wait_until(lambda: (out / "logs" / "agent1.log").exists(), 60.0)
@@ -88,6 +91,12 @@ def _kill_each_kind(out: Path, port: int, base: int, result: dict, thread) -> No
                      lambda m: arrivals[m.agent_id].append(time.monotonic()), maxlen=1)
     assert wait_until(lambda: all(len(v) > 50 for v in arrivals.values()), 90.0), (
         {i: len(v) for i, v in arrivals.items()})
+    # The default launch's router takes no session without the swarm's certificate.
+    with pytest.raises(LinkError):
+        ZenohTransport(NetworkConfig(mode="client", connect=[f"tcp/127.0.0.1:{port}"]))
+    with pytest.raises(LinkError):
+        ZenohTransport(NetworkConfig(mode="client", connect=[f"tls/127.0.0.1:{port}"],
+                                     config_file=_tls_without_certificate(out, tmp_dir)))
     time.sleep(5.0)
     victims = [
         ("agent2", ("-m swarm agent", "--id 2", str(stats))),
@@ -130,6 +139,15 @@ def _kill_each_kind(out: Path, port: int, base: int, result: dict, thread) -> No
               "the restart")
         assert resume < 15.0, (name, resume)
     assert all(v[-1] > killed_at["router"][0] + 5.0 for v in arrivals.values())
+
+
+def _tls_without_certificate(out: Path, tmp_dir: Path) -> Path:
+    """A zenoh config that trusts the swarm's CA but presents no client certificate."""
+    path = tmp_dir / "no-cert.json5"
+    ca = out / "credentials" / "ca.pem"
+    path.write_text(json.dumps({"transport": {"link": {"tls": {"root_ca_certificate":
+                                                                    str(ca)}}}}))
+    return path
 
 
 def _resumed_after(times: list[float], t_kill: float, gap_s: float = 0.3) -> float:
