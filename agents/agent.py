@@ -31,8 +31,11 @@ from swarm.runtime import agent_logic
 from swarm.runtime.clock import SimClock
 from swarm.runtime.loopstats import BoundedStats
 
-#: The vehicle-loss timeout is never shorter than this, wall s (see vehicle_timeout_s).
-VEHICLE_LOSS_WALL_FLOOR_S = 1.0
+#: The default vehicle-loss timeout is never shorter than this, wall s (MAVSDK's 3 s):
+#: on a busy 2-core host a simulated vehicle's telemetry pauses for over 1 s at times.
+VEHICLE_LOSS_WALL_FLOOR_S = 3.0
+#: A gap between two control ticks longer than this, wall s, is a stall of the agent itself.
+STALL_WALL_S = 0.25
 log = logging.getLogger("swarm.agent")
 
 
@@ -91,12 +94,12 @@ class AgentConfig(BaseModel):
     heartbeat_timeout_s: float = Field(15.0, gt=0.0, description="wall s to wait for the "
                                        "vehicle's first heartbeat and position",
                                        json_schema_extra={"metavar": "S"})
-    vehicle_timeout_s: float = Field(
-        1.0, gt=0.0, description="sim s without a heartbeat or telemetry after which the "
+    vehicle_timeout_s: float | None = Field(
+        None, gt=0.0, description="sim s without a heartbeat or telemetry after which the "
         "vehicle is lost: the agent stops publishing its state (never a frozen position) "
-        "until it returns; lost at exit = exit 1 (never less than 1 wall s: a sped-up "
-        "run on a busy host must not call a scheduling stall a loss)",
-        json_schema_extra={"metavar": "S"})
+        "and withdraws its liveliness until it returns; lost at exit = exit 1 (default: 1 s "
+        "sim but never under 3 wall s, MAVSDK's timeout, since a busy host delays "
+        "telemetry; a value given is used as it is)", json_schema_extra={"metavar": "S"})
     network: NetworkConfig = NetworkConfig()
 
 
@@ -186,8 +189,15 @@ def _fly(sc, config, clock, transport, vehicle, stop, rng) -> int:
     t_reclaim = -np.inf
     left_offboard = False
     vehicle_lost = False
-    # Sim s of silence that mean a lost vehicle: the option, at least 1 wall s.
-    loss_after_s = max(config.vehicle_timeout_s, VEHICLE_LOSS_WALL_FLOOR_S * clock.time_scale)
+    # Sim s of silence that mean a lost vehicle: the option as given, else 1 s sim but at
+    # least VEHICLE_LOSS_WALL_FLOOR_S of wall time.
+    loss_after_s = (config.vehicle_timeout_s if config.vehicle_timeout_s is not None else
+                    max(1.0, VEHICLE_LOSS_WALL_FLOOR_S * clock.time_scale))
+    # The vehicle can be called silent only for as long as this process was listening:
+    # after a stall of its own (a busy host deschedules it), the datagrams queued in the
+    # socket are not read yet, and the silence clock restarts from the wake-up.
+    stall_s = STALL_WALL_S * clock.time_scale
+    listening_since = t_last_tick = clock.now()
     wall_start, cpu_start = time.monotonic(), time.process_time()
     if config.stats_file:
         transport.latency_clock = clock.now
@@ -198,10 +208,13 @@ def _fly(sc, config, clock, transport, vehicle, stop, rng) -> int:
             lateness.add(clock.wall_seconds(t - t_next))
             if config.duration_s is not None and t >= config.duration_s:
                 break
-            lost = vehicle.silence_s() > loss_after_s
+            if t - t_last_tick > stall_s:
+                listening_since = t
+            t_last_tick = t
+            lost = min(vehicle.silence_s(), t - listening_since) > loss_after_s
             if lost != vehicle_lost:
                 vehicle_lost = lost
-                _report_vehicle(aid, vehicle, lost, config)
+                _report_vehicle(aid, vehicle, lost, config, loss_after_s)
                 # Absent while the vehicle is: neighbours and the launcher see it go.
                 if lost:
                     transport.withdraw_alive(aid)
@@ -272,7 +285,8 @@ def _fly(sc, config, clock, transport, vehicle, stop, rng) -> int:
                 overruns += 1
                 t_next = clock.now() + period
     finally:
-        vehicle_lost = vehicle_lost or vehicle.silence_s() > loss_after_s
+        vehicle_lost = vehicle_lost or (
+            min(vehicle.silence_s(), clock.now() - listening_since) > loss_after_s)
         log.info("agent %d: stopping (%s); %d overruns; drops %s", aid,
                  "vehicle lost: not commanding it" if vehicle_lost else "hold, disarm",
                  overruns, transport.dropped)
@@ -287,18 +301,18 @@ def _fly(sc, config, clock, transport, vehicle, stop, rng) -> int:
             except SwarmError as err:
                 log.warning("agent %d: %s", aid, err)
     if vehicle_lost:
-        log.error("agent %d: vehicle lost at exit (silent for > %.1f s)", aid,
-                  config.vehicle_timeout_s)
+        log.error("agent %d: vehicle lost at exit (silent for > %.1f s)", aid, loss_after_s)
         return shell.EXIT_LINK_FAILURE
     return shell.EXIT_OK
 
 
-def _report_vehicle(aid: int, vehicle, lost: bool, config: AgentConfig) -> None:
+def _report_vehicle(aid: int, vehicle, lost: bool, config: AgentConfig,
+                    loss_after_s: float) -> None:
     """Log a vehicle loss once, and its return; a returning vehicle that restarted
     (disarmed) is armed again if the agent reclaims OFFBOARD."""
     if lost:
         log.warning("agent %d: vehicle silent for > %.1f s (no heartbeat or telemetry); "
-                    "not publishing state until it returns", aid, config.vehicle_timeout_s)
+                    "not publishing state until it returns", aid, loss_after_s)
         return
     log.info("agent %d: vehicle is back", aid)
     if config.reclaim_offboard and not vehicle.armed:

@@ -149,7 +149,9 @@ def _signing_persistence(
         if state == last_saved and not force:
             return
         try:
-            save_signing_state(path, state)
+            # Periodic saves skip the fsync that stalled the physics loop on a busy disk;
+            # the final (forced) one is durable.
+            save_signing_state(path, state, durable=force)
             last_saved = state
         except OSError as err:
             endpoint.counters["signing_state_save_errors"] += 1

@@ -53,15 +53,20 @@ def new_signing_key() -> bytes:
     return secrets.token_bytes(KEY_BYTES)
 
 
-def _write_private(path: str | os.PathLike[str], text: str) -> None:
-    """Write text to path atomically (temp file in the same folder, then rename), mode 0600."""
+def _write_private(path: str | os.PathLike[str], text: str, durable: bool = True) -> None:
+    """Write text to path atomically (temp file in the same folder, then rename), mode 0600.
+
+    durable: fsync before the rename (survives a power loss, not only a crash of the
+    process); a fsync can block for a second on a busy disk, so a control loop's
+    periodic saves skip it (the page cache survives a kill -9 of the process)."""
     folder = os.path.dirname(os.path.abspath(path))
     fd, tmp = tempfile.mkstemp(prefix=".tmp-", dir=folder)  # mkstemp creates it 0600
     try:
         with os.fdopen(fd, "w", encoding="ascii") as fh:
             fh.write(text)
             fh.flush()
-            os.fsync(fh.fileno())
+            if durable:
+                os.fsync(fh.fileno())
         os.chmod(tmp, 0o600)
         os.replace(tmp, path)
     except BaseException:
@@ -208,9 +213,11 @@ def load_signing_state(path: str | os.PathLike[str]) -> SigningState | None:
         ) from None
 
 
-def save_signing_state(path: str | os.PathLike[str], state: SigningState) -> None:
-    """Write the state atomically (mode 0600): a crash mid-write leaves the old file."""
-    _write_private(path, state.to_json() + "\n")
+def save_signing_state(path: str | os.PathLike[str], state: SigningState,
+                       durable: bool = True) -> None:
+    """Write the state atomically (mode 0600): a crash mid-write leaves the old file.
+    durable=False skips the fsync (see _write_private), for saves from a control loop."""
+    _write_private(path, state.to_json() + "\n", durable)
 
 
 __all__ = [
