@@ -148,11 +148,6 @@ _ALL_MESSAGES = ["put", "delete", "declare_subscriber", "query", "declare_querya
                  "liveliness_token", "declare_liveliness_subscriber", "liveliness_query"]
 
 
-def router_names(hosts: Iterable[str] = ()) -> list[str]:
-    """Common names a site router may carry: ``router`` (one site) and ``router-HOST``."""
-    return [ROUTER_PREFIX] + [f"{ROUTER_PREFIX}-{h}" for h in hosts]
-
-
 __all__ = [
     "LAUNCHER",
     "PLUME_SERVER",
@@ -161,5 +156,4 @@ __all__ = [
     "access_control",
     "agent_name",
     "in_neighbours",
-    "router_names",
 ]
