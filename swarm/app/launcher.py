@@ -179,7 +179,7 @@ class Supervisor:
         return any(d["process"] == name and d["pid"] == proc.pid for d in self.deaths)
 
     def dead_at_end(self) -> list[str]:
-        """Members not running now (nor about to restart)."""
+        """Members not running now (one waiting out its restart back-off counts too)."""
         return sorted(n for n, p in self.group.procs.items() if p.poll() is not None)
 
 
