@@ -41,10 +41,23 @@
 # Before it, `: "$${SWARM_EPOCH:?...}"` stops the shell with that message when
 # SWARM_EPOCH is unset or empty (`\$$(date +%s)` prints as `$(date +%s)`).
 #
+# Trust (README "Trust and faults"): the one-shot `credentials` service makes a
+# fresh swarm CA, one certificate per process, the router's access control from
+# the scenario's graph and one MAVLink signing key per vehicle, into the `creds`
+# volume (files mode 0600, owned by the image's user `swarm`, which every service
+# runs as); every other service starts after it has exited 0 and mounts the volume
+# read-only. So each `up` gets new credentials; a container restarted by its
+# restart policy keeps the set it started with.
+#
 # Zenoh: every process is a client connecting explicitly to the router service
-# (multicast scouting stays off, the package default). MAVLink: each agent sends
-# to its vehicle by service name (host names are resolved once, when the process
-# starts, hence depends_on); the vehicle answers any peer that sends it valid
+# over mutual TLS, presenting its own certificate (agent-N, plume-server; the
+# router checks the name against its ACL); multicast scouting stays off, the
+# package default. MAVLink: every link is signed with its vehicle's key (from the
+# key file, never argv); each vehicle keeps its signing timestamps in the
+# `vehicle-state` volume, so a frame captured before a vehicle restart is a replay
+# after it. Each agent sends to its vehicle by service name (host names are
+# resolved once, when the process starts, hence depends_on) and, signed, hears
+# only that address; the vehicle answers any peer that sends it validly signed
 # MAVLink, so it needs no --target: its default one, 127.0.0.1 in its own
 # container, reaches nobody. This way a restarted agent, whose container may get
 # a new address, is found again by its vehicle.
@@ -58,6 +71,8 @@ x-swarm-env: &swarm-env
   SCENARIO: ${SCENARIO:-plume-consensus+}
   ROUTER_PORT: ${ROUTER_PORT:-7447}
   PORT_BASE: ${PORT_BASE:-14540}
+  # Where the `creds` volume is mounted; the processes read it as --credentials.
+  SWARM_CREDENTIALS: /app/creds
 
 # Every service runs the one image built from the Dockerfile here.
 x-service: &service
@@ -70,18 +85,26 @@ x-service: &service
   stop_grace_period: 20s
   volumes:
     - runs:/app/runs
+    - creds:/app/creds:ro
 
 # Zenoh health: the process holds its liveliness token on the router, asked
-# from a short-lived client session. Python's argument is the token's key (with
-# {VAR} taken from the environment); the key layout is swarm.net.transport's, swarm
-# prefix "swarm". It imports zenoh alone: importing the swarm package (pydantic,
-# numpy) would cost a busy host ~1 s of CPU per check and per container.
+# from a short-lived client session over mutual TLS with the read-only `viewer`
+# certificate (the ACL lets it query liveliness, and put nothing). Python's
+# argument is the token's key (with {VAR} taken from the environment); the key
+# layout is swarm.net.transport's, swarm prefix "swarm", and the TLS keys are
+# swarm.net.zenoh_transport.tls_section's. It imports zenoh alone: importing the
+# swarm package (pydantic, numpy) would cost a busy host ~1 s of CPU per check
+# and per container.
 x-zenoh-alive-code: &zenoh-alive-code |
   import json, os, sys, zenoh
+  creds = os.environ["SWARM_CREDENTIALS"]
   conf = zenoh.Config()
   conf.insert_json5("mode", json.dumps("client"))
-  conf.insert_json5("connect/endpoints", json.dumps(["tcp/router:" + os.environ["ROUTER_PORT"]]))
+  conf.insert_json5("connect/endpoints", json.dumps(["tls/router:" + os.environ["ROUTER_PORT"]]))
   conf.insert_json5("scouting/multicast/enabled", "false")
+  conf.insert_json5("transport/link/tls", json.dumps({
+      "root_ca_certificate": creds + "/ca.pem", "enable_mtls": True,
+      "connect_certificate": creds + "/viewer.pem", "connect_private_key": creds + "/viewer.key"}))
   with zenoh.open(conf) as session:
       replies = list(session.liveliness().get(sys.argv[1].format(**os.environ), timeout=2.0))
   sys.exit(0 if any(r.ok is not None for r in replies) else 1)
@@ -102,6 +125,12 @@ x-vehicle: &vehicle
       exec swarm vehicle --id "$${AGENT_ID}" --scenario "$${SCENARIO}"
       --port-base "$${PORT_BASE}" --listen "0.0.0.0:$$((PORT_BASE + 40 + AGENT_ID - 1))"
       --epoch "$${SWARM_EPOCH}" --time-scale "$${TIME_SCALE}"
+      --signing-key-file "$${SWARM_CREDENTIALS}/vehicle-$${AGENT_ID}.key.hex"
+      --signing-state-file "/app/state/vehicle-$${AGENT_ID}.signing.json"
+  volumes:
+    - runs:/app/runs
+    - creds:/app/creds:ro
+    - vehicle-state:/app/state
   # Healthy once its MAVLink port is bound: it serves from then on. Read from
   # /proc rather than by sending MAVLink, which would make the check a peer that
   # the vehicle streams telemetry to for the next 10 s.
@@ -131,8 +160,9 @@ x-agent: &agent
     - >-
       : "$${SWARM_EPOCH:?set SWARM_EPOCH to the UNIX time of sim t = 0, e.g. \$$(date +%s)}";
       exec swarm agent --id "$${AGENT_ID}" --scenario "$${SCENARIO}"
-      --mode client --connect "tcp/router:$${ROUTER_PORT}"
+      --mode client --connect "tls/router:$${ROUTER_PORT}" --credentials "$${SWARM_CREDENTIALS}"
       --port-base "$${PORT_BASE}" --vehicle "vehicle$${AGENT_ID}:$$((PORT_BASE + 40 + AGENT_ID - 1))"
+      --signing-key-file "$${SWARM_CREDENTIALS}/vehicle-$${AGENT_ID}.key.hex"
       --epoch "$${SWARM_EPOCH}" --time-scale "$${TIME_SCALE}"
   healthcheck:
     <<: *zenoh-health
@@ -141,13 +171,35 @@ x-agent: &agent
   # unreachable): a fresh start retries, and the shared epoch puts it back in step.
   restart: on-failure
 
+x-credentials-made: &credentials-made
+  credentials:
+    condition: service_completed_successfully
+
 x-agent-depends: &agent-depends
+  <<: *credentials-made
   router:
     condition: service_healthy
   plume:
     condition: service_started
 
 services:
+  # One-shot: exits 0 once the set is written (the others wait for that). The
+  # router's certificate names `router` (its service name), localhost and
+  # 127.0.0.1 (the published port, for tools on the host).
+  credentials:
+    <<: *service
+    environment:
+      <<: *swarm-env
+    command:
+      - sh
+      - -c
+      - >-
+        exec swarm credentials make --scenario "$${SCENARIO}" --out "$${SWARM_CREDENTIALS}"
+        --router-host router --router-host localhost --router-host 127.0.0.1 --force
+    volumes:
+      - creds:/app/creds
+    restart: "no"
+
   router:
     <<: *service
     environment:
@@ -155,7 +207,9 @@ services:
     command:
       - sh
       - -c
-      - exec swarm router --insecure --listen "tcp/0.0.0.0:$${ROUTER_PORT}"
+      - exec swarm router --credentials "$${SWARM_CREDENTIALS}" --listen "tls/0.0.0.0:$${ROUTER_PORT}"
+    depends_on:
+      <<: *credentials-made
     ports:
       - "127.0.0.1:${ROUTER_PORT:-7447}:${ROUTER_PORT:-7447}"
     healthcheck:
@@ -180,9 +234,10 @@ services:
       - >-
         : "$${SWARM_EPOCH:?set SWARM_EPOCH to the UNIX time of sim t = 0, e.g. \$$(date +%s)}";
         exec swarm plume-server --scenario "$${SCENARIO}"
-        --mode client --connect "tcp/router:$${ROUTER_PORT}"
+        --mode client --connect "tls/router:$${ROUTER_PORT}" --credentials "$${SWARM_CREDENTIALS}"
         --epoch "$${SWARM_EPOCH}" --time-scale "$${TIME_SCALE}"
     depends_on:
+      <<: *credentials-made
       router:
         condition: service_healthy
     healthcheck:
@@ -196,24 +251,32 @@ services:
     environment:
       <<: *swarm-env
       AGENT_ID: "1"
+    depends_on:
+      <<: *credentials-made
 
   vehicle2:
     <<: *vehicle
     environment:
       <<: *swarm-env
       AGENT_ID: "2"
+    depends_on:
+      <<: *credentials-made
 
   vehicle3:
     <<: *vehicle
     environment:
       <<: *swarm-env
       AGENT_ID: "3"
+    depends_on:
+      <<: *credentials-made
 
   vehicle4:
     <<: *vehicle
     environment:
       <<: *swarm-env
       AGENT_ID: "4"
+    depends_on:
+      <<: *credentials-made
 
   agent1:
     <<: *agent
@@ -260,3 +323,7 @@ volumes:
   # `docker compose run --rm --no-deps router swarm simulate`
   # writes /app/runs/plume-consensus+-seed7 here.
   runs:
+  # The swarm's credentials, written by the `credentials` service at each `up`.
+  creds:
+  # The vehicles' MAVLink signing timestamps (replay protection across restarts).
+  vehicle-state:

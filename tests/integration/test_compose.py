@@ -9,14 +9,19 @@ what Compose would do, with plain processes on 127.0.0.1:
 - for each service run its ``sh -c`` command with /bin/sh, its ``environment``
   merged into this process's, in ``depends_on`` order, waiting for a dependency
   to pass its own ``healthcheck`` command where the file asks for
-  ``service_healthy``;
+  ``service_healthy``, and to exit 0 where it asks for
+  ``service_completed_successfully`` (the one-shot credentials service);
+- give each named volume a local directory, and rewrite the container path of
+  each mount (``creds:/app/creds``) to it in the service's command, environment
+  and healthcheck, so the services share files as their containers would;
 - then check that the swarm converges on the scenario's target, that every
   service passes its healthcheck, and that SIGINT (the file's stop_signal)
   stops every process with exit code 0, agents first as ``compose down`` does.
 
 Not emulated: restart policies (any early exit fails the test), published
-ports, init, volumes and the image itself (the processes use this interpreter
-and its installed ``swarm``).
+ports, init, read-only mounts (``:ro``; the files' owner and mode are checked
+instead), and the image itself (the processes use this interpreter and its
+installed ``swarm``).
 
 Also checked: Compose interpolates the whole file for every command (``build``
 and ``down`` included), so the file must interpolate with no run-time variable
@@ -164,9 +169,23 @@ def dependencies(service: dict[str, Any]) -> dict[str, str]:
         return dict.fromkeys(deps, "service_started")
     conditions = {name: spec.get("condition", "service_started") for name, spec in deps.items()}
     for name, condition in conditions.items():
-        if condition not in ("service_started", "service_healthy"):
+        if condition not in ("service_started", "service_healthy",
+                             "service_completed_successfully"):
             raise ComposeError(f"depends_on {name}: condition {condition!r} is not emulated")
     return conditions
+
+
+def mounts(service: dict[str, Any]) -> list[tuple[str, str]]:
+    """(volume name, container path) of a service's named-volume mounts, longest path first."""
+    found = []
+    for spec in service.get("volumes") or []:
+        if not isinstance(spec, str) or spec.count(":") not in (1, 2):
+            raise ComposeError(f"volume {spec!r}: only NAME:PATH[:MODE] is emulated")
+        name, path = spec.split(":")[:2]
+        if name.startswith((".", "/")):
+            raise ComposeError(f"volume {spec!r}: bind mounts are not emulated")
+        found.append((name, path))
+    return sorted(found, key=lambda m: -len(m[1]))
 
 
 class LocalCompose:
@@ -175,6 +194,7 @@ class LocalCompose:
     def __init__(self, services: dict[str, dict[str, Any]], log_dir: Path) -> None:
         self.services = services
         self.log_dir = log_dir
+        self.volume_dir = log_dir / "volumes"
         self.procs: dict[str, subprocess.Popen[bytes]] = {}
         bindir = str(Path(sys.executable).parent)
         self.base_env = {
@@ -185,8 +205,17 @@ class LocalCompose:
             "PYTHONUNBUFFERED": "1",  # the image's ENV
         }
 
+    def local_paths(self, name: str, text: str) -> str:
+        """text with service name's mount points rewritten to the volumes' local directories."""
+        for volume, path in mounts(self.services[name]):
+            local = self.volume_dir / volume
+            local.mkdir(parents=True, exist_ok=True, mode=0o700)
+            text = re.sub(re.escape(path) + r"(?=/|\b|$)", str(local), text)
+        return text
+
     def env(self, name: str) -> dict[str, str]:
-        return {**self.base_env, **environment(self.services[name])}
+        own = {k: self.local_paths(name, v) for k, v in environment(self.services[name]).items()}
+        return {**self.base_env, **own}
 
     def log(self, name: str) -> str:
         path = self.log_dir / f"{name}.log"
@@ -196,7 +225,7 @@ class LocalCompose:
         return f"--- {name} ---\n{self.log(name)[-chars:]}"
 
     def start(self, name: str) -> None:
-        script = local_hosts(shell_script(self.services[name]))
+        script = self.local_paths(name, local_hosts(shell_script(self.services[name])))
         strays = set(_HOST_IN_COMMAND.findall(script)) - _LOCAL_HOSTS
         assert not strays, f"{name}: hosts {strays} not mapped to loopback in {script!r}"
         log: IO[bytes] = open(self.log_dir / f"{name}.log", "wb")  # noqa: SIM115
@@ -211,9 +240,9 @@ class LocalCompose:
         if isinstance(test, str):
             test = ["CMD-SHELL", test]
         if test[0] == "CMD":
-            return [local_hosts(arg) for arg in test[1:]]
+            return [self.local_paths(name, local_hosts(arg)) for arg in test[1:]]
         if test[0] == "CMD-SHELL":
-            return ["/bin/sh", "-c", local_hosts(test[1])]
+            return ["/bin/sh", "-c", self.local_paths(name, local_hosts(test[1]))]
         raise ComposeError(f"{name}: healthcheck test {test!r} is not emulated")
 
     def healthchecks(self, names: list[str]) -> dict[str, tuple[int, str]]:
@@ -249,6 +278,19 @@ class LocalCompose:
             raise AssertionError(f"{name} not healthy in {timeout_s} s: {last.get(name)}\n"
                                  f"{self.tail(name)}")
 
+    def wait_completed(self, name: str, timeout_s: float) -> None:
+        try:
+            code = self.procs[name].wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            raise AssertionError(f"{name} still running after {timeout_s} s\n"
+                                 f"{self.tail(name)}") from None
+        assert code == 0, f"{name} exited with {code}\n{self.tail(name)}"
+
+    def one_shots(self) -> set[str]:
+        """Services others wait on to complete: their exit is not a failure."""
+        return {dep for s in self.services.values() for dep, condition in dependencies(s).items()
+                if condition == "service_completed_successfully"}
+
     def up(self) -> None:
         """Start every service after its dependencies, as `docker compose up` does."""
         graph = {name: dependencies(s) for name, s in self.services.items()}
@@ -256,13 +298,17 @@ class LocalCompose:
             for dep, condition in graph[name].items():
                 if condition == "service_healthy":
                     self.wait_healthy(dep, HEALTHY_TIMEOUT_S)
+                elif condition == "service_completed_successfully":
+                    self.wait_completed(dep, HEALTHY_TIMEOUT_S)
             self.start(name)
             if name == "router":
                 ok = wait_until(lambda: READY_PREFIX in self.log("router"), HEALTHY_TIMEOUT_S)
                 assert ok, f"router never said it was listening\n{self.tail('router')}"
 
     def exited(self) -> dict[str, int]:
-        return {n: p.returncode for n, p in self.procs.items() if p.poll() is not None}
+        """Services that stopped (one-shots that completed with 0 do not count)."""
+        return {n: p.returncode for n, p in self.procs.items() if p.poll() is not None
+                and not (n in self.one_shots() and p.returncode == 0)}
 
     def stop(self, names: list[str]) -> dict[str, int | None]:
         """Each one's stop_signal, then its exit code within its stop_grace_period
@@ -443,7 +489,7 @@ def test_compose_file_layout():
     services = load_services(_variables(7447, 14540, 0.0))
     agents = sorted(n for n in services if re.fullmatch(r"agent\d+", n))
     vehicles = sorted(n for n in services if re.fullmatch(r"vehicle\d+", n))
-    assert set(services) == {"router", "plume", *agents, *vehicles}
+    assert set(services) == {"credentials", "router", "plume", *agents, *vehicles}
     sc = load_scenario(environment(services["agent1"])["SCENARIO"])
     assert agents == [f"agent{i}" for i in range(1, sc.n_agents + 1)]
     assert vehicles == [f"vehicle{i}" for i in range(1, sc.n_agents + 1)]
@@ -460,8 +506,26 @@ def test_compose_file_layout():
         else:
             assert script.startswith("exec swarm "), name
         assert "--multicast-scouting" not in script, name
+        # Trust: no plain session, no unsigned link, credentials from the one-shot.
+        assert "--insecure" not in script and "tcp/" not in script, name
+        if name == "credentials":
+            assert service["volumes"] == ["creds:/app/creds"], name  # the only writer
+            assert service["restart"] == "no" and "healthcheck" not in service
+            continue
+        assert dependencies(service)["credentials"] == "service_completed_successfully", name
+        assert "creds:/app/creds:ro" in service["volumes"], name
+        if name == "router":
+            assert '--credentials "${SWARM_CREDENTIALS}"' in script
+            assert '--listen "tls/0.0.0.0:${ROUTER_PORT}"' in script
         if name != "router" and not name.startswith("vehicle"):
-            assert '--mode client --connect "tcp/router:${ROUTER_PORT}"' in script, name
+            assert ('--mode client --connect "tls/router:${ROUTER_PORT}" '
+                    '--credentials "${SWARM_CREDENTIALS}"') in script, name
+        if name.startswith(("agent", "vehicle")):
+            key = '--signing-key-file "${SWARM_CREDENTIALS}/vehicle-${AGENT_ID}.key.hex"'
+            assert key in script, name
+        if name.startswith("vehicle"):
+            assert "vehicle-state:/app/state" in service["volumes"], name
+            assert '--signing-state-file "/app/state/' in script, name
         assert "healthcheck" in service, name
         assert service.get("stop_signal") == "SIGINT", name
         assert "runs:/app/runs" in service.get("volumes", []), name
@@ -477,6 +541,29 @@ def test_compose_file_layout():
         test = services[name]["healthcheck"]["test"]
         assert test[-1].format(**environment(services[name])) == key, name
     assert sorted(EPOCH_SERVICES) == sorted(["plume", *agents, *vehicles])
+
+
+def test_credentials_service_writes_a_set_every_member_can_use(tmp_path):
+    """The one-shot's command, run as Compose would: certificates for every member the
+    other services name, the router's ACL, a signing key per vehicle, private files 0600."""
+    services = load_services(_variables(7447, 14540, 0.0))
+    compose = LocalCompose(services, tmp_path)
+    compose.start("credentials")
+    compose.wait_completed("credentials", 60.0)
+    creds = compose.volume_dir / "creds"
+    sc = load_scenario(environment(services["agent1"])["SCENARIO"])
+    names = ["router", "plume-server", "viewer", *(f"agent-{i}" for i in range(1, sc.n_agents + 1))]
+    for name in names:
+        assert (creds / f"{name}.pem").is_file(), name
+        assert (creds / f"{name}.key").stat().st_mode & 0o777 == 0o600, name
+    for i in range(1, sc.n_agents + 1):
+        assert (creds / f"vehicle-{i}.key.hex").stat().st_mode & 0o777 == 0o600, i
+    assert (creds / "acl.json5").is_file() and (creds / "ca.pem").is_file()
+    from cryptography import x509
+
+    router = x509.load_pem_x509_certificate((creds / "router.pem").read_bytes())
+    sans = router.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
+    assert "router" in sans.get_values_for_type(x509.DNSName)  # the service name agents dial
 
 
 @pytest.mark.system
@@ -509,7 +596,9 @@ def test_compose_services_as_local_processes_converge(tmp_path):
 
     try:
         compose.up()
-        network = NetworkConfig(mode="client", connect=[f"tcp/127.0.0.1:{router_port}"])
+        # Read as the viewer, the read-only member the credentials service certifies.
+        network = NetworkConfig(mode="client", connect=[f"tls/127.0.0.1:{router_port}"],
+                                credentials=compose.volume_dir / "creds", identity="viewer")
         with ZenohTransport(network) as transport:
             transport.subscribe(transport.keys.all_states(), AgentState, latest.on_state)
             wall_deadline = epoch + DEADLINE_SIM_S / TIME_SCALE
@@ -532,7 +621,8 @@ def test_compose_services_as_local_processes_converge(tmp_path):
                 + "\n".join(compose.tail(f"agent{i}", 600) for i in ids)
             )
         t_check = time.monotonic()
-        unhealthy = {n: r for n, r in compose.healthchecks(list(services)).items() if r[0] != 0}
+        checked = [n for n in services if "healthcheck" in services[n]]
+        unhealthy = {n: r for n, r in compose.healthchecks(checked).items() if r[0] != 0}
         print(f"healthchecks of all services: {time.monotonic() - t_check:.1f} s")
         assert not unhealthy, f"unhealthy (exit code, output): {unhealthy}"
 
