@@ -10,7 +10,10 @@ Checked: the swarm converges across hosts; cutting the link (``ip link set ...
 down``) makes agent 3 lose its in-neighbour, which it then ignores within the
 staleness timeout (it holds: its commanded speed falls), and the swarm converges
 again once the link heals; with 30 % packet loss on the link (iptables
-statistic) it still converges. Delay is left out: this kernel has no netem.
+statistic) it still converges. With 50 ms added each way on the router-to-router
+link it converges too: this kernel has no netem, so router B reaches router A
+through a TCP relay in host B that holds every byte 50 ms each way
+(``delay_relay.py``; TLS passes through it untouched).
 Needs root and ``ip netns``; skipped with the reason otherwise.
 """
 
@@ -123,9 +126,12 @@ def hosts():
 class Watch:
     """Latest state of every agent, as seen by a viewer on each host's router."""
 
-    def __init__(self, creds: Path) -> None:
+    def __init__(self, creds: Path, clock: SimClock) -> None:
+        self.clock = clock
         self.latest: dict[int, AgentState] = {}
         self.heard_on_b: dict[int, list[float]] = {i: [] for i in range(1, 5)}  # wall times
+        # Age of agent 2's states on arrival, s (sim = wall here), at host A (its own) and B.
+        self.age_of_2: dict[str, list[float]] = {"A": [], "B": []}
         self.transports = []
         for h, (_, inside) in WATCH.items():
             tr = ZenohTransport(NetworkConfig(connect=[f"tls/{inside}:{PORT}"],
@@ -137,6 +143,8 @@ class Watch:
 
     def _on(self, msg: AgentState, host: str) -> None:
         self.latest[msg.agent_id] = msg
+        if msg.agent_id == 2:
+            self.age_of_2[host].append(self.clock.now() - msg.stamp)
         if host == "B":
             self.heard_on_b[msg.agent_id].append(time.monotonic())
 
@@ -155,7 +163,12 @@ class Watch:
             tr.close()
 
 
-def test_swarm_across_two_hosts_survives_a_cut_and_packet_loss(hosts, procs, tmp_path):
+RELAY_PORT = 7448  # the delay relay, in host B on B's link address
+
+
+def _start_swarm(hosts: Hosts, procs, tmp_path: Path, delay_ms: float | None = None) -> Watch:
+    """Routers, vehicles and agents on both hosts (router B dials router A directly, or
+    through a relay adding delay_ms each way), and a viewer on each router."""
     # paper-consensus at 100 Hz control: the paper's fixed-reference consensus, light
     # enough for 8 loops and 2 routers on 2 cores in real time.
     sc = load_scenario("paper-consensus", duration_s=600.0)
@@ -167,10 +180,17 @@ def test_swarm_across_two_hosts_survives_a_cut_and_packet_loss(hosts, procs, tmp
                                    router_hosts=[*LINK, *(w[1] for w in WATCH.values())])
     clock = SimClock.starting_now(1.0, delay_s=12.0)
     common = ["--scenario", str(scenario), "--epoch", repr(clock.epoch), "--time-scale", "1"]
+    router_a = f"{LINK[0]}:{PORT}"
+    if delay_ms is not None:  # B's link address is in the routers' certificate, as is A's
+        _in(procs, hosts, "B", "relay", str(Path(__file__).with_name("delay_relay.py")),
+            "--listen", f"{LINK[1]}:{RELAY_PORT}", "--to", router_a, "--delay-ms", str(delay_ms),
+            module=False)
+        procs.wait_log("relay", "relay listening")
+        router_a = f"{LINK[1]}:{RELAY_PORT}"
     for h, (a, b) in zip(HOSTS, [LINK, LINK], strict=True):
         own = a if h == "A" else b
         listen = ["--listen", f"tls/{own}:{PORT}", "--listen", f"tls/{WATCH[h][1]}:{PORT}"]
-        mesh = ["--connect", f"tls/{LINK[0]}:{PORT}"] if h == "B" else []
+        mesh = ["--connect", f"tls/{router_a}"] if h == "B" else []
         _in(procs, hosts, h, f"router{h}", "swarm.app.router", "--credentials", str(creds),
             *listen, *mesh)
     time.sleep(3.0)
@@ -182,7 +202,11 @@ def test_swarm_across_two_hosts_survives_a_cut_and_packet_loss(hosts, procs, tmp
                 "--gcs", "None", *common)
             _in(procs, hosts, h, f"agent{i}", "agents.agent", "--id", str(i), *key,
                 "--connect", f"tls/{own}:{PORT}", "--credentials", str(creds), *common)
-    watch = Watch(creds)
+    return Watch(creds, clock)
+
+
+def test_swarm_across_two_hosts_survives_a_cut_and_packet_loss(hosts, procs, tmp_path):
+    watch = _start_swarm(hosts, procs, tmp_path)
     try:
         # 1. All four fly (agent 3 hears agent 2 over the link), then the link is cut
         # mid-flight: agent 3 goes without its in-neighbour, says so, and ignores it.
@@ -223,10 +247,31 @@ def test_swarm_across_two_hosts_survives_a_cut_and_packet_loss(hosts, procs, tmp
         watch.close()
 
 
-def _in(procs, hosts: Hosts, host: str, name: str, *args: str):
-    """Start `python -m args` inside host's namespace (its log: procs.log(name))."""
-    return procs.start_cmd(name, ["ip", "netns", "exec", hosts.ns[host], sys.executable, "-m",
-                                  *args])
+def test_swarm_across_two_hosts_converges_through_a_50_ms_link(hosts, procs, tmp_path):
+    watch = _start_swarm(hosts, procs, tmp_path, delay_ms=50.0)
+    try:
+        started = time.monotonic()
+        assert wait_until(lambda: watch.tracking() < 0.1 and watch.crossed(0.0) > 100, 120.0), \
+            _why(procs, watch)
+        converged_s = time.monotonic() - started
+        time.sleep(3.0)
+        local, remote = (np.median(watch.age_of_2[h][-200:]) * 1e3 for h in ("A", "B"))
+        print(f"50 ms each way between the routers: converged to 0.1 m {converged_s:.1f} s "
+              f"after the viewers joined; agent 2's states {local:.1f} ms old on its own host, "
+              f"{remote:.1f} ms on the other (median of the last 200); tracking "
+              f"{watch.tracking():.3f} m")
+        # The delay is really on the path (not bypassed), and the swarm holds through it.
+        assert remote - local > 40.0, (local, remote)
+        assert watch.tracking() < 0.1, _why(procs, watch)
+    finally:
+        watch.close()
+
+
+def _in(procs, hosts: Hosts, host: str, name: str, *args: str, module: bool = True):
+    """Start `python -m args` (or `python args` with module=False) inside host's
+    namespace (its log: procs.log(name))."""
+    python = [sys.executable, "-m"] if module else [sys.executable]
+    return procs.start_cmd(name, ["ip", "netns", "exec", hosts.ns[host], *python, *args])
 
 
 def _why(procs, watch: Watch) -> str:
