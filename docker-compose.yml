@@ -74,9 +74,12 @@ x-swarm-env: &swarm-env
   # Where the `creds` volume is mounted; the processes read it as --credentials.
   SWARM_CREDENTIALS: /app/creds
 
-# Every service runs the one image built from the Dockerfile here.
+# Every service runs the one image built from the Dockerfile here (SWARM_IMAGE
+# names it; default odor-swarm:latest). Its base is the build argument
+# BASE_IMAGE (default python:3.11-slim; without a registry, build one with
+# tests/integration/docker_base.py and pass --build-arg BASE_IMAGE=odor-swarm-base:bookworm).
 x-service: &service
-  image: odor-swarm:latest
+  image: ${SWARM_IMAGE:-odor-swarm:latest}
   build: .
   # tini as PID 1 forwards signals and reaps; stop with SIGINT, the signal every
   # swarm process handles by holding, disarming and closing its sessions.

@@ -48,6 +48,7 @@ from typing import IO, Any
 import numpy as np
 import pytest
 from conftest import free_tcp_port, wait_until
+from docker_base import compose_command, engine_unavailable
 
 from swarm.app.launcher import free_udp_base
 from swarm.app.scenarios import load_scenario
@@ -426,21 +427,9 @@ def test_whole_file_interpolates_without_run_variables():
             assert environment(service)["TIME_SCALE"] == "1", name
 
 
-def _compose_command() -> list[str] | None:
-    """`docker-compose`, else `docker compose` if the plugin is installed, else None."""
-    if shutil.which("docker-compose"):
-        return ["docker-compose"]
-    if shutil.which("docker"):
-        probe = subprocess.run(["docker", "compose", "version"], capture_output=True,
-                               stdin=subprocess.DEVNULL, timeout=60)
-        if probe.returncode == 0:
-            return ["docker", "compose"]
-    return None
-
-
 def test_docker_compose_config_without_run_variables():
     """The same with Compose itself (`config` parses and interpolates; no engine needed)."""
-    command = _compose_command()
+    command = compose_command()
     if command is None:
         pytest.skip("no docker-compose binary and no docker with the compose plugin on PATH "
                     "(docker exists but `docker compose version` fails)" if shutil.which("docker")
@@ -568,6 +557,8 @@ def test_credentials_service_writes_a_set_every_member_can_use(tmp_path):
 
 @pytest.mark.system
 def test_compose_services_as_local_processes_converge(tmp_path):
+    if engine_unavailable() is None:
+        pytest.skip("a Docker engine runs here: test_compose_docker.py runs the real thing")
     # The scenario (the file's default) tells how many MAVLink port pairs to find.
     sc = load_scenario(environment(load_services(_variables(0, 0, 0.0))["agent1"])["SCENARIO"])
     router_port = free_tcp_port()
