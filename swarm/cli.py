@@ -29,6 +29,8 @@ PROCESS_COMMANDS = {
     "router": "run a Zenoh router (no zenohd binary needed)",
     "launch": "launch a whole swarm as separate processes",
     "credentials": "make a swarm's credentials (CA, certificates, ACL, MAVLink keys)",
+    "view": "watch a running swarm live in Foxglove, and record it (run.mcap)",
+    "replay": "rebuild a launch's run directory from its run.mcap",
 }
 
 

@@ -60,6 +60,7 @@ STARTUP_GRACE_S = 10.0  # wall s after t = 0 to wait for every member's liveline
 #: How a child process runs a `swarm` command: the same interpreter, this package.
 SWARM_COMMAND = ("-m", "swarm")
 MODE_CODES = {"idle": 0, "surge": 1, "cast": 2, "search": 3, "hold": 0}
+FOXGLOVE_DEFAULT = "127.0.0.1:8765"  # the Foxglove app's default WebSocket address
 
 
 #: Columns of a recorded state row (Recorder.rows): sim s, m, m, m, m, m/s, -, code.
@@ -188,14 +189,19 @@ def launch(scenario_name: str, out_dir: Path, time_scale: float = 1.0,
            port_base: int | None = None, progress_every_s: float = 2.0,
            stop_event: threading.Event | None = None, extra_env: dict | None = None,
            return_result: bool = False, insecure: bool = False,
-           restart: str = "on-failure") -> dict | tuple[dict, RunResult]:
+           restart: str = "on-failure",
+           foxglove: str | None = None) -> dict | tuple[dict, RunResult]:
     """Run the swarm; returns the summary dict written to out_dir/summary.json (and the
     recorded RunResult with it when return_result). The summary counts each agent's
     control overruns (ticks that started a whole period late) from its stats file,
-    and lists the members that died (``deaths``) and those dead at the end."""
+    and lists the members that died (``deaths``) and those dead at the end.
+
+    Everything heard is recorded in out_dir/run.mcap (``swarm.app.recording``); with
+    foxglove ("HOST:PORT") the same channels are served live to the Foxglove app."""
     from swarm.app.credentials import make_swarm_credentials, vehicle_key_file
+    from swarm.app.recording import McapSink, SwarmRecorder
     from swarm.app.rundir import write_run
-    from swarm.app.scenarios import load_scenario
+    from swarm.app.scenarios import load_scenario, scenario_to_toml
     from swarm.net.acl import LAUNCHER
     from swarm.net.netconfig import NetworkConfig
     from swarm.net.zenoh_transport import ZenohTransport
@@ -221,8 +227,16 @@ def launch(scenario_name: str, out_dir: Path, time_scale: float = 1.0,
     def signing(aid: int) -> list[str]:
         return [] if cred is None else ["--signing-key-file", str(vehicle_key_file(cred, aid))]
 
+    source = np.array(sc.reference if sc.mode == "fixed" else sc.plume.source, float)
+    offsets = offsets_of(sc)
+    sinks: list = [McapSink(out_dir / "run.mcap")]
+    if foxglove is not None:
+        sinks.append(foxglove_sink(foxglove))
+    recorder = Recorder()
+    wire = SwarmRecorder(sinks, np.array(sc.graph.adjacency, float), offsets, rows=recorder)
     group = ProcessGroup(logs)
     supervisor = Supervisor(group, restart)
+    deaths_written = 0
     scen_arg = scenario_name if not Path(scenario_name).is_file() else str(
         Path(scenario_name).resolve())
     t_wall0 = time.monotonic()
@@ -233,6 +247,8 @@ def launch(scenario_name: str, out_dir: Path, time_scale: float = 1.0,
         wait_for_router(endpoint, 15.0, router, logs / "router.log", cred)
         epoch = time.time() + STARTUP_DELAY_S
         clock_args = ["--epoch", repr(epoch), "--time-scale", repr(time_scale)]
+        wire.event("start", -STARTUP_DELAY_S * time_scale, scenario_toml=scenario_to_toml(sc),
+                   epoch=epoch, time_scale=time_scale, secure=not insecure)
         if sc.mode == "plume":
             group.start("plume", [*SWARM_COMMAND, "plume-server", "--scenario", scen_arg, *net,
                                   *clock_args], extra_env)
@@ -245,12 +261,10 @@ def launch(scenario_name: str, out_dir: Path, time_scale: float = 1.0,
                                         "--scenario", scen_arg, "--port-base", str(base),
                                         "--stats-file", str(logs / f"agent{aid}.json"),
                                         *signing(aid), *net, *clock_args], extra_env)
-        recorder = Recorder()
         with ZenohTransport(NetworkConfig(mode="client", connect=[endpoint], swarm="swarm",
                                           credentials=cred), identity=LAUNCHER) as tr:
             tr.declare_alive_role("recorder")
-            tr.subscribe(tr.keys.all_states(), AgentState, recorder.on_state, maxlen=1)
-            tr.subscribe(tr.keys.truth(), PlumeTruth, recorder.on_truth, maxlen=1)
+            subscribe_recording(tr, wire)
             # Ready when every member holds its liveliness token (agents declare theirs
             # once their vehicle answers); a late one is reported, not fatal.
             roles = ["plume"] if sc.mode == "plume" else []
@@ -259,11 +273,6 @@ def launch(scenario_name: str, out_dir: Path, time_scale: float = 1.0,
                                  max(1.0, epoch - time.time()) + STARTUP_GRACE_S, group)
             except SwarmError as err:
                 log.warning("%s; going on", err)
-            source = np.array(sc.reference if sc.mode == "fixed" else sc.plume.source, float)
-            # Follower policies (the baselines) gather on the source: no offsets.
-            flown = policy_of(sc).flown_by
-            offsets = np.array(sc.offsets(), float) if flown == "sliding-mode" else np.zeros(
-                (n, 2))
             last_print = 0.0
             print(f"launching {sc.name}: {n} agents + vehicles"
                   f"{' + plume server' if sc.mode == 'plume' else ''} + router at {endpoint}; "
@@ -273,6 +282,9 @@ def launch(scenario_name: str, out_dir: Path, time_scale: float = 1.0,
                 if sim_t >= sc.duration_s:
                     break
                 supervisor.check(sim_t)
+                for death in supervisor.deaths[deaths_written:]:
+                    wire.death({k: v for k, v in death.items() if k != "pid"})
+                deaths_written = len(supervisor.deaths)
                 if time.monotonic() - last_print >= progress_every_s:
                     last_print = time.monotonic()
                     latest = recorder.latest()
@@ -289,30 +301,21 @@ def launch(scenario_name: str, out_dir: Path, time_scale: float = 1.0,
                     print(f"  t = {max(sim_t, 0):6.1f} / {sc.duration_s:g} s  connected "
                           f"{members}  {info}", flush=True)
                 time.sleep(0.05)
+            # Hear no more: from here on the recording and the rows are final.
+            wire.freeze()
             states = recorder.arrays()
             truth = recorder.truth
             drops = tr.dropped
             dead_at_end = supervisor.dead_at_end()
+    except BaseException:
+        wire.close()  # what was recorded stays readable
+        raise
     finally:
         group.stop_all()
+    sim_end = (time.time() - epoch) * time_scale
     codes = dict(group.exit_codes)
-    if not states:
-        raise SwarmError(f"no agent state was recorded (see {logs}/)")
-    dt = 1.0 / sc.rates.record_hz
-    times = np.arange(0.0, sc.duration_s + 1e-9, dt)
-    first = min(float(rows[0, 0]) for rows in states.values())
-    times = times[times >= first]
-    rs = resample(states, n, times)
-    filaments = (np.array(truth.filaments, float).reshape(-1, 2) if truth is not None
-                 else np.zeros((0, 2)))
-    result = RunResult(
-        scenario=sc, times=times, positions=rs["x"], references=rs["ref"], eps=rs["eps"],
-        s=rs["s"], u=rs["u"], concentration=rs["conc"], modes=rs["modes"], source=source,
-        offsets=offsets, final_filaments=filaments,
-        wind_direction=float(np.deg2rad(sc.wind.direction_deg)),
-    )
     loops = _agent_loop_stats(logs, n)
-    summary = write_run(result, out_dir, extra={
+    extras = {
         "shell": "processes", "time_scale": time_scale, "exit_codes": codes,
         "states_recorded": {str(i): len(v) for i, v in states.items()},
         "recorder_drops": drops, "wall_s": time.monotonic() - t_wall0,
@@ -321,8 +324,68 @@ def launch(scenario_name: str, out_dir: Path, time_scale: float = 1.0,
         "secure": not insecure, "restart_policy": restart,
         "deaths": [{k: v for k, v in d.items() if k != "pid"} for d in supervisor.deaths],
         "dead_at_end": dead_at_end,
-    })
+    }
+    wire.event("end", sim_end, summary_extra=extras)
+    wire.close()
+    if not states:
+        raise SwarmError(f"no agent state was recorded (see {logs}/)")
+    result = run_result(sc, states, truth)
+    summary = write_run(result, out_dir, extra=extras)
     return (summary, result) if return_result else summary
+
+
+def offsets_of(sc) -> np.ndarray:
+    """The formation offsets (N, 2) m the scenario's method flies with (follower
+    policies, the baselines, gather on the source: zeros)."""
+    if policy_of(sc).flown_by == "sliding-mode":
+        return np.array(sc.offsets(), float)
+    return np.zeros((sc.n_agents, 2))
+
+
+def run_result(sc, states: dict[int, np.ndarray], truth: PlumeTruth | None) -> RunResult:
+    """The RunResult of a run over processes from its recorded state rows
+    (Recorder.arrays()) and last plume truth: rows resampled latest-before on the
+    scenario's record grid, from the first state heard."""
+    dt = 1.0 / sc.rates.record_hz
+    times = np.arange(0.0, sc.duration_s + 1e-9, dt)
+    first = min(float(rows[0, 0]) for rows in states.values())
+    times = times[times >= first]
+    rs = resample(states, sc.n_agents, times)
+    filaments = (np.array(truth.filaments, float).reshape(-1, 2) if truth is not None
+                 else np.zeros((0, 2)))
+    source = np.array(sc.reference if sc.mode == "fixed" else sc.plume.source, float)
+    return RunResult(
+        scenario=sc, times=times, positions=rs["x"], references=rs["ref"], eps=rs["eps"],
+        s=rs["s"], u=rs["u"], concentration=rs["conc"], modes=rs["modes"], source=source,
+        offsets=offsets_of(sc), final_filaments=filaments,
+        wind_direction=float(np.deg2rad(sc.wind.direction_deg)),
+    )
+
+
+def subscribe_recording(tr, wire) -> None:
+    """Subscribe wire (a SwarmRecorder) to every message kind it records on transport tr."""
+    from swarm.net.messages import LauncherCommand, SensorReading
+
+    for key, kind, callback in (
+            (tr.keys.all_states(), AgentState, wire.on_state),
+            (tr.keys.truth(), PlumeTruth, wire.on_truth),
+            (f"{tr.keys.swarm}/agent/*/sensor", SensorReading, wire.on_sensor),
+            (tr.keys.command(), LauncherCommand, wire.on_command)):
+        tr.subscribe(key, kind, callback, maxlen=1, with_payload=True)
+
+
+def foxglove_sink(address: str):
+    """A FoxgloveSink serving on "HOST:PORT" (ConfigError naming --foxglove if it cannot)."""
+    from swarm.app.recording import FoxgloveSink
+    from swarm.core.errors import ConfigError
+
+    host, _, port = address.rpartition(":")
+    if not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise ConfigError(f"--foxglove: expected HOST:PORT, got {address!r}")
+    try:
+        return FoxgloveSink(host, int(port))
+    except Exception as err:  # noqa: BLE001 (the SDK raises its own error types)
+        raise ConfigError(f"--foxglove: cannot serve on {address}: {err}") from None
 
 
 def _agent_loop_stats(logs: Path, n: int) -> dict[int, dict]:
@@ -359,6 +422,10 @@ class LaunchOptions(FrozenConfig):
     restart: Literal["on-failure", "no"] = Field(
         "on-failure", description="what to do when a member exits early: start it again "
         "after a back-off, or leave it dead")
+    foxglove: str | None = Field(
+        None, pattern=r"^[^\s:]+:[0-9]{1,5}$",
+        description="serve the recording's channels live to the Foxglove app over the "
+        f"Foxglove WebSocket protocol on HOST:PORT (the flag alone: {FOXGLOVE_DEFAULT})")
 
 
 def build_parser(prog: str = "swarm launch") -> tuple[argparse.ArgumentParser, list]:
@@ -370,9 +437,18 @@ def build_parser(prog: str = "swarm launch") -> tuple[argparse.ArgumentParser, l
     p.add_argument("scenario", nargs="?", default=argparse.SUPPRESS,
                    help="built-in scenario or TOML file (default: plume-consensus+, the "
                    "benchmark's best method)")
-    specs = shell.add_model_options(p, LaunchOptions, skip=("scenario",))
+    specs = shell.add_model_options(p, LaunchOptions, skip=("scenario", "foxglove"))
+    specs.append(foxglove_option(p, LaunchOptions.model_fields["foxglove"].description))
     p.set_defaults(log_level="INFO")
     return p, specs
+
+
+def foxglove_option(p: argparse.ArgumentParser, help_text: str | None) -> shell.OptionSpec:
+    """--foxglove [HOST:PORT]: a value that may be left out (then FOXGLOVE_DEFAULT)."""
+    spec = shell.OptionSpec(("foxglove",), "--foxglove", None, "value", 1)
+    p.add_argument("--foxglove", nargs="?", const=FOXGLOVE_DEFAULT, default=argparse.SUPPRESS,
+                   dest=spec.dest, metavar="HOST:PORT", help=help_text)
+    return spec
 
 
 def _positional(data: dict, ns: argparse.Namespace) -> dict:
@@ -390,7 +466,7 @@ def _launch(opts: LaunchOptions, stop: threading.Event) -> int:
     require_writable(out)
     summary = launch(opts.scenario, out, opts.time_scale, opts.duration_s, opts.router_port,
                      opts.port_base, stop_event=stop, insecure=opts.insecure,
-                     restart=opts.restart)
+                     restart=opts.restart, foxglove=opts.foxglove)
     print_summary(summary, out)
     bad = {k: v for k, v in summary["exit_codes"].items() if v != 0}
     if bad:
@@ -421,7 +497,11 @@ __all__ = [
     "Recorder",
     "Supervisor",
     "build_parser",
+    "foxglove_option",
     "launch",
+    "offsets_of",
+    "run_result",
+    "subscribe_recording",
     "main",
     "resample",
     "state_row",

@@ -49,6 +49,11 @@ def load_scenario(name_or_path: str | Path, **overrides: object) -> Scenario:
     return scenario_from_dict(data, text_source)
 
 
+def load_scenario_text(text: str, source: str) -> Scenario:
+    """A scenario from TOML text (e.g. one kept in a recording); source names it in errors."""
+    return scenario_from_dict(_parse_toml(text, source), source)
+
+
 def describe_builtins() -> list[tuple[str, str]]:
     """(name, description) of each built-in scenario."""
     return [(n, load_scenario(n).description) for n in builtin_names()]
@@ -73,4 +78,5 @@ def scenario_to_toml(scenario: Scenario) -> str:
     return tomli_w.dumps(_none_to_word(scenario.model_dump(mode="json")))
 
 
-__all__ = ["builtin_names", "describe_builtins", "load_scenario", "scenario_to_toml"]
+__all__ = ["builtin_names", "describe_builtins", "load_scenario",
+    "load_scenario_text", "scenario_to_toml"]

@@ -468,12 +468,15 @@ class Transport(ABC):
         callback: Callable[[_M], None] | None = None,
         *,
         maxlen: int = 1024,
+        with_payload: bool = False,
     ) -> Subscription[_M]:
         """Deliver every valid ``kind`` message on ``key_expr`` (no reordering filter).
 
         callback runs on the transport's thread: keep it short, never block; an exception
         in it is counted as ``callback_error``. Without a callback, messages queue (the
         oldest are dropped beyond ``maxlen``, counted as ``queue_full``) for ``drain()``.
+        with_payload: call ``callback(msg, payload)`` with the validated wire bytes too
+        (recorders keep what was sent without encoding it again).
         """
         self._check_open()
         sub: Subscription[_M] = Subscription(self, key_expr, maxlen)
@@ -485,7 +488,10 @@ class Transport(ABC):
             with self._lock:
                 self._received[kind.kind] += 1
             if callback is not None:
-                callback(msg)
+                if with_payload:
+                    callback(msg, data)  # type: ignore[call-arg]
+                else:
+                    callback(msg)
             else:
                 if len(sub._queue) == sub._queue.maxlen:
                     self._drop("queue_full", f"{key_expr}: oldest queued message dropped")

@@ -1,0 +1,484 @@
+"""The swarm's recording: every message kind as an MCAP channel, and Foxglove views of them.
+
+A launch (and ``swarm view --record``) writes ``run.mcap`` with the standard
+``mcap`` library; ``swarm launch --foxglove`` and ``swarm view`` serve the same
+channels live over the Foxglove WebSocket protocol (``foxglove-sdk``). Both are
+sinks of one ``SwarmRecorder``, so the live view and the file carry the same
+messages.
+
+Channels, JSON encoding, schema encoding ``jsonschema`` (topic: schema, what):
+
+- ``/swarm/state``: ``swarm.AgentState``, every agent's published state (its
+  telemetry position and its commanded velocity, i.e. its setpoint, as it
+  reports them);
+- ``/swarm/sensor``: ``swarm.SensorReading``, what the plume server sends each agent;
+- ``/swarm/truth``: ``swarm.PlumeTruth``, the true source, filaments and mean wind;
+- ``/swarm/command``: ``swarm.LauncherCommand``, launcher commands;
+- ``/launcher/events``: ``swarm.LauncherEvent``, start (with the scenario) and end
+  (with the run's summary fields);
+- ``/launcher/deaths``: ``swarm.ProcessDeath``, a member that exited early, and when;
+- ``/foxglove/agents``: ``foxglove.PosesInFrame``, agent positions, 10 Hz;
+- ``/foxglove/references``: ``foxglove.PosesInFrame``, where each agent is told
+  to be (reference + offset);
+- ``/foxglove/plume``: ``foxglove.PointCloud``, the plume's filaments;
+- ``/foxglove/graph``: ``foxglove.SceneUpdate``, the graph's edges as lines
+  between the agents, and the source as a sphere.
+
+The swarm's JSON schemas are the pydantic models' own (``model_json_schema``).
+Times: log time is the receipt (UNIX ns), publish time the message's sim stamp
+(ns, clamped at 0). Foxglove frame ``world``: x = north, y = -east (so a top
+view has east to the right), z up; positions in metres.
+
+``read_recording`` reads a file back into what the run directory is made from
+(``swarm replay``): the recording is the source of truth of a launch.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+import struct
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal, Protocol
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from swarm.net.messages import AgentState, LauncherCommand, PlumeTruth, SensorReading
+
+TOPIC_STATE = "/swarm/state"
+TOPIC_SENSOR = "/swarm/sensor"
+TOPIC_TRUTH = "/swarm/truth"
+TOPIC_COMMAND = "/swarm/command"
+TOPIC_EVENTS = "/launcher/events"
+TOPIC_DEATHS = "/launcher/deaths"
+TOPIC_AGENTS = "/foxglove/agents"
+TOPIC_REFERENCES = "/foxglove/references"
+TOPIC_PLUME = "/foxglove/plume"
+TOPIC_GRAPH = "/foxglove/graph"
+FRAME = "world"
+POSE_PERIOD_S = 0.1  # wall s between Foxglove pose / graph messages (10 Hz)
+
+
+class LauncherEvent(BaseModel):
+    """A launcher event: ``start`` (detail: scenario TOML, epoch, time scale) or ``end``
+    (detail: the summary fields a replay cannot compute from the messages)."""
+
+    model_config = ConfigDict(extra="forbid")
+    event: Literal["start", "end"]
+    wall_time: float = Field(description="UNIX s")
+    sim_time: float = Field(description="s")
+    detail: dict[str, Any] = Field(default_factory=dict)
+
+
+class ProcessDeath(BaseModel):
+    """A member process that exited early (the launcher's summary ``deaths`` entry)."""
+
+    model_config = ConfigDict(extra="allow")
+    process: str
+    at_s: float = Field(description="sim s")
+    exit_code: int | None = None
+
+
+# -- Foxglove schemas (the fields we write; the app knows the types by name) -------------
+
+_TIME = {"type": "object", "properties": {"sec": {"type": "integer"},
+                                          "nsec": {"type": "integer"}}}
+_VEC3 = {"type": "object", "properties": {k: {"type": "number"} for k in "xyz"}}
+_QUAT = {"type": "object", "properties": {k: {"type": "number"} for k in "xyzw"}}
+_POSE = {"type": "object", "properties": {"position": _VEC3, "orientation": _QUAT}}
+_COLOR = {"type": "object", "properties": {k: {"type": "number"} for k in "rgba"}}
+FOXGLOVE_SCHEMAS: dict[str, dict] = {
+    "foxglove.PosesInFrame": {
+        "title": "foxglove.PosesInFrame", "type": "object",
+        "properties": {"timestamp": _TIME, "frame_id": {"type": "string"},
+                       "poses": {"type": "array", "items": _POSE}}},
+    "foxglove.PointCloud": {
+        "title": "foxglove.PointCloud", "type": "object",
+        "properties": {
+            "timestamp": _TIME, "frame_id": {"type": "string"}, "pose": _POSE,
+            "point_stride": {"type": "integer"},
+            "fields": {"type": "array", "items": {"type": "object", "properties": {
+                "name": {"type": "string"}, "offset": {"type": "integer"},
+                "type": {"type": "integer"}}}},
+            "data": {"type": "string", "contentEncoding": "base64"}}},
+    "foxglove.SceneUpdate": {
+        "title": "foxglove.SceneUpdate", "type": "object",
+        "properties": {"deletions": {"type": "array"}, "entities": {"type": "array", "items": {
+            "type": "object", "properties": {
+                "timestamp": _TIME, "frame_id": {"type": "string"}, "id": {"type": "string"},
+                "lines": {"type": "array"}, "spheres": {"type": "array"}}}}}},
+}
+_FLOAT32 = 7  # foxglove.NumericType.FLOAT32
+
+
+def _schema_of(model: type[BaseModel], name: str) -> dict:
+    schema = model.model_json_schema()
+    schema["title"] = name
+    return schema
+
+
+#: topic -> (schema name, JSON schema)
+CHANNELS: dict[str, tuple[str, dict]] = {
+    TOPIC_STATE: ("swarm.AgentState", _schema_of(AgentState, "swarm.AgentState")),
+    TOPIC_SENSOR: ("swarm.SensorReading", _schema_of(SensorReading, "swarm.SensorReading")),
+    TOPIC_TRUTH: ("swarm.PlumeTruth", _schema_of(PlumeTruth, "swarm.PlumeTruth")),
+    TOPIC_COMMAND: ("swarm.LauncherCommand",
+                    _schema_of(LauncherCommand, "swarm.LauncherCommand")),
+    TOPIC_EVENTS: ("swarm.LauncherEvent", _schema_of(LauncherEvent, "swarm.LauncherEvent")),
+    TOPIC_DEATHS: ("swarm.ProcessDeath", _schema_of(ProcessDeath, "swarm.ProcessDeath")),
+    TOPIC_AGENTS: ("foxglove.PosesInFrame", FOXGLOVE_SCHEMAS["foxglove.PosesInFrame"]),
+    TOPIC_REFERENCES: ("foxglove.PosesInFrame", FOXGLOVE_SCHEMAS["foxglove.PosesInFrame"]),
+    TOPIC_PLUME: ("foxglove.PointCloud", FOXGLOVE_SCHEMAS["foxglove.PointCloud"]),
+    TOPIC_GRAPH: ("foxglove.SceneUpdate", FOXGLOVE_SCHEMAS["foxglove.SceneUpdate"]),
+}
+
+
+# -- pure conversions to Foxglove messages -------------------------------------------------
+
+
+def foxglove_time(ns: int) -> dict:
+    return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
+
+
+def world_point(ne: np.ndarray | list[float]) -> dict:
+    """[north, east] m -> Foxglove world {x, y, z} (x north, y west, z up)."""
+    return {"x": float(ne[0]), "y": -float(ne[1]), "z": 0.0}
+
+
+_IDENTITY = {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
+
+
+def poses_in_frame(points: np.ndarray, log_ns: int) -> dict:
+    """foxglove.PosesInFrame of points (K, 2) [north, east] m, in agent-id order."""
+    return {"timestamp": foxglove_time(log_ns), "frame_id": FRAME,
+            "poses": [{"position": world_point(p), "orientation": _IDENTITY} for p in points]}
+
+
+def point_cloud(points: np.ndarray, log_ns: int) -> dict:
+    """foxglove.PointCloud of points (K, 2) [north, east] m (float32 x, y, z)."""
+    pts = np.asarray(points, float).reshape(-1, 2)
+    xyz = np.column_stack([pts[:, 0], -pts[:, 1], np.zeros(len(pts))]).astype("<f4")
+    return {"timestamp": foxglove_time(log_ns), "frame_id": FRAME,
+            "pose": {"position": {"x": 0.0, "y": 0.0, "z": 0.0}, "orientation": _IDENTITY},
+            "point_stride": 12,
+            "fields": [{"name": k, "offset": 4 * i, "type": _FLOAT32}
+                       for i, k in enumerate("xyz")],
+            "data": base64.b64encode(xyz.tobytes()).decode("ascii")}
+
+
+def decode_point_cloud(msg: dict) -> np.ndarray:
+    """The inverse of point_cloud: (K, 2) [north, east] m (float32 precision)."""
+    raw = base64.b64decode(msg["data"])
+    xyz = np.frombuffer(raw, dtype="<f4").reshape(-1, 3)
+    return np.column_stack([xyz[:, 0], -xyz[:, 1]]).astype(float)
+
+
+def graph_scene(positions: dict[int, np.ndarray], adjacency: np.ndarray,
+                source: np.ndarray | None, log_ns: int) -> dict:
+    """foxglove.SceneUpdate: one line per edge j -> i (a_ij > 0) between the agents'
+    positions ({id: [n, e]}), coloured by nothing but its direction's end, and the
+    source as a red sphere when known."""
+    a = np.asarray(adjacency, float)
+    points = []
+    for i in range(1, a.shape[0] + 1):
+        for j in np.flatnonzero(a[i - 1] > 0) + 1:
+            if i in positions and int(j) in positions:
+                points += [world_point(positions[int(j)]), world_point(positions[i])]
+    ts = foxglove_time(log_ns)
+    entity: dict[str, Any] = {
+        "timestamp": ts, "frame_id": FRAME, "id": "graph", "frame_locked": False,
+        "lifetime": {"sec": 0, "nsec": 0}, "metadata": [], "arrows": [], "cubes": [],
+        "cylinders": [], "models": [], "texts": [], "triangles": [], "spheres": [],
+        "lines": [{"type": 2, "pose": {"position": {"x": 0.0, "y": 0.0, "z": 0.0},
+                                       "orientation": _IDENTITY},
+                   "thickness": 0.15, "scale_invariant": False, "points": points,
+                   "color": {"r": 0.2, "g": 0.6, "b": 1.0, "a": 0.9}, "colors": [],
+                   "indices": []}],
+    }
+    if source is not None:
+        entity["spheres"] = [{"pose": {"position": world_point(source), "orientation": _IDENTITY},
+                              "size": {"x": 1.0, "y": 1.0, "z": 1.0},
+                              "color": {"r": 1.0, "g": 0.1, "b": 0.1, "a": 1.0}}]
+    return {"deletions": [], "entities": [entity]}
+
+
+# -- sinks -----------------------------------------------------------------------------------
+
+
+class Sink(Protocol):
+    def add_channel(self, topic: str, schema_name: str, schema: dict) -> None: ...
+
+    def write(self, topic: str, payload: bytes, log_ns: int, publish_ns: int) -> None: ...
+
+    def close(self) -> None: ...
+
+
+class McapSink:
+    """Writes channels to an MCAP file (zstd chunks when available, else lz4 or none)."""
+
+    def __init__(self, path: Path, metadata: dict[str, dict[str, str]] | None = None) -> None:
+        from mcap.writer import Writer
+
+        self.path = Path(path)
+        self._fh = open(self.path, "wb")  # noqa: SIM115 (closed in close())
+        self._writer = Writer(self._fh)
+        self._writer.start(profile="", library="odor-swarm")
+        for name, data in (metadata or {}).items():
+            self._writer.add_metadata(name, data)
+        self._channels: dict[str, int] = {}
+        self._seq: dict[str, int] = {}
+
+    def add_channel(self, topic: str, schema_name: str, schema: dict) -> None:
+        sid = self._writer.register_schema(schema_name, "jsonschema",
+                                           json.dumps(schema).encode())
+        self._channels[topic] = self._writer.register_channel(topic, "json", sid)
+        self._seq[topic] = 0
+
+    def write(self, topic: str, payload: bytes, log_ns: int, publish_ns: int) -> None:
+        self._seq[topic] += 1
+        self._writer.add_message(self._channels[topic], log_time=log_ns, data=payload,
+                                 publish_time=publish_ns, sequence=self._seq[topic])
+
+    def close(self) -> None:
+        self._writer.finish()
+        self._fh.close()
+
+
+class FoxgloveSink:
+    """Serves the channels live over the Foxglove WebSocket protocol (foxglove-sdk)."""
+
+    def __init__(self, host: str = "127.0.0.1", port: int = 8765,
+                 name: str = "odor-swarm") -> None:
+        import foxglove
+
+        self._foxglove = foxglove
+        self._context = foxglove.Context()
+        self.server = foxglove.start_server(name=name, host=host, port=port,
+                                            context=self._context)
+        self.port = self.server.port
+        self._channels: dict[str, Any] = {}
+
+    def add_channel(self, topic: str, schema_name: str, schema: dict) -> None:
+        fg = self._foxglove
+        self._channels[topic] = fg.Channel(
+            topic, schema=fg.Schema(name=schema_name, encoding="jsonschema",
+                                    data=json.dumps(schema).encode()),
+            message_encoding="json", context=self._context)
+
+    def write(self, topic: str, payload: bytes, log_ns: int, publish_ns: int) -> None:
+        self._channels[topic].log(payload, log_time=log_ns)
+
+    def close(self) -> None:
+        self.server.stop()
+
+
+# -- the recorder ----------------------------------------------------------------------------
+
+
+def _ns(seconds: float) -> int:
+    return max(0, int(round(seconds * 1e9)))
+
+
+class SwarmRecorder:
+    """Writes what it is given (transport callbacks) to every sink, with the derived
+    Foxglove views; thread-safe (the transport calls from its own threads).
+
+    adjacency (N, N) and offsets (N, 2) m draw the graph and the references; a sink
+    that fails is dropped and counted (``sink_errors``), never raised into a callback.
+    rows (optional, e.g. the launcher's Recorder) gets every state and truth under the
+    same lock as the sinks, so its order is the file's.
+    """
+
+    def __init__(self, sinks: list[Sink], adjacency: np.ndarray, offsets: np.ndarray,
+                 source: np.ndarray | None = None, clock=time.time, rows=None) -> None:
+        self.rows = rows
+        self.sinks = list(sinks)
+        self.adjacency = np.asarray(adjacency, float)
+        self.offsets = np.asarray(offsets, float)
+        self.source = None if source is None else np.asarray(source, float)
+        self.clock = clock
+        self.lock = threading.Lock()
+        self.latest: dict[int, AgentState] = {}
+        self.counts: dict[str, int] = {topic: 0 for topic in CHANNELS}
+        self.sink_errors = 0
+        self.heard_after_freeze = 0
+        self._frozen = False
+        self._last_view = 0.0
+        for sink in self.sinks:
+            for topic, (name, schema) in CHANNELS.items():
+                sink.add_channel(topic, name, schema)
+
+    def _write(self, topic: str, payload: bytes, log_ns: int, publish_ns: int) -> None:
+        for sink in list(self.sinks):
+            try:
+                sink.write(topic, payload, log_ns, publish_ns)
+            except Exception:  # noqa: BLE001 (a broken sink must not stop the recording)
+                self.sink_errors += 1
+                self.sinks.remove(sink)
+        self.counts[topic] += 1
+
+    def freeze(self) -> None:
+        """Hear no more messages (events and deaths are still written): after this the
+        file's messages and the rows are final, whatever a transport thread still delivers."""
+        with self.lock:
+            self._frozen = True
+
+    def _heard(self) -> bool:
+        """True if messages are still taken (call under the lock)."""
+        if self._frozen:
+            self.heard_after_freeze += 1
+        return not self._frozen
+
+    def _message(self, topic: str, msg: BaseModel, stamp: float,
+                 payload: bytes | None) -> int | None:
+        now = self.clock()
+        log_ns = int(now * 1e9)
+        with self.lock:
+            if not self._heard():
+                return None
+            self._write(topic, payload or msg.model_dump_json().encode(), log_ns, _ns(stamp))
+        return log_ns
+
+    # The on_* callbacks take the message and, when the transport gives it
+    # (subscribe(..., with_payload=True)), the validated wire bytes, recorded as sent.
+
+    def on_state(self, msg: AgentState, payload: bytes | None = None) -> None:
+        log_ns = int(self.clock() * 1e9)
+        with self.lock:
+            if not self._heard():
+                return
+            self._write(TOPIC_STATE, payload or msg.model_dump_json().encode(), log_ns,
+                        _ns(msg.stamp))
+            if self.rows is not None:
+                self.rows.on_state(msg)
+            self.latest[msg.agent_id] = msg
+            if log_ns / 1e9 - self._last_view < POSE_PERIOD_S:
+                return
+            self._last_view = log_ns / 1e9
+            ids = sorted(self.latest)
+            pos = np.array([self.latest[i].position for i in ids])
+            ref = np.array([self.latest[i].reference for i in ids])
+            n = self.offsets.shape[0]
+            off = np.array([self.offsets[i - 1] if i <= n else (0.0, 0.0) for i in ids])
+            stamp = _ns(max(self.latest[i].stamp for i in ids))
+            views = (
+                (TOPIC_AGENTS, poses_in_frame(pos, log_ns)),
+                (TOPIC_REFERENCES, poses_in_frame(ref + off, log_ns)),
+                (TOPIC_GRAPH, graph_scene(dict(zip(ids, pos, strict=True)), self.adjacency,
+                                          self.source, log_ns)),
+            )
+            for topic, view in views:
+                self._write(topic, json.dumps(view).encode(), log_ns, stamp)
+
+    def on_sensor(self, msg: SensorReading, payload: bytes | None = None) -> None:
+        self._message(TOPIC_SENSOR, msg, msg.stamp, payload)
+
+    def on_command(self, msg: LauncherCommand, payload: bytes | None = None) -> None:
+        self._message(TOPIC_COMMAND, msg, msg.stamp, payload)
+
+    def on_truth(self, msg: PlumeTruth, payload: bytes | None = None) -> None:
+        log_ns = self._message(TOPIC_TRUTH, msg, msg.stamp, payload)
+        if log_ns is None:
+            return
+        cloud = point_cloud(np.array(msg.filaments, float).reshape(-1, 2), log_ns)
+        with self.lock:
+            if self.rows is not None:
+                self.rows.on_truth(msg)
+            self.source = np.asarray(msg.source, float)
+            self._write(TOPIC_PLUME, json.dumps(cloud).encode(), log_ns, _ns(msg.stamp))
+
+    def event(self, event: Literal["start", "end"], sim_time: float, **detail: Any) -> None:
+        now = self.clock()
+        msg = LauncherEvent(event=event, wall_time=now, sim_time=sim_time, detail=detail)
+        with self.lock:
+            self._write(TOPIC_EVENTS, msg.model_dump_json().encode(), int(now * 1e9),
+                        _ns(sim_time))
+
+    def death(self, record: dict) -> None:
+        msg = ProcessDeath(**record)
+        with self.lock:
+            self._write(TOPIC_DEATHS, msg.model_dump_json().encode(), int(self.clock() * 1e9),
+                        _ns(msg.at_s))
+
+    def close(self) -> None:
+        with self.lock:
+            for sink in self.sinks:
+                try:
+                    sink.close()
+                except Exception:  # noqa: BLE001
+                    self.sink_errors += 1
+            self.sinks = []
+
+
+# -- reading back ----------------------------------------------------------------------------
+
+
+@dataclass
+class Recording:
+    """What a run.mcap holds, decoded: states by agent in file order, the last truth,
+    the start and end events, deaths, and message counts per topic."""
+
+    states: dict[int, list[AgentState]] = field(default_factory=dict)
+    truth: PlumeTruth | None = None
+    start: LauncherEvent | None = None
+    end: LauncherEvent | None = None
+    deaths: list[ProcessDeath] = field(default_factory=list)
+    counts: dict[str, int] = field(default_factory=dict)
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+
+
+def read_recording(path: Path) -> Recording:
+    """Decode a run.mcap (raises ValueError naming the file when it is not one)."""
+    from mcap.exceptions import McapError
+    from mcap.reader import make_reader
+
+    rec = Recording()
+    decoders = {TOPIC_STATE: AgentState, TOPIC_TRUTH: PlumeTruth, TOPIC_EVENTS: LauncherEvent,
+                TOPIC_DEATHS: ProcessDeath}
+    try:
+        with open(path, "rb") as fh:
+            reader = make_reader(fh)
+            for _schema, channel, message in reader.iter_messages():
+                topic = channel.topic
+                rec.counts[topic] = rec.counts.get(topic, 0) + 1
+                kind = decoders.get(topic)
+                if kind is None:
+                    continue
+                msg = kind.model_validate_json(message.data)
+                if isinstance(msg, AgentState):
+                    rec.states.setdefault(msg.agent_id, []).append(msg)
+                elif isinstance(msg, PlumeTruth):
+                    rec.truth = msg
+                elif isinstance(msg, ProcessDeath):
+                    rec.deaths.append(msg)
+                elif msg.event == "start":
+                    rec.start = msg
+                else:
+                    rec.end = msg
+            fh.seek(0)
+            for meta in make_reader(fh).iter_metadata():
+                rec.metadata[meta.name] = dict(meta.metadata)
+    except (McapError, struct.error, OSError, EOFError) as err:
+        raise ValueError(f"{path}: not a readable MCAP recording ({err})") from None
+    return rec
+
+
+__all__ = [
+    "CHANNELS",
+    "FOXGLOVE_SCHEMAS",
+    "FoxgloveSink",
+    "LauncherEvent",
+    "McapSink",
+    "ProcessDeath",
+    "Recording",
+    "SwarmRecorder",
+    "decode_point_cloud",
+    "graph_scene",
+    "point_cloud",
+    "poses_in_frame",
+    "read_recording",
+]

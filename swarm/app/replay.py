@@ -1,0 +1,92 @@
+"""`swarm replay RUN`: the run directory rebuilt from RUN/run.mcap alone.
+
+The recording is the source of truth of a launch: its ``/launcher/events``
+start event holds the scenario as run, its ``/swarm/state`` channel every state
+the launcher heard (in the order it heard them), ``/swarm/truth`` the plume, and
+the end event the summary fields that no message carries (exit codes, deaths,
+wall time). From these this writes summary.json, the time series and the
+figures exactly as the launch did (by default into RUN itself; ``--out`` for
+another directory). Exit 0 written, 2 bad input (no such file, not an MCAP
+recording, a recording without its start or end event).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from swarm.app import shell
+from swarm.core.errors import ConfigError
+
+
+def replay(recording: Path, out_dir: Path, figures: bool = True) -> dict:
+    """Rebuild the run directory from a run.mcap; returns the summary. ConfigError names
+    the file when it cannot."""
+    from swarm.app.launcher import Recorder, run_result
+    from swarm.app.recording import read_recording
+    from swarm.app.rundir import write_run
+    from swarm.app.scenarios import load_scenario_text
+
+    if not recording.is_file():
+        raise ConfigError(f"RUN: no recording at {recording}")
+    try:
+        rec = read_recording(recording)
+    except ValueError as err:
+        raise ConfigError(f"RUN: {err}") from None
+    if rec.start is None or "scenario_toml" not in rec.start.detail:
+        raise ConfigError(f"RUN: {recording} has no start event with the scenario")
+    if rec.end is None:
+        raise ConfigError(f"RUN: {recording} has no end event (the launch did not finish)")
+    sc = load_scenario_text(rec.start.detail["scenario_toml"], str(recording))
+    rows = Recorder()
+    for states in rec.states.values():
+        for msg in states:
+            rows.on_state(msg)
+    if not rows.rows:
+        raise ConfigError(f"RUN: {recording} holds no agent state")
+    result = run_result(sc, rows.arrays(), rec.truth)
+    return write_run(result, out_dir, figures=figures,
+                     extra=dict(rec.end.detail.get("summary_extra", {})))
+
+
+def build_parser(prog: str = "swarm replay") -> argparse.ArgumentParser:
+    p = shell.OneLineParser(prog=prog, description=__doc__.splitlines()[0].split(": ", 1)[1])
+    p.add_argument("run", type=Path, metavar="RUN",
+                   help="a run directory holding run.mcap, or the .mcap file itself")
+    p.add_argument("--out", type=Path, metavar="DIR",
+                   help="where to write (default: the recording's directory)")
+    p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    shell.add_log_option(p)
+    return p
+
+
+def _run(ns: argparse.Namespace, stop: object) -> int:
+    from swarm.app.report import print_summary
+    from swarm.app.rundir import require_writable
+
+    path = ns.run / "run.mcap" if ns.run.is_dir() else ns.run
+    out = ns.out or path.parent
+    require_writable(out)
+    summary = replay(path, out, figures=not ns.no_figures)
+    print(f"replayed {path}")
+    print_summary(summary, out, figures=not ns.no_figures)
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+
+    def parse() -> tuple[argparse.Namespace, argparse.Namespace]:
+        ns = parser.parse_args(argv)
+        return ns, ns
+
+    return shell.run_process(parser.prog, parse, _run)
+
+
+__all__ = ["build_parser", "main", "replay"]
+
+
+if __name__ == "__main__":
+    sys.exit(main())
