@@ -34,6 +34,15 @@
 #                on the host's 127.0.0.1 so tools there can connect to the swarm.
 #   PORT_BASE    MAVLink port base (default 14540, PX4 SITL's): agent i binds
 #                PORT_BASE+i-1, vehicle i listens on PORT_BASE+40+i-1.
+#   FOXGLOVE_PORT  the recorder's live Foxglove WebSocket (default 8765, the
+#                app's), published on the host's 127.0.0.1: open
+#                ws://127.0.0.1:8765 in Foxglove while the swarm flies.
+#   SWARM_IMAGE  the image's name (default odor-swarm:latest).
+#
+# The recorder service (`swarm view`) joins as the read-only viewer, serves the
+# swarm live to Foxglove and records it: runs/compose-$SWARM_EPOCH/run.mcap, and
+# when the scenario's time is up it writes the run directory from the recording
+# (summary.json, time series, figures) and exits 0.
 #
 # Commands are `sh -c` strings so the service's environment (AGENT_ID, ...)
 # expands inside the container; `$$` is Compose's escape for a literal `$`.
@@ -71,6 +80,7 @@ x-swarm-env: &swarm-env
   SCENARIO: ${SCENARIO:-plume-consensus+}
   ROUTER_PORT: ${ROUTER_PORT:-7447}
   PORT_BASE: ${PORT_BASE:-14540}
+  FOXGLOVE_PORT: ${FOXGLOVE_PORT:-8765}
   # Where the `creds` volume is mounted; the processes read it as --credentials.
   SWARM_CREDENTIALS: /app/creds
 
@@ -248,6 +258,38 @@ services:
       test: [CMD, python, -c, *zenoh-alive-code, "swarm/alive/plume"]
     # A restarted plume server rejoins on the shared epoch (it renews the plume).
     restart: on-failure
+
+  recorder:
+    <<: *service
+    environment:
+      <<: *swarm-env
+    command:
+      - sh
+      - -c
+      - >-
+        : "$${SWARM_EPOCH:?set SWARM_EPOCH to the UNIX time of sim t = 0, e.g. \$$(date +%s)}";
+        exec swarm view --connect "tls/router:$${ROUTER_PORT}" --credentials "$${SWARM_CREDENTIALS}"
+        --scenario "$${SCENARIO}" --epoch "$${SWARM_EPOCH}" --time-scale "$${TIME_SCALE}"
+        --foxglove "0.0.0.0:$${FOXGLOVE_PORT}" --record "/app/runs/compose-$${SWARM_EPOCH}"
+    ports:
+      - "127.0.0.1:${FOXGLOVE_PORT:-8765}:${FOXGLOVE_PORT:-8765}"
+    depends_on:
+      <<: *credentials-made
+      router:
+        condition: service_healthy
+    # Healthy once its Foxglove WebSocket listens.
+    healthcheck:
+      test:
+        - CMD
+        - python
+        - -c
+        - import os, socket; socket.create_connection(("127.0.0.1", int(os.environ["FOXGLOVE_PORT"])), timeout=2).close()
+      interval: 5s
+      timeout: 3s
+      retries: 3
+      start_period: 30s
+    # It exits 0 when the scenario's time is up, its run directory written.
+    restart: "no"
 
   vehicle1:
     <<: *vehicle

@@ -33,6 +33,7 @@ Where a ``docker-compose`` binary or ``docker`` with the compose plugin exists,
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import shutil
@@ -362,19 +363,22 @@ class LatestStates:
             self.cond.notify_all()
 
 
-def _variables(router_port: int, port_base: int, epoch: float) -> dict[str, str]:
+def _variables(router_port: int, port_base: int, epoch: float,
+               foxglove_port: int = 8765) -> dict[str, str]:
     """What a user would export before `docker compose up`; SCENARIO keeps the file's default."""
     return {
         "SWARM_EPOCH": f"{epoch:.3f}",
         "TIME_SCALE": f"{TIME_SCALE:g}",
         "ROUTER_PORT": str(router_port),
         "PORT_BASE": str(port_base),
+        "FOXGLOVE_PORT": str(foxglove_port),
     }
 
 
 # The services that keep the swarm's clock (all but the router) and the check
 # each one's command starts with, after Compose's interpolation ($$ -> $).
-EPOCH_SERVICES = ["plume", *(f"{kind}{i}" for kind in ("vehicle", "agent") for i in range(1, 5))]
+EPOCH_SERVICES = ["plume", "recorder",
+                  *(f"{kind}{i}" for kind in ("vehicle", "agent") for i in range(1, 5))]
 EPOCH_CHECK = (': "${SWARM_EPOCH:?set SWARM_EPOCH to the UNIX time of sim t = 0, '
                'e.g. \\$(date +%s)}";')
 
@@ -382,7 +386,8 @@ EPOCH_CHECK = (': "${SWARM_EPOCH:?set SWARM_EPOCH to the UNIX time of sim t = 0,
 def _without_run_variables() -> dict[str, str]:
     """This process's environment minus the file's variables, as a shell would have it
     before `docker compose build`."""
-    names = {"SWARM_EPOCH", "TIME_SCALE", "SCENARIO", "ROUTER_PORT", "PORT_BASE"}
+    names = {"SWARM_EPOCH", "TIME_SCALE", "SCENARIO", "ROUTER_PORT", "PORT_BASE",
+             "FOXGLOVE_PORT", "SWARM_IMAGE"}
     return {k: v for k, v in os.environ.items() if k not in names}
 
 
@@ -478,7 +483,7 @@ def test_compose_file_layout():
     services = load_services(_variables(7447, 14540, 0.0))
     agents = sorted(n for n in services if re.fullmatch(r"agent\d+", n))
     vehicles = sorted(n for n in services if re.fullmatch(r"vehicle\d+", n))
-    assert set(services) == {"credentials", "router", "plume", *agents, *vehicles}
+    assert set(services) == {"credentials", "router", "plume", "recorder", *agents, *vehicles}
     sc = load_scenario(environment(services["agent1"])["SCENARIO"])
     assert agents == [f"agent{i}" for i in range(1, sc.n_agents + 1)]
     assert vehicles == [f"vehicle{i}" for i in range(1, sc.n_agents + 1)]
@@ -506,7 +511,11 @@ def test_compose_file_layout():
         if name == "router":
             assert '--credentials "${SWARM_CREDENTIALS}"' in script
             assert '--listen "tls/0.0.0.0:${ROUTER_PORT}"' in script
-        if name != "router" and not name.startswith("vehicle"):
+        if name == "recorder":
+            assert ('swarm view --connect "tls/router:${ROUTER_PORT}" '
+                    '--credentials "${SWARM_CREDENTIALS}"') in script
+            assert '--record "/app/runs/compose-${SWARM_EPOCH}"' in script
+        elif name != "router" and not name.startswith("vehicle"):
             assert ('--mode client --connect "tls/router:${ROUTER_PORT}" '
                     '--credentials "${SWARM_CREDENTIALS}"') in script, name
         if name.startswith(("agent", "vehicle")):
@@ -529,7 +538,7 @@ def test_compose_file_layout():
     for name, key in expected.items():
         test = services[name]["healthcheck"]["test"]
         assert test[-1].format(**environment(services[name])) == key, name
-    assert sorted(EPOCH_SERVICES) == sorted(["plume", *agents, *vehicles])
+    assert sorted(EPOCH_SERVICES) == sorted(["plume", "recorder", *agents, *vehicles])
 
 
 def test_credentials_service_writes_a_set_every_member_can_use(tmp_path):
@@ -564,7 +573,7 @@ def test_compose_services_as_local_processes_converge(tmp_path):
     router_port = free_tcp_port()
     port_base = free_udp_base(sc.n_agents)
     epoch = time.time() + STARTUP_S
-    services = load_services(_variables(router_port, port_base, epoch))
+    services = load_services(_variables(router_port, port_base, epoch, free_tcp_port()))
     target = np.array(sc.plume.source if sc.mode == "plume" else sc.reference, dtype=float)
     offsets = np.array(sc.offsets(), dtype=float)
     ids = list(range(1, sc.n_agents + 1))
@@ -620,11 +629,17 @@ def test_compose_services_as_local_processes_converge(tmp_path):
         # `compose down` stops dependents first: agents (they hold and disarm
         # their vehicles), then vehicles and the plume server, then the router.
         codes: dict[str, int | None] = {}
-        for group in ([f"agent{i}" for i in ids], [f"vehicle{i}" for i in ids], ["plume"],
-                      ["router"]):
+        for group in (["recorder", *(f"agent{i}" for i in ids)], [f"vehicle{i}" for i in ids],
+                      ["plume"], ["router"]):
             codes.update(compose.stop(group))
         bad = {n: c for n, c in codes.items() if c != 0}
         assert not bad, f"exit codes {bad}\n" + "\n".join(compose.tail(n) for n in bad)
         assert compose.leftovers() == []
+        # The recorder wrote the run directory from its recording when it was stopped.
+        epoch_text = environment(services["recorder"])["SWARM_EPOCH"]
+        run = compose.volume_dir / "runs" / f"compose-{epoch_text}"
+        summary = json.loads((run / "summary.json").read_text())
+        assert summary["recorded_by"] == "swarm view" and (run / "run.mcap").is_file()
+        assert summary["first_time_all_within_radius_s"] is not None, summary
     finally:
         compose.cleanup()

@@ -3,12 +3,14 @@
 Where an engine answers (``docker info``) and Compose is installed, this builds
 the image (on the local base of ``docker_base.py`` when no registry is
 reachable, or on ``$ODOR_SWARM_BASE_IMAGE``), starts the default swarm with
-``up`` under a project name of its own, reads the swarm from the host over the
-router's published port as the read-only ``viewer`` (its certificate copied out
-of the ``creds`` volume that the credentials service wrote), waits until every
-agent is within the success radius of the source, stops the services with
-Compose (SIGINT, the file's stop_signal) and checks that every container exited
-0, then removes the project's containers, network, volumes and image. Where it
+``up`` under a project name of its own, waits for the recorder service to end
+the run (it exits when the scenario's time is up, having written
+runs/compose-EPOCH from its recording), copies that run directory out of the
+``runs`` volume and checks that every agent was within the success radius of
+the source at some time and that run.mcap holds every agent's states; then
+stops the services with Compose (SIGINT, the file's stop_signal), checks that
+every container exited 0, and removes the project's containers, network,
+volumes and image. Where it
 runs, the emulation of the same (``test_compose.py::...converge``) is skipped.
 """
 
@@ -16,27 +18,22 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import subprocess
 import time
 import uuid
 
-import numpy as np
 import pytest
 from conftest import free_tcp_port
 from docker_base import build_base_image, compose_command, engine_unavailable
-from test_compose import COMPOSE_FILE, LatestStates, environment, load_services
+from test_compose import COMPOSE_FILE, environment, load_services
 
+from swarm.app.recording import read_recording
 from swarm.app.scenarios import load_scenario
-from swarm.net.messages import AgentState
-from swarm.net.netconfig import NetworkConfig
-from swarm.net.zenoh_transport import ZenohTransport
 
 pytestmark = [pytest.mark.integration, pytest.mark.system]
 
 TIME_SCALE = 2.0
 STARTUP_S = 30.0  # wall s from `up` to sim t = 0: containers start and arm first
-DEADLINE_SIM_S = 170.0
 
 
 def _run(argv: list[str], timeout: float, env: dict[str, str] | None = None) -> str:
@@ -55,7 +52,7 @@ def test_docker_compose_up_locates_the_source_and_stops_clean(tmp_path):
     router_port = free_tcp_port()
     epoch = time.time() + STARTUP_S
     variables = {"SWARM_EPOCH": f"{epoch:.3f}", "TIME_SCALE": f"{TIME_SCALE:g}",
-                 "ROUTER_PORT": str(router_port)}
+                 "ROUTER_PORT": str(router_port), "FOXGLOVE_PORT": str(free_tcp_port())}
     # An image of the test's own, so that removing it leaves a user's odor-swarm:latest be.
     image = {"SWARM_IMAGE": f"{project}:latest"}
     env = {**os.environ, **image, **variables}
@@ -63,8 +60,6 @@ def test_docker_compose_up_locates_the_source_and_stops_clean(tmp_path):
     services = load_services(variables)
     sc = load_scenario(environment(services["agent1"])["SCENARIO"])
     ids = list(range(1, sc.n_agents + 1))
-    target = np.array(sc.plume.source, dtype=float)
-    offsets = np.array(sc.offsets(), dtype=float)
     try:
         t0 = time.monotonic()
         # `build` needs no run-time variable: run it without them.
@@ -74,34 +69,28 @@ def test_docker_compose_up_locates_the_source_and_stops_clean(tmp_path):
         epoch = time.time() + STARTUP_S  # the build's time must not eat the start delay
         env["SWARM_EPOCH"] = f"{epoch:.3f}"
         _run([*compose, "up", "-d"], 300, env)
-        creds = tmp_path / "creds"
-        cid = _run([*compose, "ps", "-a", "-q", "credentials"], 60, env).strip()
-        _run(["docker", "cp", f"{cid}:/app/creds", str(creds)], 60)
-        latest = LatestStates()
+        # The recorder exits 0 once the scenario's time is up, its run directory written.
+        recorder = _run([*compose, "ps", "-a", "-q", "recorder"], 60, env).strip()
 
-        def located() -> bool:
-            states = latest.states
-            if sorted(states) != ids:
-                return False
-            stamps = [states[i].stamp for i in ids]
-            if max(stamps) - min(stamps) > 1.0:
-                return False
-            pos = np.array([states[i].position for i in ids]) - offsets
-            return bool((np.linalg.norm(pos - target, axis=1) < sc.success_radius_m).all())
+        def recorder_state() -> dict:
+            return json.loads(_run(["docker", "inspect", "-f", "{{json .State}}", recorder], 60))
 
-        network = NetworkConfig(mode="client", connect=[f"tls/127.0.0.1:{router_port}"],
-                                credentials=creds, identity="viewer")
-        with ZenohTransport(network, watch_all_alive=False) as transport:
-            transport.subscribe(transport.keys.all_states(), AgentState, latest.on_state)
-            deadline = epoch + DEADLINE_SIM_S / TIME_SCALE
-            done = False
-            while not done and time.time() < deadline:
-                with latest.cond:
-                    done = latest.cond.wait_for(located, timeout=1.0)
-            stamp = max((s.stamp for s in latest.states.values()), default=float("nan"))
-        logs = "" if done else _run([*compose, "logs", "--tail", "15"], 60, env)
-        assert done, f"not located by sim t = {DEADLINE_SIM_S} s (latest {stamp:.1f} s)\n{logs}"
-        print(f"docker compose: image built in {built_s:.0f} s; located at sim t = {stamp:.1f} s")
+        deadline = epoch + sc.duration_s / TIME_SCALE + 120.0
+        while recorder_state()["Status"] != "exited" and time.time() < deadline:
+            time.sleep(2.0)
+        state = recorder_state()
+        logs = _run([*compose, "logs", "--tail", "20"], 60, env)
+        assert state["Status"] == "exited" and state["ExitCode"] == 0, (state, logs)
+        run = tmp_path / "run"
+        _run(["docker", "cp", f"{recorder}:/app/runs/compose-{epoch:.3f}", str(run)], 60)
+        summary = json.loads((run / "summary.json").read_text())
+        located_at = summary["first_time_all_within_radius_s"]
+        print(f"docker compose: image built in {built_s:.0f} s; every agent within "
+              f"{sc.success_radius_m} m of the source at sim t = {located_at} s; final "
+              f"distances {summary['final_distance_to_source_m']}")
+        assert located_at is not None, (summary, logs)
+        rec = read_recording(run / "run.mcap")
+        assert sorted(rec.states) == ids, sorted(rec.states)
         _run([*compose, "stop"], 120, env)
         codes = {}
         for container in _run([*compose, "ps", "-a", "-q"], 60, env).split():
@@ -113,4 +102,3 @@ def test_docker_compose_up_locates_the_source_and_stops_clean(tmp_path):
     finally:
         subprocess.run([*compose, "down", "-v", "--rmi", "all", "--remove-orphans"],
                        capture_output=True, cwd=COMPOSE_FILE.parent, env=env, timeout=300)
-        shutil.rmtree(tmp_path / "creds", ignore_errors=True)
