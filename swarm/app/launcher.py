@@ -498,6 +498,7 @@ __all__ = [
     "Supervisor",
     "build_parser",
     "foxglove_option",
+    "foxglove_sink",
     "launch",
     "offsets_of",
     "run_result",

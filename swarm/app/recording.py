@@ -475,10 +475,13 @@ __all__ = [
     "McapSink",
     "ProcessDeath",
     "Recording",
+    "Sink",
     "SwarmRecorder",
     "decode_point_cloud",
+    "foxglove_time",
     "graph_scene",
     "point_cloud",
     "poses_in_frame",
     "read_recording",
+    "world_point",
 ]

@@ -29,6 +29,11 @@ class GraphConfig(FrozenConfig):
 
     adjacency: list[list[float]]
     pinning: list[float] = Field(description="b_i > 0: agent i is pinned to the virtual leader")
+    decision: Literal["each", "pinned"] = Field(
+        "each", description="each: every agent makes its own group decision psi_i from what "
+        "it hears; pinned: the one pinned agent decides for the whole formation from every "
+        "member's readings (it must hear every other agent) and the others fly its reference "
+        "(swarm.policy.formation)")
 
 
 class GainsConfig(FrozenConfig):
@@ -176,6 +181,17 @@ class Scenario(FrozenConfig):
             raise ValueError(
                 f"formation_offsets: need {n} entries, got {len(self.formation_offsets)}"
             )
+        if self.graph.decision == "pinned":
+            pinned = [i for i, b in enumerate(self.graph.pinning) if b > 0]
+            if len(pinned) != 1:
+                raise ValueError(f"graph.decision: 'pinned' needs exactly one pinned agent, "
+                                 f"graph.pinning has {len(pinned)}")
+            d = pinned[0]
+            deaf = [j + 1 for j in range(n) if j != d and not rows[d][j] > 0]
+            if deaf:
+                raise ValueError(f"graph.decision: 'pinned' agent {d + 1} must hear every "
+                                 f"other agent (graph.adjacency row {d + 1}); it does not "
+                                 f"hear {deaf}")
         if self.rates.control_hz > self.rates.physics_hz:
             raise ValueError(
                 f"rates.control_hz: {self.rates.control_hz} exceeds physics_hz "

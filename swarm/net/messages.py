@@ -118,6 +118,10 @@ class AgentState(Message):
     )
     mode: Literal["idle", "surge", "cast", "search", "hold"] = "idle"
     concentration: float = Field(0.0, ge=0.0, description="latest sensor reading")
+    sampled_at: Vec2 | None = Field(
+        None, description="m, where `concentration` was read (formations decided by one "
+        "agent: swarm.policy.formation)")
+    detected: bool = Field(False, description="`concentration` was a detection")
     eps: Vec2 = Field(default_factory=lambda: [0.0, 0.0], description="topological error")
     s: Vec2 = Field(default_factory=lambda: [0.0, 0.0], description="sliding surface")
 

@@ -55,6 +55,13 @@ class Published:
     #: x_g (N, 2) and its value (N,), for recorders (NaN / -inf where none).
     neighbourhood_best_position: np.ndarray | None = None
     neighbourhood_best_value: np.ndarray | None = None
+    #: For a formation decided by one agent (swarm.policy.formation): each agent's
+    #: reference (N, 2) m (formation frame), its latest reading (N,), where it was taken
+    #: (N, 2) m (field) and whether it was a detection (N,) bool. None otherwise.
+    reference: np.ndarray | None = None
+    reading: np.ndarray | None = None
+    reading_position: np.ndarray | None = None
+    detected: np.ndarray | None = None
 
     @staticmethod
     def nothing(n: int) -> Published:
@@ -67,19 +74,35 @@ class Heard:
     """What each agent's fresh in-neighbours published, padded to K: shapes (N, K, ...).
 
     best_position (N, K, 2), best_value (N, K), last_detection_time (N, K) as in
-    Published; mask (N, K) bool, False on the padding (and for silent neighbours).
+    Published; mask (N, K) bool, False on the padding (and for silent neighbours);
+    ids (N, K) the rows' 0-based agent indices (-1 on the padding); reference,
+    reading, reading_position, detected (N, K, ...) as in Published, or None.
     """
 
     best_position: np.ndarray
     best_value: np.ndarray
     last_detection_time: np.ndarray
     mask: np.ndarray
+    ids: np.ndarray | None = None
+    reference: np.ndarray | None = None
+    reading: np.ndarray | None = None
+    reading_position: np.ndarray | None = None
+    detected: np.ndarray | None = None
 
     @staticmethod
     def gather(published: Published, index: np.ndarray, mask: np.ndarray) -> Heard:
         """The batch shell's view: rows of published at the padded in-neighbour index (N, K)."""
+        mask = np.asarray(mask, bool)
+
+        def rows(values: np.ndarray | None) -> np.ndarray | None:
+            return None if values is None else values[index]
+
         return Heard(published.best_position[index], published.best_value[index],
-                     published.last_detection_time[index], np.asarray(mask, bool))
+                     published.last_detection_time[index], mask,
+                     ids=np.where(mask, index, -1), reference=rows(published.reference),
+                     reading=rows(published.reading),
+                     reading_position=rows(published.reading_position),
+                     detected=rows(published.detected))
 
 
 @dataclass(frozen=True)

@@ -11,6 +11,7 @@ from swarm.core.config import Scenario
 from swarm.core.methods import MethodParams
 from swarm.policy.base import Policy
 from swarm.policy.baselines import baseline_policy
+from swarm.policy.formation import FormationPolicy
 from swarm.policy.paper import PaperPlusPolicy, PaperPolicy
 
 #: Methods flown by the sliding-mode controller (the paper's and its variant), with the
@@ -32,13 +33,24 @@ def make_policy(method: str, scenario: Scenario, params: MethodParams | None = N
     """
     p = params if params is not None else scenario.method
     if method in ("paper", "paper-consensus", "paper-formation"):
-        return PaperPolicy(scenario, name="paper-consensus" if method == "paper" else method)
+        return _decided(PaperPolicy(scenario, name="paper-consensus" if method == "paper"
+                                    else method), scenario)
     if method == "paper-consensus+":
-        return PaperPlusPolicy(scenario, p.paper_plus)
+        return _decided(PaperPlusPolicy(scenario, p.paper_plus), scenario)
+    if scenario.graph.decision == "pinned" and method in BASELINE_METHODS:
+        raise ValueError(f"graph.decision: 'pinned' is for the sliding-mode methods; "
+                         f"{method!r} flies each agent on its own")
     if method in BASELINE_METHODS:
         given = {"pso": p.pso, "moth": p.moth, "random-walk": p.random_walk}[method]
         return baseline_policy(method, given, p.follower, scenario.gains.max_speed)
     raise ValueError(f"method: unknown method {method!r} (known: {', '.join(METHODS)})")
+
+
+def _decided(policy: Policy, scenario: Scenario) -> Policy:
+    """policy as the scenario's graph.decision says: each agent's own, or one for all."""
+    if scenario.graph.decision == "pinned":
+        return FormationPolicy(policy, scenario)
+    return policy
 
 
 def policy_of(scenario: Scenario) -> Policy:

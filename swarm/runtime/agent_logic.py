@@ -116,7 +116,14 @@ def _vec(v) -> np.ndarray:
 def heard_from(ids: list[int], neighbours: dict[int, AgentState]) -> Heard:
     """What the fresh in-neighbours `ids` published, as one agent's Heard (1, K)."""
     k = len(ids)
+    states = [neighbours[j] for j in ids]
     return Heard(
+        ids=np.array([j - 1 for j in ids], int).reshape(1, k),
+        reference=np.array([m.reference for m in states], float).reshape(1, k, 2),
+        reading=np.array([m.concentration for m in states], float).reshape(1, k),
+        reading_position=np.array([m.sampled_at if m.sampled_at is not None else m.position
+                                   for m in states], float).reshape(1, k, 2),
+        detected=np.array([m.detected for m in states], bool).reshape(1, k),
         best_position=np.array([_vec(neighbours[j].best_position) for j in ids],
                                float).reshape(1, k, 2),
         best_value=np.array([neighbours[j].best_value if neighbours[j].best_position
@@ -210,8 +217,12 @@ def state_message(
     zero = [0.0, 0.0]
     best, best_value = None, 0.0
     nbest, nbest_value, last_detection = None, 0.0, None
+    sampled_at, detected = None, False
     if memory.policy_state is not None:
         told = memory.context.policy.published(memory.policy_state)
+        if told.reading_position is not None and told.detected is not None:
+            sampled_at = told.reading_position[0].tolist()
+            detected = bool(told.detected[0])
         best, best_value = _known(told.best_position, told.best_value)
         nbest, nbest_value = _known(told.neighbourhood_best_position,
                                     told.neighbourhood_best_value)
@@ -229,6 +240,7 @@ def state_message(
         last_detection_time=last_detection,
         mode=mode_override or planning.MODE_NAMES[memory.mode],
         concentration=max(0.0, memory.concentration),
+        sampled_at=sampled_at, detected=detected,
         eps=out.eps[0].tolist() if out is not None else zero,
         s=out.s[0].tolist() if out is not None else zero,
     )
