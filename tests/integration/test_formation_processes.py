@@ -1,0 +1,38 @@
+"""plume-formation over processes: one decision for the formation, the line at the source.
+
+The pinned agent decides from every member's readings (carried in their
+AgentState: concentration, sampled_at, detected), the others fly the reference
+it publishes, each agent in its own process with its own vehicle, over a secure
+launch. Checked on the run directory the launch writes: the members agree on the
+formation's centre (a line abreast), and the whole line came within the success
+radius of the source.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+pytestmark = [pytest.mark.integration, pytest.mark.system]
+
+
+def test_plume_formation_over_processes_forms_a_line_at_the_source(tmp_path):
+    out = tmp_path / "run"
+    run = subprocess.run([sys.executable, "-m", "swarm", "launch", "plume-formation",
+                          "--duration", "100", "--time-scale", "2", "--out", str(out)],
+                         capture_output=True, text=True, timeout=400)
+    assert run.returncode == 0, run.stderr[-3000:]
+    summary = json.loads((out / "summary.json").read_text())
+    z = np.load(out / "timeseries.npz")
+    centre = z["x"] - z["offsets"]  # (T, N, 2): each member's idea of the centre
+    spread = float(np.ptp(centre[-1], axis=0).max())
+    print(f"plume-formation over processes: final spread {spread:.2f} m, first all within "
+          f"{summary['success_radius_m']} m at {summary['first_time_all_within_radius_s']} s, "
+          f"final distances {summary['final_distance_to_source_m']}")
+    assert spread < 1.0, spread  # measured 0.06-0.09 m
+    assert summary["first_time_all_within_radius_s"] is not None, summary  # measured 39.7 s
+    assert max(summary["final_distance_to_source_m"]) < 2 * summary["success_radius_m"]
