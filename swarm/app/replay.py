@@ -76,13 +76,7 @@ def _run(ns: argparse.Namespace, stop: object) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
-
-    def parse() -> tuple[argparse.Namespace, argparse.Namespace]:
-        ns = parser.parse_args(argv)
-        return ns, ns
-
-    return shell.run_process(parser.prog, parse, _run)
+    return shell.run_plain(build_parser(), argv, _run)
 
 
 __all__ = ["build_parser", "main", "replay"]

@@ -293,6 +293,23 @@ class StopOnSignals:
             signal.signal(sig, handler)
 
 
+def run_plain(
+    parser: argparse.ArgumentParser,
+    argv: Sequence[str] | None,
+    body: Callable[[argparse.Namespace, threading.Event], int | None],
+    check: Callable[[argparse.Namespace], argparse.Namespace] | None = None,
+) -> int:
+    """run_process for a command whose options are plain argparse (no config model):
+    check(ns) may validate and fill in the namespace, raising ConfigError."""
+
+    def parse() -> tuple[argparse.Namespace, argparse.Namespace]:
+        ns = parser.parse_args(argv)
+        ns = check(ns) if check is not None else ns
+        return ns, ns
+
+    return run_process(parser.prog, parse, body)
+
+
 def run_process(
     prog: str,
     parse: Callable[[], tuple[Any, argparse.Namespace]],
@@ -348,6 +365,7 @@ __all__ = [
     "flag_error",
     "options_data",
     "parse_model",
+    "run_plain",
     "run_process",
     "setup_logging",
 ]

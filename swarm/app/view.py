@@ -172,13 +172,7 @@ def _run(ns: argparse.Namespace, stop: threading.Event) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     import os
 
-    parser = build_parser()
-
-    def parse() -> tuple[argparse.Namespace, argparse.Namespace]:
-        ns = _options(parser.parse_args(argv), os.environ)
-        return ns, ns
-
-    return shell.run_process(parser.prog, parse, _run)
+    return shell.run_plain(build_parser(), argv, _run, lambda ns: _options(ns, os.environ))
 
 
 __all__ = ["build_parser", "main", "view"]
