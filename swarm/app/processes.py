@@ -6,6 +6,11 @@ first, so they hold and disarm), killing what does not stop. Readiness is
 read from the network, not from log lines: ``wait_for_router`` opens a client
 session until the router accepts it, ``wait_for_members`` waits for the
 liveliness tokens the processes declare.
+
+A child must not outlive its launcher: on Linux each asks the kernel for SIGTERM
+when its parent dies (``prctl(PR_SET_PDEATHSIG)``, set between fork and exec),
+so a launcher killed with -9 does not leave a swarm flying with nobody to stop it;
+SIGTERM makes every swarm process stop as on Ctrl-C (agents hold and disarm).
 """
 
 from __future__ import annotations
@@ -50,6 +55,30 @@ def free_udp_base(count: int) -> int:
     raise SwarmError("no free UDP port range for the vehicles")
 
 
+_PR_SET_PDEATHSIG = 1  # linux/prctl.h
+
+
+def _term_with_parent(parent: int) -> Callable[[], None] | None:
+    """A preexec_fn asking for SIGTERM when the launcher (pid parent) dies; None where
+    prctl is not available (not Linux)."""
+    if not sys.platform.startswith("linux"):
+        return None
+    import ctypes
+
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        prctl = libc.prctl
+    except (OSError, AttributeError):
+        return None
+
+    def preexec() -> None:
+        prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+        if os.getppid() != parent:  # the launcher died before prctl took effect
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    return preexec
+
+
 class ProcessGroup:
     """Child processes in their own sessions; stopped by signal, exit codes kept."""
 
@@ -66,7 +95,7 @@ class ProcessGroup:
         with open(self.log_dir / f"{name}.log", mode) as out:  # the child keeps its own copy
             proc = subprocess.Popen(
                 [sys.executable, *args], stdout=out, stderr=subprocess.STDOUT,
-                start_new_session=True,
+                start_new_session=True, preexec_fn=_term_with_parent(os.getpid()),
                 env={**os.environ, **(env or {}), "PYTHONUNBUFFERED": "1"},
             )
         self.procs[name] = proc

@@ -189,7 +189,11 @@ class _LinkBase(ABC):
         self._signing_key = signing_key
         self._rx = new_codec(self.source_system, self.source_component, signing_key)
         self._tx = new_codec(self.source_system, self.source_component, signing_key)
-        self._tx_lock = threading.Lock()
+        # Encoding and transmitting under one lock: signed frames must leave in the
+        # order of their signing timestamps, or the receiver rejects the overtaken one
+        # as a replay (the heartbeat thread and the control loop both send). RLock: a
+        # fake transport may answer, and so send, from inside a transmit.
+        self._tx_lock = threading.RLock()
         self._cond = threading.Condition(threading.RLock())
         self._heartbeat: Heartbeat | None = None
         self._heartbeats = 0
@@ -299,9 +303,8 @@ class _LinkBase(ABC):
     def _send(self, msg: Any) -> None:
         with self._tx_lock:
             self._tx.send(msg)
-            packets = self._tx.file.take()
-        for packet in packets:
-            self._transmit(packet)
+            for packet in self._tx.file.take():
+                self._transmit(packet)
 
     def _time_boot_ms(self) -> int:
         return int(max(self._clock() - self._boot, 0.0) * 1000.0) % (1 << 32)

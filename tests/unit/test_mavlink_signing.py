@@ -201,3 +201,41 @@ def test_state_path_defaults_next_to_the_key_file():
     )
     assert VehicleConfig(signing_key=KEY.hex()).signing_state_path() is None
     assert VehicleConfig(signing_state_file="/s").signing_state_path() == "/s"
+
+
+def test_frames_sent_from_several_threads_leave_in_signing_order(monkeypatch):
+    """The heartbeat thread and the control loop share one signed link: a frame
+    transmitted after a later-signed one would be rejected as a replay (seen once per
+    vehicle per launch before encoding and transmitting shared one lock)."""
+    import random
+    import threading
+    import time
+
+    from swarm.mavlink.link import MavlinkVehicleLink
+
+    link = MavlinkVehicleLink(1, signing_key=KEY, vehicle="127.0.0.1:9")
+    sent: list[bytes] = []
+
+    def transmit(packet: bytes) -> None:
+        time.sleep(random.random() * 1e-4)  # a busy machine: the GIL moves between threads
+        sent.append(packet)
+
+    monkeypatch.setattr(link, "_transmit", transmit)
+    msg = mavlink.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3)
+
+    def sender() -> None:
+        for _ in range(200):
+            link._send(msg)
+
+    threads = [threading.Thread(target=sender) for _ in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    rx = new_codec(1, 1, signing_key=KEY)
+    dropped_total = {}
+    for packet in sent:
+        _, dropped = decode_datagram(rx, packet)
+        for k, n in dropped.items():
+            dropped_total[k] = dropped_total.get(k, 0) + n
+    assert len(sent) == 800 and dropped_total == {}, dropped_total

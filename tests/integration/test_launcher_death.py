@@ -1,0 +1,76 @@
+"""A launcher killed with -9 takes its swarm with it: no process is left flying.
+
+Every child of `swarm launch` asks the kernel for SIGTERM when its parent dies
+(PR_SET_PDEATHSIG); SIGTERM stops each swarm process as Ctrl-C does. Checked
+with a real launch: its children (router, plume server, vehicles, agents) are
+read from /proc, the launcher is killed with SIGKILL, and every child must be
+gone within the time a process takes to stop.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from conftest import wait_until
+
+pytestmark = [pytest.mark.integration, pytest.mark.system,
+              pytest.mark.skipif(not sys.platform.startswith("linux"),
+                                 reason="PR_SET_PDEATHSIG and /proc are Linux's")]
+
+
+def _children(pid: int) -> list[int]:
+    """Live (not zombie) processes whose parent is pid."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            stat = (entry / "stat").read_text()
+        except OSError:
+            continue
+        fields = stat.rsplit(")", 1)[1].split()  # after "pid (comm)": state, ppid, ...
+        if int(fields[1]) == pid and fields[0] != "Z":
+            found.append(int(entry.name))
+    return found
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+def test_children_stop_when_the_launcher_is_killed(tmp_path):
+    log = open(tmp_path / "launch.log", "w")  # noqa: SIM115 (closed below)
+    launcher = subprocess.Popen(
+        [sys.executable, "-m", "swarm", "launch", "plume-consensus+", "--duration", "600",
+         "--out", str(tmp_path / "run")], stdout=log, stderr=subprocess.STDOUT,
+        start_new_session=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    log.close()
+    children: list[int] = []
+    try:
+        started = wait_until(lambda: "launching plume-consensus+" in
+                             (tmp_path / "launch.log").read_text(), 90.0, step_s=0.2)
+        assert started, (tmp_path / "launch.log").read_text()[-2000:]
+        children = _children(launcher.pid)
+        # router, plume server, 4 vehicles, 4 agents
+        assert len(children) == 10, children
+        os.kill(launcher.pid, signal.SIGKILL)
+        launcher.wait(10.0)
+        gone = wait_until(lambda: not any(_alive(p) for p in children), 30.0, step_s=0.2)
+        left = [p for p in children if _alive(p)]
+        assert gone, f"still running after the launcher died: {left}"
+    finally:
+        for pid in [*children, launcher.pid]:
+            try:
+                os.killpg(pid, signal.SIGKILL)
+            except (ProcessLookupError, PermissionError):
+                pass
+        launcher.wait()
