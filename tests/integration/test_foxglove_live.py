@@ -119,12 +119,16 @@ def test_launch_and_view_serve_foxglove_live_and_the_recording_replays(procs, tm
         view = _swarm(procs, "view", "view", "--connect", f"tls/127.0.0.1:{router_port}",
                       "--credentials", str(run / "credentials"), "--scenario", "plume-consensus+",
                       "--foxglove", f"127.0.0.1:{view_fox}", "--record", str(view_dir),
-                      "--duration", "8", "--time-scale", str(TIME_SCALE))
+                      "--duration", "15", "--time-scale", str(TIME_SCALE))
         viewed = FoxgloveClient(view_fox, topics)
         try:
             for client, name in ((live, "launch"), (viewed, "view")):
+                # Until every agent has been heard: on a loaded machine an agent may
+                # start publishing seconds after the others (its vehicle arms late).
                 ok = wait_until(lambda c=client: len(c.messages[TOPIC_STATE]) > 50
-                                and len(c.messages[TOPIC_AGENTS]) > 5, 60.0)
+                                and len(c.messages[TOPIC_AGENTS]) > 5
+                                and {m["agent_id"] for _, m in c.messages[TOPIC_STATE]}
+                                == {1, 2, 3, 4}, 60.0)
                 assert ok, (name, client.error, len(client.messages[TOPIC_STATE]),
                             procs.log(name)[-1500:])
                 assert client.server_info is not None and client.server_info["op"] == \

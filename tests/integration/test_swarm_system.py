@@ -37,12 +37,14 @@ def _check_launch(summary: dict, out) -> None:
 
 def test_launch_paper_consensus_over_processes(tmp_path):
     out = tmp_path / "run"
-    # Real time and 60 s rather than the scenario's 30: the scenario controls at 500 Hz
+    # Real time and 90 s rather than the scenario's 30: the scenario controls at 500 Hz
     # and steps physics at 1000 Hz (the batch's rates for the paper's accuracy), which 4
     # agents and 4 vehicles on 2 loaded cores cannot keep (about 3000 overruns per agent
-    # in 40 s, now with TLS and signed MAVLink too); late ticks slow the approach, and
-    # one CI run left an agent 1.95 m out at 40 s.
-    summary = launch("paper-consensus", out, time_scale=1.0, duration_s=60.0)
+    # in 40 s, now with TLS and signed MAVLink too); late ticks slow the approach: one CI
+    # run left an agent 1.95 m out at 40 s, and with the launcher also recording every
+    # state to run.mcap (about 17 us of its CPU per state, 4000 states/s here) one was
+    # 0.11 m out at 60 s.
+    summary = launch("paper-consensus", out, time_scale=1.0, duration_s=90.0)
     _check_launch(summary, out)
     sc = load_scenario("paper-consensus")
     assert max(summary["final_distance_to_source_m"]) < sc.success_radius_m
