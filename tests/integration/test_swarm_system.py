@@ -14,7 +14,7 @@ from conftest import free_tcp_port, wait_until
 
 from swarm.app.launcher import free_udp_base, launch
 from swarm.app.processes import wait_for_router
-from swarm.app.scenarios import load_scenario
+from swarm.app.scenarios import load_scenario, scenario_to_toml
 from swarm.core import controller, dynamics
 from swarm.mavlink.codec import new_codec
 from swarm.mavlink.px4 import decode_px4_custom_mode
@@ -37,16 +37,19 @@ def _check_launch(summary: dict, out) -> None:
 
 def test_launch_paper_consensus_over_processes(tmp_path):
     out = tmp_path / "run"
-    # Real time and 90 s rather than the scenario's 30: the scenario controls at 500 Hz
-    # and steps physics at 1000 Hz (the batch's rates for the paper's accuracy), which 4
-    # agents and 4 vehicles on 2 loaded cores cannot keep (about 3000 overruns per agent
-    # in 40 s, now with TLS and signed MAVLink too); late ticks slow the approach: one CI
-    # run left an agent 1.95 m out at 40 s, and with the launcher also recording every
-    # state to run.mcap (about 17 us of its CPU per state, 4000 states/s here) one was
-    # 0.11 m out at 60 s.
-    summary = launch("paper-consensus", out, time_scale=1.0, duration_s=90.0)
+    # The paper's setup at 100 Hz control and 400 Hz physics, real time, 90 s. The
+    # scenario's own 500 / 1000 Hz (the batch's rates for the paper's accuracy) is more
+    # than 4 agents, 4 vehicles and a recording launcher can keep on 2 loaded cores:
+    # about 3000 overruns per agent in 40 s, and CI runs left an agent 1.95 m out at
+    # 40 s, or 0.11-0.13 m out at 60-90 s once the launcher also recorded every state
+    # (4000 states/s). The multi-host test flies the same rates.
+    sc = load_scenario("paper-consensus", duration_s=90.0)
+    sc = sc.model_copy(update={"rates": sc.rates.model_copy(update={"control_hz": 100.0,
+                                                                    "physics_hz": 400.0})})
+    scenario = tmp_path / "paper-consensus-100hz.toml"
+    scenario.write_text(scenario_to_toml(sc))
+    summary = launch(str(scenario), out, time_scale=1.0)
     _check_launch(summary, out)
-    sc = load_scenario("paper-consensus")
     assert max(summary["final_distance_to_source_m"]) < sc.success_radius_m
     assert summary["located"]
 
