@@ -33,7 +33,8 @@ def test_plume_formation_over_processes_forms_a_line_at_the_source(tmp_path):
     # 3.7 m of spread seen under CI load), a line that never forms stays apart (7.5 m).
     last = z["t"] >= z["t"][-1] - 20.0
     spread = float(np.median(np.ptp(centre[last], axis=1).max(axis=1)))
-    print(f"plume-formation over processes: median spread (last 20 s) {spread:.2f} m, first all within "
+    print(f"plume-formation over processes: median spread (last 20 s) {spread:.2f} m, "
+          "first all within "
           f"{summary['success_radius_m']} m at {summary['first_time_all_within_radius_s']} s, "
           f"final distances {summary['final_distance_to_source_m']}")
     assert spread < 2.0, spread  # measured 0.04-0.09 m at the end, 0.93 m under CI load
