@@ -282,8 +282,8 @@ def launch(scenario_name: str, out_dir: Path, time_scale: float = 1.0,
                 if sim_t >= sc.duration_s:
                     break
                 supervisor.check(sim_t)
-                for death in supervisor.deaths[deaths_written:]:
-                    wire.death({k: v for k, v in death.items() if k != "pid"})
+                for death in public_deaths(supervisor.deaths[deaths_written:]):
+                    wire.death(death)
                 deaths_written = len(supervisor.deaths)
                 if time.monotonic() - last_print >= progress_every_s:
                     last_print = time.monotonic()
@@ -322,7 +322,7 @@ def launch(scenario_name: str, out_dir: Path, time_scale: float = 1.0,
         "agent_overruns": {str(i): s.get("overruns") for i, s in loops.items()},
         "agent_jitter_ms_p99": {str(i): s.get("jitter_ms_p99") for i, s in loops.items()},
         "secure": not insecure, "restart_policy": restart,
-        "deaths": [{k: v for k, v in d.items() if k != "pid"} for d in supervisor.deaths],
+        "deaths": public_deaths(supervisor.deaths),
         "dead_at_end": dead_at_end,
     }
     wire.event("end", sim_end, summary_extra=extras)
@@ -332,6 +332,11 @@ def launch(scenario_name: str, out_dir: Path, time_scale: float = 1.0,
     result = run_result(sc, states, truth)
     summary = write_run(result, out_dir, extra=extras)
     return (summary, result) if return_result else summary
+
+
+def public_deaths(deaths: list[dict]) -> list[dict]:
+    """Supervisor death records as the summary and the recording keep them (no pid)."""
+    return [{k: v for k, v in d.items() if k != "pid"} for d in deaths]
 
 
 def offsets_of(sc) -> np.ndarray:
@@ -501,6 +506,7 @@ __all__ = [
     "foxglove_sink",
     "launch",
     "offsets_of",
+    "public_deaths",
     "run_result",
     "subscribe_recording",
     "main",
