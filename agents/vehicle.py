@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import logging
 import os
+import re
 import select
 import socket
 import sys
@@ -36,6 +37,7 @@ from swarm.mavlink.keys import (
     signing_key_from,
 )
 from swarm.mavlink.px4 import parse_udp_address
+from swarm.mavlink.physics import FleetPhysics
 from swarm.mavlink.vehicle import (
     _MAX_PEERS,
     _PEER_TIMEOUT_S,
@@ -65,52 +67,123 @@ def run(
     *,
     clock: SimClock | None = None,
 ) -> Counter[str]:
-    """Run the vehicle until `stop_event` is set; return its counters.
+    """Run one vehicle until `stop_event` is set; return its counters.
 
     Raises LinkError if the listen address cannot be bound or the target resolved.
     """
+    return run_fleet([config], stop_event, clock=clock)[config.agent_id]
+
+
+class _Port:
+    """One vehicle's UDP endpoint in the loop: socket, destinations, signing persistence."""
+
+    def __init__(self, config: VehicleConfig, endpoint: VehicleEndpoint) -> None:
+        self.config = config
+        self.endpoint = endpoint
+        self.target = _resolve(config.target_address())
+        self.gcs = None if config.gcs is None else _resolve(parse_udp_address(config.gcs))
+        self.peers: dict[tuple[str, int], float] = {}  # address -> wall time of last valid msg
+        self.save: Callable[..., None] | None = None
+        listen = config.listen_address()
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self.sock.bind(_resolve(listen))
+        except OSError as err:
+            self.sock.close()
+            raise LinkError(
+                f"vehicle {config.agent_id}: cannot bind udp {listen[0]}:{listen[1]}: "
+                f"{err.strerror or err}") from None
+        self.sock.setblocking(False)
+
+    def send(self, packets: list[bytes]) -> None:
+        if not packets:
+            return
+        wall = time.monotonic()
+        peers = self.peers
+        for addr in [a for a, seen in peers.items() if wall - seen > _PEER_TIMEOUT_S]:
+            del peers[addr]
+        destinations = {self.target, *peers} | ({self.gcs} if self.gcs is not None else set())
+        counters = self.endpoint.counters
+        for packet in packets:
+            for addr in destinations:
+                try:
+                    self.sock.sendto(packet, addr)
+                except OSError as err:  # e.g. ECONNREFUSED echoed from an earlier ICMP
+                    counters["send_errors"] += 1
+                    log.debug("send to %s failed: %s", addr, err)
+
+    def receive(self, clock: SimClock) -> None:
+        for _ in range(256):  # bounded, so a flood cannot starve the physics
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError as err:  # ICMP errors surface here on some systems
+                self.endpoint.counters["receive_errors"] += 1
+                log.debug("recvfrom failed: %s", err)
+                continue
+            inbound = self.endpoint.receive(data, clock.now())
+            if inbound.valid:
+                self.peers.pop(addr, None)
+                self.peers[addr] = time.monotonic()
+                while len(self.peers) > _MAX_PEERS:
+                    del self.peers[next(iter(self.peers))]
+            self.send(inbound.replies)
+
+
+def run_fleet(
+    configs: Sequence[VehicleConfig],
+    stop_event: threading.Event | None = None,
+    *,
+    clock: SimClock | None = None,
+) -> dict[int, Counter[str]]:
+    """Run vehicles in this process until `stop_event` is set; their counters by id.
+
+    Each vehicle is its own MAVLink endpoint (its UDP port, system id, signing
+    key and state), exactly as in a process of its own; their physics is one
+    `FleetPhysics`, stepped once per loop for all. Raises LinkError if a listen
+    address cannot be bound or a target resolved, ConfigError if the vehicles'
+    ids repeat or their dynamics, rate or clock differ.
+    """
+    if not configs:
+        raise ConfigError("--id: no vehicles to run")
+    ids = [c.agent_id for c in configs]
+    if len(set(ids)) != len(ids):
+        raise ConfigError(f"--id: repeated ids in {ids}")
+    first = configs[0]
+    if any((c.epoch, c.time_scale) != (first.epoch, first.time_scale) for c in configs):
+        raise ConfigError("--epoch / --time-scale: the vehicles of one process share a clock")
     stop = stop_event if stop_event is not None else threading.Event()
     if clock is None:
-        epoch = config.epoch if config.epoch is not None else time.time()
-        clock = SimClock(epoch=epoch, time_scale=config.time_scale)
-    listen = config.listen_address()
-    target = _resolve(config.target_address())
-    gcs = None if config.gcs is None else _resolve(parse_udp_address(config.gcs))
-    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        epoch = first.epoch if first.epoch is not None else time.time()
+        clock = SimClock(epoch=epoch, time_scale=first.time_scale)
+    t0 = clock.now()
+    physics = FleetPhysics(first.dynamics, first.physics_hz, t0)
+    ports: list[_Port] = []
     try:
+        for config in configs:
+            endpoint = VehicleEndpoint(config, t0, physics)
+            port = _Port(config, endpoint)
+            ports.append(port)
+            bound = port.sock.getsockname()
+            log.info("vehicle %d listening on %s:%d, sending to %s:%d%s", config.agent_id,
+                     bound[0], bound[1], port.target[0], port.target[1],
+                     " (signed)" if endpoint.signed else "")
+            port.save = _signing_persistence(config, endpoint)
         try:
-            sock.bind(_resolve(listen))
-        except OSError as err:
-            raise LinkError(
-                f"cannot bind udp {listen[0]}:{listen[1]}: {err.strerror or err}"
-            ) from None
-        sock.setblocking(False)
-        bound = sock.getsockname()
-        endpoint = VehicleEndpoint(config, clock.now())
-        log.info(
-            "vehicle %d listening on %s:%d, sending to %s:%d%s",
-            config.agent_id,
-            bound[0],
-            bound[1],
-            target[0],
-            target[1],
-            " (signed)" if endpoint.signed else "",
-        )
-        save = _signing_persistence(config, endpoint)
-        try:
-            _loop(sock, endpoint, clock, target, stop, gcs, on_idle=save)
+            _loop(ports, physics, clock, stop)
         finally:
-            if save is not None:
-                save(force=True)
+            for port in ports:
+                if port.save is not None:
+                    port.save(force=True)
     finally:
-        sock.close()
-    counters = endpoint.counters
-    log.info(
-        "vehicle %d stopped: %s",
-        config.agent_id,
-        ", ".join(f"{k}={v}" for k, v in sorted(counters.items())) or "no traffic",
-    )
-    return counters
+        for port in ports:
+            port.sock.close()
+    for port in ports:
+        counters = port.endpoint.counters
+        log.info("vehicle %d stopped: %s", port.config.agent_id,
+                 ", ".join(f"{k}={v}" for k, v in sorted(counters.items())) or "no traffic")
+    return {port.config.agent_id: port.endpoint.counters for port in ports}
 
 
 def _signing_persistence(
@@ -163,56 +236,22 @@ def _signing_persistence(
     return save
 
 
-def _loop(
-    sock: socket.socket,
-    endpoint: VehicleEndpoint,
-    clock: SimClock,
-    target: tuple[str, int],
-    stop: threading.Event,
-    gcs: tuple[str, int] | None = None,
-    on_idle: Callable[[], None] | None = None,
-) -> None:
-    peers: dict[tuple[str, int], float] = {}  # address -> wall time of its last valid message
-    wait_s = min(clock.wall_seconds(endpoint.model.dt), 0.02)
-
-    def send(packets: list[bytes]) -> None:
-        if not packets:
-            return
-        wall = time.monotonic()
-        for addr in [a for a, seen in peers.items() if wall - seen > _PEER_TIMEOUT_S]:
-            del peers[addr]
-        destinations = {target, *peers} | ({gcs} if gcs is not None else set())
-        for packet in packets:
-            for addr in destinations:
-                try:
-                    sock.sendto(packet, addr)
-                except OSError as err:  # e.g. ECONNREFUSED echoed from an earlier ICMP
-                    endpoint.counters["send_errors"] += 1
-                    log.debug("send to %s failed: %s", addr, err)
-
+def _loop(ports: list[_Port], physics: FleetPhysics, clock: SimClock,
+          stop: threading.Event) -> None:
+    """Step the fleet once per wake-up, emit what is due, and serve every socket."""
+    wait_s = min(clock.wall_seconds(physics.dt), 0.02)
+    by_socket = {port.sock: port for port in ports}
+    socks = list(by_socket)
     while not stop.is_set():
-        send(endpoint.tick(clock.now()))
-        if on_idle is not None:
-            on_idle()
-        readable, _, _ = select.select([sock], [], [], wait_s)
-        if not readable:
-            continue
-        for _ in range(256):  # bounded, so a flood cannot starve the physics
-            try:
-                data, addr = sock.recvfrom(65535)
-            except (BlockingIOError, InterruptedError):
-                break
-            except OSError as err:  # ICMP errors surface here on some systems
-                endpoint.counters["receive_errors"] += 1
-                log.debug("recvfrom failed: %s", err)
-                continue
-            inbound = endpoint.receive(data, clock.now())
-            if inbound.valid:
-                peers.pop(addr, None)
-                peers[addr] = time.monotonic()
-                while len(peers) > _MAX_PEERS:
-                    del peers[next(iter(peers))]
-            send(inbound.replies)
+        now = clock.now()
+        physics.advance(now)
+        for port in ports:
+            port.send(port.endpoint.tick(now))
+            if port.save is not None:
+                port.save()
+        readable, _, _ = select.select(socks, [], [], wait_s)
+        for sock in readable:
+            by_socket[sock].receive(clock)
 
 
 # --------------------------------------------------------------------------- the CLI
@@ -279,17 +318,92 @@ def config_from_args(argv: Sequence[str] | None = None) -> VehicleConfig:
     return shell.parse_model(VehicleConfig, parser, specs, argv, prepare=_from_scenario)[0]
 
 
+_MAX_FLEET = 255  # MAVLink system ids 1..255
+
+
+def parse_ids(text: str) -> list[int]:
+    """`--id` as ids: "3", a range "1-64", or a list "1,3,5-8" (ascending, no repeats).
+
+    Raises ConfigError naming --id and the bad part.
+    """
+    ids: list[int] = []
+    for part in str(text).split(","):
+        lo, sep, hi = part.strip().partition("-")
+        try:
+            first, last = int(lo), int(hi) if sep else int(lo)
+        except ValueError:
+            raise ConfigError(f"--id: not an id, range A-B or list of them: {text!r}") from None
+        if not 1 <= first <= last <= _MAX_FLEET:
+            raise ConfigError(f"--id: {part.strip()!r} is not a range within 1-{_MAX_FLEET} "
+                              f"(got {text!r})")
+        ids.extend(range(first, last + 1))
+    if len(set(ids)) != len(ids):
+        raise ConfigError(f"--id: ids repeat in {text!r}")
+    return ids
+
+
+_PER_VEHICLE_PATHS = ("signing_key_file", "signing_state_file")
+_ONE_VEHICLE_ONLY = ("listen", "target", "instance", "start")
+
+
+def fleet_configs_from_args(
+    argv: Sequence[str] | None = None,
+) -> tuple[list[VehicleConfig], argparse.Namespace]:
+    """Parse argv into one validated VehicleConfig per id of --id (see `parse_ids`).
+
+    With several ids, `{id}` in --signing-key-file and --signing-state-file is each
+    vehicle's id (one key per vehicle, as `swarm credentials make` writes them), and
+    options that name one vehicle's ports or start are refused: each vehicle takes
+    its PX4 SITL ports from --port-base and its start from --scenario.
+    """
+    parser, specs = build_parser()
+    ns = parser.parse_args(argv)
+    data = shell.options_data(ns, specs)
+    raw_id = str(data.get("agent_id", "1"))
+    if "," not in raw_id and not re.fullmatch(r"\s*\d+\s*-\s*\d+\s*", raw_id):
+        return [_validated(data, ns, specs, parser)], ns  # one id: the model checks it
+    ids = parse_ids(raw_id)
+    flag_of = {spec.path[0]: spec.flag for spec in specs if len(spec.path) == 1}
+    for field in _ONE_VEHICLE_ONLY:
+        if field in data:
+            raise ConfigError(f"{flag_of[field]}: names one vehicle; with --id {ids[0]}-"
+                              f"{ids[-1]} each vehicle takes it from --port-base / --scenario")
+    for field in _PER_VEHICLE_PATHS:
+        if field in data and "{id}" not in str(data[field]):
+            raise ConfigError(f"{flag_of[field]}: with several ids it must contain {{id}} "
+                              f"(one file per vehicle), got {data[field]!r}")
+    configs = []
+    for agent_id in ids:
+        one = {**data, "agent_id": str(agent_id)}
+        for field in _PER_VEHICLE_PATHS:
+            if field in one:
+                one[field] = str(one[field]).replace("{id}", str(agent_id))
+        configs.append(_validated(one, ns, specs, parser))
+    return configs, ns
+
+
+def _validated(data: dict, ns: argparse.Namespace, specs: Sequence[shell.OptionSpec],
+               parser: argparse.ArgumentParser) -> VehicleConfig:
+    from pydantic import ValidationError
+
+    data = _from_scenario(dict(data), ns)
+    try:
+        return VehicleConfig.model_validate(data)
+    except ValidationError as err:
+        raise ConfigError(shell.flag_error(err, specs, parser.prog)) from None
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """CLI entry: `swarm vehicle ...` / `python -m agents.vehicle ...`. Returns the exit code."""
-    parser, specs = build_parser()
     return shell.run_process(
-        parser.prog,
-        lambda: shell.parse_model(VehicleConfig, parser, specs, argv, prepare=_from_scenario),
-        lambda config, stop: (run(config, stop), 0)[1],
+        "swarm vehicle",
+        lambda: fleet_configs_from_args(argv),
+        lambda configs, stop: (run_fleet(configs, stop), 0)[1],
     )
 
 
-__all__ = ["build_parser", "config_from_args", "main", "run"]
+__all__ = ["build_parser", "config_from_args", "fleet_configs_from_args", "main", "parse_ids",
+           "run", "run_fleet"]
 
 
 if __name__ == "__main__":

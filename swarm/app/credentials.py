@@ -26,9 +26,13 @@ from swarm.net.acl import access_control
 from swarm.net.credentials import DEFAULT_ROUTER_HOSTS, issue_member, make_credentials
 
 
-def vehicle_key_file(directory: Path, agent_id: int) -> Path:
-    """Where vehicle agent_id's MAVLink signing key (hex) lives in a credentials directory."""
-    return Path(directory) / f"vehicle-{agent_id}.key.hex"
+VEHICLE_KEY_FILE = "vehicle-{id}.key.hex"  # `swarm vehicle` puts each id in {id}
+
+
+def vehicle_key_file(directory: Path, agent_id: int | str) -> Path:
+    """Where vehicle agent_id's MAVLink signing key (hex) lives in a credentials directory
+    (agent_id "{id}": the template a fleet's `--signing-key-file` takes)."""
+    return Path(directory) / VEHICLE_KEY_FILE.replace("{id}", str(agent_id))
 
 
 def make_swarm_credentials(sc: Scenario, directory: Path, swarm: str = "swarm",

@@ -48,7 +48,7 @@ from swarm.app.processes import (
 )
 from swarm.app.report import print_summary
 from swarm.core.config import FrozenConfig
-from swarm.core.errors import SwarmError
+from swarm.core.errors import ConfigError, SwarmError
 from swarm.net.messages import AgentState, PlumeTruth
 from swarm.policy.methods import policy_of
 from swarm.sim.simulator import RunResult
@@ -190,14 +190,18 @@ def launch(scenario_name: str, out_dir: Path, time_scale: float = 1.0,
            stop_event: threading.Event | None = None, extra_env: dict | None = None,
            return_result: bool = False, insecure: bool = False,
            restart: str = "on-failure",
-           foxglove: str | None = None) -> dict | tuple[dict, RunResult]:
+           foxglove: str | None = None, vehicles: str = "fleet") -> dict | tuple[dict, RunResult]:
     """Run the swarm; returns the summary dict written to out_dir/summary.json (and the
     recorded RunResult with it when return_result). The summary counts each agent's
     control overruns (ticks that started a whole period late) from its stats file,
     and lists the members that died (``deaths``) and those dead at the end.
 
     Everything heard is recorded in out_dir/run.mcap (``swarm.app.recording``); with
-    foxglove ("HOST:PORT") the same channels are served live to the Foxglove app."""
+    foxglove ("HOST:PORT") the same channels are served live to the Foxglove app.
+    vehicles "fleet" simulates every vehicle in one process (`swarm vehicle --id 1-N`,
+    one MAVLink endpoint each, as PX4 SITL instances); "each" gives each its own."""
+    if vehicles not in ("fleet", "each"):
+        raise ConfigError(f"--vehicles: 'fleet' or 'each', got {vehicles!r}")
     from swarm.app.credentials import make_swarm_credentials, vehicle_key_file
     from swarm.app.recording import McapSink, SwarmRecorder
     from swarm.app.rundir import write_run
@@ -252,10 +256,17 @@ def launch(scenario_name: str, out_dir: Path, time_scale: float = 1.0,
         if sc.mode == "plume":
             group.start("plume", [*SWARM_COMMAND, "plume-server", "--scenario", scen_arg, *net,
                                   *clock_args], extra_env)
-        for aid in range(1, n + 1):
-            group.start(f"vehicle{aid}", [*SWARM_COMMAND, "vehicle", "--id", str(aid),
-                                          "--scenario", scen_arg, "--port-base", str(base),
-                                          *signing(aid), *clock_args], extra_env)
+        if vehicles == "fleet":
+            fleet_signing = [] if cred is None else [
+                "--signing-key-file", str(vehicle_key_file(cred, "{id}"))]
+            group.start("vehicles", [*SWARM_COMMAND, "vehicle", "--id", f"1-{n}",
+                                     "--scenario", scen_arg, "--port-base", str(base),
+                                     *fleet_signing, *clock_args], extra_env)
+        else:
+            for aid in range(1, n + 1):
+                group.start(f"vehicle{aid}", [*SWARM_COMMAND, "vehicle", "--id", str(aid),
+                                              "--scenario", scen_arg, "--port-base", str(base),
+                                              *signing(aid), *clock_args], extra_env)
         for aid in range(1, n + 1):
             group.start(f"agent{aid}", [*SWARM_COMMAND, "agent", "--id", str(aid),
                                         "--scenario", scen_arg, "--port-base", str(base),
@@ -382,7 +393,6 @@ def subscribe_recording(tr, wire) -> None:
 def foxglove_sink(address: str):
     """A FoxgloveSink serving on "HOST:PORT" (ConfigError naming --foxglove if it cannot)."""
     from swarm.app.recording import FoxgloveSink
-    from swarm.core.errors import ConfigError
 
     host, _, port = address.rpartition(":")
     if not host or not port.isdigit() or not 0 < int(port) < 65536:
@@ -427,6 +437,10 @@ class LaunchOptions(FrozenConfig):
     restart: Literal["on-failure", "no"] = Field(
         "on-failure", description="what to do when a member exits early: start it again "
         "after a back-off, or leave it dead")
+    vehicles: Literal["fleet", "each"] = Field(
+        "fleet", description="simulate every vehicle in one process (one MAVLink endpoint "
+        "per vehicle, as today's PX4 SITL instances: agents and MAVSDK see no difference), "
+        "or each in a process of its own")
     foxglove: str | None = Field(
         None, pattern=r"^[^\s:]+:[0-9]{1,5}$",
         description="serve the recording's channels live to the Foxglove app over the "
@@ -471,7 +485,7 @@ def _launch(opts: LaunchOptions, stop: threading.Event) -> int:
     require_writable(out)
     summary = launch(opts.scenario, out, opts.time_scale, opts.duration_s, opts.router_port,
                      opts.port_base, stop_event=stop, insecure=opts.insecure,
-                     restart=opts.restart, foxglove=opts.foxglove)
+                     restart=opts.restart, foxglove=opts.foxglove, vehicles=opts.vehicles)
     print_summary(summary, out)
     bad = {k: v for k, v in summary["exit_codes"].items() if v != 0}
     if bad:

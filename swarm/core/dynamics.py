@@ -59,8 +59,27 @@ def time_terms_increment(params: DynamicsConfig, t0: float, dt: float) -> float:
     return inc
 
 
-def limit_norm(v: np.ndarray, max_norm: float | None) -> np.ndarray:
-    """Scale rows of v (N, 2) down to at most max_norm, keeping each row's direction."""
+def time_terms_increments(params: DynamicsConfig, t0: float, dt: float, steps: int) -> np.ndarray:
+    """`time_terms_increment` for `steps` consecutive steps from t0, vectorised: (steps,) m.
+
+    One Fresnel evaluation per step boundary instead of two per step: the
+    vehicles of one process share their clock, so this is paid once for all.
+    """
+    edges = t0 + dt * np.arange(steps + 1)
+    inc = np.zeros(steps)
+    if params.drift == "paper" and params.forcing_amplitude != 0.0:
+        om = 2.0 * math.pi * params.forcing_frequency_hz
+        inc += params.forcing_amplitude * np.diff(np.sin(om * edges)) / om
+    if params.disturbance == "paper" and params.disturbance_amplitude != 0.0:
+        s, _ = fresnel(edges * _SQRT_2PI)
+        inc += params.disturbance_amplitude * np.diff(s) / _SQRT_2PI
+    return inc
+
+
+def limit_norm(v: np.ndarray, max_norm: float | np.ndarray | None) -> np.ndarray:
+    """Scale rows of v (N, 2) down to at most max_norm, keeping each row's direction.
+
+    max_norm: a scalar, or (N, 1) per row (np.inf = no limit on that row)."""
     if max_norm is None:
         return v
     norms = np.linalg.norm(v, axis=-1, keepdims=True)
@@ -69,11 +88,13 @@ def limit_norm(v: np.ndarray, max_norm: float | None) -> np.ndarray:
 
 
 def actuate(
-    params: DynamicsConfig, v: np.ndarray, u_cmd: np.ndarray, dt: float
+    params: DynamicsConfig, v: np.ndarray, u_cmd: np.ndarray, dt: float,
+    max_accel: np.ndarray | None = None,
 ) -> np.ndarray:
     """Vehicle velocity after dt given command u_cmd: first-order lag, accel and speed limits.
 
     v, u_cmd: (N, 2) m/s. With no lag and no limits the vehicle follows u_cmd exactly.
+    max_accel: (N, 1) m/s^2 per row (np.inf = none), in place of params.vehicle_max_accel.
     """
     target = limit_norm(u_cmd, params.vehicle_max_speed)
     if params.velocity_lag_s > 0.0:
@@ -81,18 +102,26 @@ def actuate(
         dv = alpha * (target - v)
     else:
         dv = target - v
-    if params.vehicle_max_accel is not None:
+    if max_accel is not None:
+        dv = limit_norm(dv, max_accel * dt)
+    elif params.vehicle_max_accel is not None:
         dv = limit_norm(dv, params.vehicle_max_accel * dt)
     return v + dv
 
 
 def step(
-    params: DynamicsConfig, x: np.ndarray, v: np.ndarray, u_cmd: np.ndarray, t: float, dt: float
+    params: DynamicsConfig, x: np.ndarray, v: np.ndarray, u_cmd: np.ndarray, t: float, dt: float,
+    *, max_accel: np.ndarray | None = None, time_increment: float | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """One physics step. x, v, u_cmd: (N, 2). Returns (x_next, v_next)."""
-    v_next = actuate(params, v, u_cmd, dt)
+    """One physics step. x, v, u_cmd: (N, 2). Returns (x_next, v_next).
+
+    max_accel: per-row acceleration limits (see `actuate`); time_increment: the
+    step's `time_terms_increment`, when the caller has it already (m)."""
+    v_next = actuate(params, v, u_cmd, dt, max_accel)
     state_drift = params.drift_gain * np.sin(x) if params.drift == "paper" else 0.0
-    x_next = x + dt * (state_drift + v_next) + time_terms_increment(params, t, dt)
+    if time_increment is None:
+        time_increment = time_terms_increment(params, t, dt)
+    x_next = x + dt * (state_drift + v_next) + time_increment
     return x_next, v_next
 
 
@@ -104,4 +133,5 @@ __all__ = [
     "limit_norm",
     "step",
     "time_terms_increment",
+    "time_terms_increments",
 ]

@@ -58,6 +58,7 @@ from swarm.mavlink.codec import (
     signing_state,
 )
 from swarm.mavlink.keys import SigningState, default_state_path
+from swarm.mavlink.physics import FleetPhysics, Row
 from swarm.mavlink.px4 import (
     DEFAULT_PORT_BASE,
     PX4_AUTO_LOITER,
@@ -115,7 +116,6 @@ _EARTH_RADIUS_M = 6_378_137.0
 _PEER_TIMEOUT_S = 10.0  # wall seconds a ground station stays served after its last message
 _MAX_INTERVAL_US = 2**31 - 1  # MESSAGE_INTERVAL.interval_us is an int32
 _MAX_LOSS_TIMEOUT_S = 60.0  # PX4's upper bound on COM_OF_LOSS_T
-_MAX_CATCHUP_S = 5.0  # sim seconds of physics replayed after a stall, at most
 _MAX_PEERS = 8  # bound on reply destinations, so spoofed sources cannot amplify traffic
 _MIN_INTERVAL_S = 0.02  # SET_MESSAGE_INTERVAL floor: no stream faster than 50 Hz
 _ABSURD_VELOCITY = 1000.0  # m/s: a setpoint beyond this is an error, not a fast request
@@ -221,7 +221,9 @@ class StreamRates(_Frozen):
 class VehicleConfig(_Frozen):
     """Everything one simulated vehicle needs. Times are sim seconds; positions metres, NED."""
 
-    agent_id: int = Field(1, ge=1, le=255, description="agent id = MAVLink system id",
+    agent_id: int = Field(1, ge=1, le=255, description="agent id = MAVLink system id; `swarm "
+                          "vehicle` also takes a range 1-64 or a list 1,3,5-8: one endpoint "
+                          "per id (its own port, system id and key), simulated in one process",
                           json_schema_extra={"flag": "--id", "env": "AGENT_ID", "metavar": "N"})
     instance: int | None = Field(None, ge=0, description="PX4 SITL instance; default agent_id - 1")
     port_base: int = Field(
@@ -268,10 +270,12 @@ class VehicleConfig(_Frozen):
     signing_key_file: str | None = Field(
         None, description="file holding the 32-byte MAVLink 2 signing key as 64 hex characters, "
         "mode 0600 (or set env MAVLINK_SIGNING_KEY to the hex); signing rejects unsigned, "
-        "MAVLink 1, wrongly signed and replayed frames", json_schema_extra={"metavar": "PATH"})
+        "MAVLink 1, wrongly signed and replayed frames; with a range of ids, {id} in PATH is "
+        "each vehicle's", json_schema_extra={"metavar": "PATH"})
     signing_state_file: str | None = Field(
         None, description="where the signing timestamps persist across restarts (replay "
-        "protection); default KEYFILE.timestamps.json", json_schema_extra={"metavar": "PATH"})
+        "protection); default KEYFILE.timestamps.json; {id} as for the key file",
+        json_schema_extra={"metavar": "PATH"})
     max_xy_velocity: float = Field(
         12.0, gt=0.0, le=100.0, description="PX4 MPC_XY_VEL_MAX, m/s: faster velocity setpoints "
         "are clamped to it", json_schema_extra={"flag": "--max-xy-vel", "metavar": "M_S"})
@@ -344,31 +348,42 @@ class VehicleModel:
 
     State (read freely): position (1, 2) m, velocity (1, 2) m/s, armed, mode,
     counters (setpoints accepted / dropped by reason, commands, ...).
+
+    The physics state lives in a row of a `FleetPhysics` (see swarm.mavlink.physics):
+    pass `physics` to simulate several vehicles in one process, stepped together
+    on its clock (then `t0` is the fleet's); without it the model is a fleet of one.
     """
 
-    def __init__(self, config: VehicleConfig, t0: float) -> None:
+    # The fields the physics reads or writes at each step, stored in the fleet's row.
+    position = Row("x", "pair")
+    velocity = Row("v", "pair")  # actuated velocity (dynamics state)
+    ground_velocity = Row("ground_v", "pair")  # d position / dt over the last step, m/s
+    armed = Row("armed", "bool")
+    velocity_setpoint = Row("setpoint", "pair")
+    hold_point = Row("hold", "pair")
+    last_setpoint_t = Row("last_setpoint_t")
+    offboard_loss_timeout_s = Row("loss_timeout")  # settable: COM_OF_LOSS_T
+    max_xy_velocity = Row("max_xy_velocity")  # settable: MPC_XY_VEL_MAX, m/s
+    yaw = Row("yaw")
+    yaw_rate = Row("yaw_rate")
+    _yaw_rate_setpoint = Row("yaw_rate_setpoint")
+
+    def __init__(self, config: VehicleConfig, t0: float,
+                 physics: FleetPhysics | None = None) -> None:
         self.config = config
         self.sysid = config.agent_id
-        self.dt = 1.0 / config.physics_hz
-        self.t0 = float(t0)
-        self._steps = 0
-        self.position = np.array([list(config.start)], dtype=float)
-        self.velocity = np.zeros((1, 2))  # actuated velocity (dynamics state)
-        self.ground_velocity = np.zeros((1, 2))  # d position / dt over the last step, m/s
-        self.yaw = 0.0
-        self.yaw_rate = 0.0
-        self.armed = False
-        self.mode: Px4Mode = PX4_POSCTL
-        self.hold_point = self.position.copy()
-        self.velocity_setpoint = np.zeros((1, 2))
-        self._yaw_setpoint: float | None = None
-        self._yaw_rate_setpoint = 0.0
-        self.last_setpoint_t = -math.inf
-        self.offboard_loss_timeout_s = config.offboard_loss_timeout_s  # settable: COM_OF_LOSS_T
-        self.max_xy_velocity = config.max_xy_velocity  # settable: MPC_XY_VEL_MAX, m/s
-        self.max_xy_accel = config.max_xy_accel  # settable: MPC_ACC_HOR, m/s^2, None = none
-        self._dynamics = self._effective_dynamics()
         self.counters: Counter[str] = Counter()
+        if physics is None:
+            physics = FleetPhysics(config.dynamics, config.physics_hz, t0)
+        self._physics = physics
+        self._row = physics.add(
+            self, start=config.start, dynamics_config=config.dynamics,
+            physics_hz=config.physics_hz, hold_gain=config.hold_gain,
+            max_xy_velocity=config.max_xy_velocity,
+            loss_timeout=config.offboard_loss_timeout_s)
+        self.dt = physics.dt
+        self._mode: Px4Mode = PX4_POSCTL
+        self.max_xy_accel = config.max_xy_accel  # settable: MPC_ACC_HOR, m/s^2, None = none
         self._outbox: list[Any] = []
         self.intervals: dict[int, float | None] = {}
         self._next_due: dict[int, float] = {}
@@ -381,7 +396,41 @@ class VehicleModel:
     @property
     def t(self) -> float:
         """Sim time the physics has reached, s."""
-        return self.t0 + self._steps * self.dt
+        return self._physics.t
+
+    @property
+    def t0(self) -> float:
+        """Sim time the physics started at (moved on by steps skipped after a stall), s."""
+        return self._physics.t0
+
+    @property
+    def mode(self) -> Px4Mode:
+        return self._mode
+
+    @mode.setter
+    def mode(self, mode: Px4Mode) -> None:
+        self._mode = mode
+        self._physics.offboard[self._row] = mode == PX4_OFFBOARD
+
+    @property
+    def max_xy_accel(self) -> float | None:
+        return self._max_xy_accel
+
+    @max_xy_accel.setter
+    def max_xy_accel(self, value: float | None) -> None:
+        # The dynamics' limit and MPC_ACC_HOR both apply: the smaller wins.
+        self._max_xy_accel = value
+        limits = [a for a in (self.config.dynamics.vehicle_max_accel, value) if a]
+        self._physics.max_accel[self._row] = min(limits) if limits else np.inf
+
+    @property
+    def _yaw_setpoint(self) -> float | None:
+        value = self._physics.yaw_setpoint[self._row]
+        return None if math.isnan(value) else float(value)
+
+    @_yaw_setpoint.setter
+    def _yaw_setpoint(self, value: float | None) -> None:
+        self._physics.yaw_setpoint[self._row] = np.nan if value is None else value
 
     def time_boot_ms(self) -> int:
         """Sim milliseconds since the launch epoch (sim t = 0), clamped at 0, uint32-wrapped.
@@ -420,63 +469,7 @@ class VehicleModel:
     # -- physics ------------------------------------------------------------------
 
     def _advance(self, now: float) -> None:
-        pending = int(math.floor((now - self.t) / self.dt + 1e-9))
-        cap = max(int(_MAX_CATCHUP_S / self.dt), 1)
-        if pending > cap:
-            # The process was stalled (suspended, overloaded): rather than burn CPU
-            # replaying the gap, the vehicle's time jumps over it, standing still.
-            skipped = pending - cap
-            self.t0 += skipped * self.dt
-            pending = cap
-            self.counters["physics_steps_skipped"] += skipped
-            log.warning("vehicle %d: physics %.2f s behind; skipped", self.sysid, skipped * self.dt)
-        for _ in range(max(pending, 0)):
-            ts = self.t
-            if (
-                self.mode == PX4_OFFBOARD
-                and ts - self.last_setpoint_t > self.offboard_loss_timeout_s
-            ):
-                self._offboard_lost(ts)
-            if self.armed:
-                u = self._command()
-                x_next, v_next = dynamics.step(
-                    self._dynamics, self.position, self.velocity, u, ts, self.dt
-                )
-                if not (np.all(np.isfinite(x_next)) and np.all(np.isfinite(v_next))):
-                    # Cannot happen with bounded setpoints; if it does, stand still
-                    # rather than report a non-finite position.
-                    self.counters["physics_nonfinite"] += 1
-                    x_next, v_next = self.position.copy(), np.zeros((1, 2))
-                self.ground_velocity = (x_next - self.position) / self.dt
-                self.position, self.velocity = x_next, v_next
-                self._integrate_yaw()
-            else:
-                self.velocity[:] = 0.0
-                self.ground_velocity[:] = 0.0
-            self._steps += 1
-
-    def _command(self) -> np.ndarray:
-        if self.mode == PX4_OFFBOARD:
-            return self.velocity_setpoint
-        u = self.config.hold_gain * (self.hold_point - self.position)
-        vn, ve, _ = clamp_xy_velocity(float(u[0, 0]), float(u[0, 1]), self.max_xy_velocity)
-        return np.array([[vn, ve]])
-
-    def _effective_dynamics(self) -> DynamicsConfig:
-        """The dynamics with MPC_ACC_HOR applied (the smaller limit wins)."""
-        limits = [a for a in (self.config.dynamics.vehicle_max_accel, self.max_xy_accel) if a]
-        accel = min(limits) if limits else None
-        return self.config.dynamics.model_copy(update={"vehicle_max_accel": accel})
-
-    def _integrate_yaw(self) -> None:
-        if self.mode == PX4_OFFBOARD:
-            if self._yaw_setpoint is not None:
-                self.yaw, self.yaw_rate = self._yaw_setpoint, 0.0
-            else:
-                self.yaw_rate = self._yaw_rate_setpoint
-                self.yaw = _wrap_pi(self.yaw + self.yaw_rate * self.dt)
-        else:
-            self.yaw_rate = 0.0
+        self._physics.advance(now)  # every vehicle of the fleet, once per instant
 
     # -- state changes ------------------------------------------------------------
 
@@ -748,7 +741,6 @@ class VehicleModel:
                 self.max_xy_velocity = float(value)
             else:
                 self.max_xy_accel = float(value)
-                self._dynamics = self._effective_dynamics()
         else:
             self.counters["param_rejected"] += 1
         self._param_value(self.PARAMS.index(name))  # the value in force, accepted or not
@@ -927,8 +919,9 @@ class VehicleEndpoint:
     badly signed packets are counted in `counters` and dropped.
     """
 
-    def __init__(self, config: VehicleConfig, t0: float) -> None:
-        self.model = VehicleModel(config, t0)
+    def __init__(self, config: VehicleConfig, t0: float,
+                 physics: FleetPhysics | None = None) -> None:
+        self.model = VehicleModel(config, t0, physics)
         self._mav = new_codec(config.agent_id, AUTOPILOT_COMPONENT, config.signing_key_bytes())
         self.signed = config.signing_key is not None
 

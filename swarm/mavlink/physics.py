@@ -1,0 +1,221 @@
+"""The physics of every vehicle one process simulates, stepped together (no I/O, no MAVLink).
+
+A `FleetPhysics` holds one row per vehicle: position, actuated and ground
+velocity, and the few fields of the PX4 state machine the physics reads at
+each step (armed, offboard, setpoint, hold point, envelope). Each step is a
+handful of numpy operations over all rows, so a process with 64 vehicles pays
+about what a process with one pays (profiled: a lone vehicle spent 84 % of its
+CPU in per-step scalar numpy and two Fresnel calls). The time-only terms of the
+dynamics are computed once per step for all rows: they depend on t alone, and
+the vehicles of one process share their clock and step.
+
+`swarm.mavlink.vehicle.VehicleModel` keeps the protocol state and reads and
+writes its row through properties; a lone VehicleModel is a fleet of one, so
+the same code steps one vehicle or many.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from typing import Any, Protocol
+
+import numpy as np
+
+from swarm.core import dynamics
+from swarm.core.config import DynamicsConfig
+from swarm.core.errors import ConfigError
+
+log = logging.getLogger("swarm.vehicle")
+
+MAX_CATCHUP_S = 5.0  # sim seconds of physics replayed after a stall, at most
+
+
+class PhysicsOwner(Protocol):
+    """What a row's owner (a VehicleModel) gives the physics for the rare events."""
+
+    sysid: int
+    counters: Any
+
+    def _offboard_lost(self, ts: float) -> None: ...
+
+
+def wrap_pi(angle: np.ndarray) -> np.ndarray:
+    """Angles (rad) wrapped to [-pi, pi)."""
+    return (angle + math.pi) % (2.0 * math.pi) - math.pi
+
+
+class FleetPhysics:
+    """Rows of vehicles on one sim clock, stepped at 1 / physics_hz together.
+
+    Arrays (N rows): x, v, ground_v (N, 2) m and m/s NED north/east; armed,
+    offboard (N,) bool; setpoint, hold (N, 2); hold_gain 1/s, max_xy_velocity
+    m/s, max_accel m/s^2 (inf = none), loss_timeout s, last_setpoint_t s (N,);
+    yaw, yaw_rate, yaw_setpoint (NaN = none), yaw_rate_setpoint (N,) rad, rad/s.
+    """
+
+    _FLOAT_ROWS = ("hold_gain", "max_xy_velocity", "max_accel", "loss_timeout",
+                   "last_setpoint_t", "yaw", "yaw_rate", "yaw_setpoint", "yaw_rate_setpoint")
+    _PAIR_ROWS = ("x", "v", "ground_v", "setpoint", "hold")
+
+    def __init__(self, dynamics_config: DynamicsConfig, physics_hz: float, t0: float) -> None:
+        self.dynamics = dynamics_config
+        self.physics_hz = float(physics_hz)
+        self.dt = 1.0 / physics_hz
+        self.t0 = float(t0)
+        self.steps = 0
+        self.owners: list[PhysicsOwner] = []
+        for name in self._PAIR_ROWS:
+            setattr(self, name, np.zeros((0, 2)))
+        for name in self._FLOAT_ROWS:
+            setattr(self, name, np.zeros(0))
+        self.armed = np.zeros(0, dtype=bool)
+        self.offboard = np.zeros(0, dtype=bool)
+
+    @property
+    def t(self) -> float:
+        """Sim time the physics has reached, s."""
+        return self.t0 + self.steps * self.dt
+
+    def __len__(self) -> int:
+        return len(self.owners)
+
+    def add(self, owner: PhysicsOwner, *, start: tuple[float, float], dynamics_config:
+            DynamicsConfig, physics_hz: float, hold_gain: float, max_xy_velocity: float,
+            loss_timeout: float) -> int:
+        """A new row for `owner`, at rest at `start` (m), disarmed; returns its index.
+
+        Raises ConfigError if its dynamics or physics rate differ from the fleet's:
+        the rows share one step and one set of time-only terms.
+        """
+        if physics_hz != self.physics_hz:
+            raise ConfigError(f"vehicle {owner.sysid}: physics_hz {physics_hz} differs from "
+                              f"the fleet's {self.physics_hz}; one process steps one rate")
+        if dynamics_config.model_dump(exclude={"vehicle_max_accel"}) != self.dynamics.model_dump(
+                exclude={"vehicle_max_accel"}):
+            raise ConfigError(f"vehicle {owner.sysid}: its dynamics differ from the fleet's; "
+                              "one process simulates one scenario's dynamics")
+        row = len(self.owners)
+        self.owners.append(owner)
+        for name in self._PAIR_ROWS:
+            setattr(self, name, np.vstack([getattr(self, name), np.zeros((1, 2))]))
+        for name in self._FLOAT_ROWS:
+            setattr(self, name, np.append(getattr(self, name), 0.0))
+        self.armed = np.append(self.armed, False)
+        self.offboard = np.append(self.offboard, False)
+        self.x[row] = start
+        self.hold[row] = start
+        self.hold_gain[row] = hold_gain
+        self.max_xy_velocity[row] = max_xy_velocity
+        accel = dynamics_config.vehicle_max_accel
+        self.max_accel[row] = np.inf if accel is None else accel
+        self.loss_timeout[row] = loss_timeout
+        self.last_setpoint_t[row] = -np.inf
+        self.yaw_setpoint[row] = np.nan
+        return row
+
+    def advance(self, now: float) -> None:
+        """Integrate every row up to sim time `now` in whole steps (an earlier `now`: no-op)."""
+        pending = int(math.floor((now - self.t) / self.dt + 1e-9))
+        if pending <= 0:
+            return
+        cap = max(int(MAX_CATCHUP_S / self.dt), 1)
+        if pending > cap:
+            # The process was stalled (suspended, overloaded): rather than burn CPU
+            # replaying the gap, time jumps over it, the vehicles standing still.
+            skipped = pending - cap
+            self.t0 += skipped * self.dt
+            pending = cap
+            for owner in self.owners:
+                owner.counters["physics_steps_skipped"] += skipped
+            log.warning("vehicles %s: physics %.2f s behind; skipped",
+                        ",".join(str(o.sysid) for o in self.owners), skipped * self.dt)
+        increments = dynamics.time_terms_increments(self.dynamics, self.t, self.dt, pending)
+        yaw_steps = np.zeros(len(self.owners))
+        armed_any = self.armed.copy()
+        for k in range(pending):
+            ts = self.t
+            lost = self.offboard & (ts - self.last_setpoint_t > self.loss_timeout)
+            if lost.any():
+                for row in np.flatnonzero(lost):
+                    self.owners[row]._offboard_lost(ts)
+            if self.armed.any():
+                self._step(ts, float(increments[k]))
+                yaw_steps += self.armed & self.offboard
+            else:
+                self.v[:] = 0.0
+                self.ground_v[:] = 0.0
+            self.steps += 1
+        if armed_any.any():
+            self._integrate_yaw(yaw_steps, armed_any)
+
+    def _commands(self) -> np.ndarray:
+        """(N, 2) velocity each row flies: its setpoint in OFFBOARD, else the hold law."""
+        hold_u = self.hold_gain[:, None] * (self.hold - self.x)
+        speed = np.hypot(hold_u[:, 0], hold_u[:, 1])
+        scale = np.minimum(1.0, self.max_xy_velocity / np.maximum(speed, 1e-300))
+        return np.where(self.offboard[:, None], self.setpoint, hold_u * scale[:, None])
+
+    def _step(self, ts: float, time_increment: float) -> None:
+        x_next, v_next = dynamics.step(
+            self.dynamics, self.x, self.v, self._commands(), ts, self.dt,
+            max_accel=self.max_accel[:, None], time_increment=time_increment)
+        finite = np.isfinite(x_next).all(axis=1) & np.isfinite(v_next).all(axis=1)
+        if not finite.all():
+            # Cannot happen with bounded setpoints; if it does, that vehicle stands
+            # still rather than report a non-finite position.
+            for row in np.flatnonzero(~finite):
+                self.owners[row].counters["physics_nonfinite"] += 1
+            x_next[~finite] = self.x[~finite]
+            v_next[~finite] = 0.0
+        moving = self.armed[:, None]
+        self.ground_v[:] = np.where(moving, (x_next - self.x) / self.dt, 0.0)
+        self.v[:] = np.where(moving, v_next, 0.0)
+        self.x[:] = np.where(moving, x_next, self.x)
+
+    def _integrate_yaw(self, yaw_steps: np.ndarray, armed_any: np.ndarray) -> None:
+        """Yaw after the steps: a yaw setpoint is held, else the yaw rate integrates over
+        the OFFBOARD steps; out of OFFBOARD the rate is 0 (PX4 holds the heading)."""
+        has_setpoint = ~np.isnan(self.yaw_setpoint)
+        turned = yaw_steps > 0
+        integrated = wrap_pi(self.yaw + self.yaw_rate_setpoint * self.dt * yaw_steps)
+        self.yaw[:] = np.where(turned, np.where(has_setpoint, self.yaw_setpoint, integrated),
+                               self.yaw)
+        flying_offboard = self.offboard & self.armed
+        rate = np.where(flying_offboard, np.where(has_setpoint, 0.0, self.yaw_rate_setpoint), 0.0)
+        self.yaw_rate[:] = np.where(armed_any, rate, self.yaw_rate)
+
+
+class Row:
+    """A descriptor: attribute `name` of a VehicleModel stored in its fleet's row.
+
+    Scalars read back as Python floats (or bool); pairs as a (1, 2) view of the row.
+    """
+
+    def __init__(self, array: str, kind: str = "float") -> None:
+        self.array = array
+        self.kind = kind
+
+    def __set_name__(self, owner: type, name: str) -> None:
+        self.name = name
+
+    def __get__(self, model: Any, owner: type | None = None) -> Any:
+        if model is None:
+            return self
+        values = getattr(model._physics, self.array)
+        row = model._row
+        if self.kind == "pair":
+            return values[row:row + 1]
+        if self.kind == "bool":
+            return bool(values[row])
+        return float(values[row])
+
+    def __set__(self, model: Any, value: Any) -> None:
+        values = getattr(model._physics, self.array)
+        if self.kind == "pair":
+            values[model._row] = np.asarray(value, dtype=float).reshape(2)
+        else:
+            values[model._row] = value
+
+
+__all__ = ["MAX_CATCHUP_S", "FleetPhysics", "PhysicsOwner", "Row", "wrap_pi"]
