@@ -112,7 +112,8 @@ class _Port:
                     counters["send_errors"] += 1
                     log.debug("send to %s failed: %s", addr, err)
 
-    def receive(self, clock: SimClock) -> None:
+    def receive(self, now: float) -> None:
+        """Handle what the socket holds, as received at sim time `now` (s)."""
         for _ in range(256):  # bounded, so a flood cannot starve the physics
             try:
                 data, addr = self.sock.recvfrom(65535)
@@ -122,7 +123,7 @@ class _Port:
                 self.endpoint.counters["receive_errors"] += 1
                 log.debug("recvfrom failed: %s", err)
                 continue
-            inbound = self.endpoint.receive(data, clock.now())
+            inbound = self.endpoint.receive(data, now)
             if inbound.valid:
                 self.peers.pop(addr, None)
                 self.peers[addr] = time.monotonic()
@@ -250,8 +251,12 @@ def _loop(ports: list[_Port], physics: FleetPhysics, clock: SimClock,
             if port.save is not None:
                 port.save()
         readable, _, _ = select.select(socks, [], [], wait_s)
-        for sock in readable:
-            by_socket[sock].receive(clock)
+        if readable:
+            # One instant for the whole wake-up: the fleet steps once, not per datagram.
+            now = clock.now()
+            physics.advance(now)
+            for sock in readable:
+                by_socket[sock].receive(now)
 
 
 # --------------------------------------------------------------------------- the CLI

@@ -72,7 +72,7 @@ def _proc_cpu_rss(pid: int) -> tuple[float, float]:
 
 
 def run_swarm(n: int, control_hz: float, duration_s: float, work: Path,
-              ping: bool = False) -> dict:
+              ping: bool = False, vehicles: str = "fleet") -> dict:
     """Router + n vehicles + n agents for duration_s (real time); per-process figures."""
     from swarm.app.scenarios import scenario_to_toml
 
@@ -92,9 +92,14 @@ def run_swarm(n: int, control_hz: float, duration_s: float, work: Path,
         wait_for_router(endpoint, 15.0, router, work / "router.log")
         epoch = time.time() + 4.0 + 0.15 * n
         clock = ["--epoch", repr(epoch), "--time-scale", "1.0"]
-        for i in range(1, n + 1):
-            group.start(f"vehicle{i}", [*SWARM_COMMAND, "vehicle", "--id", str(i), "--scenario",
-                                        str(scen), "--port-base", str(base), *clock])
+        if vehicles == "fleet":
+            group.start("vehicles", [*SWARM_COMMAND, "vehicle", "--id", f"1-{n}", "--scenario",
+                                     str(scen), "--port-base", str(base), *clock])
+        else:
+            for i in range(1, n + 1):
+                group.start(f"vehicle{i}", [*SWARM_COMMAND, "vehicle", "--id", str(i),
+                                            "--scenario", str(scen), "--port-base", str(base),
+                                            *clock])
         for i in range(1, n + 1):
             group.start(f"agent{i}", [*SWARM_COMMAND, "agent", "--id", str(i), "--scenario",
                                       str(scen), "--port-base", str(base), *net, *clock,
@@ -102,6 +107,10 @@ def run_swarm(n: int, control_hz: float, duration_s: float, work: Path,
                                       "--stats-file", str(work / f"agent{i}.json")])
         if ping:
             result["raw_ping"] = raw_ping(endpoint, work)
+        # CPU is measured in the steady state: from 2 s after t = 0 (start-up, imports and
+        # arming are not the per-tick cost) to 1 s before the end.
+        while time.time() < epoch + min(2.0, duration_s / 4):
+            time.sleep(0.05)
         cpu0 = {name: _proc_cpu_rss(p.pid) for name, p in group.procs.items()}
         t0 = time.monotonic()
         deadline = epoch + duration_s + 20.0
@@ -126,23 +135,30 @@ def run_swarm(n: int, control_hz: float, duration_s: float, work: Path,
         raise RuntimeError(f"only {len(stats)} of {n} agents wrote stats (see {work})")
 
     def cpu_of(prefix):
+        """(CPU fraction of one core summed over the processes of a kind, mean RSS MB)."""
         vals = [(cpu1[k][0] - cpu0[k][0]) / wall for k in cpu0 if k.startswith(prefix)]
         rss = [cpu1[k][1] for k in cpu1 if k.startswith(prefix)]
-        return float(np.nanmean(vals)), float(np.nanmean(rss))
+        return float(np.nansum(vals)), float(np.nanmean(rss))
 
     lat = [s for s in stats if s["neighbour_latency_ms_p50"] is not None]
+    agent_cpu, vehicle_cpu = cpu_of("agent")[0] / n, cpu_of("vehicle")[0] / n
     result.update({
+        "vehicles": vehicles,
         "achieved_hz_mean": float(np.mean([s["achieved_hz_wall"] for s in stats])),
+        "achieved_hz_min": float(min(s["achieved_hz_wall"] for s in stats)),
         "jitter_ms_p50": float(np.median([s["jitter_ms_p50"] for s in stats])),
         "jitter_ms_p99_worst": float(max(s["jitter_ms_p99"] for s in stats)),
+        "jitter_ms_p99_median": float(np.median([s["jitter_ms_p99"] for s in stats])),
         "overruns": int(sum(s["overruns"] for s in stats)),
         "latency_ms_p50": float(np.median([s["neighbour_latency_ms_p50"] for s in lat]))
         if lat else None,
         "latency_ms_p99": float(max(s["neighbour_latency_ms_p99"] for s in lat)) if lat else None,
-        "agent_cpu_fraction": cpu_of("agent")[0],
+        "agent_cpu_fraction": agent_cpu,
         "agent_rss_mb": float(np.mean([s["max_rss_mb"] for s in stats])),
-        "vehicle_cpu_fraction": cpu_of("vehicle")[0],
+        "vehicle_cpu_fraction": vehicle_cpu,  # per vehicle: its process's share
         "vehicle_rss_mb": cpu_of("vehicle")[1],
+        "node_cpu_fraction": agent_cpu + vehicle_cpu,
+        "router_cpu_fraction": cpu_of("router")[0],
         "exit_codes_ok": all(c == 0 for c in group.exit_codes.values()),
     })
     return result

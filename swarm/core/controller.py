@@ -21,6 +21,7 @@ The command is then saturated to max_speed, keeping its direction.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -150,20 +151,53 @@ def agent_control(
     neighbour_jacobi v_j: (K, 2); drift_model f(x_i, t): (2,). The "centralised"
     form is not available to a single agent; "local" ignores neighbour_jacobi.
     Returns a ControlOutput whose arrays are (1, 2).
+
+    The same equations as `swarm_control`, per axis in Python floats: one agent's
+    two axes are too few for numpy to pay (profiled in an agent process: 150-290 us
+    a tick in numpy calls on 2-element arrays, against about 20 us here).
     """
-    w = np.asarray(neighbour_weights, dtype=float).reshape(-1)
-    ne = np.asarray(neighbour_errors, dtype=float).reshape(-1, 2)
-    nv = np.asarray(neighbour_jacobi, dtype=float).reshape(-1, 2)
-    eps = (h_ii * np.asarray(own_error, dtype=float) - w @ ne)[None, :]
-    r, s, g = switching_term(eps, gains)
-    r = _finite(r)
+    w = [float(a) for a in np.asarray(neighbour_weights, dtype=float).reshape(-1)]
+    ne = np.asarray(neighbour_errors, dtype=float).reshape(-1, 2).tolist()
+    nv = np.asarray(neighbour_jacobi, dtype=float).reshape(-1, 2).tolist()
+    e = np.asarray(own_error, dtype=float).reshape(2).tolist()
+    f = np.asarray(drift_model, dtype=float).reshape(2).tolist()
+    rate = None if reference_rate is None else np.asarray(reference_rate, float).reshape(2)
     lam = gains.lambda1 * gains.lambda2
-    if gains.inverse == "local":
-        v = r / (lam * h_ii)
-    else:
-        v = (r / lam + (w @ nv)[None, :]) / h_ii
-    rate = None if reference_rate is None else np.asarray(reference_rate)[None, :]
-    return _finish(gains, v, np.asarray(drift_model)[None, :], rate, eps, s, g)
+    local = gains.inverse == "local"
+    eps, surface, gam, v, u = [0.0, 0.0], [0.0, 0.0], [0.0, 0.0], [0.0, 0.0], [0.0, 0.0]
+    for axis in (0, 1):
+        eps_a = h_ii * e[axis] - sum(wj * ej[axis] for wj, ej in zip(w, ne, strict=True))
+        th = math.tanh(gains.lambda2 * eps_a)
+        s_a = gains.lambda1 * th
+        g_a = max(1.0 - th * th, gains.gamma_floor)
+        sign = (s_a > 0.0) - (s_a < 0.0)
+        push = gains.mu * math.asinh(gains.m + gains.w * abs(s_a)) * sign  # -reaching law
+        r_a = _finite_scalar(push / g_a if g_a != 0.0 else
+                             (math.copysign(math.inf, push) if push else math.nan))
+        if local:
+            v_a = r_a / (lam * h_ii)
+        else:
+            v_a = (r_a / lam + sum(wj * vj[axis] for wj, vj in zip(w, nv, strict=True))) / h_ii
+        u_a = -(v_a + f[axis])
+        if rate is not None:
+            u_a += float(rate[axis])
+        eps[axis], surface[axis], gam[axis], v[axis], u[axis] = eps_a, s_a, g_a, v_a, u_a
+    saturated = False
+    if gains.max_speed is not None:
+        norm = math.hypot(u[0], u[1])
+        saturated = norm > gains.max_speed * (1 + 1e-12)
+        scale = min(1.0, gains.max_speed / max(norm, 1e-300))
+        u = [u[0] * scale, u[1] * scale]
+    return ControlOutput(u=np.array([u]), eps=np.array([eps]), s=np.array([surface]),
+                         gamma=np.array([gam]), jacobi_term=np.array([v]),
+                         saturated=np.array([saturated]))
+
+
+def _finite_scalar(r: float) -> float:
+    """`_finite` for one float."""
+    if math.isnan(r):
+        return 0.0
+    return max(-_HUGE, min(_HUGE, r))
 
 
 def _finite(r: np.ndarray) -> np.ndarray:

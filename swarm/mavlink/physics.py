@@ -59,7 +59,8 @@ class FleetPhysics:
     _PAIR_ROWS = ("x", "v", "ground_v", "setpoint", "hold")
 
     def __init__(self, dynamics_config: DynamicsConfig, physics_hz: float, t0: float) -> None:
-        self.dynamics = dynamics_config
+        # Acceleration limits are per row (max_accel): the shared dynamics carries none.
+        self.dynamics = dynamics_config.model_copy(update={"vehicle_max_accel": None})
         self.physics_hz = float(physics_hz)
         self.dt = 1.0 / physics_hz
         self.t0 = float(t0)
@@ -130,27 +131,56 @@ class FleetPhysics:
                 owner.counters["physics_steps_skipped"] += skipped
             log.warning("vehicles %s: physics %.2f s behind; skipped",
                         ",".join(str(o.sysid) for o in self.owners), skipped * self.dt)
-        increments = dynamics.time_terms_increments(self.dynamics, self.t, self.dt, pending)
+        if pending == 1:  # the usual case: scalar arithmetic beats numpy on one step
+            increments = [dynamics.time_terms_increment(self.dynamics, self.t, self.dt)]
+        else:
+            increments = dynamics.time_terms_increments(self.dynamics, self.t, self.dt, pending)
         yaw_steps = np.zeros(len(self.owners))
         armed_any = self.armed.copy()
+        if not np.count_nonzero(armed_any):
+            self._idle_steps(pending)
+            return
+        self._refresh_flags()
         for k in range(pending):
             ts = self.t
-            lost = self.offboard & (ts - self.last_setpoint_t > self.loss_timeout)
-            if lost.any():
+            if ts > self._next_loss:  # some vehicle's setpoints stopped: PX4's COM_OF_LOSS_T
+                lost = self.offboard & (ts - self.last_setpoint_t > self.loss_timeout)
                 for row in np.flatnonzero(lost):
                     self.owners[row]._offboard_lost(ts)
-            if self.armed.any():
-                self._step(ts, float(increments[k]))
-                yaw_steps += self.armed & self.offboard
-            else:
-                self.v[:] = 0.0
-                self.ground_v[:] = 0.0
+                self._refresh_flags()
+            self._step(ts, float(increments[k]))
+            yaw_steps += self.armed & self.offboard
             self.steps += 1
-        if armed_any.any():
-            self._integrate_yaw(yaw_steps, armed_any)
+        self._integrate_yaw(yaw_steps, armed_any)
+
+    def _idle_steps(self, pending: int) -> None:
+        """Nobody armed: time passes, nothing moves (offboard loss is still PX4's rule)."""
+        for _ in range(pending):
+            ts = self.t
+            lost = self.offboard & (ts - self.last_setpoint_t > self.loss_timeout)
+            for row in np.flatnonzero(lost):
+                self.owners[row]._offboard_lost(ts)
+            self.steps += 1
+        self.v[:] = 0.0
+        self.ground_v[:] = 0.0
+
+    def _refresh_flags(self) -> None:
+        """Facts that hold for every step until a row's state changes (read once, not per
+        step: numpy reductions cost microseconds each)."""
+        n = len(self.owners)
+        self._all_armed = np.count_nonzero(self.armed) == n
+        self._all_offboard = np.count_nonzero(self.offboard) == n
+        self._accel_limited = bool(np.count_nonzero(np.isfinite(self.max_accel)))
+        if np.count_nonzero(self.offboard):
+            self._next_loss = float(np.min(np.where(
+                self.offboard, self.last_setpoint_t + self.loss_timeout, np.inf)))
+        else:
+            self._next_loss = math.inf
 
     def _commands(self) -> np.ndarray:
         """(N, 2) velocity each row flies: its setpoint in OFFBOARD, else the hold law."""
+        if self._all_offboard:
+            return self.setpoint
         hold_u = self.hold_gain[:, None] * (self.hold - self.x)
         speed = np.hypot(hold_u[:, 0], hold_u[:, 1])
         scale = np.minimum(1.0, self.max_xy_velocity / np.maximum(speed, 1e-300))
@@ -159,15 +189,21 @@ class FleetPhysics:
     def _step(self, ts: float, time_increment: float) -> None:
         x_next, v_next = dynamics.step(
             self.dynamics, self.x, self.v, self._commands(), ts, self.dt,
-            max_accel=self.max_accel[:, None], time_increment=time_increment)
-        finite = np.isfinite(x_next).all(axis=1) & np.isfinite(v_next).all(axis=1)
-        if not finite.all():
+            max_accel=self.max_accel[:, None] if self._accel_limited else None,
+            time_increment=time_increment)
+        if not math.isfinite(float(x_next.sum() + v_next.sum())):
             # Cannot happen with bounded setpoints; if it does, that vehicle stands
             # still rather than report a non-finite position.
+            finite = np.isfinite(x_next).all(axis=1) & np.isfinite(v_next).all(axis=1)
             for row in np.flatnonzero(~finite):
                 self.owners[row].counters["physics_nonfinite"] += 1
             x_next[~finite] = self.x[~finite]
             v_next[~finite] = 0.0
+        if self._all_armed:
+            self.ground_v[:] = (x_next - self.x) / self.dt
+            self.v[:] = v_next
+            self.x[:] = x_next
+            return
         moving = self.armed[:, None]
         self.ground_v[:] = np.where(moving, (x_next - self.x) / self.dt, 0.0)
         self.v[:] = np.where(moving, v_next, 0.0)
@@ -177,6 +213,9 @@ class FleetPhysics:
         """Yaw after the steps: a yaw setpoint is held, else the yaw rate integrates over
         the OFFBOARD steps; out of OFFBOARD the rate is 0 (PX4 holds the heading)."""
         has_setpoint = ~np.isnan(self.yaw_setpoint)
+        if not (np.count_nonzero(has_setpoint) or np.count_nonzero(self.yaw_rate_setpoint)
+                or np.count_nonzero(self.yaw_rate)):
+            return  # velocity-only setpoints (type_mask 3527): the heading does not change
         turned = yaw_steps > 0
         integrated = wrap_pi(self.yaw + self.yaw_rate_setpoint * self.dt * yaw_steps)
         self.yaw[:] = np.where(turned, np.where(has_setpoint, self.yaw_setpoint, integrated),

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from typing import Annotated, Any, ClassVar, Literal, TypeVar
 
 from pydantic import (
@@ -260,6 +261,48 @@ def decode(
     limit = kind.max_bytes if max_bytes is None else max_bytes
     if len(payload) > limit:
         raise _error(kind, "too_large", f"payload of {len(payload)} bytes exceeds max {limit}")
+    msg = _decode_valid(kind, payload, key_sender, key_agent_id)
+    if msg is not None:
+        return msg
+    return _decode_checked(kind, payload, key_sender, key_agent_id)
+
+
+_SCHEMA_ONE = re.compile(rb'"schema_version"[ \t\n\r]*:[ \t\n\r]*1[ \t\n\r]*[,}]')
+
+
+def _decode_valid(kind: type[_M], payload: bytes, key_sender: int | None,
+                  key_agent_id: int | None) -> _M | None:
+    """The fast path for a payload that passes every check, else None.
+
+    pydantic-core parses and validates the JSON in one pass (about 2.5x faster than
+    json.loads then model_validate, most of the receive cost of an agent, the plume
+    server and the launcher). It accepts no payload `_decode_checked` would refuse
+    (a test compares the two on mutated payloads); anything it refuses goes to
+    `_decode_checked`, which says why.
+    """
+    # pydantic's Literal[1] also takes true and 1.0 from JSON, which the checks refuse:
+    # the version must be the one key of that name, the plain integer 1 (an escaped
+    # key could hide a second one).
+    if (b"\\u" in payload or payload.count(b'"schema_version"') != 1
+            or not _SCHEMA_ONE.search(payload)):
+        return None
+    try:
+        msg = kind.model_validate_json(payload, strict=True)
+    except (ValidationError, ValueError):
+        return None
+    if "schema_version" not in msg.model_fields_set:  # the default is not on the wire
+        return None
+    if key_sender is not None and msg.sender != key_sender:
+        return None
+    agent_id = getattr(msg, "agent_id", None)
+    if agent_id is not None and key_agent_id is not None and agent_id != key_agent_id:
+        return None
+    return msg
+
+
+def _decode_checked(kind: type[_M], payload: bytes, key_sender: int | None,
+                    key_agent_id: int | None) -> _M:
+    """Every check in turn, raising MessageError with the first that fails."""
     try:
         obj = json.loads(payload, parse_constant=_reject_constant, parse_float=_finite_float)
     except UnicodeDecodeError as err:

@@ -93,6 +93,36 @@ def test_agent_control_equals_the_batch_row():
 
 
 @pytest.mark.parametrize("inverse", ["local", "distributed"])
+@pytest.mark.parametrize("floor", [0.0, 0.05])
+@pytest.mark.parametrize("max_speed", [None, 2.0])
+@pytest.mark.parametrize("scale", [0.01, 1.0, 30.0])
+def test_the_scalar_agent_kernel_equals_the_batch_rows(inverse, floor, max_speed, scale):
+    """agent_control (Python floats) against swarm_control (numpy), every output, from
+    errors near zero to the paper-exact overflow (Gamma underflows with floor 0)."""
+    g = paper_graph()
+    gains = GainsConfig(inverse=inverse, gamma_floor=floor, max_speed=max_speed)
+    rng = np.random.default_rng(int(scale * 100) + int(floor * 100))
+    x = scale * rng.normal(size=(4, 2))
+    x[0, 1] = 0.0  # an axis exactly on target: sign(s) = 0
+    ref, off = np.zeros((4, 2)), np.zeros((4, 2))
+    f, prev = rng.normal(size=(4, 2)), rng.normal(size=(4, 2))
+    with np.errstate(all="ignore"):
+        batch = controller.swarm_control(g, gains, x, ref, off, f, previous_jacobi=prev)
+    for i in range(4):
+        nbrs = g.in_neighbours(i)
+        one = controller.agent_control(gains, g.h_diagonal[i], x[i], g.adjacency[i, nbrs],
+                                       x[nbrs], prev[nbrs], f[i])
+        # 1 - tanh^2 near tanh = 1 cancels: numpy's and libm's tanh differ by an ulp
+        # there, which moves a Gamma of 1e-10 by a few parts in 1e6.
+        rtol = 1e-4 if (batch.gamma[i] < 1e-6).any() else 1e-12
+        for name in ("u", "eps", "s", "gamma", "jacobi_term"):
+            np.testing.assert_allclose(getattr(one, name)[0], getattr(batch, name)[i],
+                                       rtol=rtol, atol=1e-12, err_msg=name)
+        assert one.saturated[0] == batch.saturated[i]
+        assert np.isfinite(one.u).all()
+
+
+@pytest.mark.parametrize("inverse", ["local", "distributed"])
 def test_distributed_forms_also_drive_eps_down(inverse):
     g = paper_graph()
     gains = GainsConfig(inverse=inverse, max_speed=5.0)
