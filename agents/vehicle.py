@@ -36,8 +36,8 @@ from swarm.mavlink.keys import (
     save_signing_state,
     signing_key_from,
 )
-from swarm.mavlink.px4 import parse_udp_address
 from swarm.mavlink.physics import FleetPhysics
+from swarm.mavlink.px4 import parse_udp_address
 from swarm.mavlink.vehicle import (
     _MAX_PEERS,
     _PEER_TIMEOUT_S,

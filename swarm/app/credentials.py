@@ -25,7 +25,6 @@ from swarm.mavlink.keys import new_signing_key, write_signing_key
 from swarm.net.acl import access_control
 from swarm.net.credentials import DEFAULT_ROUTER_HOSTS, issue_member, make_credentials
 
-
 VEHICLE_KEY_FILE = "vehicle-{id}.key.hex"  # `swarm vehicle` puts each id in {id}
 
 

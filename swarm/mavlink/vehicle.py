@@ -49,7 +49,6 @@ import numpy as np
 from pydantic import Field, field_validator, model_validator
 from pymavlink.dialects.v20 import common as mavlink
 
-from swarm.core import dynamics
 from swarm.core.config import DynamicsConfig, FrozenConfig
 from swarm.mavlink.codec import (
     decode_datagram,
