@@ -276,9 +276,11 @@ def _fly(sc, config, clock, transport, vehicle, stop, rng) -> int:
                     t_next = clock.now()
                     continue
             memory, out = agent_logic.control_step(sc, aid, memory, t, position, neighbours)
-            vehicle.send_velocity(float(out.u[0, 0]), float(out.u[0, 1]))
+            # The state first: its out-neighbours' next ticks wait on it, the vehicle's
+            # 200 Hz physics does not notice the tens of microseconds.
             transport.publish_state(
                 agent_logic.state_message(sc, aid, memory, seq, t, position))
+            vehicle.send_velocity(float(out.u[0, 0]), float(out.u[0, 1]))
             seq += 1
             t_next += period
             if t_next < clock.now():

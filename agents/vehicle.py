@@ -243,14 +243,28 @@ def _loop(ports: list[_Port], physics: FleetPhysics, clock: SimClock,
     wait_s = min(clock.wall_seconds(physics.dt), 0.02)
     by_socket = {port.sock: port for port in ports}
     socks = list(by_socket)
+    last_wake = time.monotonic()
+    last_steps = -1
     while not stop.is_set():
+        wake = time.monotonic()
+        stalled = wake - last_wake - wait_s
+        last_wake = wake
+        if stalled > _STALL_WALL_S:
+            # This process was not scheduled (a busy host): COM_OF_LOSS_T counts only
+            # the time it was listening, as PX4's own timeout would on a live link.
+            physics.hold_loss_clocks(clock.time_scale * stalled)
+            log.warning("vehicles %s: process stalled %.2f s; offboard-loss clocks held",
+                        ",".join(str(p.config.agent_id) for p in ports), stalled)
         now = clock.now()
         physics.advance(now)
-        for port in ports:
-            port.send(port.endpoint.tick(now))
-            if port.save is not None:
-                port.save()
-        readable, _, _ = select.select(socks, [], [], wait_s)
+        if physics.steps != last_steps:  # telemetry and heartbeats: at most once a step
+            last_steps = physics.steps
+            for port in ports:
+                port.send(port.endpoint.tick(now))
+                if port.save is not None:
+                    port.save()
+        until_step = clock.wall_seconds(physics.t + physics.dt - clock.now())
+        readable, _, _ = select.select(socks, [], [], min(max(until_step, 0.0), wait_s))
         if readable:
             # One instant for the whole wake-up: the fleet steps once, not per datagram.
             now = clock.now()
@@ -264,6 +278,7 @@ def _loop(ports: list[_Port], physics: FleetPhysics, clock: SimClock,
 #: VehicleConfig fields that mean nothing to the vehicle process's user, or that must
 #: not be options: a key on the command line is visible to every user in `ps`.
 _NOT_OPTIONS = ("dynamics.controller_drift", "signing_key")
+_STALL_WALL_S = 0.25  # wall s between two wake-ups that mean the process was stalled
 _STATE_SAVE_PERIOD_S = 1.0  # wall s between saves of the signing state (what kill -9 keeps)
 
 

@@ -46,7 +46,7 @@ def _cmd_simulate(ns: argparse.Namespace) -> int:
     from swarm.app.scenarios import load_scenario
     from swarm.sim.simulator import simulate
 
-    sc = load_scenario(ns.scenario, seed=ns.seed, duration_s=ns.duration)
+    sc = load_scenario(ns.scenario, agents=ns.agents, seed=ns.seed, duration_s=ns.duration)
     out = Path(ns.out) if ns.out else Path("runs") / f"{sc.name}-seed{sc.seed}"
     require_writable(out)  # before the run, not after it
     print(f"simulating {sc.name} ({sc.n_agents} agents, {sc.duration_s:g} s, seed {sc.seed})",
@@ -110,6 +110,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="run directory (default: runs/NAME-seedN)")
     p.add_argument("--seed", type=int, help="override the scenario's seed (>= 0)")
     p.add_argument("--duration", type=float, help="override the duration, seconds")
+    p.add_argument("--agents", type=int, metavar="N",
+                   help="resize the swarm to N agents (1-255): a random spanning-tree graph "
+                   "from the scenario's seed, starts on a disc about the scenario's")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     p.set_defaults(func=_cmd_simulate)
     p = sub.add_parser("scenarios", help="list the built-in scenarios")

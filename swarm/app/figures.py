@@ -42,6 +42,8 @@ def trajectories(result: RunResult, path: Path) -> None:
     cols = _agent_colors(n)
     fig, ax = plt.subplots(figsize=(7, 6))
     allpts = np.concatenate([pos.reshape(-1, 2), result.source[None]], axis=0)
+    # An agent never heard (a member that did not start) has NaN rows: skip them.
+    allpts = allpts[np.isfinite(allpts).all(axis=1)]
     lo, hi = allpts.min(axis=0) - 5, allpts.max(axis=0) + 5
     field = _plume_field(result, (lo[0], hi[0], lo[1], hi[1]))
     if field is not None:

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 import threading
 import time
@@ -55,7 +56,8 @@ from swarm.sim.simulator import RunResult
 
 log = logging.getLogger("swarm.launch")
 
-STARTUP_DELAY_S = 6.0  # wall s between starting processes and sim t = 0
+STARTUP_DELAY_S = 6.0  # wall s between starting processes and sim t = 0 (4 agents)
+STARTUP_CPU_S = 1.5  # CPU s one more agent costs to start (measured: about 1.2)
 STARTUP_GRACE_S = 10.0  # wall s after t = 0 to wait for every member's liveliness token
 #: How a child process runs a `swarm` command: the same interpreter, this package.
 SWARM_COMMAND = ("-m", "swarm")
@@ -190,7 +192,8 @@ def launch(scenario_name: str, out_dir: Path, time_scale: float = 1.0,
            stop_event: threading.Event | None = None, extra_env: dict | None = None,
            return_result: bool = False, insecure: bool = False,
            restart: str = "on-failure",
-           foxglove: str | None = None, vehicles: str = "fleet") -> dict | tuple[dict, RunResult]:
+           foxglove: str | None = None, vehicles: str = "fleet",
+           agents: int | None = None) -> dict | tuple[dict, RunResult]:
     """Run the swarm; returns the summary dict written to out_dir/summary.json (and the
     recorded RunResult with it when return_result). The summary counts each agent's
     control overruns (ticks that started a whole period late) from its stats file,
@@ -210,7 +213,7 @@ def launch(scenario_name: str, out_dir: Path, time_scale: float = 1.0,
     from swarm.net.netconfig import NetworkConfig
     from swarm.net.zenoh_transport import ZenohTransport
 
-    sc = load_scenario(scenario_name, duration_s=duration_s)
+    sc = load_scenario(scenario_name, agents=agents, duration_s=duration_s)
     n = sc.n_agents
     out_dir = Path(out_dir)
     logs = out_dir / "logs"
@@ -241,17 +244,23 @@ def launch(scenario_name: str, out_dir: Path, time_scale: float = 1.0,
     group = ProcessGroup(logs)
     supervisor = Supervisor(group, restart)
     deaths_written = 0
-    scen_arg = scenario_name if not Path(scenario_name).is_file() else str(
-        Path(scenario_name).resolve())
+    # Every member reads the scenario the launcher loaded (resized, durations overridden),
+    # from the run directory, so they cannot disagree with it.
+    scen_file = out_dir / "scenario.toml"
+    scen_file.write_text(scenario_to_toml(sc))
+    scen_arg = str(scen_file.resolve())
     t_wall0 = time.monotonic()
     summary: dict = {}
+    # Each member's start-up (imports, session, arming) costs about a CPU second, and
+    # they all start at once: t = 0 waits for them on this machine's cores.
+    startup_delay_s = STARTUP_DELAY_S + STARTUP_CPU_S * max(0, n - 4) / (os.cpu_count() or 1)
     try:
         router = group.start("router", [*SWARM_COMMAND, "router", "--listen", endpoint,
                                         *(cred_args or ["--insecure"])])
         wait_for_router(endpoint, 15.0, router, logs / "router.log", cred)
-        epoch = time.time() + STARTUP_DELAY_S
+        epoch = time.time() + startup_delay_s
         clock_args = ["--epoch", repr(epoch), "--time-scale", repr(time_scale)]
-        wire.event("start", -STARTUP_DELAY_S * time_scale, scenario_toml=scenario_to_toml(sc),
+        wire.event("start", -startup_delay_s * time_scale, scenario_toml=scenario_to_toml(sc),
                    epoch=epoch, time_scale=time_scale, secure=not insecure)
         if sc.mode == "plume":
             group.start("plume", [*SWARM_COMMAND, "plume-server", "--scenario", scen_arg, *net,
@@ -437,6 +446,9 @@ class LaunchOptions(FrozenConfig):
     restart: Literal["on-failure", "no"] = Field(
         "on-failure", description="what to do when a member exits early: start it again "
         "after a back-off, or leave it dead")
+    agents: int | None = Field(None, ge=1, le=255, description="resize the swarm to N agents: "
+                               "a random spanning-tree graph from the scenario's seed, starts "
+                               "on a disc about the scenario's", json_schema_extra={"metavar": "N"})
     vehicles: Literal["fleet", "each"] = Field(
         "fleet", description="simulate every vehicle in one process (one MAVLink endpoint "
         "per vehicle, as today's PX4 SITL instances: agents and MAVSDK see no difference), "
@@ -480,12 +492,14 @@ def _launch(opts: LaunchOptions, stop: threading.Event) -> int:
     from swarm.app.rundir import require_writable
     from swarm.app.scenarios import load_scenario
 
-    sc = load_scenario(opts.scenario, duration_s=opts.duration_s)  # refuses a bad graph
+    sc = load_scenario(opts.scenario, agents=opts.agents,  # refuses a bad graph
+                       duration_s=opts.duration_s)
     out = opts.out or Path("runs") / f"{sc.name}-launch"
     require_writable(out)
     summary = launch(opts.scenario, out, opts.time_scale, opts.duration_s, opts.router_port,
                      opts.port_base, stop_event=stop, insecure=opts.insecure,
-                     restart=opts.restart, foxglove=opts.foxglove, vehicles=opts.vehicles)
+                     restart=opts.restart, foxglove=opts.foxglove, vehicles=opts.vehicles,
+                     agents=opts.agents)
     print_summary(summary, out)
     bad = {k: v for k, v in summary["exit_codes"].items() if v != 0}
     if bad:

@@ -153,6 +153,12 @@ class FleetPhysics:
             self.steps += 1
         self._integrate_yaw(yaw_steps, armed_any)
 
+    def hold_loss_clocks(self, sim_s: float) -> None:
+        """Add sim_s to every row's last setpoint time: the process was stalled (not
+        reading its sockets) for that long, so that silence is not the offboard
+        program's (its setpoints are queued in the socket, unread)."""
+        self.last_setpoint_t += sim_s
+
     def _idle_steps(self, pending: int) -> None:
         """Nobody armed: time passes, nothing moves (offboard loss is still PX4's rule)."""
         for _ in range(pending):

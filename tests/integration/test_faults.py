@@ -100,7 +100,7 @@ def _kill_each_kind(out: Path, port: int, base: int, result: dict, thread,
     time.sleep(5.0)
     victims = [
         ("agent2", ("-m swarm agent", "--id 2", str(stats))),
-        ("vehicle3", ("-m swarm vehicle", "--id 3", f"--port-base {base}")),
+        ("vehicles", ("-m swarm vehicle", "--id 1-4", f"--port-base {base}")),  # the fleet
         ("plume", ("-m swarm plume-server", f"127.0.0.1:{port}")),
         ("router", ("-m swarm router", f"tls/127.0.0.1:{port}")),
     ]

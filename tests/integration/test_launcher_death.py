@@ -60,9 +60,9 @@ def test_children_stop_when_the_launcher_is_killed(tmp_path):
                              (tmp_path / "launch.log").read_text(), 90.0, step_s=0.2)
         assert started, (tmp_path / "launch.log").read_text()[-2000:]
         children = _children(launcher.pid)
-        # router, plume server, 4 vehicles, 4 agents (on a loaded machine one may have
-        # exited already, or been restarted by the supervisor)
-        assert len(children) >= 8, children
+        # router, plume server, the vehicles' fleet process, 4 agents (on a loaded
+        # machine one may have exited already, or been restarted by the supervisor)
+        assert len(children) >= 6, children
         os.kill(launcher.pid, signal.SIGKILL)
         launcher.wait(10.0)
         gone = wait_until(lambda: not any(_alive(p) for p in children), 30.0, step_s=0.2)
