@@ -1,16 +1,22 @@
-"""`swarm bench system`: middleware figures over real processes (a shell module).
+"""`swarm bench system`: middleware figures over real processes, each beside its floor.
 
+Every figure is printed next to the floor it is measured against in the same run,
+because these machines are shared VMs whose scheduling alone adds milliseconds:
+
+- CPU per node (one agent + its share of the vehicles' fleet process) at 50 Hz
+  control and 200 Hz physics, beside an I/O-floor process that does only an
+  agent's network traffic (the same Zenoh puts and neighbour subscriptions, no
+  work) and a bare Python loop sleeping at the control rate;
 - neighbour-state latency between agent processes over Zenoh (p50, p99: the age
   of a neighbour's state when the receiving agent's transport accepts it),
-  beside a raw zenoh-python ping-pong between two processes (the floor), in
-  one run through the same router;
-- control-loop timing per agent process (achieved rate, lateness of each tick
-  against its schedule as the jitter) at 20 Hz and 50 Hz, CPU and memory per
-  agent and per vehicle process;
-- the largest swarm of agent + vehicle processes this machine keeps at 20 Hz
-  with p99 jitter under 10 ms.
-Prints figures; asserts nothing. Figures depend on machine load: compare the
-rows of one run.
+  beside a raw zenoh-python ping-pong between two processes through the same
+  router (the floor), as a ratio;
+- control-loop jitter (lateness of each tick against its schedule) beside the
+  bare loop's, as a ratio;
+- the largest swarm kept at rate: the largest size at which every agent keeps
+  98 % of its rate and the median agent's p99 jitter stays within 2x the bare
+  loop's p99 (+ 1 ms) in the same run.
+Prints figures; asserts nothing.
 """
 
 from __future__ import annotations
@@ -39,20 +45,13 @@ PONG_ALIVE_KEY = "bench/alive/pong"
 
 
 def bench_scenario(n: int, control_hz: float):
-    """A fixed-reference scenario of n agents on a random spanning-tree graph."""
+    """`scale-consensus` with n agents (spanning tree) at control_hz, 200 Hz physics."""
     from swarm.app.scenarios import load_scenario
-    from swarm.core.graph import spanning_tree_graph
 
-    base = load_scenario("paper-consensus")
-    g = spanning_tree_graph(n, np.random.default_rng(n))
-    ang = np.linspace(0, 2 * np.pi, n, endpoint=False)
-    starts = np.column_stack([20 * np.cos(ang), 20 * np.sin(ang)]).round(3).tolist()
+    base = load_scenario("scale-consensus", agents=n)
     return base.model_copy(update={
-        "name": f"bench-{n}", "initial_positions": starts,
-        "graph": base.graph.model_copy(update={"adjacency": g.adjacency.tolist(),
-                                               "pinning": g.pinning.tolist()}),
+        "name": f"bench-{n}",
         "rates": base.rates.model_copy(update={"control_hz": control_hz, "physics_hz": 200.0}),
-        "gains": base.gains.model_copy(update={"inverse": "distributed"}),
     })
 
 
@@ -72,8 +71,12 @@ def _proc_cpu_rss(pid: int) -> tuple[float, float]:
 
 
 def run_swarm(n: int, control_hz: float, duration_s: float, work: Path,
-              ping: bool = False, vehicles: str = "fleet") -> dict:
-    """Router + n vehicles + n agents for duration_s (real time); per-process figures."""
+              ping: bool = False, vehicles: str = "fleet", floors: bool = True) -> dict:
+    """Router + n vehicles + n agents for duration_s (real time); per-process figures.
+
+    With floors, a bare sleep loop and an I/O-floor process (agent 2's Zenoh traffic,
+    no work) run beside the swarm, so they meet the same load.
+    """
     from swarm.app.scenarios import scenario_to_toml
 
     work.mkdir(parents=True, exist_ok=True)
@@ -86,11 +89,13 @@ def run_swarm(n: int, control_hz: float, duration_s: float, work: Path,
     base = free_udp_base(n)
     net = ["--mode", "client", "--connect", endpoint]
     result: dict = {"agents": n, "control_hz": control_hz}
+    # Each process's start (imports, session) costs about 1.5 CPU s; they start at once.
+    startup_s = 4.0 + 1.5 * (n + 2) / (os.cpu_count() or 1)
     try:
         router = group.start("router", [*SWARM_COMMAND, "router", "--insecure",
                                         "--listen", endpoint])
         wait_for_router(endpoint, 15.0, router, work / "router.log")
-        epoch = time.time() + 4.0 + 0.15 * n
+        epoch = time.time() + startup_s
         clock = ["--epoch", repr(epoch), "--time-scale", "1.0"]
         if vehicles == "fleet":
             group.start("vehicles", [*SWARM_COMMAND, "vehicle", "--id", f"1-{n}", "--scenario",
@@ -105,12 +110,22 @@ def run_swarm(n: int, control_hz: float, duration_s: float, work: Path,
                                       str(scen), "--port-base", str(base), *net, *clock,
                                       "--duration", repr(duration_s),
                                       "--stats-file", str(work / f"agent{i}.json")])
-        if ping:
-            result["raw_ping"] = raw_ping(endpoint, work)
+        if floors:
+            hz = repr(control_hz)
+            group.start("floor_loop", ["-m", "swarm.bench.system", "--bare-loop", hz,
+                                       repr(epoch), repr(duration_s),
+                                       str(work / "floor_loop.json")])
+            heard = [j + 1 for j in np.flatnonzero(np.array(sc.graph.adjacency)[1])] \
+                if n > 1 else []
+            group.start("floor_io", ["-m", "swarm.bench.system", "--io-floor", hz,
+                                     repr(epoch), repr(duration_s), str(work / "floor_io.json"),
+                                     endpoint, ",".join(map(str, heard))])
         # CPU is measured in the steady state: from 2 s after t = 0 (start-up, imports and
         # arming are not the per-tick cost) to 1 s before the end.
         while time.time() < epoch + min(2.0, duration_s / 4):
             time.sleep(0.05)
+        if ping:
+            result["raw_ping"] = raw_ping(endpoint, work)
         cpu0 = {name: _proc_cpu_rss(p.pid) for name, p in group.procs.items()}
         t0 = time.monotonic()
         deadline = epoch + duration_s + 20.0
@@ -118,11 +133,12 @@ def run_swarm(n: int, control_hz: float, duration_s: float, work: Path,
             time.sleep(0.2)
         cpu1 = {name: _proc_cpu_rss(p.pid) for name, p in group.procs.items()}
         wall = time.monotonic() - t0
-        for i in range(1, n + 1):
+        for name in [f"agent{i}" for i in range(1, n + 1)] + (
+                ["floor_loop", "floor_io"] if floors else []):
             try:  # a late agent is stopped by stop_all; its stats are still written
-                group.procs[f"agent{i}"].wait(timeout=max(1.0, deadline - time.time()))
+                group.procs[name].wait(timeout=max(1.0, deadline - time.time()))
             except subprocess.TimeoutExpired:
-                print(f"  (agent {i} still running after its duration; stopping it)",
+                print(f"  ({name} still running after its duration; stopping it)",
                       file=sys.stderr)
     finally:
         group.stop_all()
@@ -133,19 +149,23 @@ def run_swarm(n: int, control_hz: float, duration_s: float, work: Path,
             stats.append(json.loads(f.read_text()))
     if len(stats) < n:
         raise RuntimeError(f"only {len(stats)} of {n} agents wrote stats (see {work})")
+    # An agent that flew less than half the run started late: its rate says nothing.
+    flown = [s for s in stats if s["ticks"] >= 0.5 * duration_s * control_hz]
 
     def cpu_of(prefix):
         """(CPU fraction of one core summed over the processes of a kind, mean RSS MB)."""
         vals = [(cpu1[k][0] - cpu0[k][0]) / wall for k in cpu0 if k.startswith(prefix)]
         rss = [cpu1[k][1] for k in cpu1 if k.startswith(prefix)]
-        return float(np.nansum(vals)), float(np.nanmean(rss))
+        return float(np.nansum(vals)), float(np.nanmean(rss)) if rss else float("nan")
 
     lat = [s for s in stats if s["neighbour_latency_ms_p50"] is not None]
     agent_cpu, vehicle_cpu = cpu_of("agent")[0] / n, cpu_of("vehicle")[0] / n
     result.update({
         "vehicles": vehicles,
-        "achieved_hz_mean": float(np.mean([s["achieved_hz_wall"] for s in stats])),
-        "achieved_hz_min": float(min(s["achieved_hz_wall"] for s in stats)),
+        "agents_flown": len(flown),
+        "achieved_hz_mean": float(np.mean([s["achieved_hz_wall"] for s in flown]))
+        if flown else 0.0,
+        "achieved_hz_min": float(min(s["achieved_hz_wall"] for s in flown)) if flown else 0.0,
         "jitter_ms_p50": float(np.median([s["jitter_ms_p50"] for s in stats])),
         "jitter_ms_p99_worst": float(max(s["jitter_ms_p99"] for s in stats)),
         "jitter_ms_p99_median": float(np.median([s["jitter_ms_p99"] for s in stats])),
@@ -155,13 +175,86 @@ def run_swarm(n: int, control_hz: float, duration_s: float, work: Path,
         "latency_ms_p99": float(max(s["neighbour_latency_ms_p99"] for s in lat)) if lat else None,
         "agent_cpu_fraction": agent_cpu,
         "agent_rss_mb": float(np.mean([s["max_rss_mb"] for s in stats])),
-        "vehicle_cpu_fraction": vehicle_cpu,  # per vehicle: its process's share
+        "vehicle_cpu_fraction": vehicle_cpu,  # per vehicle: its share of its process
         "vehicle_rss_mb": cpu_of("vehicle")[1],
         "node_cpu_fraction": agent_cpu + vehicle_cpu,
         "router_cpu_fraction": cpu_of("router")[0],
         "exit_codes_ok": all(c == 0 for c in group.exit_codes.values()),
     })
+    if floors:
+        for name in ("floor_loop", "floor_io"):
+            f = work / f"{name}.json"
+            result[name] = json.loads(f.read_text()) if f.exists() else None
+            if result[name] is not None:
+                result[name]["cpu_fraction_steady"] = cpu_of(name)[0]
     return result
+
+
+def kept_at_rate(row: dict) -> bool:
+    """Every agent at >= 98 % of its rate, the median agent's p99 jitter within 2x the
+    bare loop's p99 (+ 1 ms, the histogram's and the VM's grain) in the same run."""
+    floor = (row.get("floor_loop") or {}).get("jitter_ms_p99")
+    if floor is None or row["agents_flown"] < row["agents"]:
+        return False
+    return (row["achieved_hz_min"] >= 0.98 * row["control_hz"]
+            and row["jitter_ms_p99_median"] <= 2.0 * floor + 1.0)
+
+
+def _bare_loop(hz: float, epoch: float, duration_s: float, out: str) -> int:
+    """The jitter floor: a loop that only sleeps to its schedule, as an agent's does."""
+    from swarm.runtime.clock import SimClock
+    from swarm.runtime.loopstats import BoundedStats
+
+    clock = SimClock(epoch=epoch)
+    lateness = BoundedStats()
+    clock.sleep_until(0.0)
+    c0, t_next = time.process_time(), max(clock.now(), 0.0)
+    w0 = time.monotonic()
+    while t_next < duration_s:
+        clock.sleep_until(t_next)
+        lateness.add(clock.now() - t_next)
+        t_next += 1.0 / hz
+    wall = time.monotonic() - w0
+    Path(out).write_text(json.dumps({
+        "jitter_ms_p50": lateness.percentile(50) * 1e3,
+        "jitter_ms_p99": lateness.percentile(99) * 1e3, "ticks": lateness.count,
+        "cpu_fraction": (time.process_time() - c0) / wall if wall > 0 else 0.0}))
+    return 0
+
+
+def _io_floor(hz: float, epoch: float, duration_s: float, out: str, endpoint: str,
+              heard: str) -> int:
+    """The I/O floor of an agent: its Zenoh session, a put of a state-sized payload per
+    tick and subscriptions to the states an agent hears; no decoding, no work."""
+    import zenoh
+
+    from swarm.net.netconfig import NetworkConfig
+    from swarm.net.zenoh_transport import to_zenoh_config
+    from swarm.runtime.clock import SimClock
+
+    clock = SimClock(epoch=epoch)
+    received = [0]
+    conf = to_zenoh_config(NetworkConfig(mode="client", connect=[endpoint]))
+    with zenoh.open(conf) as session:
+        subs = [session.declare_subscriber(f"swarm/agent/{j}/state",
+                                           lambda _s: received.__setitem__(0, received[0] + 1))
+                for j in (int(x) for x in heard.split(",") if x)]
+        pub = session.declare_publisher("bench/floor/state")
+        clock.sleep_until(0.0)
+        c0, t_next = time.process_time(), max(clock.now(), 0.0)
+        w0 = time.monotonic()
+        while t_next < duration_s:
+            clock.sleep_until(t_next)
+            pub.put(b"x" * 450)  # about the size of an AgentState
+            t_next += 1.0 / hz
+        wall = time.monotonic() - w0
+        for sub in subs:
+            sub.undeclare()
+        pub.undeclare()
+    Path(out).write_text(json.dumps({
+        "received": received[0], "subscriptions": len(subs),
+        "cpu_fraction": (time.process_time() - c0) / wall if wall > 0 else 0.0}))
+    return 0
 
 
 def raw_ping(endpoint: str, work: Path, count: int = 500) -> dict:
@@ -228,64 +321,98 @@ def _pong(endpoint: str) -> int:
     return 0
 
 
-def print_system_bench(duration_s: float = 12.0, sizes=(4, 8, 12, 16, 24)) -> list[dict]:
+def _pct(x: float | None) -> str:
+    return "n/a" if x is None else f"{100 * x:.2f} %"
+
+
+def print_system_bench(duration_s: float = 15.0, sizes=(8, 16, 32, 48, 64),
+                       rate_hz: float = 20.0) -> list[dict]:
     rows = []
     with tempfile.TemporaryDirectory(prefix="swarm-bench-") as tmp:
         tmp = Path(tmp)
-        print("latency and loop timing, 4 agents + 4 vehicles, real time", flush=True)
-        for hz in (20.0, 50.0):
-            r = run_swarm(4, hz, duration_s, tmp / f"n4-{hz:g}", ping=(hz == 20.0))
+        print("per node at 50 Hz control, 200 Hz physics (4 agents; CPU in the steady state)",
+              flush=True)
+        for vehicles in ("fleet", "each"):
+            r = run_swarm(4, 50.0, duration_s, tmp / f"n4-{vehicles}", ping=vehicles == "fleet",
+                          vehicles=vehicles)
             rows.append(r)
+            loop, io = r["floor_loop"] or {}, r["floor_io"] or {}
+            print(f"  vehicles {vehicles:5s}: node {_pct(r['node_cpu_fraction'])} = agent "
+                  f"{_pct(r['agent_cpu_fraction'])} + vehicle {_pct(r['vehicle_cpu_fraction'])}"
+                  f"; floors beside it: I/O-only agent {_pct(io.get('cpu_fraction_steady'))}, "
+                  f"bare loop {_pct(loop.get('cpu_fraction_steady'))}; router "
+                  f"{_pct(r['router_cpu_fraction'])}", flush=True)
             if "raw_ping" in r:
                 rp = r["raw_ping"]
-                print(f"  raw zenoh ping (floor), one way: p50 {rp['p50_ms']:.3f} ms, "
-                      f"p99 {rp['p99_ms']:.3f} ms ({rp['samples']} samples)", flush=True)
-            print(f"  {hz:4.0f} Hz: neighbour-state latency p50 {r['latency_ms_p50']:.3f} ms "
-                  f"p99 {r['latency_ms_p99']:.3f} ms; loop {r['achieved_hz_mean']:.1f} Hz, "
-                  f"jitter p50 {r['jitter_ms_p50']:.2f} ms, p99 (worst agent) "
-                  f"{r['jitter_ms_p99_worst']:.2f} ms; agent CPU "
-                  f"{100 * r['agent_cpu_fraction']:.1f} % RSS {r['agent_rss_mb']:.0f} MB; vehicle "
-                  f"CPU {100 * r['vehicle_cpu_fraction']:.1f} % RSS {r['vehicle_rss_mb']:.0f} MB",
-                  flush=True)
-        print("largest swarm at 20 Hz with p99 jitter < 10 ms (agent + vehicle per node)",
-              flush=True)
+                ratio50 = r["latency_ms_p50"] / rp["p50_ms"] if r["latency_ms_p50"] else None
+                print(f"  neighbour-state latency p50 {r['latency_ms_p50']:.3f} ms, p99 "
+                      f"{r['latency_ms_p99']:.3f} ms; raw zenoh ping (floor) one way p50 "
+                      f"{rp['p50_ms']:.3f} ms, p99 {rp['p99_ms']:.3f} ms -> p50 ratio "
+                      f"{ratio50:.1f}x; p99 against the bare loop's p99 + 2 ms: "
+                      f"{r['latency_ms_p99']:.2f} vs {loop.get('jitter_ms_p99', 0) + 2:.2f} ms",
+                      flush=True)
+                print(f"  loop jitter p99: agents median {r['jitter_ms_p99_median']:.2f} ms, "
+                      f"worst {r['jitter_ms_p99_worst']:.2f} ms; bare loop "
+                      f"{loop.get('jitter_ms_p99', float('nan')):.2f} ms", flush=True)
+        print(f"largest swarm kept at {rate_hz:g} Hz (every agent >= 98 % of its rate, median "
+              "p99 jitter <= 2x the bare loop's + 1 ms, in the same run)", flush=True)
         largest = 0
         for n in sizes:
-            r = run_swarm(n, 20.0, duration_s, tmp / f"ramp-{n}")
+            r = run_swarm(n, rate_hz, duration_s, tmp / f"ramp-{n}")
             rows.append(r)
-            ok = r["jitter_ms_p99_worst"] < 10.0
-            print(f"  {n:3d} agents: {r['achieved_hz_mean']:.1f} Hz, p99 jitter (worst) "
-                  f"{r['jitter_ms_p99_worst']:.2f} ms, latency p99 {r['latency_ms_p99']:.2f} ms "
-                  f"-> {'ok' if ok else 'over'}", flush=True)
+            ok = kept_at_rate(r)
+            loop = r["floor_loop"] or {}
+            print(f"  {n:3d} agents: rate min {r['achieved_hz_min']:.1f} Hz "
+                  f"({r['agents_flown']}/{n} flew), p99 jitter median "
+                  f"{r['jitter_ms_p99_median']:.2f} ms (bare loop "
+                  f"{loop.get('jitter_ms_p99', 0):.2f} ms), node CPU {_pct(r['node_cpu_fraction'])}, latency p50 "
+                  f"{r['latency_ms_p50'] or 0:.2f} ms -> {'kept' if ok else 'not kept'}",
+                  flush=True)
             if not ok:
                 break
             largest = n
-        print(f"largest swarm kept at 20 Hz, p99 jitter < 10 ms: {largest} agents "
-              f"({2 * largest} processes + router)", flush=True)
+        print(f"largest swarm kept at {rate_hz:g} Hz on this machine: {largest} agents "
+              f"({largest} agent processes + 1 fleet process + router)", flush=True)
     return rows
 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(
         prog="swarm bench system",
-        description="Neighbour-state latency over Zenoh beside a raw zenoh ping, control-loop "
-        "rate and jitter at 20 and 50 Hz, CPU and memory per agent and vehicle process, and "
-        "the largest swarm of processes kept at 20 Hz with p99 jitter < 10 ms. Prints figures.")
-    p.add_argument("--duration", type=float, default=12.0, help="seconds per run (default 12)")
-    p.add_argument("--sizes", default="4,8,12,16,24",
-                   help="swarm sizes to try for the largest-swarm search (default 4,8,12,16,24)")
+        description="CPU per node (agent + vehicle) beside an I/O-only agent and a bare "
+        "loop, neighbour-state latency over Zenoh beside a raw zenoh ping, loop jitter "
+        "beside a bare sleep loop, and the largest swarm of processes kept at rate; every "
+        "floor is measured in the same run. Prints figures; asserts nothing.")
+    p.add_argument("--duration", type=float, default=15.0, help="seconds per run (default 15)")
+    p.add_argument("--sizes", default="8,16,32,48,64",
+                   help="swarm sizes to try for the largest-swarm search (default "
+                   "8,16,32,48,64)")
+    p.add_argument("--rate", type=float, default=20.0,
+                   help="control rate of the largest-swarm search, Hz (default 20)")
     p.add_argument("--json", help="also write the rows to this JSON file")
     p.add_argument("--pong", help=argparse.SUPPRESS)
+    p.add_argument("--bare-loop", nargs=4, help=argparse.SUPPRESS)
+    p.add_argument("--io-floor", nargs=6, help=argparse.SUPPRESS)
     ns = p.parse_args(argv)
     if ns.pong:
         return _pong(ns.pong)
+    if ns.bare_loop:
+        hz, epoch, dur, out = ns.bare_loop
+        return _bare_loop(float(hz), float(epoch), float(dur), out)
+    if ns.io_floor:
+        hz, epoch, dur, out, endpoint, heard = ns.io_floor
+        return _io_floor(float(hz), float(epoch), float(dur), out, endpoint, heard)
     try:
         sizes = tuple(int(s) for s in ns.sizes.split(","))
     except ValueError:
         print(f"swarm bench system: error: --sizes: not a list of integers: {ns.sizes!r}",
               file=sys.stderr)
         return 2
-    rows = print_system_bench(ns.duration, sizes)
+    if any(not 1 <= n <= 255 for n in sizes):
+        print(f"swarm bench system: error: --sizes: each in 1..255, got {ns.sizes!r}",
+              file=sys.stderr)
+        return 2
+    rows = print_system_bench(ns.duration, sizes, ns.rate)
     if ns.json:
         Path(ns.json).write_text(json.dumps(rows, indent=2))
     return 0
@@ -295,4 +422,5 @@ if __name__ == "__main__":
     sys.exit(main())
 
 
-__all__ = ["bench_scenario", "main", "print_system_bench", "raw_ping", "run_swarm"]
+__all__ = ["bench_scenario", "kept_at_rate", "main", "print_system_bench", "raw_ping",
+           "run_swarm"]

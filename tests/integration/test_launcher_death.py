@@ -39,6 +39,13 @@ def _children(pid: int) -> list[int]:
     return found
 
 
+def _cmdline(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()[:200]
+    except OSError:
+        return "?"
+
+
 def _alive(pid: int) -> bool:
     try:
         state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
@@ -67,7 +74,8 @@ def test_children_stop_when_the_launcher_is_killed(tmp_path):
         launcher.wait(10.0)
         gone = wait_until(lambda: not any(_alive(p) for p in children), 30.0, step_s=0.2)
         left = [p for p in children if _alive(p)]
-        assert gone, f"still running after the launcher died: {left}"
+        assert gone, "still running after the launcher died: " + "; ".join(
+            f"{p}: {_cmdline(p)}" for p in left)
     finally:
         for pid in [*children, launcher.pid]:
             try:
