@@ -15,6 +15,7 @@ Protocol facts (common.xml / PX4, checked against pymavlink 2.4.50):
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 from pymavlink import mavutil
@@ -45,6 +46,7 @@ def decode_px4_custom_mode(custom_mode: int) -> tuple[int, int]:
     return (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
 
 
+@functools.lru_cache(maxsize=256)  # an agent asks for its vehicle's mode every tick
 def px4_mode_name(main: int, sub: int = 0) -> str:
     """PX4's name of a mode: 'OFFBOARD', 'POSCTL', 'AUTO.LOITER', or 'UNKNOWN(m.s)'.
 
