@@ -39,18 +39,21 @@ def free_tcp_port() -> int:
 
 
 def free_udp_base(count: int) -> int:
-    """A port base p such that p+i and p+40+i (i < count) are free UDP ports now."""
+    """A port base p such that both PX4 SITL ports of instances 0..count-1 are free UDP
+    ports now (``px4_sitl_ports``)."""
+    from swarm.mavlink.px4 import px4_sitl_ports
+
     for _ in range(200):
         base = int(np.random.default_rng().integers(20000, 60000))
         ok = True
-        for port in [base + i for i in range(count)] + [base + 40 + i for i in range(count)]:
+        for port in [p for i in range(count) for p in px4_sitl_ports(i, base)]:
             with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
                 try:
                     s.bind(("127.0.0.1", port))
                 except OSError:
                     ok = False
                     break
-        if ok and count <= 40:
+        if ok:
             return base
     raise SwarmError("no free UDP port range for the vehicles")
 

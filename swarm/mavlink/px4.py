@@ -90,8 +90,15 @@ PX4_OFFBOARD = Px4Mode(mavutil.PX4_CUSTOM_MAIN_MODE_OFFBOARD)
 
 
 def px4_sitl_ports(instance: int, port_base: int = DEFAULT_PORT_BASE) -> tuple[int, int]:
-    """(offboard port, vehicle port) of PX4 SITL instance i: (base + i, base + 40 + i)."""
-    offboard, vehicle = port_base + instance, port_base + VEHICLE_PORT_OFFSET + instance
+    """(offboard port, vehicle port) of PX4 SITL instance i: (base + i, base + 40 + i).
+
+    PX4's convention has room for 40 instances before the two ranges overlap; beyond
+    that it repeats every 80 ports (instance 40 + j: base + 80 + j, base + 120 + j), so a
+    fleet of up to 255 vehicles keeps PX4's ports for its first 40.
+    """
+    block, j = divmod(instance, VEHICLE_PORT_OFFSET)
+    offboard = port_base + 2 * VEHICLE_PORT_OFFSET * block + j
+    vehicle = offboard + VEHICLE_PORT_OFFSET
     if instance < 0 or not (1 <= offboard <= 65535 and 1 <= vehicle <= 65535):
         raise ConfigError(
             f"instance {instance} with port base {port_base} gives ports {offboard}/{vehicle}, "

@@ -158,3 +158,12 @@ def test_a_resized_scenario_keeps_every_agent_reachable(name, n):
 def test_resizing_refuses_more_agents_than_mavlink_has_ids():
     with pytest.raises(ConfigError, match="--agents"):
         with_agents(load_scenario("scale-consensus"), 256)
+
+
+def test_ports_keep_px4s_convention_and_never_collide_up_to_255_vehicles():
+    from swarm.mavlink.px4 import px4_sitl_ports
+
+    assert [px4_sitl_ports(i) for i in (0, 1, 39)] == [(14540, 14580), (14541, 14581),
+                                                       (14579, 14619)]
+    ports = [p for i in range(255) for p in px4_sitl_ports(i, 20000)]
+    assert len(set(ports)) == len(ports)
