@@ -318,8 +318,13 @@ def launch(scenario_name: str, out_dir: Path, time_scale: float = 1.0,
                         info = f"spread {spread:6.2f} m, max distance to source {dist:6.2f} m"
                     else:
                         info = "waiting for agents"
+                    # A long list says nothing: past 12 agents, who is missing.
+                    missing = sorted(set(range(1, n + 1)) - set(members))
+                    who = (f"{members}" if n <= 12 else f"{len(members)}/{n}" +
+                           (f" (missing {missing[:8]}{' ...' if len(missing) > 8 else ''})"
+                            if missing else ""))
                     print(f"  t = {max(sim_t, 0):6.1f} / {sc.duration_s:g} s  connected "
-                          f"{members}  {info}", flush=True)
+                          f"{who}  {info}", flush=True)
                 time.sleep(0.05)
             # Hear no more: from here on the recording and the rows are final.
             wire.freeze()
