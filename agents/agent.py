@@ -177,7 +177,8 @@ def _fly(sc, config, clock, transport, vehicle, stop, rng) -> int:
     if clock.now() < 0:  # wait for the launch's t = 0 while holding still
         while clock.now() < 0 and not stop.is_set():
             vehicle.send_velocity(0.0, 0.0)
-            time.sleep(min(0.1, -clock.wall_seconds(clock.now())))
+            # t = 0 may pass while the setpoint is sent: never a negative sleep.
+            time.sleep(max(0.0, min(0.1, -clock.wall_seconds(clock.now()))))
     t_sense = clock.now()
     seq = 0
     heard: set[int] = set()
