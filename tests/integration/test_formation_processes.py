@@ -23,7 +23,7 @@ pytestmark = [pytest.mark.integration, pytest.mark.system]
 def test_plume_formation_over_processes_forms_a_line_at_the_source(tmp_path):
     out = tmp_path / "run"
     run = subprocess.run([sys.executable, "-m", "swarm", "launch", "plume-formation",
-                          "--duration", "100", "--time-scale", "2", "--out", str(out)],
+                          "--duration", "150", "--time-scale", "2", "--out", str(out)],
                          capture_output=True, text=True, timeout=400)
     assert run.returncode == 0, run.stderr[-3000:]
     summary = json.loads((out / "summary.json").read_text())
@@ -38,5 +38,7 @@ def test_plume_formation_over_processes_forms_a_line_at_the_source(tmp_path):
           f"{summary['success_radius_m']} m at {summary['first_time_all_within_radius_s']} s, "
           f"final distances {summary['final_distance_to_source_m']}")
     assert spread < 2.0, spread  # measured 0.04-0.09 m at the end, 0.93 m under CI load
-    assert summary["first_time_all_within_radius_s"] is not None, summary  # measured 39.7 s
+    # Measured 39.7-49.1 s on a quiet machine; in one CI run the line surged slowly and
+    # was 6.1 m out at 95 s: 150 s leaves room for a slow search, as the batch's 68.4 s.
+    assert summary["first_time_all_within_radius_s"] is not None, summary
     assert max(summary["final_distance_to_source_m"]) < 2 * summary["success_radius_m"]
