@@ -131,22 +131,20 @@ class FleetPhysics:
                 owner.counters["physics_steps_skipped"] += skipped
             log.warning("vehicles %s: physics %.2f s behind; skipped",
                         ",".join(str(o.sysid) for o in self.owners), skipped * self.dt)
+        armed_any = self.armed.copy()
+        if not np.count_nonzero(armed_any):
+            self._idle_steps(pending)
+            return
         if pending == 1:  # the usual case: scalar arithmetic beats numpy on one step
             increments = [dynamics.time_terms_increment(self.dynamics, self.t, self.dt)]
         else:
             increments = dynamics.time_terms_increments(self.dynamics, self.t, self.dt, pending)
         yaw_steps = np.zeros(len(self.owners))
-        armed_any = self.armed.copy()
-        if not np.count_nonzero(armed_any):
-            self._idle_steps(pending)
-            return
         self._refresh_flags()
         for k in range(pending):
             ts = self.t
-            if ts > self._next_loss:  # some vehicle's setpoints stopped: PX4's COM_OF_LOSS_T
-                lost = self.offboard & (ts - self.last_setpoint_t > self.loss_timeout)
-                for row in np.flatnonzero(lost):
-                    self.owners[row]._offboard_lost(ts)
+            if ts > self._next_loss:  # some vehicle's setpoints stopped
+                self._apply_offboard_loss(ts)
                 self._refresh_flags()
             self._step(ts, float(increments[k]))
             yaw_steps += self.armed & self.offboard
@@ -162,13 +160,16 @@ class FleetPhysics:
     def _idle_steps(self, pending: int) -> None:
         """Nobody armed: time passes, nothing moves (offboard loss is still PX4's rule)."""
         for _ in range(pending):
-            ts = self.t
-            lost = self.offboard & (ts - self.last_setpoint_t > self.loss_timeout)
-            for row in np.flatnonzero(lost):
-                self.owners[row]._offboard_lost(ts)
+            self._apply_offboard_loss(self.t)
             self.steps += 1
         self.v[:] = 0.0
         self.ground_v[:] = 0.0
+
+    def _apply_offboard_loss(self, ts: float) -> None:
+        """PX4's COM_OF_LOSS_T at sim time ts: rows in OFFBOARD whose setpoints stopped."""
+        lost = self.offboard & (ts - self.last_setpoint_t > self.loss_timeout)
+        for row in np.flatnonzero(lost):
+            self.owners[row]._offboard_lost(ts)
 
     def _refresh_flags(self) -> None:
         """Facts that hold for every step until a row's state changes (read once, not per
