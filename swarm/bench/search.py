@@ -145,8 +145,9 @@ class VariantConfig(_Frozen):
     inverse: Literal["centralised", "local", "distributed"] | None = Field(
         None, description="gains.inverse override: how (Lambda H)^-1 is applied"
     )
-    saturation: Literal["command", "switching", "common"] | None = Field(
-        None, description="gains.saturation override: how max_speed is kept"
+    saturation: Literal["command", "switching", "common", "guarded"] | None = Field(
+        "guarded", description="gains.saturation override: how max_speed is kept (guarded "
+        "since 2026-12-17: no runaway on directed cycles, docs/benchmarks.md)"
     )
 
 

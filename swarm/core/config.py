@@ -75,13 +75,20 @@ class GainsConfig(FrozenConfig):
         "distributed", description="how (Lambda H)^-1 is applied"
     )
     jacobi_sweeps: int = Field(1, ge=1, description="sweeps per control tick (distributed form)")
-    saturation: Literal["command", "switching", "common"] = Field(
+    saturation: Literal["command", "switching", "common", "guarded"] = Field(
         "command", description="how max_speed is kept: command: each agent's command is "
         "scaled to max_speed on its own (the paper's vehicles); switching: the switching "
         "term r is bounded before (Lambda H)^-1 so that no command needs scaling, which "
         "keeps the decoupling (controller.switching_limit); common: every agent's "
         "(Lambda H)^-1 term is scaled by one factor, the largest that keeps every command "
-        "within max_speed (controller.common_scale; batch simulator only)")
+        "within max_speed (controller.common_scale; batch simulator only); guarded: as "
+        "command, and a scaled command that would carry its agent farther from its own "
+        "reference while beyond guard_radius_m is replaced by one straight home "
+        "(controller.guard_outward)")
+    guard_radius_m: float = Field(
+        60.0, gt=0.0, description="m, saturation = guarded: a saturated agent farther than "
+        "this from its own reference may not fly farther from it (docs/benchmarks.md: 20 m "
+        "stalls far-start swarms at the guard, 100 m lets one runaway through)")
 
 
 class DynamicsConfig(FrozenConfig):

@@ -36,6 +36,23 @@ With saturation = "common" (batch simulator only) r is clipped at ``common_cap``
 and every agent's v is scaled by one factor (``common_scale``): H (k v) = k r /
 Lambda keeps the decoupling exactly, at the price of slowing everyone while any
 one command would saturate (docs/benchmarks.md, issue 11).
+With saturation = "guarded" each command is scaled on its own, as with "command",
+and one more rule bounds the tracking error of a saturated agent: if its scaled
+command would carry it farther from its own reference while it is already more
+than ``guard_radius_m`` from it (a . e_i > 0, a = u + f - psi_dot the tracking
+velocity under the drift model, |e_i| > R), the agent flies straight home at
+max_speed instead (``guard_outward``). The runaway of per-agent scaling on a
+directed cycle is every agent flying at max_speed away from a fixed reference;
+under the rule no saturated agent's |e_i| grows past max(R, its value when the
+rule first applies), so that state cannot persist. Inside R, and whenever the
+command is not scaled, the paper's command is kept exactly: there the coupling
+legitimately moves an agent away from its own reference to keep with its
+neighbours (with R = 0 the rule fights that coupling: agents stall at the guard,
+docs/benchmarks.md). It needs only the agent's own e_i and command, so it flies
+over processes unchanged. It is a bounded-error safety rule in the spirit of the
+invariant-region arguments for bounded consensus laws (Lin, Francis and
+Maggiore, SIAM J. Control Optim. 46(1), 2007), not a proof that the saturated
+sliding mode converges: the benchmark measures that.
 """
 
 from __future__ import annotations
@@ -179,7 +196,7 @@ def swarm_control(
         v = prev
         for _ in range(gains.jacobi_sweeps):
             v = (r / lam + graph.adjacency_operator @ v) / diag
-    return _finish(gains, v, drift_model, reference_rate, eps, s, g)
+    return _finish(gains, v, drift_model, reference_rate, eps, s, g, e)
 
 
 def agent_control(
@@ -239,9 +256,24 @@ def agent_control(
         saturated = norm > gains.max_speed * (1 + 1e-12)
         scale = min(1.0, gains.max_speed / max(norm, 1e-300))
         u = [u[0] * scale, u[1] * scale]
+        if saturated and gains.saturation == "guarded":
+            u = _guard_outward_one(u, e, f, rate, gains.max_speed, gains.guard_radius_m)
     return ControlOutput(u=np.array([u]), eps=np.array([eps]), s=np.array([surface]),
                          gamma=np.array([gam]), jacobi_term=np.array([v]),
                          saturated=np.array([saturated]))
+
+
+def _guard_outward_one(u: list[float], e: list[float], f: list[float],
+                       rate: np.ndarray | None, max_speed: float, radius: float) -> list[float]:
+    """`guard_outward` for one agent whose command was scaled (Python floats)."""
+    norm_e = math.hypot(e[0], e[1])
+    rx = f[0] - (0.0 if rate is None else float(rate[0]))
+    ry = f[1] - (0.0 if rate is None else float(rate[1]))
+    if norm_e <= radius or (u[0] + rx) * e[0] + (u[1] + ry) * e[1] <= 0.0:
+        return u
+    gx, gy = -max_speed * e[0] / norm_e - rx, -max_speed * e[1] / norm_e - ry
+    k = min(1.0, max_speed / max(math.hypot(gx, gy), 1e-300))
+    return [gx * k, gy * k]
 
 
 def _finite_scalar(r: float) -> float:
@@ -291,7 +323,30 @@ def common_scale(v: np.ndarray, rest: np.ndarray, max_speed: float) -> float:
     return float(min(1.0, np.min(t / vnorm[moving])))
 
 
-def _finish(gains, v, drift_model, reference_rate, eps, s, g) -> ControlOutput:
+def guard_outward(u: np.ndarray, rest: np.ndarray, error: np.ndarray,
+                  scaled: np.ndarray, max_speed: float, radius: float) -> np.ndarray:
+    """Commands of saturation = "guarded": a scaled command that would carry its agent
+    farther from its own reference, beyond `radius`, is replaced by one straight home.
+
+    u: (N, 2) commands already limited to max_speed; rest: (N, 2) f - psi_dot, so the
+    tracking velocity under the drift model is a = u + rest; error: (N, 2) e_i, m;
+    scaled: (N,) bool, the rows the limit changed; radius: m. A row that was scaled,
+    has |e_i| > radius and a . e_i > 0 becomes -(max_speed e_i / |e_i| + rest), limited
+    to max_speed (toward the reference, the drift still cancelled). Others are
+    returned unchanged.
+    """
+    norm = np.linalg.norm(error, axis=-1)
+    outward = np.einsum("ij,ij->i", u + rest, error)
+    cut = scaled & (norm > radius) & (outward > 0.0)
+    if not cut.any():
+        return u
+    guarded = u.copy()
+    unit = error[cut] / norm[cut, None]
+    guarded[cut] = limit_norm(-max_speed * unit - rest[cut], max_speed)
+    return guarded
+
+
+def _finish(gains, v, drift_model, reference_rate, eps, s, g, e) -> ControlOutput:
     rest = drift_model if reference_rate is None else drift_model - reference_rate
     if gains.saturation == "common" and gains.max_speed is not None:
         v_used = common_scale(v, rest, gains.max_speed) * v
@@ -301,6 +356,8 @@ def _finish(gains, v, drift_model, reference_rate, eps, s, g) -> ControlOutput:
     if gains.max_speed is not None:
         saturated = np.linalg.norm(u, axis=-1) > gains.max_speed * (1 + 1e-12)
         u = limit_norm(u, gains.max_speed)
+        if gains.saturation == "guarded":
+            u = guard_outward(u, rest, e, saturated, gains.max_speed, gains.guard_radius_m)
     else:
         saturated = np.zeros(u.shape[0], dtype=bool)
     return ControlOutput(u=u, eps=eps, s=s, gamma=g, jacobi_term=v, saturated=saturated)
@@ -314,6 +371,7 @@ __all__ = [
     "common_cap",
     "common_scale",
     "gamma",
+    "guard_outward",
     "reaching_law",
     "sliding_surface",
     "swarm_control",

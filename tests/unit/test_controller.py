@@ -96,14 +96,15 @@ def test_agent_control_equals_the_batch_row():
 @pytest.mark.parametrize("floor", [0.0, 0.05])
 @pytest.mark.parametrize("max_speed", [None, 2.0])
 @pytest.mark.parametrize("scale", [0.01, 1.0, 30.0])
-@pytest.mark.parametrize("saturation", ["command", "switching"])
+@pytest.mark.parametrize("saturation", ["command", "switching", "guarded"])
 def test_the_scalar_agent_kernel_equals_the_batch_rows(inverse, floor, max_speed, scale,
                                                        saturation):
     """agent_control (Python floats) against swarm_control (numpy), every output, from
     errors near zero to the paper-exact overflow (Gamma underflows with floor 0)."""
     g = paper_graph()
+    # A guard radius inside the errors drawn, so that the guard's branch is compared too.
     gains = GainsConfig(inverse=inverse, gamma_floor=floor, max_speed=max_speed,
-                        saturation=saturation)
+                        saturation=saturation, guard_radius_m=0.5 * scale)
     r_max = controller.switching_limit(g, gains)
     rng = np.random.default_rng(int(scale * 100) + int(floor * 100))
     x = scale * rng.normal(size=(4, 2))
@@ -203,6 +204,49 @@ def test_one_common_scale_keeps_the_decoupling_and_every_command_within_max_spee
     reaching = eps_max > 1e-3
     assert np.all(np.diff(eps_max)[reaching[1:]] <= 1e-9), "some |eps| grew"
     assert eps_max[-1] < 1e-3 and fastest == pytest.approx(5.0, rel=1e-6)
+
+
+def test_the_guard_bounds_a_saturated_agents_error_where_scaled_commands_run_away():
+    """saturation = "guarded" on default-039's cycle, distributed Jacobi, a drift the
+    controller cancels: per-agent scaling alone flies the swarm hundreds of metres from
+    its fixed references; with the guard no agent gets farther than the guard radius
+    (or its start, if that was farther) and the swarm converges on its references."""
+    from swarm.core.graph import Graph
+
+    g = Graph(CYCLE_A, np.eye(8)[0])
+    x0 = np.random.default_rng(1).uniform(-40, 40, (8, 2))
+    drift = np.tile([0.5, -0.3], (8, 1))
+    farthest, final = {}, {}
+    for saturation in ("command", "guarded"):
+        gains = GainsConfig(inverse="distributed", max_speed=5.0, saturation=saturation,
+                            guard_radius_m=20.0)
+        x, v, worst = x0.copy(), None, 0.0
+        for _ in range(3000):  # 60 s at 50 Hz
+            out = controller.swarm_control(g, gains, x, np.zeros((8, 2)), np.zeros((8, 2)),
+                                           drift, previous_jacobi=v)
+            v = out.jacobi_term
+            assert (np.linalg.norm(out.u, axis=-1) <= 5.0 * (1 + 1e-9)).all()
+            x = x + (out.u + drift) * 0.02
+            worst = max(worst, float(np.linalg.norm(x, axis=-1).max()))
+        farthest[saturation], final[saturation] = worst, float(np.linalg.norm(x, axis=-1).max())
+    start = float(np.linalg.norm(x0, axis=-1).max())
+    assert farthest["command"] > 5 * start  # the runaway
+    assert farthest["guarded"] <= max(20.0, start) + 5.0 * 0.02 * 2
+    assert final["guarded"] < 1e-2
+
+
+def test_the_guard_sends_only_saturated_outward_agents_beyond_the_radius_home():
+    e = np.array([[30.0, 0.0], [30.0, 0.0], [5.0, 0.0], [30.0, 0.0]])
+    u = np.array([[5.0, 0.0], [-5.0, 0.0], [5.0, 0.0], [3.0, 0.0]])  # outward, in, out, out
+    rest = np.array([[0.0, 1.0]] * 4)
+    scaled = np.array([True, True, True, False])
+    out = controller.guard_outward(u, rest, e, scaled, 5.0, 10.0)
+    # Row 0: outward, scaled, beyond 10 m -> straight home with the drift cancelled.
+    np.testing.assert_allclose(out[0], controller.limit_norm(np.array([[-5.0, -1.0]]), 5.0)[0])
+    assert np.linalg.norm(out[0]) == pytest.approx(5.0)
+    assert (out[0] + rest[0]) @ e[0] < 0  # the tracking velocity points home
+    # Inward (row 1), inside the radius (2), not scaled (3): the paper's command, unchanged.
+    np.testing.assert_array_equal(out[1:], u[1:])
 
 
 def test_common_scale_is_the_largest_that_fits_every_agent():
