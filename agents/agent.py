@@ -26,6 +26,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from swarm.app import shell
 from swarm.core.errors import ConfigError, LinkError, SwarmError
+from swarm.core.membership import SilentMembers
 from swarm.mavlink.keys import key_file_warning, refuse_key_on_argv, signing_key_from
 from swarm.net.netconfig import NetworkConfig
 from swarm.runtime import agent_logic
@@ -76,6 +77,10 @@ class AgentConfig(BaseModel):
                               json_schema_extra={"env": "TIME_SCALE", "metavar": "X"})
     staleness_s: float = Field(1.0, gt=0.0, description="ignore neighbour data older than this, "
                                "sim s", json_schema_extra={"metavar": "S"})
+    silent_after_s: float = Field(
+        3.0, gt=0.0, description="ranked graphs: a member heard before whose state has been "
+        "stale this long is left out of the graph though its liveliness token remains (a "
+        "hung process), until it is heard again; sim s", json_schema_extra={"metavar": "S"})
     inverse: Literal["local", "distributed"] | None = Field(
         None, description="form of (Lambda H)^-1 (default: the scenario's; centralised "
         "becomes distributed)")
@@ -180,6 +185,9 @@ def _fly(sc, config, clock, transport, vehicle, stop, rng) -> int:
     if ranked:  # the graph re-forms from who is alive among the lower ids
         transport.watch_alive(agent_logic.candidate_ids(sc, aid))
     transport.subscribe_states(nbr_ids)
+    subscribed = set(nbr_ids)
+    silence = SilentMembers(config.silent_after_s)
+    silent: frozenset[int] = frozenset()
     plume_mode = sc.mode == "plume"
     if plume_mode:
         transport.subscribe_sensor(aid)
@@ -252,16 +260,24 @@ def _fly(sc, config, clock, transport, vehicle, stop, rng) -> int:
                 _hold_still(vehicle)
                 t_next = max(t_next + period, clock.now())
                 continue
+            neighbours = transport.latest_states(t, config.staleness_s)
             if ranked:
+                now_silent = silence.update(t, set(memory.context.heard_ids) | silent,
+                                            neighbours)
+                if now_silent != silent:
+                    _report_silent(aid, silent, now_silent, config.silent_after_s)
+                silent = now_silent
                 ctx = agent_logic.reformed_context(memory.context, sc,
-                                                   transport.alive_members())
-                if ctx is not memory.context:
-                    _report_graph(aid, memory.context, ctx)
-                    transport.subscribe_states(ctx.heard_ids)
+                                                   transport.alive_members() - silent)
+                if ctx is not memory.context or subscribed != set(ctx.heard_ids) | silent:
+                    if ctx is not memory.context:
+                        _report_graph(aid, memory.context, ctx)
+                    # Silent members stay subscribed: a fresh state brings them back.
+                    subscribed = set(ctx.heard_ids) | silent
+                    transport.subscribe_states(subscribed)
                     memory = replace(memory, context=ctx)
             fix = vehicle.latest_position()
             position = np.array([fix.north, fix.east])
-            neighbours = transport.latest_states(t, config.staleness_s)
             now_heard = set(neighbours)
             if now_heard != heard:
                 for j in sorted(now_heard - heard):
@@ -370,6 +386,15 @@ def _report_graph(aid: int, old, new) -> None:
         log.warning("agent %d: pinned now: no member below id %d is alive to it, so it "
                     "hears the virtual leader and leads the agents that hear it (if the "
                     "swarm is split, its part)", aid, aid)
+
+
+def _report_silent(aid: int, old: frozenset[int], new: frozenset[int], after_s: float) -> None:
+    for j in sorted(new - old):
+        log.warning("agent %d: member %d is silent (no fresh state for %.1f s) though its "
+                    "liveliness token remains: left out of the graph until it is heard again",
+                    aid, j, after_s)
+    for j in sorted(old - new):
+        log.info("agent %d: member %d is heard again: back in the graph", aid, j)
 
 
 def _hold_still(vehicle) -> None:

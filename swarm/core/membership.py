@@ -81,6 +81,38 @@ def ranked_graph(n: int, alive: Iterable[int], k: int) -> Graph:
     return Graph(A, b)
 
 
+class SilentMembers:
+    """Members that hold a liveliness token but publish no state (hung, not gone).
+
+    A hung process (stopped, deadlocked) keeps its Zenoh liveliness token for its
+    session's whole lease, because the session's own threads still answer. On
+    liveliness alone it would stay in the ranked graph: its followers would hear
+    it go stale and treat it as on target for good, and a hung pinned agent would
+    keep the pinning. So an id that was heard at least once and has had no fresh
+    state for ``after_s`` counts as gone for the graph. Its states are still
+    listened to, so one fresh state brings it back. An id never heard yet is not
+    silent: agents declare their token before their vehicle answers.
+
+    Times are sim seconds; ids 1-based, as on the wire.
+    """
+
+    def __init__(self, after_s: float) -> None:
+        if not after_s > 0:
+            raise GraphError(f"silent_after_s: must be > 0, got {after_s!r}")
+        self.after_s = float(after_s)
+        self._last_fresh: dict[int, float] = {}
+
+    def update(self, now: float, watched: Iterable[int], fresh: Iterable[int]) -> frozenset[int]:
+        """The silent ids among ``watched`` (whose states are subscribed) at ``now``, given
+        the ids with a fresh state now. Ids no longer watched are forgotten."""
+        watched_set = {int(j) for j in watched}
+        for j in set(fresh) & watched_set:
+            self._last_fresh[int(j)] = now
+        for j in set(self._last_fresh) - watched_set:
+            del self._last_fresh[j]
+        return frozenset(j for j, t in self._last_fresh.items() if now - t > self.after_s)
+
+
 def candidate_adjacency(n: int, both_ways: bool = False) -> np.ndarray:
     """(n, n): every edge the ranked policy can ever produce (i hears any j < i; with
     both_ways, a decision layer that hears out-neighbours too, any j != i).
@@ -99,5 +131,5 @@ def both_ways(adjacency: np.ndarray) -> np.ndarray:
     return a | a.T
 
 
-__all__ = ["both_ways", "candidate_adjacency", "ranked_graph", "ranked_in_neighbours",
-           "ranked_out_neighbours", "ranked_pinned"]
+__all__ = ["SilentMembers", "both_ways", "candidate_adjacency", "ranked_graph",
+           "ranked_in_neighbours", "ranked_out_neighbours", "ranked_pinned"]

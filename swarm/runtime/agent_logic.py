@@ -125,7 +125,8 @@ def require_flyable(scenario: Scenario) -> None:
         raise ConfigError(
             f"gains.saturation: 'common' scales every agent's term by one factor computed "
             f"from all of them at once, which only the batch simulator has; scenario "
-            f"{scenario.name!r} cannot fly over processes (use 'command' or 'switching')")
+            f"{scenario.name!r} cannot fly over processes (use 'command', 'switching' or "
+            f"'guarded')")
 
 
 def agent_context(scenario: Scenario, agent_id: int) -> AgentContext:

@@ -7,6 +7,9 @@ whose graph policy is "ranked" (swarm.core.membership):
   swarm is still searching; the launcher does not restart them, and the two
   survivors re-form (the lower one pins itself, the other hears it) and locate
   the source;
+- SIGSTOP the pinned agent: a hung process keeps its liveliness token, so the
+  others drop it for its silence (no fresh state for --silent-after), re-form
+  and locate the source; SIGCONT, and it is heard again and taken back;
 - one agent is left out of the launch and joins it mid-run, started by hand
   from RUN/launch.json; the agents above it take it into their graph rows and it
   gathers on the source with the rest.
@@ -139,6 +142,41 @@ def test_kill9_of_the_pinned_agent_and_the_cut_vertex_the_survivors_reform(tmp_p
     print(f"survivors 2 and 4 first within {run.scenario.success_radius_m} m of the source "
           f"at t = {located} s (kills at {kills} s)")
     assert located is not None, np.linalg.norm(run.positions[-1] - run.source, axis=-1)
+
+
+def test_a_hung_pinned_agent_is_dropped_for_its_silence_and_taken_back_when_heard(tmp_path):
+    # k = 1: a chain 1 -> 2 -> 3 -> 4. SIGSTOP freezes agent 1 whole, but its Zenoh
+    # session's token stays alive for the lease: only its silence can show it hung.
+    out = tmp_path / "run"
+    thread, result, stop = _launch_on_thread(_scenario_file(tmp_path, k=1), out,
+                                             restart="no")
+    hung = None
+    try:
+        assert wait_until(lambda: (_sim_now(out) or -1) > 2.0, 90.0), _log(out, "agent1")
+        hung = _agent_pid(out, 1)
+        os.kill(hung, signal.SIGSTOP)
+        stopped_at = _sim_now(out)
+        assert wait_until(lambda: "member 1 is silent" in _log(out, "agent2"), 20.0, 0.2), \
+            _log(out, "agent2")[-2000:]
+        assert wait_until(lambda: "pinned now" in _log(out, "agent2"), 5.0, 0.2), \
+            _log(out, "agent2")[-2000:]
+        # Let the three others search without it, then wake it: it is heard again.
+        assert wait_until(lambda: (_sim_now(out) or -1) > 60.0, 60.0)
+        os.kill(hung, signal.SIGCONT)
+        hung = None
+        assert wait_until(lambda: "member 1 is heard again" in _log(out, "agent2"), 20.0,
+                          0.2), _log(out, "agent2")[-2000:]
+    finally:
+        if hung is not None:  # never leave a stopped process behind
+            os.kill(hung, signal.SIGCONT)
+        summary, run = _finish(thread, result, stop)
+    assert "member 1 is silent" not in _log(out, "agent3")  # 3 never heard 1: no false alarm
+    located = _first_time_within(run, [2, 3, 4], run.scenario.success_radius_m,
+                                 after_s=stopped_at)
+    print(f"agents 2-4 first within {run.scenario.success_radius_m} m of the source at "
+          f"t = {located} s (agent 1 stopped at {stopped_at:.1f} s)")
+    assert located is not None and located < 60.0, \
+        np.linalg.norm(run.positions[-1] - run.source, axis=-1)
 
 
 def test_an_agent_that_joins_mid_run_is_taken_into_the_graph(tmp_path):

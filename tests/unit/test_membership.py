@@ -16,6 +16,7 @@ from swarm.core import controller
 from swarm.core.config import scenario_from_dict
 from swarm.core.errors import ConfigError, GraphError
 from swarm.core.membership import (
+    SilentMembers,
     candidate_adjacency,
     ranked_graph,
     ranked_in_neighbours,
@@ -296,3 +297,23 @@ def test_the_batch_decision_hears_out_neighbours_only_when_asked():
     plain = simulate(scenario_from_dict(base))
     shared = simulate(_sharing("plume-consensus+").model_copy(update={"duration_s": 30.0}))
     assert not np.array_equal(plain.references[:, 1], shared.references[:, 1])
+
+
+def test_a_member_heard_then_silent_leaves_the_graph_and_returns_when_heard_again():
+    silence = SilentMembers(3.0)
+    # Never heard yet (agents declare their token before their vehicle answers): not silent.
+    assert silence.update(0.0, {1, 2}, set()) == frozenset()
+    assert silence.update(10.0, {1, 2}, set()) == frozenset()
+    assert silence.update(11.0, {1, 2}, {1, 2}) == frozenset()
+    assert silence.update(13.9, {1, 2}, {2}) == frozenset()
+    assert silence.update(14.1, {1, 2}, {2}) == {1}
+    # The silent pinned agent is out of agent 2's graph: 2 pins itself and hears nobody.
+    sc = scenario_from_dict(_ranked(load_scenario("plume-consensus").model_dump(), 1))
+    row = agent_logic.reformed_context(agent_logic.agent_context(sc, 2), sc, {1, 2, 3, 4} - {1})
+    assert row.neighbour_ids == () and row.h_ii == 1.0
+    assert silence.update(15.0, {1, 2}, {1, 2}) == frozenset()  # heard again: back
+    # An id no longer watched is forgotten; watched again, it is "never heard" again.
+    silence.update(16.0, {2}, {2})
+    assert silence.update(30.0, {1, 2}, {2}) == frozenset()
+    with pytest.raises(GraphError, match="silent_after_s"):
+        SilentMembers(0.0)
