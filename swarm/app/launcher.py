@@ -187,6 +187,19 @@ class Supervisor:
         return sorted(n for n, p in self.group.procs.items() if p.poll() is not None)
 
 
+#: Niceness added to agent processes in swarms larger than this (see ``agent_niceness``).
+NICE_ABOVE_AGENTS = 8
+AGENT_NICE = 5
+
+
+def agent_niceness(n_agents: int) -> int:
+    """Default niceness added to each agent process of an n-agent launch: 0 up to
+    NICE_ABOVE_AGENTS agents (they never fill the cores), AGENT_NICE above, so that
+    the router, the plume server and the vehicle fleet, which every agent waits on,
+    keep their rate when the agents ask for more CPU than there is."""
+    return AGENT_NICE if n_agents > NICE_ABOVE_AGENTS else 0
+
+
 def launch(scenario_name: str, out_dir: Path, time_scale: float = 1.0,
            duration_s: float | None = None, router_port: int | None = None,
            port_base: int | None = None, progress_every_s: float = 2.0,
@@ -195,7 +208,8 @@ def launch(scenario_name: str, out_dir: Path, time_scale: float = 1.0,
            restart: str = "on-failure",
            foxglove: str | None = None, vehicles: str = "fleet",
            agents: int | None = None,
-           absent: str | None = None) -> dict | tuple[dict, RunResult]:
+           absent: str | None = None,
+           agent_nice: int | None = None) -> dict | tuple[dict, RunResult]:
     """Run the swarm; returns the summary dict written to out_dir/summary.json (and the
     recorded RunResult with it when return_result). The summary counts each agent's
     control overruns (ticks that started a whole period late) from its stats file,
@@ -209,7 +223,11 @@ def launch(scenario_name: str, out_dir: Path, time_scale: float = 1.0,
     absent ("5" or "2,5-6"): agents whose process is not started (their vehicles
     are: powered, disarmed, at their starts); they may join mid-run with
     `swarm agent --id N` on the values in out_dir/launch.json (a graph of policy
-    "ranked" takes them in). Everything a member needs to join is in that file."""
+    "ranked" takes them in). Everything a member needs to join is in that file.
+
+    agent_nice: added to every agent process's niceness (None: ``agent_niceness(n)``).
+    The vehicles stand for hardware, which never waits for a CPU: when the agents
+    ask for more than the cores, the simulator must not be the one starved."""
     if vehicles not in ("fleet", "each"):
         raise ConfigError(f"--vehicles: 'fleet' or 'each', got {vehicles!r}")
     from swarm.app.credentials import make_swarm_credentials, vehicle_key_file
@@ -291,11 +309,13 @@ def launch(scenario_name: str, out_dir: Path, time_scale: float = 1.0,
         write_join_info(out_dir / "launch.json", endpoint=endpoint, epoch=epoch,
                         time_scale=time_scale, port_base=base, scenario=scen_arg,
                         credentials=cred, absent=sorted(away))
+        nice = agent_niceness(n) if agent_nice is None else agent_nice
         for aid in present:
             group.start(f"agent{aid}", [*SWARM_COMMAND, "agent", "--id", str(aid),
                                         "--scenario", scen_arg, "--port-base", str(base),
                                         "--stats-file", str(logs / f"agent{aid}.json"),
-                                        *signing(aid), *net, *clock_args], extra_env)
+                                        *signing(aid), *net, *clock_args], extra_env,
+                        nice=nice)
         with ZenohTransport(NetworkConfig(mode="client", connect=[endpoint], swarm="swarm",
                                           credentials=cred), identity=LAUNCHER) as tr:
             tr.declare_alive_role("recorder")
@@ -531,6 +551,11 @@ class LaunchOptions(FrozenConfig):
         "fleet", description="simulate every vehicle in one process (one MAVLink endpoint "
         "per vehicle, as today's PX4 SITL instances: agents and MAVSDK see no difference), "
         "or each in a process of its own")
+    agent_nice: int | None = Field(
+        None, ge=0, le=19, description="niceness added to each agent process (default: "
+        f"{AGENT_NICE} above {NICE_ABOVE_AGENTS} agents, else 0), so that the router, plume "
+        "server and vehicles keep their rate when the agents ask for more than the cores",
+        json_schema_extra={"metavar": "N"})
     absent: str | None = Field(
         None, description="agents not started (e.g. 5 or 2,5-6): their vehicles wait on the "
         "ground, and each may join mid-run with the command in RUN/launch.json (a graph of "
@@ -581,7 +606,7 @@ def _launch(opts: LaunchOptions, stop: threading.Event) -> int:
     summary = launch(opts.scenario, out, opts.time_scale, opts.duration_s, opts.router_port,
                      opts.port_base, stop_event=stop, insecure=opts.insecure,
                      restart=opts.restart, foxglove=opts.foxglove, vehicles=opts.vehicles,
-                     agents=opts.agents, absent=opts.absent)
+                     agents=opts.agents, absent=opts.absent, agent_nice=opts.agent_nice)
     print_summary(summary, out)
     bad = {k: v for k, v in summary["exit_codes"].items() if v != 0}
     if bad:

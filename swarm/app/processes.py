@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from swarm.core.errors import LinkError, SwarmError
+from swarm.core.errors import ConfigError, LinkError, SwarmError
 
 log = logging.getLogger("swarm.processes")
 
@@ -61,21 +61,27 @@ def free_udp_base(count: int) -> int:
 _PR_SET_PDEATHSIG = 1  # linux/prctl.h
 
 
-def _term_with_parent(parent: int) -> Callable[[], None] | None:
-    """A preexec_fn asking for SIGTERM when the launcher (pid parent) dies; None where
-    prctl is not available (not Linux)."""
+def _term_with_parent(parent: int, nice: int = 0) -> Callable[[], None] | None:
+    """A preexec_fn asking for SIGTERM when the launcher (pid parent) dies and adding
+    `nice` to the child's niceness; None where prctl is not available (not Linux), and
+    then only the niceness is set."""
+    def renice() -> None:
+        if nice:
+            os.nice(nice)
+
     if not sys.platform.startswith("linux"):
-        return None
+        return renice if nice else None
     import ctypes
 
     try:
         libc = ctypes.CDLL(None, use_errno=True)
         prctl = libc.prctl
     except (OSError, AttributeError):
-        return None
+        return renice if nice else None
 
     def preexec() -> None:
         prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+        renice()
         if os.getppid() != parent:  # the launcher died before prctl took effect
             os.kill(os.getpid(), signal.SIGTERM)
 
@@ -89,16 +95,20 @@ class ProcessGroup:
         self.log_dir = Path(log_dir)
         self.procs: dict[str, subprocess.Popen] = {}
         self.exit_codes: dict[str, int | None] = {}
-        self._commands: dict[str, tuple[list[str], dict | None]] = {}
+        self._commands: dict[str, tuple[list[str], dict | None, int]] = {}
 
     def start(self, name: str, args: list[str], env: dict | None = None,
-              append: bool = False) -> subprocess.Popen:
-        self._commands[name] = (list(args), env)
+              append: bool = False, nice: int = 0) -> subprocess.Popen:
+        """Start `python args...` as `name`, its output in log_dir/name.log; nice: added
+        to the child's niceness (>= 0: a lower CPU priority than the launcher's)."""
+        if nice < 0:
+            raise ConfigError(f"nice: must be >= 0, got {nice}")
+        self._commands[name] = (list(args), env, nice)
         mode = "a" if append else "w"
         with open(self.log_dir / f"{name}.log", mode) as out:  # the child keeps its own copy
             proc = subprocess.Popen(
                 [sys.executable, *args], stdout=out, stderr=subprocess.STDOUT,
-                start_new_session=True, preexec_fn=_term_with_parent(os.getpid()),
+                start_new_session=True, preexec_fn=_term_with_parent(os.getpid(), nice),
                 env={**os.environ, **(env or {}), "PYTHONUNBUFFERED": "1"},
             )
         self.procs[name] = proc
@@ -106,8 +116,8 @@ class ProcessGroup:
 
     def restart(self, name: str) -> subprocess.Popen:
         """Start name again with the command it was started with (its log appended)."""
-        args, env = self._commands[name]
-        return self.start(name, args, env, append=True)
+        args, env, nice = self._commands[name]
+        return self.start(name, args, env, append=True, nice=nice)
 
     def alive(self) -> list[str]:
         return [n for n, p in self.procs.items() if p.poll() is None]

@@ -25,10 +25,13 @@ from swarm.sim.simulator import simulate
 
 pytestmark = [pytest.mark.integration, pytest.mark.system]
 
-# 16 in CI: with 32 (about 1.5 of the 2 cores at 20 Hz) one CI run starved the fleet
-# process for 1-1.6 s at a time and the swarm did not gather, where a quiet run gathered
-# to 0.068 m. SWARM_SCALE_AGENTS=32 runs the 32-agent version (docs/benchmarks.md).
-AGENTS = int(os.environ.get("SWARM_SCALE_AGENTS", "16"))
+# 32 in CI, as issue 9 asks. An earlier CI run of 32 starved the fleet process for
+# 1-1.6 s at a time and the swarm did not gather; since then the launcher runs agents of
+# swarms above 8 at a lower CPU priority (launcher.agent_niceness), so the vehicles and
+# the router, which every agent waits on, keep their rate. Measured with two busy loops
+# beside it: 0.029 m at the end (0.032 m without the lower priority). SWARM_SCALE_AGENTS
+# sets another size.
+AGENTS = int(os.environ.get("SWARM_SCALE_AGENTS", "32"))
 DURATION_S = 60.0
 
 

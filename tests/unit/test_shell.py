@@ -153,3 +153,19 @@ def test_a_graph_without_a_spanning_tree_is_refused_naming_agents_and_fields(cut
         load_scenario(cut_graph)
     text = str(info.value)
     assert "agent(s) 3, 4" in text and "graph.pinning" in text and "graph.adjacency" in text
+
+
+def test_a_child_started_nice_runs_at_that_niceness_and_keeps_it_on_restart(tmp_path):
+    from swarm.app.launcher import AGENT_NICE, NICE_ABOVE_AGENTS, agent_niceness
+    from swarm.app.processes import ProcessGroup
+
+    group = ProcessGroup(tmp_path)
+    base = os.nice(0)
+    script = ["-c", "import os; print('niceness', os.nice(0))"]
+    for attempt in (group.start("niced", script, nice=3), group.restart("niced")):
+        assert attempt.wait(timeout=30) == 0
+    assert (tmp_path / "niced.log").read_text().split() == ["niceness", str(base + 3)] * 2
+    with pytest.raises(ConfigError, match="nice: must be >= 0"):
+        group.start("greedy", script, nice=-1)
+    assert agent_niceness(NICE_ABOVE_AGENTS) == 0
+    assert agent_niceness(NICE_ABOVE_AGENTS + 1) == AGENT_NICE > 0
