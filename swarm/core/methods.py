@@ -87,6 +87,13 @@ class PaperPlusParams(FrozenConfig):
        away and the jumps never reach it. After lost_after_s without a known
        detection the agent casts as a moth does after losing the plume: crosswind
        legs of growing half-width about psi, advancing upwind, until a detection.
+    6. best_memory_s: the particle-swarm bests are running maxima that never
+       forget, so one strong early reading far downwind holds psi there for the
+       rest of the run (default-029: eight agents parked 12-19 m from the source
+       for minutes; heldout3-far-023 the same 30 m out). With a memory, g(x_l) and
+       g(x_g) decay by exp(-dt / best_memory_s) every sensing instant, so a
+       fresher detection nearer the source can take over. The decayed values are
+       what the agent publishes, so its neighbours compare like with like.
     Everything else (decision.decide, planning.plan, controller.swarm_control,
     the gains, delta_0, the timing) is the paper's, unchanged.
     """
@@ -128,6 +135,9 @@ class PaperPlusParams(FrozenConfig):
         20.0, gt=0.0, description="sim s since the latest known detection before a lost "
         "agent sweeps about psi"
     )
+    best_memory_s: float | None = Field(
+        None, gt=0.0, description="s, time constant over which the bests' values g(x_l), "
+        "g(x_g) decay (None: never, the paper's running maximum)")
     share_both_ways: bool = Field(
         False, description="the decision layer also hears its out-neighbours (x_l, g(x_l), "
         "detection times flow both ways along every edge); the control layer keeps the "

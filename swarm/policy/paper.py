@@ -13,6 +13,7 @@ around it (``PaperPlusParams``), each for a failure measured on the benchmark.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -146,7 +147,12 @@ def paper_plus_step(
     formation frame (x - o). Returns (state, references (N, 2), modes (N,)).
     """
     x = obs.positions
-    dstate, psi = paper_decide(state.decision, obs, sc)
+    prev = state.decision
+    if params.best_memory_s is not None:
+        keep = math.exp(-obs.sensing_dt / params.best_memory_s)
+        prev = replace(prev, best_value=prev.best_value * keep,
+                       neighbourhood_best_value=prev.neighbourhood_best_value * keep)
+    dstate, psi = paper_decide(prev, obs, sc)
     if params.centre == "better":
         xl, xg = dstate.best_position, dstate.neighbourhood_best_position
         own = (dstate.best_value >= dstate.neighbourhood_best_value) | np.isnan(xg[:, 0])

@@ -417,3 +417,28 @@ def test_paper_plus_lost_sweep_casts_about_psi_until_a_detection_is_known_again(
     # a detection ends the sweep: the paper's surge again, origin cleared
     st, _, modes = _plus_step(st, sc, 6.5, ref2, det, np.full(4, 0.5), p)
     assert np.isnan(st.lost_origin).all() and CAST not in list(modes)
+
+
+def test_paper_plus_best_memory_decays_the_bests_so_a_fresher_weaker_detection_takes_over():
+    # best_memory_s: g(x_l), g(x_g) decay by exp(-dt / tau) each sensing instant, and the
+    # decayed values are what the agent publishes; the paper's running maximum never
+    # forgets (default-029: a strong early reading holds psi far from the source).
+    sc = load_scenario("plume-consensus")
+    x = np.array(sc.initial_positions)
+    det = np.array([True, False, False, False])
+    far, near = x + np.array([30.0, 0.0]), x
+    held = {}
+    for tau in (None, 10.0):
+        p = params.PaperPlusParams(best_memory_s=tau, clueless_sweep=False)
+        st = baselines.paper_plus_initial(4, x, 20)
+        st, _, _ = _plus_step(st, sc, 0.0, far, det, np.array([1.0, 0, 0, 0]), p)
+        for k in range(1, 41):  # 10 s without a detection
+            st, _, _ = _plus_step(st, sc, 0.25 * k, far, False, np.zeros(4), p)
+        published = baselines.decision_published(st.decision).best_value[0]
+        expected = 1.0 if tau is None else math.exp(-40 * 0.25 / tau)
+        assert published == pytest.approx(expected, rel=1e-9)
+        # Now a weaker detection (0.5) at another place: only a memory lets it take over.
+        st, _, _ = _plus_step(st, sc, 10.25, near, det, np.array([0.5, 0, 0, 0]), p)
+        held[tau] = st.decision.best_position[0]
+    np.testing.assert_allclose(held[None], far[0])
+    np.testing.assert_allclose(held[10.0], near[0])
