@@ -632,11 +632,14 @@ def main(argv: list[str] | None = None) -> int:
 
 
 __all__ = [
+    "AGENT_NICE",
+    "NICE_ABOVE_AGENTS",
     "ROW_FIELDS",
     "LaunchOptions",
     "Recorder",
     "Supervisor",
     "absent_ids",
+    "agent_niceness",
     "build_parser",
     "failed_times",
     "foxglove_option",

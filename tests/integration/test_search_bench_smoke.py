@@ -116,8 +116,12 @@ def test_an_interrupted_benchmark_keeps_the_runs_it_finished(tmp_path):
     import time
 
     out = tmp_path / "interrupted"
-    proc = subprocess.Popen([sys.executable, "-m", "swarm", "bench", "search", "--quick",
-                             "--workers", "1", "--no-plots", "--out", str(out)],
+    # 40 runs of about 1 s each: --quick (18 short runs) once ended in 5.5 s, before the
+    # test's signal arrived.
+    proc = subprocess.Popen([sys.executable, "-m", "swarm", "bench", "search", "--set",
+                             "default", "--scenarios", "20", "--methods",
+                             "paper-consensus,paper-consensus+", "--workers", "1",
+                             "--no-plots", "--out", str(out)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     partial = out / "runs.partial.csv"
     deadline = time.monotonic() + 120.0
@@ -132,5 +136,5 @@ def test_an_interrupted_benchmark_keeps_the_runs_it_finished(tmp_path):
         kept = list(csv.DictReader(fh))
     assert len(kept) >= 2 and set(kept[0]) == set(RUN_COLUMNS)
     assert all(r["method"] in METHODS for r in kept)
-    assert f"{len(kept)} of 18 runs kept in {partial}" in stderr
+    assert f"{len(kept)} of 40 runs kept in {partial}" in stderr
     assert not (out / "runs.csv").exists()
