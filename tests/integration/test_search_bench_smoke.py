@@ -118,19 +118,29 @@ def test_an_interrupted_benchmark_keeps_the_runs_it_finished(tmp_path):
     out = tmp_path / "interrupted"
     # 40 runs of about 1 s each: --quick (18 short runs) once ended in 5.5 s, before the
     # test's signal arrived.
-    proc = subprocess.Popen([sys.executable, "-m", "swarm", "bench", "search", "--set",
-                             "default", "--scenarios", "20", "--methods",
-                             "paper-consensus,paper-consensus+", "--workers", "1",
-                             "--no-plots", "--out", str(out)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    partial = out / "runs.partial.csv"
-    deadline = time.monotonic() + 120.0
-    while time.monotonic() < deadline:
-        if partial.exists() and len(partial.read_text().splitlines()) >= 3:  # header + 2
-            break
-        time.sleep(0.2)
-    proc.send_signal(signal.SIGINT)
-    _, stderr = proc.communicate(timeout=60.0)
+    # SIGINT back to its default in the child, as at a terminal: a shell that starts a
+    # job in the background (`cmd &`, as a CI runner may) has it ignored, the child
+    # inherits that, and Python then installs no KeyboardInterrupt handler.
+    with subprocess.Popen([sys.executable, "-m", "swarm", "bench", "search", "--set",
+                           "default", "--scenarios", "20", "--methods",
+                           "paper-consensus,paper-consensus+", "--workers", "1",
+                           "--no-plots", "--out", str(out)],
+                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                          preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL)
+                          ) as proc:
+        partial = out / "runs.partial.csv"
+        deadline = time.monotonic() + 120.0
+        while time.monotonic() < deadline:
+            if partial.exists() and len(partial.read_text().splitlines()) >= 3:  # header + 2
+                break
+            time.sleep(0.2)
+        proc.send_signal(signal.SIGINT)
+        try:
+            _, stderr = proc.communicate(timeout=60.0)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            _, stderr = proc.communicate()
+            raise AssertionError(f"still running 60 s after SIGINT: {stderr[-2000:]}") from None
     assert proc.returncode == 130, stderr[-2000:]
     with open(partial) as fh:
         kept = list(csv.DictReader(fh))
