@@ -30,7 +30,7 @@ from swarm.core.membership import SilentMembers
 from swarm.mavlink.keys import key_file_warning, refuse_key_on_argv, signing_key_from
 from swarm.net.netconfig import NetworkConfig
 from swarm.runtime import agent_logic
-from swarm.runtime.clock import SimClock
+from swarm.runtime.clock import SimClock, next_tick, tick_phase
 from swarm.runtime.loopstats import BoundedStats
 
 #: The default vehicle-loss timeout is never shorter than this, wall s (MAVSDK's 3 s):
@@ -94,6 +94,11 @@ class AgentConfig(BaseModel):
     reclaim_offboard_s: float = Field(
         5.0, gt=0.0, description="re-enter OFFBOARD this often after the vehicle left it, sim s",
         json_schema_extra={"flag": "--reclaim-every", "metavar": "S"})
+    spread_ticks: bool = Field(
+        True, description="tick at t = k / control_hz like every other agent of the launch, "
+        "all at once; default: at an offset of this agent's own within the period "
+        "(golden-ratio spread by id), so that a host with fewer cores than agents is not "
+        "asked for every tick at the same instant", json_schema_extra={"flag": "--aligned-ticks"})
     stats_file: str | None = Field(
         None, description="write loop timing, CPU, memory and neighbour latency as JSON here "
         "at exit (used by `swarm bench system`)", json_schema_extra={"metavar": "PATH"})
@@ -206,7 +211,8 @@ def _fly(sc, config, clock, transport, vehicle, stop, rng) -> int:
     memory = agent_logic.initial_memory(sc, aid, np.array([fix.north, fix.east]), rng)
     period = 1.0 / sc.rates.control_hz
     sense_period = 1.0 / sc.rates.sensing_hz
-    t_next = max(clock.now(), 0.0)
+    phase = tick_phase(aid, period) if config.spread_ticks else 0.0
+    t_next = next_tick(max(clock.now(), 0.0), period, phase)
     if clock.now() < 0:  # wait for the launch's t = 0 while holding still
         while clock.now() < 0 and not stop.is_set():
             vehicle.send_velocity(0.0, 0.0)
@@ -220,6 +226,7 @@ def _fly(sc, config, clock, transport, vehicle, stop, rng) -> int:
     t_report = 0.0
     last_drops: dict[str, int] = {}
     lateness = BoundedStats()  # wall s each tick woke after its schedule
+    publish_lag = BoundedStats()  # sim s from a tick's stamp to its state's put
     t_reclaim = -np.inf
     left_offboard = False
     vehicle_lost = False
@@ -329,12 +336,13 @@ def _fly(sc, config, clock, transport, vehicle, stop, rng) -> int:
             # 200 Hz physics does not notice the tens of microseconds.
             transport.publish_state(
                 agent_logic.state_message(sc, aid, memory, seq, t, position))
+            publish_lag.add(clock.now() - t)
             vehicle.send_velocity(float(out.u[0, 0]), float(out.u[0, 1]))
             seq += 1
             t_next += period
             if t_next < clock.now():
                 overruns += 1
-                t_next = clock.now() + period
+                t_next = next_tick(clock.now(), period, phase)
     finally:
         vehicle_lost = vehicle_lost or (
             min(vehicle.silence_s(), clock.now() - listening_since) > loss_after_s)
@@ -343,7 +351,8 @@ def _fly(sc, config, clock, transport, vehicle, stop, rng) -> int:
                  overruns, transport.dropped)
         if config.stats_file:
             _write_stats(config.stats_file, sc, lateness, overruns, wall_start, cpu_start,
-                         list(transport.state_latencies), config.time_scale)
+                         list(transport.state_latencies), config.time_scale, publish_lag,
+                         list(transport.put_latencies))
         # A lost vehicle would only time out each command (seconds apiece).
         actions = () if vehicle_lost else (vehicle.hold, lambda: vehicle.disarm(force=True))
         for action in actions:
@@ -405,13 +414,18 @@ def _hold_still(vehicle) -> None:
 
 
 def _write_stats(path, sc, lateness: BoundedStats, overruns, wall_start, cpu_start,
-                 latencies, scale):
-    """Loop timing, CPU and memory of this process, neighbour-state latency (JSON)."""
+                 latencies, scale, publish_lag: BoundedStats, put_latencies=()):
+    """Loop timing, CPU and memory of this process, neighbour-state latency (JSON).
+
+    publish_lag: sim s from each tick's stamp to its state's put (the sender's share
+    of a neighbour's latency); put_latencies: wall s from a neighbour's put to its
+    acceptance here (the network's and this receiver's share)."""
     import json
     import resource
 
     wall = time.monotonic() - wall_start
     lat = np.array(latencies) / scale * 1e3 if latencies else np.zeros(0)
+    put = np.array(put_latencies) * 1e3 if len(put_latencies) else np.zeros(0)
     stats = {
         "control_hz_sim": sc.rates.control_hz,
         "time_scale": scale,
@@ -426,6 +440,10 @@ def _write_stats(path, sc, lateness: BoundedStats, overruns, wall_start, cpu_sta
         "neighbour_latency_ms_p50": float(np.percentile(lat, 50)) if lat.size else None,
         "neighbour_latency_ms_p99": float(np.percentile(lat, 99)) if lat.size else None,
         "neighbour_messages": int(lat.size),
+"put_latency_ms_p50": float(np.percentile(put, 50)) if put.size else None,
+        "put_latency_ms_p99": float(np.percentile(put, 99)) if put.size else None,
+        "publish_lag_ms_p50": publish_lag.percentile(50) / scale * 1e3,
+        "publish_lag_ms_p99": publish_lag.percentile(99) / scale * 1e3,
     }
     with open(path, "w") as fh:
         json.dump(stats, fh, indent=2)

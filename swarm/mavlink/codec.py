@@ -151,6 +151,56 @@ def restore_signing_state(mav: Any, state: SigningState) -> None:
         signing.stream_timestamps[key] = max(signing.stream_timestamps.get(key, 0), ts)
 
 
+def _one_v2_frame(data: bytes) -> bool:
+    """True if data is exactly one MAVLink 2 frame by its header (the datagram every
+    MAVLink sender we meet sends): its length field, signed flag and nothing else."""
+    if len(data) < 12 or data[0] != mavlink.PROTOCOL_MARKER_V2:
+        return False
+    flags = data[2]
+    if flags & ~mavlink.MAVLINK_IFLAG_SIGNED:
+        return False
+    signed = mavlink.MAVLINK_SIGNATURE_BLOCK_LEN if flags & mavlink.MAVLINK_IFLAG_SIGNED else 0
+    return len(data) == data[1] + 12 + signed
+
+
+def _frame_decoder(mav: Any) -> Any:
+    """A parser that shares mav's signing state, kept on mav (one per receiving codec)."""
+    parser = getattr(mav, "_frame_decoder", None)
+    if parser is None or parser.signing is not mav.signing:
+        parser = _Codec(None, mav.srcSystem, mav.srcComponent)
+        parser.robust_parsing = True
+        parser.signing = mav.signing
+        mav._frame_decoder = parser
+    return parser
+
+
+def _decode_frame(parser: Any, data: bytes) -> Any:
+    """One whole frame through pymavlink's decode, as its stream parser would hand it
+    over (a frame it refuses becomes BAD_DATA with the reason), without the byte-by-byte
+    framing and a parser built per datagram: about half the receive cost."""
+    try:
+        return parser.decode(bytearray(data))
+    except mavlink.MAVError as reason:
+        return mavlink.MAVLink_bad_data(bytearray(data), reason.message)
+    except (ValueError, IndexError, TypeError):
+        return mavlink.MAVLink_bad_data(bytearray(data), "undecodable")
+
+
+def _parse_stream(mav: Any, data: bytes) -> list[Any]:
+    """Every frame of data by pymavlink's stream parser (any datagram: several frames,
+    garbage, MAVLink 1), BAD_DATA for what it refuses and for bytes left over."""
+    parser = _Codec(None, mav.srcSystem, mav.srcComponent)
+    parser.robust_parsing = True
+    parser.signing = mav.signing
+    try:
+        msgs = parser.parse_buffer(data) or []
+    except (mavlink.MAVError, ValueError, IndexError, TypeError):  # robust parsing should not
+        msgs = [mavlink.MAVLink_bad_data(bytearray(data), "undecodable")]
+    if parser.buf_len() > 0:
+        msgs.append(mavlink.MAVLink_bad_data(bytearray(data), "truncated"))
+    return msgs
+
+
 def decode_datagram(mav: Any, data: bytes) -> tuple[list[Any], Counter[str]]:
     """Parse one UDP datagram with codec mav; return its valid messages and drop counts.
 
@@ -163,17 +213,12 @@ def decode_datagram(mav: Any, data: bytes) -> tuple[list[Any], Counter[str]]:
     left over are a truncated packet, never the start of the next datagram's.
     """
     dropped: Counter[str] = Counter()
-    parser = _Codec(None, mav.srcSystem, mav.srcComponent)
-    parser.robust_parsing = True
-    parser.signing = mav.signing
     reasons = _rejections(mav.signing)
     reasons_before = Counter(reasons)
-    try:
-        msgs = parser.parse_buffer(data) or []
-    except (mavlink.MAVError, ValueError, IndexError, TypeError):  # robust parsing should not
-        msgs = [mavlink.MAVLink_bad_data(bytearray(data), "undecodable")]
-    if parser.buf_len() > 0:
-        msgs.append(mavlink.MAVLink_bad_data(bytearray(data), "truncated"))
+    if _one_v2_frame(data):
+        msgs = [_decode_frame(_frame_decoder(mav), data)]
+    else:
+        msgs = _parse_stream(mav, data)
     new_reasons = reasons - reasons_before
     rejected = sum(new_reasons.values())
     good = []

@@ -61,8 +61,9 @@ class _Handle(Protocol):
     def undeclare(self) -> None: ...
 
 
-_RawCallback = Callable[[str, "bytes | None"], None]
-"""(key, payload) for a put, (key, None) for a delete."""
+_RawCallback = Callable[..., None]
+"""(key, payload) for a put, (key, None) for a delete; a timed subscription adds a third
+argument, the put's wall time (UNIX s) from the sample's timestamp, or None."""
 _QueryHandler = Callable[["bytes | None"], "tuple[bool, bytes]"]
 """query payload -> (ok, reply payload); not ok sends an error reply."""
 
@@ -132,6 +133,9 @@ class Transport(ABC):
         # and each accepted neighbour state records now - stamp (sim s).
         self.latency_clock: Callable[[], float] | None = None
         self.state_latencies: collections.deque[float] = collections.deque(maxlen=100_000)
+        # ... and, where the transport stamps its puts, time.time() - the put's time (wall
+        # s): the network's share alone, without the sender's tick work before the put.
+        self.put_latencies: collections.deque[float] = collections.deque(maxlen=100_000)
 
     # -- raw hooks, implemented by each transport ----------------------------------------
 
@@ -139,7 +143,8 @@ class Transport(ABC):
     def _raw_put(self, key: str, data: bytes) -> None: ...
 
     @abstractmethod
-    def _raw_subscribe(self, key_expr: str, callback: _RawCallback) -> _Handle: ...
+    def _raw_subscribe(self, key_expr: str, callback: _RawCallback,
+                       timed: bool = False) -> _Handle: ...
 
     @abstractmethod
     def _raw_token(self, key: str) -> _Handle: ...
@@ -308,7 +313,8 @@ class Transport(ABC):
         on_alive = self._guarded("neighbour_alive", self._on_neighbour_alive)
         for i in sorted(new):
             handle = self._keep(
-                self._raw_subscribe(self.keys.state(i), self._guarded("state", self._on_state))
+                self._raw_subscribe(self.keys.state(i), self._guarded("state", self._on_state),
+                                    timed=True)
             )
             alive = self._keep(self._raw_alive_subscribe(self.keys.alive_agent(i), on_alive))
             with self._lock:
@@ -323,7 +329,7 @@ class Transport(ABC):
             with self._lock:
                 self._states.pop(agent_id, None)
 
-    def _on_state(self, key: str, data: bytes | None) -> None:
+    def _on_state(self, key: str, data: bytes | None, sent_wall: float | None = None) -> None:
         msg = self._accept(AgentState, key, data)
         if msg is None:
             return
@@ -337,6 +343,8 @@ class Transport(ABC):
                 self._received["state"] += 1
                 if self.latency_clock is not None:
                     self.state_latencies.append(self.latency_clock() - msg.stamp)
+                    if sent_wall is not None:
+                        self.put_latencies.append(time.time() - sent_wall)
         if reason is not None:
             self._drop(reason, f"{key}: seq {msg.seq} stamp {msg.stamp}")
 
@@ -710,8 +718,9 @@ class InMemoryTransport(Transport):
     def _raw_put(self, key: str, data: bytes) -> None:
         self.bus.put(key, data)
 
-    def _raw_subscribe(self, key_expr: str, callback: _RawCallback) -> _Handle:
-        return self.bus.subscribe(key_expr, callback)
+    def _raw_subscribe(self, key_expr: str, callback: _RawCallback,
+                       timed: bool = False) -> _Handle:
+        return self.bus.subscribe(key_expr, callback)  # untimed: the bus has no clock
 
     def _raw_token(self, key: str) -> _Handle:
         return self.bus.declare_token(key)

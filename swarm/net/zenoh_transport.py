@@ -40,6 +40,16 @@ def zerror_text(err: Exception) -> str:
     return _ZENOH_SOURCE.sub("", str(err)).strip()
 
 
+def put_wall_time(stamp: zenoh.Timestamp | None) -> float | None:
+    """A zenoh timestamp's time as UNIX seconds, or None (none, or unreadable)."""
+    if stamp is None:
+        return None
+    try:
+        return stamp.get_time().timestamp()
+    except (ValueError, OverflowError, OSError, zenoh.ZError):  # a peer's odd clock
+        return None
+
+
 def open_session(conf: zenoh.Config, failure: str) -> zenoh.Session:
     """zenoh.open(conf); LinkError "failure: reason" when it cannot open."""
     try:
@@ -180,14 +190,20 @@ class ZenohTransport(Transport):
 
     def _raw_put(self, key: str, data: bytes) -> None:
         try:
-            self._publisher(key).put(data)
+            # Stamped with the session's clock, so a receiver can tell the network's share
+            # of a message's age from the sender's (0.2 us, 24 bytes on the wire).
+            self._publisher(key).put(data, timestamp=self._session.new_timestamp())
         except zenoh.ZError as err:
             raise LinkError(f"put on {key} failed: {zerror_text(err)}") from None
 
-    def _raw_subscribe(self, key_expr: str, callback: _RawCallback) -> _Handle:
+    def _raw_subscribe(self, key_expr: str, callback: _RawCallback,
+                       timed: bool = False) -> _Handle:
         def on_sample(sample: zenoh.Sample) -> None:
             if sample.kind == zenoh.SampleKind.DELETE:
                 callback(str(sample.key_expr), None)
+            elif timed:
+                callback(str(sample.key_expr), sample.payload.to_bytes(),
+                         put_wall_time(sample.timestamp))
             else:
                 callback(str(sample.key_expr), sample.payload.to_bytes())
 
@@ -277,6 +293,7 @@ __all__ = [
     "ZENOH_DEFAULT_PORT",
     "ZenohTransport",
     "open_session",
+    "put_wall_time",
     "tls_section",
     "to_zenoh_config",
     "zerror_text",
