@@ -30,6 +30,7 @@ from swarm.app import shell
 from swarm.core.errors import ConfigError, LinkError
 from swarm.mavlink.keys import (
     SIGNING_KEY_ENV,
+    SigningState,
     key_file_warning,
     load_signing_state,
     refuse_key_on_argv,
@@ -161,6 +162,7 @@ def run_fleet(
     t0 = clock.now()
     physics = FleetPhysics(first.dynamics, first.physics_hz, t0)
     ports: list[_Port] = []
+    writer = StateWriter()
     try:
         for config in configs:
             endpoint = VehicleEndpoint(config, t0, physics)
@@ -170,14 +172,16 @@ def run_fleet(
             log.info("vehicle %d listening on %s:%d, sending to %s:%d%s", config.agent_id,
                      bound[0], bound[1], port.target[0], port.target[1],
                      " (signed)" if endpoint.signed else "")
-            port.save = _signing_persistence(config, endpoint)
+            port.save = _signing_persistence(config, endpoint, writer)
         try:
             _loop(ports, physics, clock, stop)
         finally:
+            writer.close()  # its last writes land before the final ones, never after
             for port in ports:
                 if port.save is not None:
                     port.save(force=True)
     finally:
+        writer.close()
         for port in ports:
             port.sock.close()
     for port in ports:
@@ -187,12 +191,59 @@ def run_fleet(
     return {port.config.agent_id: port.endpoint.counters for port in ports}
 
 
+class StateWriter:
+    """Writes vehicles' signing states on a thread of its own, off the physics loop.
+
+    A write (temp file, rename) can block for milliseconds on a busy disk, and 64
+    vehicles saving each second in the loop stalled a fleet for 0.3-0.4 s at a time.
+    The loop hands over a snapshot (`submit`); only the newest per path is written.
+    """
+
+    def __init__(self) -> None:
+        self._pending: dict[str, tuple[SigningState, Callable[[OSError], None]]] = {}
+        self._cond = threading.Condition()
+        self._closed = False
+        self._thread = threading.Thread(target=self._run, name="signing-state-writer",
+                                        daemon=True)
+        self._thread.start()
+
+    def submit(self, path: str, state: SigningState,
+               on_error: Callable[[OSError], None]) -> None:
+        with self._cond:
+            if not self._closed:
+                self._pending[path] = (state, on_error)
+                self._cond.notify()
+
+    def _run(self) -> None:
+        while True:
+            with self._cond:
+                while not self._pending and not self._closed:
+                    self._cond.wait()
+                if not self._pending:
+                    return  # closed and drained
+                batch, self._pending = self._pending, {}
+            for path, (state, on_error) in batch.items():
+                try:
+                    save_signing_state(path, state, durable=False)
+                except OSError as err:
+                    on_error(err)
+
+    def close(self) -> None:
+        """Write what is pending, then stop (idempotent)."""
+        with self._cond:
+            self._closed = True
+            self._cond.notify()
+        if self._thread.is_alive() and threading.current_thread() is not self._thread:
+            self._thread.join(timeout=10.0)
+
+
 def _signing_persistence(
-    config: VehicleConfig, endpoint: VehicleEndpoint
+    config: VehicleConfig, endpoint: VehicleEndpoint, writer: StateWriter | None = None,
 ) -> Callable[..., None] | None:
     """With signing on: warn about a readable key file, load the saved signing state
     into the endpoint, and return save(force=False), which writes the state at most
-    once per _STATE_SAVE_PERIOD_S wall seconds (always when forced). None unsigned."""
+    once per _STATE_SAVE_PERIOD_S wall seconds (by ``writer``'s thread if given;
+    always, durably and at once, when forced). None unsigned."""
     if not endpoint.signed:
         return None
     if config.signing_key_file is not None:
@@ -213,6 +264,12 @@ def _signing_persistence(
     last_save = -float("inf")
     last_saved: object = None
 
+    def failed(err: OSError) -> None:
+        endpoint.counters["signing_state_save_errors"] += 1
+        if endpoint.counters["signing_state_save_errors"] == 1:  # once, not every second
+            log.warning("vehicle %d: cannot save signing state to %s (its folder must be "
+                        "writable): %s", config.agent_id, path, err)
+
     def save(force: bool = False) -> None:
         nonlocal last_save, last_saved
         now = time.monotonic()
@@ -222,16 +279,17 @@ def _signing_persistence(
         state = endpoint.signing_state()
         if state == last_saved and not force:
             return
+        last_saved = state
+        if writer is not None and not force:
+            writer.submit(path, state, failed)
+            return
         try:
             # Periodic saves skip the fsync that stalled the physics loop on a busy disk;
             # the final (forced) one is durable.
             save_signing_state(path, state, durable=force)
-            last_saved = state
         except OSError as err:
-            endpoint.counters["signing_state_save_errors"] += 1
-            if endpoint.counters["signing_state_save_errors"] == 1:  # once, not every second
-                log.warning("vehicle %d: cannot save signing state to %s (its folder must be "
-                            "writable): %s", config.agent_id, path, err)
+            last_saved = None
+            failed(err)
 
     save(force=True)  # the file exists (and is writable) from the start
     return save
@@ -406,7 +464,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
 
 
-__all__ = ["build_parser", "config_from_args", "fleet_configs_from_args", "main", "parse_ids",
+__all__ = ["StateWriter", "build_parser", "config_from_args", "fleet_configs_from_args", "main", "parse_ids",
            "run", "run_fleet"]
 
 

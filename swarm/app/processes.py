@@ -64,10 +64,21 @@ _PR_SET_PDEATHSIG = 1  # linux/prctl.h
 def _term_with_parent(parent: int, nice: int = 0) -> Callable[[], None] | None:
     """A preexec_fn asking for SIGTERM when the launcher (pid parent) dies and adding
     `nice` to the child's niceness; None where prctl is not available (not Linux), and
-    then only the niceness is set."""
+    then only the niceness is set.
+
+    A child given a niceness also runs under SCHED_BATCH where there is one: the
+    scheduler then lets none of its wake-ups (a datagram, a sample arriving) preempt a
+    running process. Niceness alone did not protect a 64-vehicle fleet: each datagram
+    it sent woke an agent that took the core from it at once, and a burst of them held
+    it off its physics for 0.3 s."""
     def renice() -> None:
         if nice:
             os.nice(nice)
+            if hasattr(os, "sched_setscheduler") and hasattr(os, "SCHED_BATCH"):
+                try:
+                    os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
+                except OSError:  # not allowed here: the niceness still applies
+                    pass
 
     if not sys.platform.startswith("linux"):
         return renice if nice else None

@@ -8,9 +8,12 @@ because these machines are shared VMs whose scheduling alone adds milliseconds:
   agent's network traffic (the same Zenoh puts and neighbour subscriptions, no
   work) and a bare Python loop sleeping at the control rate;
 - neighbour-state latency between agent processes over Zenoh (p50, p99: the age
-  of a neighbour's state when the receiving agent's transport accepts it),
-  beside a raw zenoh-python ping-pong between two processes through the same
-  router (the floor), as a ratio;
+  of a neighbour's state when the receiving agent's transport accepts it), split
+  into the sender's tick work before its put and put -> accepted (from the
+  zenoh timestamp every put carries), beside two floors through the same
+  router: raw zenoh puts at the control rate heard by a process that sleeps
+  between them, as an agent does, and a raw zenoh-python ping-pong (both ends
+  hot), as ratios;
 - control-loop jitter (lateness of each tick against its schedule) beside the
   bare loop's, as a ratio;
 - the largest swarm kept at rate: the largest size at which every agent keeps
@@ -117,6 +120,9 @@ def run_swarm(n: int, control_hz: float, duration_s: float, work: Path,
                                        str(work / "floor_loop.json")])
             heard = [j + 1 for j in np.flatnonzero(np.array(sc.graph.adjacency)[1])] \
                 if n > 1 else []
+            group.start("floor_rx", ["-m", "swarm.bench.system", "--cold-listener",
+                                     repr(epoch), repr(duration_s), str(work / "floor_rx.json"),
+                                     endpoint])
             group.start("floor_io", ["-m", "swarm.bench.system", "--io-floor", hz,
                                      repr(epoch), repr(duration_s), str(work / "floor_io.json"),
                                      endpoint, ",".join(map(str, heard))])
@@ -134,7 +140,7 @@ def run_swarm(n: int, control_hz: float, duration_s: float, work: Path,
         cpu1 = {name: _proc_cpu_rss(p.pid) for name, p in group.procs.items()}
         wall = time.monotonic() - t0
         for name in [f"agent{i}" for i in range(1, n + 1)] + (
-                ["floor_loop", "floor_io"] if floors else []):
+                ["floor_loop", "floor_io", "floor_rx"] if floors else []):
             try:  # a late agent is stopped by stop_all; its stats are still written
                 group.procs[name].wait(timeout=max(1.0, deadline - time.time()))
             except subprocess.TimeoutExpired:
@@ -159,6 +165,7 @@ def run_swarm(n: int, control_hz: float, duration_s: float, work: Path,
         return float(np.nansum(vals)), float(np.nanmean(rss)) if rss else float("nan")
 
     lat = [s for s in stats if s["neighbour_latency_ms_p50"] is not None]
+    put = [s for s in stats if s.get("put_latency_ms_p50") is not None]
     agent_cpu, vehicle_cpu = cpu_of("agent")[0] / n, cpu_of("vehicle")[0] / n
     result.update({
         "vehicles": vehicles,
@@ -173,6 +180,12 @@ def run_swarm(n: int, control_hz: float, duration_s: float, work: Path,
         "latency_ms_p50": float(np.median([s["neighbour_latency_ms_p50"] for s in lat]))
         if lat else None,
         "latency_ms_p99": float(max(s["neighbour_latency_ms_p99"] for s in lat)) if lat else None,
+        # The two shares of that age: the sender's tick work before its put, and the
+        # network's (put -> accepted by the receiver's transport).
+        "publish_lag_ms_p50": float(np.median([s["publish_lag_ms_p50"] for s in stats])),
+        "put_latency_ms_p50": float(np.median([s["put_latency_ms_p50"] for s in put]))
+        if put else None,
+        "put_latency_ms_p99": float(max(s["put_latency_ms_p99"] for s in put)) if put else None,
         "agent_cpu_fraction": agent_cpu,
         "agent_rss_mb": float(np.mean([s["max_rss_mb"] for s in stats])),
         "vehicle_cpu_fraction": vehicle_cpu,  # per vehicle: its share of its process
@@ -182,7 +195,7 @@ def run_swarm(n: int, control_hz: float, duration_s: float, work: Path,
         "exit_codes_ok": all(c == 0 for c in group.exit_codes.values()),
     })
     if floors:
-        for name in ("floor_loop", "floor_io"):
+        for name in ("floor_loop", "floor_io", "floor_rx"):
             f = work / f"{name}.json"
             result[name] = json.loads(f.read_text()) if f.exists() else None
             if result[name] is not None:
@@ -245,7 +258,8 @@ def _io_floor(hz: float, epoch: float, duration_s: float, out: str, endpoint: st
         w0 = time.monotonic()
         while t_next < duration_s:
             clock.sleep_until(t_next)
-            pub.put(b"x" * 450)  # about the size of an AgentState
+            # About the size of an AgentState, stamped as the agents' puts are.
+            pub.put(b"x" * 450, timestamp=session.new_timestamp())
             t_next += 1.0 / hz
         wall = time.monotonic() - w0
         for sub in subs:
@@ -254,6 +268,40 @@ def _io_floor(hz: float, epoch: float, duration_s: float, out: str, endpoint: st
     Path(out).write_text(json.dumps({
         "received": received[0], "subscriptions": len(subs),
         "cpu_fraction": (time.process_time() - c0) / wall if wall > 0 else 0.0}))
+    return 0
+
+
+def _cold_listener(epoch: float, duration_s: float, out: str, endpoint: str) -> int:
+    """The latency floor at the agents' rate: the I/O-floor's timestamped puts, heard by a
+    process that sleeps between them as an agent does (a ping-pong keeps both ends hot,
+    which a 50 Hz loop never is); one way, time.time() - the put's stamp."""
+    import zenoh
+
+    from swarm.net.netconfig import NetworkConfig
+    from swarm.net.zenoh_transport import put_wall_time, to_zenoh_config
+
+    ages: list[float] = []
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        sent = put_wall_time(sample.timestamp)
+        if sent is not None:
+            ages.append(time.time() - sent)
+
+    conf = to_zenoh_config(NetworkConfig(mode="client", connect=[endpoint]))
+    with zenoh.open(conf) as session:
+        sub = session.declare_subscriber("bench/floor/state", on_sample)
+        # Figures from the steady state only, as the CPU figures.
+        while time.time() < epoch + min(2.0, duration_s / 4):
+            time.sleep(0.05)
+        del ages[:]
+        while time.time() < epoch + duration_s + 0.5:
+            time.sleep(0.1)
+        sub.undeclare()
+    a = np.array(ages) * 1e3
+    Path(out).write_text(json.dumps({
+        "samples": int(a.size),
+        "p50_ms": float(np.percentile(a, 50)) if a.size else None,
+        "p99_ms": float(np.percentile(a, 99)) if a.size else None}))
     return 0
 
 
@@ -320,6 +368,27 @@ def _pct(x: float | None) -> str:
     return "n/a" if x is None else f"{100 * x:.2f} %"
 
 
+def _ratio(x: float | None, floor: float | None) -> str:
+    return "n/a" if not x or not floor else f"{x / floor:.1f}x"
+
+
+def _print_latency(r: dict, ping: dict, cold: dict, loop: dict) -> None:
+    age, put = r["latency_ms_p50"], r["put_latency_ms_p50"]
+    print(f"  neighbour-state age p50 {age or 0:.3f} ms, p99 {r['latency_ms_p99'] or 0:.3f} ms "
+          f"(tick -> accepted) = the sender's tick work before its put "
+          f"{r['publish_lag_ms_p50']:.2f} ms + put -> accepted p50 {put or 0:.3f} ms, p99 "
+          f"{r['put_latency_ms_p99'] or 0:.3f} ms", flush=True)
+    print(f"  floors in the same run: raw zenoh one way at {r['control_hz']:g} Hz between "
+          f"sleeping processes p50 {cold.get('p50_ms') or 0:.3f} ms, p99 "
+          f"{cold.get('p99_ms') or 0:.3f} ms; raw zenoh ping-pong (both ends hot) one way "
+          f"p50 {ping['p50_ms']:.3f} ms, p99 {ping['p99_ms']:.3f} ms", flush=True)
+    print(f"  -> put -> accepted p50 {_ratio(put, cold.get('p50_ms'))} the sleeping floor, "
+          f"{_ratio(put, ping['p50_ms'])} the ping; age p50 {_ratio(age, cold.get('p50_ms'))} "
+          f"the sleeping floor, {_ratio(age, ping['p50_ms'])} the ping; age p99 against the "
+          f"bare loop's p99 + 2 ms: {r['latency_ms_p99'] or 0:.2f} vs "
+          f"{loop.get('jitter_ms_p99', 0) + 2:.2f} ms", flush=True)
+
+
 def print_system_bench(duration_s: float = 15.0, sizes=(8, 16, 32, 48, 64),
                        rate_hz: float = 20.0) -> list[dict]:
     rows = []
@@ -338,14 +407,7 @@ def print_system_bench(duration_s: float = 15.0, sizes=(8, 16, 32, 48, 64),
                   f"bare loop {_pct(loop.get('cpu_fraction_steady'))}; router "
                   f"{_pct(r['router_cpu_fraction'])}", flush=True)
             if "raw_ping" in r:
-                rp = r["raw_ping"]
-                ratio50 = r["latency_ms_p50"] / rp["p50_ms"] if r["latency_ms_p50"] else None
-                print(f"  neighbour-state latency p50 {r['latency_ms_p50']:.3f} ms, p99 "
-                      f"{r['latency_ms_p99']:.3f} ms; raw zenoh ping (floor) one way p50 "
-                      f"{rp['p50_ms']:.3f} ms, p99 {rp['p99_ms']:.3f} ms -> p50 ratio "
-                      f"{ratio50:.1f}x; p99 against the bare loop's p99 + 2 ms: "
-                      f"{r['latency_ms_p99']:.2f} vs {loop.get('jitter_ms_p99', 0) + 2:.2f} ms",
-                      flush=True)
+                _print_latency(r, r["raw_ping"], r["floor_rx"] or {}, loop)
                 print(f"  loop jitter p99: agents median {r['jitter_ms_p99_median']:.2f} ms, "
                       f"worst {r['jitter_ms_p99_worst']:.2f} ms; bare loop "
                       f"{loop.get('jitter_ms_p99', float('nan')):.2f} ms", flush=True)
@@ -389,12 +451,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--pong", help=argparse.SUPPRESS)
     p.add_argument("--bare-loop", nargs=4, help=argparse.SUPPRESS)
     p.add_argument("--io-floor", nargs=6, help=argparse.SUPPRESS)
+    p.add_argument("--cold-listener", nargs=4, help=argparse.SUPPRESS)
     ns = p.parse_args(argv)
     if ns.pong:
         return _pong(ns.pong)
     if ns.bare_loop:
         hz, epoch, dur, out = ns.bare_loop
         return _bare_loop(float(hz), float(epoch), float(dur), out)
+    if ns.cold_listener:
+        epoch, dur, out, endpoint = ns.cold_listener
+        return _cold_listener(float(epoch), float(dur), out, endpoint)
     if ns.io_floor:
         hz, epoch, dur, out, endpoint, heard = ns.io_floor
         return _io_floor(float(hz), float(epoch), float(dur), out, endpoint, heard)

@@ -67,6 +67,7 @@ from swarm.mavlink.px4 import (
     parse_udp_address,
     px4_sitl_ports,
 )
+from swarm.runtime.clock import tick_phase
 
 log = logging.getLogger("swarm.vehicle")
 
@@ -387,8 +388,18 @@ class VehicleModel:
         self.intervals: dict[int, float | None] = {}
         self._next_due: dict[int, float] = {}
         for field, msg_id in STREAM_IDS.items():
-            self.intervals[msg_id] = self._default_interval(field)
-        self._next_heartbeat = self.t0
+            interval = self.intervals[msg_id] = self._default_interval(field)
+            if interval is not None:
+                self._next_due[msg_id] = self._spread(interval)
+        self._next_heartbeat = self._spread(HEARTBEAT_PERIOD_S)
+
+    def _spread(self, period_s: float) -> float:
+        """A stream's first due time: now (the first message at once), then on a grid
+        offset by this vehicle's id. Vehicles of one launch share t0, so without the
+        offset a fleet would send every vehicle's message in the same step, and the
+        burst wakes every agent at once (a 64-vehicle fleet then lost the CPU to them
+        for 0.3 s at a time); a real fleet's clocks are never in phase either."""
+        return self.t0 + tick_phase(self.sysid, period_s) - period_s
 
     # -- time -----------------------------------------------------------------
 

@@ -239,3 +239,21 @@ def test_frames_sent_from_several_threads_leave_in_signing_order(monkeypatch):
         for k, n in dropped.items():
             dropped_total[k] = dropped_total.get(k, 0) + n
     assert len(sent) == 800 and dropped_total == {}, dropped_total
+
+
+def test_the_fleets_state_writer_lands_the_newest_state_and_reports_a_failed_write(tmp_path):
+    from agents.vehicle import StateWriter
+
+    writer = StateWriter()
+    path = tmp_path / "v1.signing.json"
+    errors: list[OSError] = []
+    for ts in range(1, 200):
+        writer.submit(str(path), SigningState(ts, {(0, 1, 191): ts}), errors.append)
+    writer.submit(str(tmp_path / "missing-folder" / "v2.json"), SigningState(5, {}),
+                  errors.append)
+    writer.close()  # drains what is pending before it returns
+    assert load_signing_state(path).timestamp == 199
+    assert load_signing_state(path).streams == {(0, 1, 191): 199}
+    assert len(errors) == 1 and isinstance(errors[0], OSError)
+    writer.submit(str(path), SigningState(1, {}), errors.append)  # after close: ignored
+    assert load_signing_state(path).timestamp == 199
