@@ -27,10 +27,11 @@ from pydantic import BaseModel, ConfigDict, Field
 from swarm.app import shell
 from swarm.core.errors import ConfigError, LinkError, SwarmError
 from swarm.core.membership import SilentMembers
+from swarm.core.schedule import next_tick, tick_phase
 from swarm.mavlink.keys import key_file_warning, refuse_key_on_argv, signing_key_from
 from swarm.net.netconfig import NetworkConfig
 from swarm.runtime import agent_logic
-from swarm.runtime.clock import SimClock, next_tick, tick_phase
+from swarm.runtime.clock import SimClock
 from swarm.runtime.loopstats import BoundedStats
 
 #: The default vehicle-loss timeout is never shorter than this, wall s (MAVSDK's 3 s):

@@ -464,8 +464,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
 
 
-__all__ = ["StateWriter", "build_parser", "config_from_args", "fleet_configs_from_args", "main", "parse_ids",
-           "run", "run_fleet"]
+__all__ = ["StateWriter", "build_parser", "config_from_args", "fleet_configs_from_args", "main",
+           "parse_ids", "run", "run_fleet"]
 
 
 if __name__ == "__main__":

@@ -50,6 +50,7 @@ from pydantic import Field, field_validator, model_validator
 from pymavlink.dialects.v20 import common as mavlink
 
 from swarm.core.config import DynamicsConfig, FrozenConfig
+from swarm.core.schedule import tick_phase
 from swarm.mavlink.codec import (
     decode_datagram,
     new_codec,
@@ -67,7 +68,6 @@ from swarm.mavlink.px4 import (
     parse_udp_address,
     px4_sitl_ports,
 )
-from swarm.runtime.clock import tick_phase
 
 log = logging.getLogger("swarm.vehicle")
 

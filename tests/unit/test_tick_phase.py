@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from swarm.runtime.clock import next_tick, tick_phase
+from swarm.core.schedule import next_tick, tick_phase
 
 
 @pytest.mark.parametrize("n", [2, 4, 8, 32, 64])
