@@ -105,10 +105,10 @@ class _Port:
             del peers[addr]
         destinations = {self.target, *peers} | ({self.gcs} if self.gcs is not None else set())
         counters = self.endpoint.counters
-        for packet in packets:
+        for datagram in pack_datagrams(packets):
             for addr in destinations:
                 try:
-                    self.sock.sendto(packet, addr)
+                    self.sock.sendto(datagram, addr)
                 except OSError as err:  # e.g. ECONNREFUSED echoed from an earlier ICMP
                     counters["send_errors"] += 1
                     log.debug("send to %s failed: %s", addr, err)
@@ -131,6 +131,29 @@ class _Port:
                 while len(self.peers) > _MAX_PEERS:
                     del self.peers[next(iter(self.peers))]
             self.send(inbound.replies)
+
+
+MAX_DATAGRAM_BYTES = 1200
+"""Frames sent together are joined into datagrams of at most this size (as PX4 does),
+below any path's MTU once the IP and UDP headers are added."""
+
+
+def pack_datagrams(frames: list[bytes], limit: int = MAX_DATAGRAM_BYTES) -> list[bytes]:
+    """frames (whole MAVLink frames, in order) joined into as few datagrams of at most
+    `limit` bytes as keep their order; a frame larger than limit travels alone.
+
+    One datagram per step instead of one per message: every datagram wakes its
+    receiver, and a fleet's wake-ups were most of what its agents spent."""
+    out: list[bytes] = []
+    current = b""
+    for frame in frames:
+        if current and len(current) + len(frame) > limit:
+            out.append(current)
+            current = b""
+        current += frame
+    if current:
+        out.append(current)
+    return out
 
 
 def run_fleet(
@@ -464,8 +487,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
 
 
-__all__ = ["StateWriter", "build_parser", "config_from_args", "fleet_configs_from_args", "main",
-           "parse_ids", "run", "run_fleet"]
+__all__ = ["MAX_DATAGRAM_BYTES", "StateWriter", "build_parser", "config_from_args",
+           "fleet_configs_from_args", "main", "pack_datagrams", "parse_ids", "run", "run_fleet"]
 
 
 if __name__ == "__main__":

@@ -151,16 +151,26 @@ def restore_signing_state(mav: Any, state: SigningState) -> None:
         signing.stream_timestamps[key] = max(signing.stream_timestamps.get(key, 0), ts)
 
 
-def _one_v2_frame(data: bytes) -> bool:
-    """True if data is exactly one MAVLink 2 frame by its header (the datagram every
-    MAVLink sender we meet sends): its length field, signed flag and nothing else."""
-    if len(data) < 12 or data[0] != mavlink.PROTOCOL_MARKER_V2:
-        return False
-    flags = data[2]
-    if flags & ~mavlink.MAVLINK_IFLAG_SIGNED:
-        return False
-    signed = mavlink.MAVLINK_SIGNATURE_BLOCK_LEN if flags & mavlink.MAVLINK_IFLAG_SIGNED else 0
-    return len(data) == data[1] + 12 + signed
+def _v2_frame_bounds(data: bytes) -> list[tuple[int, int]] | None:
+    """[(start, end)] of each frame if data is nothing but whole MAVLink 2 frames by their
+    headers (length field, signed flag, no other incompat flag), else None. PX4 and our
+    fleet join the frames of one step in one datagram; anything else (MAVLink 1, garbage,
+    a cut frame) is for the stream parser."""
+    bounds = []
+    start, size = 0, len(data)
+    while start < size:
+        if size - start < 12 or data[start] != mavlink.PROTOCOL_MARKER_V2:
+            return None
+        flags = data[start + 2]
+        if flags & ~mavlink.MAVLINK_IFLAG_SIGNED:
+            return None
+        end = start + data[start + 1] + 12 + (
+            mavlink.MAVLINK_SIGNATURE_BLOCK_LEN if flags & mavlink.MAVLINK_IFLAG_SIGNED else 0)
+        if end > size:
+            return None
+        bounds.append((start, end))
+        start = end
+    return bounds or None
 
 
 def _frame_decoder(mav: Any) -> Any:
@@ -215,8 +225,10 @@ def decode_datagram(mav: Any, data: bytes) -> tuple[list[Any], Counter[str]]:
     dropped: Counter[str] = Counter()
     reasons = _rejections(mav.signing)
     reasons_before = Counter(reasons)
-    if _one_v2_frame(data):
-        msgs = [_decode_frame(_frame_decoder(mav), data)]
+    bounds = _v2_frame_bounds(data)
+    if bounds is not None:
+        parser = _frame_decoder(mav)
+        msgs = [_decode_frame(parser, data[a:b]) for a, b in bounds]
     else:
         msgs = _parse_stream(mav, data)
     new_reasons = reasons - reasons_before

@@ -588,6 +588,8 @@ class MavlinkVehicleLink(_LinkBase):
         self._sock: socket.socket | None = None
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
+        self._wake_r: socket.socket | None = None
+        self._wake_w: socket.socket | None = None
         self._local_address: tuple[str, int] | None = None
 
     def _where(self) -> str:
@@ -625,6 +627,9 @@ class MavlinkVehicleLink(_LinkBase):
         sock.setblocking(False)
         self._sock = sock
         self._local_address = sock.getsockname()
+        # close() wakes the reader through this pair, so the reader can wait on its
+        # socket until its next heartbeat is due rather than wake every 50 ms to look.
+        self._wake_r, self._wake_w = socket.socketpair()
         self._stop.clear()
         self._thread = threading.Thread(
             target=self._reader, name=f"mavlink-link-{self.agent_id}", daemon=True
@@ -634,12 +639,21 @@ class MavlinkVehicleLink(_LinkBase):
 
     def close(self) -> None:
         self._stop.set()
+        if self._wake_w is not None:
+            try:
+                self._wake_w.send(b"x")
+            except OSError:
+                pass
         if self._thread is not None:
             self._thread.join(timeout=2.0)
             self._thread = None
         if self._sock is not None:
             self._sock.close()
             self._sock = None
+        for end in (self._wake_r, self._wake_w):
+            if end is not None:
+                end.close()
+        self._wake_r = self._wake_w = None
 
     def _transmit(self, packet: bytes) -> None:
         sock = self._sock
@@ -658,15 +672,17 @@ class MavlinkVehicleLink(_LinkBase):
             raise LinkError(f"vehicle link {self.agent_id}: send to {addr} failed: {err}") from None
 
     def _reader(self) -> None:
-        sock = self._sock
-        assert sock is not None
+        sock, wake = self._sock, self._wake_r
+        assert sock is not None and wake is not None
         next_heartbeat = time.monotonic()
         while not self._stop.is_set():
+            wait = (_READER_MAX_WAIT_S if self._heartbeat_period is None else
+                    min(_READER_MAX_WAIT_S, max(0.0, next_heartbeat - time.monotonic())))
             try:
-                readable, _, _ = select.select([sock], [], [], 0.05)
+                readable, _, _ = select.select([sock, wake], [], [], wait)
             except (OSError, ValueError):  # socket closed under us
                 return
-            if readable:
+            if sock in readable:
                 self._drain(sock)
             if self._heartbeat_period is not None and time.monotonic() >= next_heartbeat:
                 next_heartbeat = time.monotonic() + self._heartbeat_period
@@ -730,6 +746,9 @@ class MavlinkVehicleLink(_LinkBase):
             if keepalive is not None and time.monotonic() >= next_keepalive:
                 next_keepalive += self.setpoint_period_s
                 keepalive()
+
+
+_READER_MAX_WAIT_S = 1.0  # the reader's longest select (close() wakes it at once)
 
 
 def _resolve(host: str) -> str:

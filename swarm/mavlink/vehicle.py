@@ -114,6 +114,8 @@ STREAM_IDS = {
 HEARTBEAT_PERIOD_S = 1.0
 _EARTH_RADIUS_M = 6_378_137.0
 _PEER_TIMEOUT_S = 10.0  # wall seconds a ground station stays served after its last message
+STREAM_SPREAD_S = 0.1
+"""Vehicles' telemetry offsets spread over this much (s); see VehicleModel._spread."""
 _MAX_INTERVAL_US = 2**31 - 1  # MESSAGE_INTERVAL.interval_us is an int32
 _MAX_LOSS_TIMEOUT_S = 60.0  # PX4's upper bound on COM_OF_LOSS_T
 _MAX_PEERS = 8  # bound on reply destinations, so spoofed sources cannot amplify traffic
@@ -394,12 +396,16 @@ class VehicleModel:
         self._next_heartbeat = self._spread(HEARTBEAT_PERIOD_S)
 
     def _spread(self, period_s: float) -> float:
-        """A stream's first due time: now (the first message at once), then on a grid
-        offset by this vehicle's id. Vehicles of one launch share t0, so without the
-        offset a fleet would send every vehicle's message in the same step, and the
-        burst wakes every agent at once (a 64-vehicle fleet then lost the CPU to them
-        for 0.3 s at a time); a real fleet's clocks are never in phase either."""
-        return self.t0 + tick_phase(self.sysid, period_s) - period_s
+        """A stream's first due time, on the grid t0 + offset + k period_s: the offset
+        is this vehicle's own (by id, in [0, STREAM_SPREAD_S)) and common to its streams.
+
+        Vehicles of one launch share t0, so with no offset a fleet would send every
+        vehicle's message in the same step, and the burst wakes every agent at once
+        (a 64-vehicle fleet then lost the CPU to them for 0.3 s at a time; a real
+        fleet's clocks are never in phase either). One offset for all of a vehicle's
+        streams keeps its messages due together, so they leave in one datagram."""
+        offset = tick_phase(self.sysid, STREAM_SPREAD_S)
+        return self.t0 + offset - period_s
 
     # -- time -----------------------------------------------------------------
 

@@ -1,11 +1,12 @@
-"""The one-frame receive path judges every datagram as pymavlink's stream parser does.
+"""The whole-frame receive path judges every datagram as pymavlink's stream parser does.
 
-`codec.decode_datagram` hands a datagram that is exactly one MAVLink 2 frame by
-its header straight to pymavlink's `decode`, and anything else to the stream
-parser (`_parse_stream`). If the two ever disagreed, a crafted datagram could
-pass one and not the other: Hypothesis mutates signed and unsigned frames (bit
-flips, truncation, appended bytes, a wrong key, a replay) and compares the
-messages, the drop counts and the replay state each path leaves.
+`codec.decode_datagram` hands a datagram that is nothing but whole MAVLink 2
+frames by their headers straight to pymavlink's `decode`, frame by frame, and
+anything else to the stream parser (`_parse_stream`). If the two ever
+disagreed, a crafted datagram could pass one and not the other: Hypothesis
+mutates signed and unsigned frames, alone and joined (bit flips, truncation,
+appended bytes, a wrong key, a replay), and compares the messages, the drop
+counts and the replay state each path leaves.
 """
 
 from __future__ import annotations
@@ -58,12 +59,12 @@ def _both(key: bytes | None, prior: list[bytes], data: bytes) -> None:
         decode_datagram(reference, frame)
     fast = _view(*decode_datagram(rx, data))
     # The reference: the stream parser on the same state, counted as decode_datagram does.
-    original = codec._one_v2_frame
-    codec._one_v2_frame = lambda _data: False
+    original = codec._v2_frame_bounds
+    codec._v2_frame_bounds = lambda _data: None
     try:
         slow = _view(*decode_datagram(reference, data))
     finally:
-        codec._one_v2_frame = original
+        codec._v2_frame_bounds = original
     assert fast == slow, data.hex()
     assert rx.signing.stream_timestamps == reference.signing.stream_timestamps
     assert rx.signing.timestamp == reference.signing.timestamp
@@ -92,20 +93,21 @@ def _mutate(data: bytes, op) -> bytes:
 
 
 @settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(which=st.sampled_from(["signed", "unsigned", "wrong"]), index=st.integers(0, 4),
+@given(which=st.sampled_from(["signed", "unsigned", "wrong"]),
+       indices=st.lists(st.integers(0, 4), min_size=1, max_size=3),
        ops=st.lists(mutation, max_size=3), keyed=st.booleans(),
        prior=st.lists(st.integers(0, 4), max_size=2))
-def test_one_frame_path_judges_mutated_datagrams_as_the_stream_parser(which, index, ops,
-                                                                        keyed, prior):
-    frame = {"signed": SIGNED, "unsigned": UNSIGNED, "wrong": WRONGLY_SIGNED}[which][index]
-    data = frame
+def test_frame_path_judges_mutated_datagrams_as_the_stream_parser(which, indices, ops,
+                                                                    keyed, prior):
+    frames = {"signed": SIGNED, "unsigned": UNSIGNED, "wrong": WRONGLY_SIGNED}[which]
+    data = b"".join(frames[i] for i in indices)  # one frame, or a step's frames joined
     for op in ops:
         data = _mutate(data, op)
     _both(KEY if keyed else None, [SIGNED[i] for i in prior], data)
 
 
 def test_valid_frames_take_the_one_frame_path_and_a_replay_is_refused_on_it():
-    assert all(codec._one_v2_frame(f) for f in SIGNED + UNSIGNED)
+    assert all(codec._v2_frame_bounds(f) == [(0, len(f))] for f in SIGNED + UNSIGNED)
     rx = new_codec(1, 191, KEY)
     msgs, dropped = decode_datagram(rx, SIGNED[1])
     assert [m.get_type() for m in msgs] == ["LOCAL_POSITION_NED"] and not dropped
@@ -114,9 +116,13 @@ def test_valid_frames_take_the_one_frame_path_and_a_replay_is_refused_on_it():
     assert dropped["rejected_replay"] == 1 and dropped["signature_rejected"] == 1
     _, dropped = decode_datagram(rx, UNSIGNED[0])
     assert dropped["rejected_unsigned"] == 1
-    # Two frames in one datagram are not one frame: the stream parser takes both.
-    msgs, dropped = decode_datagram(new_codec(1, 191, None), UNSIGNED[0] + UNSIGNED[1])
-    assert [m.get_type() for m in msgs] == ["HEARTBEAT", "LOCAL_POSITION_NED"]
+    # Frames joined in one datagram (as the fleet and PX4 send them) are each decoded.
+    joined = UNSIGNED[0] + UNSIGNED[1]
+    assert codec._v2_frame_bounds(joined) == [(0, len(UNSIGNED[0])), (len(UNSIGNED[0]),
+                                                                        len(joined))]
+    msgs, dropped = decode_datagram(new_codec(1, 191, None), joined)
+    assert [m.get_type() for m in msgs] == ["HEARTBEAT", "LOCAL_POSITION_NED"] and not dropped
+    assert codec._v2_frame_bounds(joined[:-1]) is None  # a cut last frame: the stream parser
 
 
 def _with_flags(frame: bytes, flags: int) -> bytes:
@@ -137,3 +143,21 @@ def test_frames_with_unknown_incompat_flags_are_refused_as_the_stream_parser_ref
             for key in (KEY, None):
                 _both(key, [], data)
                 assert decode_datagram(new_codec(1, 191, key), data)[0] == []
+
+
+def test_a_steps_frames_leave_in_as_few_datagrams_as_fit_and_decode_in_order():
+    from agents.vehicle import pack_datagrams
+
+    frames = SIGNED * 30  # 150 frames of 20-66 bytes
+    datagrams = pack_datagrams(frames, limit=1200)
+    assert b"".join(datagrams) == b"".join(frames)  # nothing lost, order kept
+    assert all(len(d) <= 1200 for d in datagrams)
+    # Each datagram but the last is full to within one frame.
+    assert all(len(d) > 1200 - max(map(len, frames)) for d in datagrams[:-1])
+    big = b"\xfd" + b"x" * 1500
+    assert pack_datagrams([SIGNED[0], big, SIGNED[1]], limit=1200) == [SIGNED[0], big,
+                                                                        SIGNED[1]]
+    rx = new_codec(1, 191, KEY)
+    got = [m.get_type() for d in pack_datagrams(SIGNED) for m in decode_datagram(rx, d)[0]]
+    assert got == ["HEARTBEAT", "LOCAL_POSITION_NED", "SET_POSITION_TARGET_LOCAL_NED",
+                   "STATUSTEXT", "COMMAND_ACK"]
