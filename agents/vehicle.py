@@ -326,6 +326,7 @@ def _loop(ports: list[_Port], physics: FleetPhysics, clock: SimClock,
     socks = list(by_socket)
     last_wake = time.monotonic()
     last_steps = -1
+    next_save_step = 0
     while not stop.is_set():
         wake = time.monotonic()
         stalled = wake - last_wake - wait_s
@@ -340,10 +341,15 @@ def _loop(ports: list[_Port], physics: FleetPhysics, clock: SimClock,
         physics.advance(now)
         if physics.steps != last_steps:  # telemetry and heartbeats: at most once a step
             last_steps = physics.steps
+            # Most steps have nothing due for most vehicles: only those that do are called.
             for port in ports:
-                port.send(port.endpoint.tick(now))
-                if port.save is not None:
-                    port.save()
+                if port.endpoint.due(now):
+                    port.send(port.endpoint.tick(now))
+            if physics.steps >= next_save_step:
+                next_save_step = physics.steps + _SAVE_EVERY_STEPS
+                for port in ports:
+                    if port.save is not None:
+                        port.save()
         until_step = clock.wall_seconds(physics.t + physics.dt - clock.now())
         readable, _, _ = select.select(socks, [], [], min(max(until_step, 0.0), wait_s))
         if readable:
@@ -360,6 +366,7 @@ def _loop(ports: list[_Port], physics: FleetPhysics, clock: SimClock,
 #: not be options: a key on the command line is visible to every user in `ps`.
 _NOT_OPTIONS = ("dynamics.controller_drift", "signing_key")
 _STALL_WALL_S = 0.25  # wall s between two wake-ups that mean the process was stalled
+_SAVE_EVERY_STEPS = 20  # physics steps between looks at the signing states' save clocks
 _STATE_SAVE_PERIOD_S = 1.0  # wall s between saves of the signing state (what kill -9 keeps)
 
 

@@ -394,6 +394,10 @@ class VehicleModel:
             if interval is not None:
                 self._next_due[msg_id] = self._spread(interval)
         self._next_heartbeat = self._spread(HEARTBEAT_PERIOD_S)
+        # The earliest time tick() has anything to send (a stream or heartbeat due), so a
+        # fleet can pass over its vehicles between their messages; never later than the
+        # truth (a due time moved earlier sets it back to -inf).
+        self._next_emit = -math.inf
 
     def _spread(self, period_s: float) -> float:
         """A stream's first due time, on the grid t0 + offset + k period_s: the offset
@@ -478,6 +482,11 @@ class VehicleModel:
             handler(self, msg, now, source)
         return self._drain()
 
+    def due(self, now: float) -> bool:
+        """True if tick(now) may send something: a message queued, a stream or heartbeat
+        due; False means tick(now) would send nothing (the physics is stepped apart)."""
+        return bool(self._outbox) or now >= self._next_emit
+
     def _drain(self) -> list[Any]:
         out, self._outbox = self._outbox, []
         return out
@@ -529,6 +538,7 @@ class VehicleModel:
             self._outbox.append(self.heartbeat())
             due = self._next_heartbeat + HEARTBEAT_PERIOD_S
             self._next_heartbeat = due if due > now else now + HEARTBEAT_PERIOD_S
+        next_emit = self._next_heartbeat
         for msg_id, interval in self.intervals.items():
             if interval is None:
                 continue
@@ -536,7 +546,9 @@ class VehicleModel:
             if now >= due:
                 self._outbox.append(self.telemetry(msg_id))
                 due += interval
-                self._next_due[msg_id] = due if due > now else now + interval
+                due = self._next_due[msg_id] = due if due > now else now + interval
+            next_emit = min(next_emit, due)
+        self._next_emit = next_emit
 
     def heartbeat(self) -> Any:
         status = mavlink.MAV_STATE_ACTIVE if self.armed else mavlink.MAV_STATE_STANDBY
@@ -880,6 +892,7 @@ class VehicleModel:
             # Nothing faster than 50 Hz, nor than the physics loop ticks.
             self.intervals[msg_id] = max(interval_us * 1e-6, _MIN_INTERVAL_S, self.dt)
         self._next_due[msg_id] = self.t
+        self._next_emit = -math.inf  # due now: the next tick sends it
         self._ack(cmd, mavlink.MAV_RESULT_ACCEPTED, source)
 
     def _get_message_interval(self, p1: float, source: tuple[int, int]) -> None:
@@ -956,6 +969,10 @@ class VehicleEndpoint:
     def tick(self, now: float) -> list[bytes]:
         """Advance the model to sim time `now`; the packets it wants sent."""
         return self._pack(self.model.tick(now))
+
+    def due(self, now: float) -> bool:
+        """False if tick(now) would send nothing (see VehicleModel.due)."""
+        return self.model.due(now)
 
     def receive(self, data: bytes, now: float) -> Inbound:
         """Handle one datagram received at sim time `now`."""

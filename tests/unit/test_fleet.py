@@ -167,3 +167,30 @@ def test_ports_keep_px4s_convention_and_never_collide_up_to_255_vehicles():
                                                        (14579, 14619)]
     ports = [p for i in range(255) for p in px4_sitl_ports(i, 20000)]
     assert len(set(ports)) == len(ports)
+
+
+def test_due_says_when_a_vehicle_has_nothing_to_send_and_never_hides_a_message():
+    """Stepped every physics step for 3 s, a vehicle sends exactly what it sends when
+    tick() is called only where due() is true; and due() is false most of the steps."""
+    dt = 1.0 / 200.0
+    for sysid in (1, 5, 37):
+        config = VehicleConfig(agent_id=sysid, dynamics=DYN)
+        every, skipping = VehicleModel(config, 0.0), VehicleModel(config, 0.0)
+        sent_every, sent_skipping, skipped = [], [], 0
+        for k in range(1, 601):
+            t = round(k * dt, 9)
+            if k == 300:  # a GCS asks for ATTITUDE at 50 Hz: due at once, then at the rate
+                ask = _command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+                               mavlink.MAVLINK_MSG_ID_ATTITUDE, 20_000, target=sysid)
+                every.handle(ask, t, GCS)
+                skipping.handle(ask, t, GCS)
+            sent_every += [(t, m.get_type()) for m in every.tick(t)]
+            skipping._advance(t)
+            if skipping.due(t):
+                sent_skipping += [(t, m.get_type()) for m in skipping.tick(t)]
+            else:
+                skipped += 1
+        assert sent_skipping == sent_every
+        # 10 Hz for 1.5 s, then 50 Hz for 1.5 s
+        assert sum(1 for _, kind in sent_every if kind == "ATTITUDE") >= 10 * 1.4 + 50 * 1.4
+        assert skipped > 400  # of 600 steps: the fleet passes over this vehicle in most
