@@ -212,6 +212,7 @@ def _fly(sc, config, clock, transport, vehicle, stop, rng) -> int:
     memory = agent_logic.initial_memory(sc, aid, np.array([fix.north, fix.east]), rng)
     period = 1.0 / sc.rates.control_hz
     sense_period = 1.0 / sc.rates.sensing_hz
+    shell.freeze_startup_objects()
     phase = tick_phase(aid, period) if config.spread_ticks else 0.0
     t_next = next_tick(max(clock.now(), 0.0), period, phase)
     if clock.now() < 0:  # wait for the launch's t = 0 while holding still

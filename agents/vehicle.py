@@ -197,6 +197,7 @@ def run_fleet(
                      " (signed)" if endpoint.signed else "")
             port.save = _signing_persistence(config, endpoint, writer)
         try:
+            shell.freeze_startup_objects()
             _loop(ports, physics, clock, stop)
         finally:
             writer.close()  # its last writes land before the final ones, never after

@@ -445,6 +445,7 @@ def _loop(server: _Server, clock: SimClock, stop: threading.Event) -> None:
     truth = _Ticker(cfg.truth_hz)
     serving = False
     next_status = time.monotonic() + cfg.status_interval_s
+    shell.freeze_startup_objects()
     while not stop.is_set():
         now = clock.now()
         if now < 0.0:  # before sim t = 0: liveliness only

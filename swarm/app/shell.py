@@ -356,6 +356,18 @@ def run_plain(
     return run_process(parser.prog, parse, body)
 
 
+def freeze_startup_objects() -> None:
+    """Collect once, then leave every object alive now out of the garbage collector's
+    later passes (gc.freeze). A process's imports (pymavlink's dialect, zenoh, numpy,
+    pydantic) leave about 80 000 objects that a full collection would walk at each
+    pass, 15-70 ms on these machines: a control tick of 20-50 ms cannot absorb that.
+    Call it once, before a loop that must keep its rate."""
+    import gc
+
+    gc.collect()
+    gc.freeze()
+
+
 def run_process(
     prog: str,
     parse: Callable[[], tuple[Any, argparse.Namespace]],
@@ -428,6 +440,7 @@ __all__ = [
     "EXIT_LINK_FAILURE",
     "EXIT_OK",
     "LOG_FORMAT",
+    "freeze_startup_objects",
     "OneLineParser",
     "OptionSpec",
     "parse_id_list",

@@ -58,6 +58,7 @@ sliding mode converges: the benchmark measures that.
 from __future__ import annotations
 
 import math
+from typing import Any
 from dataclasses import dataclass
 
 import numpy as np
@@ -222,11 +223,13 @@ def agent_control(
     two axes are too few for numpy to pay (profiled in an agent process: 150-290 us
     a tick in numpy calls on 2-element arrays, against about 20 us here).
     """
-    w = [float(a) for a in np.asarray(neighbour_weights, dtype=float).reshape(-1)]
-    ne = np.asarray(neighbour_errors, dtype=float).reshape(-1, 2).tolist()
-    nv = np.asarray(neighbour_jacobi, dtype=float).reshape(-1, 2).tolist()
-    e = np.asarray(own_error, dtype=float).reshape(2).tolist()
-    f = np.asarray(drift_model, dtype=float).reshape(2).tolist()
+    w = [float(a) for a in (neighbour_weights.reshape(-1).tolist()
+                            if isinstance(neighbour_weights, np.ndarray) else neighbour_weights)]
+    ne, nv = _pairs(neighbour_errors), _pairs(neighbour_jacobi)
+    e, f = _pair(own_error), _pair(drift_model)
+    if len(ne) != len(w) or len(nv) != len(w):
+        raise ValueError(f"agent_control: {len(w)} weights, {len(ne)} errors, "
+                         f"{len(nv)} Jacobi terms")
     rate = None if reference_rate is None else np.asarray(reference_rate, float).reshape(2)
     lam = gains.lambda1 * gains.lambda2
     local = gains.inverse == "local"
@@ -258,9 +261,24 @@ def agent_control(
         u = [u[0] * scale, u[1] * scale]
         if saturated and gains.saturation == "guarded":
             u = _guard_outward_one(u, e, f, rate, gains.max_speed, gains.guard_radius_m)
-    return ControlOutput(u=np.array([u]), eps=np.array([eps]), s=np.array([surface]),
-                         gamma=np.array([gam]), jacobi_term=np.array([v]),
-                         saturated=np.array([saturated]))
+    rows = np.array([u, eps, surface, gam, v])  # one array; the outputs are its rows
+    return ControlOutput(u=rows[0:1], eps=rows[1:2], s=rows[2:3], gamma=rows[3:4],
+                         jacobi_term=rows[4:5], saturated=np.array([saturated]))
+
+
+def _pair(x: Any) -> list[float]:
+    """A (2,) vector as two Python floats (array, list or tuple)."""
+    if isinstance(x, np.ndarray):
+        return x.astype(float, copy=False).reshape(2).tolist()
+    a, b = x
+    return [float(a), float(b)]
+
+
+def _pairs(rows: Any) -> list[list[float]]:
+    """(K, 2) rows (array, or a sequence of pairs) as lists of two Python floats."""
+    if isinstance(rows, np.ndarray):
+        return rows.astype(float, copy=False).reshape(-1, 2).tolist()
+    return [_pair(r) for r in rows]
 
 
 def _guard_outward_one(u: list[float], e: list[float], f: list[float],

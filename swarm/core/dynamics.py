@@ -34,6 +34,17 @@ def controller_drift(params: DynamicsConfig, x: np.ndarray, t: float) -> np.ndar
     return drift(params, x, t)
 
 
+def controller_drift_one(params: DynamicsConfig, north: float, east: float,
+                         t: float) -> tuple[float, float]:
+    """`controller_drift` for one agent at (north, east) m, in Python floats (m/s): one
+    agent's two axes are too few for numpy to pay, in a process that wakes per tick."""
+    if params.controller_drift == "zero" or params.drift == "zero":
+        return 0.0, 0.0
+    forcing = params.forcing_amplitude * math.cos(2.0 * math.pi * params.forcing_frequency_hz * t)
+    return (params.drift_gain * math.sin(north) + forcing,
+            params.drift_gain * math.sin(east) + forcing)
+
+
 def disturbance(params: DynamicsConfig, t: float) -> float:
     """Paper's disturbance varsigma(t) = 0.3 sin(pi^2 t^2), m/s, same on both axes."""
     if params.disturbance == "zero":
@@ -128,6 +139,7 @@ def step(
 __all__ = [
     "actuate",
     "controller_drift",
+    "controller_drift_one",
     "disturbance",
     "drift",
     "limit_norm",

@@ -269,21 +269,22 @@ def control_step(
     or the waypoint follower for follower policies."""
     ctx = memory.context
     pos = np.asarray(position, float)
-    drift = dynamics.controller_drift(scenario.dynamics, pos[None], t)
     error = tracking_error(scenario, agent_id, memory, pos)
     if not ctx.sliding:
+        drift = dynamics.controller_drift(scenario.dynamics, pos[None], t)
         u = follow(ctx.policy.follower, pos[None], memory.reference[None],
                    np.array([memory.cruise]), drift, scenario.gains.max_speed)
         zero = np.zeros((1, 2))
         out = controller.ControlOutput(u=u, eps=error[None], s=zero, gamma=zero,
                                        jacobi_term=zero, saturated=np.zeros(1, bool))
         return replace(memory, last_output=out), out
+    # Python floats from here: a received state's vectors are lists already.
     ids = [j for j in ctx.neighbour_ids if j in neighbours]
-    weights = np.array([ctx.weights[j] for j in ids], float)
-    n_err = np.array([neighbours[j].tracking_error for j in ids], float).reshape(-1, 2)
-    n_jac = np.array([neighbours[j].jacobi_term for j in ids], float).reshape(-1, 2)
-    out = controller.agent_control(ctx.control_gains, ctx.h_ii, error, weights, n_err, n_jac,
-                                   drift[0], switching_max=ctx.switching_max)
+    out = controller.agent_control(
+        ctx.control_gains, ctx.h_ii, error, [ctx.weights[j] for j in ids],
+        [neighbours[j].tracking_error for j in ids], [neighbours[j].jacobi_term for j in ids],
+        dynamics.controller_drift_one(scenario.dynamics, float(pos[0]), float(pos[1]), t),
+        switching_max=ctx.switching_max)
     return replace(memory, jacobi_term=out.jacobi_term[0], last_output=out), out
 
 

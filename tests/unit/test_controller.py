@@ -256,3 +256,33 @@ def test_common_scale_is_the_largest_that_fits_every_agent():
     assert k == pytest.approx(0.5)  # agent 3: |k v| = 10 k <= 5
     assert controller.common_scale(v * 0.1, rest, 5.0) == 1.0
     assert controller.common_scale(v, np.array([[6.0, 0.0]] * 3), 5.0) == 0.0
+
+
+def test_the_one_agent_drift_in_floats_equals_the_batch_drift():
+    from swarm.core.config import DynamicsConfig
+    from swarm.core.dynamics import controller_drift, controller_drift_one
+
+    rng = np.random.default_rng(3)
+    for params in (DynamicsConfig(), DynamicsConfig(controller_drift="zero"),
+                   DynamicsConfig(drift="zero"), DynamicsConfig(forcing_amplitude=0.3,
+                                                                drift_gain=0.4)):
+        for _ in range(20):
+            x, t = rng.normal(0, 30, 2), float(rng.uniform(0, 100))
+            batch = controller_drift(params, x[None], t)[0]
+            assert controller_drift_one(params, float(x[0]), float(x[1]), t) == \
+                pytest.approx(tuple(batch), abs=1e-12)
+
+
+def test_agent_control_takes_lists_as_it_takes_arrays_and_refuses_ragged_neighbours():
+    gains = GainsConfig()
+    arrays = controller.agent_control(gains, 2.0, np.array([0.3, -0.2]), np.array([1.0, 0.5]),
+                                      np.array([[0.1, 0.2], [-0.3, 0.0]]),
+                                      np.array([[0.0, 0.1], [0.2, 0.2]]), np.array([0.1, 0.0]))
+    lists = controller.agent_control(gains, 2.0, [0.3, -0.2], [1.0, 0.5],
+                                     [[0.1, 0.2], [-0.3, 0.0]], [[0.0, 0.1], [0.2, 0.2]],
+                                     (0.1, 0.0))
+    for field in ("u", "eps", "s", "gamma", "jacobi_term"):
+        np.testing.assert_array_equal(getattr(arrays, field), getattr(lists, field))
+    with pytest.raises(ValueError, match="2 weights, 1 errors"):
+        controller.agent_control(gains, 2.0, [0.3, -0.2], [1.0, 0.5], [[0.1, 0.2]],
+                                 [[0.0, 0.1], [0.2, 0.2]], (0.1, 0.0))
