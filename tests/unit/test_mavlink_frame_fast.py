@@ -11,6 +11,7 @@ counts and the replay state each path leaves.
 
 from __future__ import annotations
 
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink
@@ -39,7 +40,18 @@ def _frames(key: bytes | None) -> list[bytes]:
     return out
 
 
-SIGNED, UNSIGNED, WRONGLY_SIGNED = _frames(KEY), _frames(None), _frames(OTHER_KEY)
+SIGNED: list[bytes] = []
+UNSIGNED: list[bytes] = []
+WRONGLY_SIGNED: list[bytes] = []
+
+
+@pytest.fixture(autouse=True)
+def _frames_signed_now():
+    """Each test's frames are signed as it starts: a receiver refuses a new stream whose
+    timestamps are over a minute behind its clock (stale_stream, as it should), and
+    frames made when the module was collected are older than that in a long run."""
+    global SIGNED, UNSIGNED, WRONGLY_SIGNED
+    SIGNED, UNSIGNED, WRONGLY_SIGNED = _frames(KEY), _frames(None), _frames(OTHER_KEY)
 
 
 def _view(msgs, dropped) -> tuple:
