@@ -247,6 +247,8 @@ def _fly(sc, config, clock, transport, vehicle, stop, rng) -> int:
     try:
         while not stop.is_set():
             clock.sleep_until(t_next)
+            # Telemetry queued while asleep is read here, not by a thread woken per datagram.
+            vehicle.pump()
             t = clock.now()
             lateness.add(clock.wall_seconds(t - t_next))
             if config.duration_s is not None and t >= config.duration_s:
@@ -336,8 +338,8 @@ def _fly(sc, config, clock, transport, vehicle, stop, rng) -> int:
             memory, out = agent_logic.control_step(sc, aid, memory, t, position, neighbours)
             # The state first: its out-neighbours' next ticks wait on it, the vehicle's
             # 200 Hz physics does not notice the tens of microseconds.
-            transport.publish_state(
-                agent_logic.state_message(sc, aid, memory, seq, t, position))
+            transport.publish_state_payload(
+                aid, agent_logic.state_payload(sc, aid, memory, seq, t, position))
             publish_lag.add(clock.now() - t)
             vehicle.send_velocity(float(out.u[0, 0]), float(out.u[0, 1]))
             seq += 1
@@ -442,7 +444,7 @@ def _write_stats(path, sc, lateness: BoundedStats, overruns, wall_start, cpu_sta
         "neighbour_latency_ms_p50": float(np.percentile(lat, 50)) if lat.size else None,
         "neighbour_latency_ms_p99": float(np.percentile(lat, 99)) if lat.size else None,
         "neighbour_messages": int(lat.size),
-"put_latency_ms_p50": float(np.percentile(put, 50)) if put.size else None,
+        "put_latency_ms_p50": float(np.percentile(put, 50)) if put.size else None,
         "put_latency_ms_p99": float(np.percentile(put, 99)) if put.size else None,
         "publish_lag_ms_p50": publish_lag.percentile(50) / scale * 1e3,
         "publish_lag_ms_p99": publish_lag.percentile(99) / scale * 1e3,

@@ -58,8 +58,8 @@ sliding mode converges: the benchmark measures that.
 from __future__ import annotations
 
 import math
-from typing import Any
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import scipy.linalg

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import hashlib
 import hmac
+import struct
 import time
 from collections import Counter
 from typing import Any
@@ -151,6 +152,52 @@ def restore_signing_state(mav: Any, state: SigningState) -> None:
         signing.stream_timestamps[key] = max(signing.stream_timestamps.get(key, 0), ts)
 
 
+
+_V2_HEADER = struct.Struct("<BBBBBBBHB")
+_SETPOINT_PAYLOAD = struct.Struct(
+    mavlink.MAVLink_set_position_target_local_ned_message.native_format.decode())
+_SETPOINT_ID = mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED
+_SETPOINT_CRC_EXTRA = bytes([mavlink.MAVLink_set_position_target_local_ned_message.crc_extra])
+_SIGNING_TAIL = struct.Struct("<BQ")
+
+
+def pack_velocity_setpoint(mav: Any, time_boot_ms: int, target_system: int,
+                           target_component: int, coordinate_frame: int, type_mask: int,
+                           vx: float, vy: float, yaw: float) -> bytes:
+    """One SET_POSITION_TARGET_LOCAL_NED frame from codec mav, as ``mav.send`` packs it.
+
+    The byte-for-byte same frame (a test compares the two): MAVLink 2, the payload's
+    trailing zeros cut, mav's sequence number, signed with mav's key, link id and
+    timestamp (never behind the wall clock) when it signs; mav's seq, timestamp and
+    counters move on as after a send. Only velocity, yaw and the mask are carried
+    (x, y, z, vz, accelerations and yaw rate are 0): an agent sends this 20-50 times a
+    second, and building pymavlink's message object to pack it once cost most of that.
+    Call under the lock that orders the codec's sends.
+    """
+    payload = _SETPOINT_PAYLOAD.pack(time_boot_ms, 0.0, 0.0, 0.0, vx, vy, 0.0, 0.0, 0.0, 0.0,
+                                     yaw, 0.0, type_mask, target_system, target_component,
+                                     coordinate_frame)
+    payload = payload.rstrip(b"\0") or payload[:1]
+    signing = mav.signing
+    signed = bool(signing.sign_outgoing)
+    frame = bytearray(_V2_HEADER.pack(
+        mavlink.PROTOCOL_MARKER_V2, len(payload), mavlink.MAVLINK_IFLAG_SIGNED if signed else 0,
+        0, mav.seq, mav.srcSystem, mav.srcComponent, _SETPOINT_ID & 0xFFFF, _SETPOINT_ID >> 16))
+    frame += payload
+    crc = mavlink.x25crc(bytes(frame[1:]))  # pymavlink's own (fastcrc when installed)
+    crc.accumulate(_SETPOINT_CRC_EXTRA)
+    frame += struct.pack("<H", crc.crc)
+    if signed:
+        signing.timestamp = max(signing.timestamp, signing_timestamp_now())
+        frame += _SIGNING_TAIL.pack(signing.link_id, signing.timestamp)[:7]
+        frame += hashlib.sha256(signing.secret_key + frame).digest()[:6]
+        signing.timestamp += 1
+    mav.seq = (mav.seq + 1) % 256
+    mav.total_packets_sent += 1
+    mav.total_bytes_sent += len(frame)
+    return bytes(frame)
+
+
 def _v2_frame_bounds(data: bytes) -> list[tuple[int, int]] | None:
     """[(start, end)] of each frame if data is nothing but whole MAVLink 2 frames by their
     headers (length field, signed flag, no other incompat flag), else None. PX4 and our
@@ -256,6 +303,7 @@ __all__ = [
     "PacketBuffer",
     "decode_datagram",
     "new_codec",
+    "pack_velocity_setpoint",
     "restore_signing_state",
     "signing_state",
     "signing_timestamp_now",

@@ -47,7 +47,7 @@ from typing import Any, NamedTuple, Protocol, runtime_checkable
 from pymavlink.dialects.v20 import common as mavlink
 
 from swarm.core.errors import ConfigError, LinkError
-from swarm.mavlink.codec import decode_datagram, new_codec
+from swarm.mavlink.codec import decode_datagram, new_codec, pack_velocity_setpoint
 from swarm.mavlink.px4 import (
     DEFAULT_PORT_BASE,
     PX4_AUTO_LOITER,
@@ -158,6 +158,7 @@ class VehicleLink(Protocol):
     def latest_position(self) -> PositionFix | None: ...
     def latest_heartbeat(self) -> Heartbeat | None: ...
     def silence_s(self) -> float: ...
+    def pump(self) -> None: ...
     @property
     def mode(self) -> str | None: ...
     @property
@@ -318,26 +319,12 @@ class _LinkBase(ABC):
         if not all(isinstance(v, int | float) and math.isfinite(v) for v in values):
             raise ValueError(f"send_velocity: vn={vn!r} ve={ve!r} yaw={yaw!r} must be finite")
         mask = TYPE_MASK_VELOCITY if yaw is None else TYPE_MASK_VELOCITY_YAW
-        self._send(
-            mavlink.MAVLink_set_position_target_local_ned_message(
-                self._time_boot_ms(),
-                self.agent_id,
-                mavlink.MAV_COMP_ID_AUTOPILOT1,
-                mavlink.MAV_FRAME_LOCAL_NED,
-                mask,
-                0.0,
-                0.0,
-                0.0,
-                float(vn),
-                float(ve),
-                0.0,
-                0.0,
-                0.0,
-                0.0,
-                0.0 if yaw is None else float(yaw),
-                0.0,
-            )
-        )
+        # Packed as pymavlink would, without its message object: the control loop's path.
+        with self._tx_lock:
+            self._transmit(pack_velocity_setpoint(
+                self._tx, self._time_boot_ms(), self.agent_id, mavlink.MAV_COMP_ID_AUTOPILOT1,
+                mavlink.MAV_FRAME_LOCAL_NED, mask, float(vn), float(ve),
+                0.0 if yaw is None else float(yaw)))
 
     def _command(
         self,
@@ -491,6 +478,12 @@ class _LinkBase(ABC):
         """Switch to AUTO.LOITER (hold position); check the ACK and the heartbeat."""
         self._set_mode("hold", PX4_AUTO_LOITER)
 
+    def pump(self) -> None:
+        """Take in what the vehicle has sent so far, in the caller's thread (a control loop
+        calls it at the top of each tick). Links that deliver as messages arrive need
+        nothing here."""
+        return  # this base: messages are taken in as they arrive
+
     def latest_heartbeat(self) -> Heartbeat | None:
         with self._cond:
             return self._heartbeat
@@ -591,6 +584,9 @@ class MavlinkVehicleLink(_LinkBase):
         self._wake_r: socket.socket | None = None
         self._wake_w: socket.socket | None = None
         self._local_address: tuple[str, int] | None = None
+        # Monotonic s of the caller's latest pump(); None: the reader reads the socket.
+        self._pumped_at: float | None = None
+        self._drain_lock = threading.Lock()  # one drainer at a time keeps arrival order
 
     def _where(self) -> str:
         return f" (listening on {self._local_address or self._listen})"
@@ -671,22 +667,64 @@ class MavlinkVehicleLink(_LinkBase):
         except OSError as err:
             raise LinkError(f"vehicle link {self.agent_id}: send to {addr} failed: {err}") from None
 
+    def pump(self) -> None:
+        """Read every datagram queued on the socket now, in the caller's thread.
+
+        A control loop calls this at the top of each tick: the position it then reads is
+        as fresh as the socket holds, and the reader thread, seeing the socket pumped,
+        stops waking for each telemetry datagram (30-50 a second from a PX4-like vehicle,
+        each a wake-up of the process) and wakes only for its own heartbeat. If pumping
+        stops for `_PUMP_GRACE_S` (the loop stalled, or it waits for an ack in
+        `_wait_until`, which hands back at once), the reader reads the socket again.
+        """
+        sock = self._sock
+        if sock is None:
+            raise LinkError(f"vehicle link {self.agent_id} is not open")
+        self._pumped_at = time.monotonic()
+        self._drain_locked(sock)
+
+    def _unpump(self) -> None:
+        """Give the socket back to the reader thread at once (before a blocking wait)."""
+        if self._pumped_at is None:
+            return
+        self._pumped_at = None
+        if self._wake_w is not None:
+            try:
+                self._wake_w.send(b"p")
+            except OSError:
+                pass
+
     def _reader(self) -> None:
         sock, wake = self._sock, self._wake_r
         assert sock is not None and wake is not None
         next_heartbeat = time.monotonic()
         while not self._stop.is_set():
+            now = time.monotonic()
             wait = (_READER_MAX_WAIT_S if self._heartbeat_period is None else
-                    min(_READER_MAX_WAIT_S, max(0.0, next_heartbeat - time.monotonic())))
+                    min(_READER_MAX_WAIT_S, max(0.0, next_heartbeat - now)))
+            pumped_at = self._pumped_at
+            watched = [sock, wake]
+            if pumped_at is not None and now - pumped_at < _PUMP_GRACE_S:
+                watched = [wake]  # the control loop reads the socket
+                wait = min(wait, pumped_at + _PUMP_GRACE_S - now)
             try:
-                readable, _, _ = select.select([sock, wake], [], [], wait)
+                readable, _, _ = select.select(watched, [], [], wait)
             except (OSError, ValueError):  # socket closed under us
                 return
+            if wake in readable:
+                try:
+                    wake.recv(64)  # close() or _unpump(): look again at once
+                except OSError:
+                    return
             if sock in readable:
-                self._drain(sock)
+                self._drain_locked(sock)
             if self._heartbeat_period is not None and time.monotonic() >= next_heartbeat:
                 next_heartbeat = time.monotonic() + self._heartbeat_period
                 self._send_own_heartbeat()
+
+    def _drain_locked(self, sock: socket.socket) -> None:
+        with self._drain_lock:
+            self._drain(sock)
 
     def _drain(self, sock: socket.socket) -> None:
         for _ in range(256):
@@ -732,6 +770,7 @@ class MavlinkVehicleLink(_LinkBase):
         timeout: float,
         keepalive: Callable[[], None] | None = None,
     ) -> bool:
+        self._unpump()  # the reader hears the answer while this thread waits for it
         deadline = time.monotonic() + timeout
         next_keepalive = time.monotonic() + self.setpoint_period_s
         while True:
@@ -749,6 +788,9 @@ class MavlinkVehicleLink(_LinkBase):
 
 
 _READER_MAX_WAIT_S = 1.0  # the reader's longest select (close() wakes it at once)
+#: Wall s after the last pump() for which the reader leaves the socket to the pumping
+#: loop (several control periods, so a late tick does not hand it back).
+_PUMP_GRACE_S = 0.25
 
 
 def _resolve(host: str) -> str:

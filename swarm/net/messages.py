@@ -242,6 +242,96 @@ def encode(msg: Message) -> bytes:
     return data
 
 
+
+_STATE_MODES = ("idle", "surge", "cast", "search", "hold")
+
+
+def _state_float(name: str, value: Any, minimum: float | None = None) -> float:
+    """A finite float (int allowed, bool not) for encode_state, or MessageError naming it."""
+    if type(value) not in (float, int) and not isinstance(value, float):
+        raise _error(AgentState, "invalid", f"{name}: expected a number, got {value!r}")
+    number = float(value)
+    if not math.isfinite(number):
+        raise _error(AgentState, "non_finite", f"{name}: {value!r} is not finite")
+    if minimum is not None and number < minimum:
+        raise _error(AgentState, "invalid", f"{name}: {value!r} is below {minimum:g}")
+    return number
+
+
+def _state_vec(name: str, value: Any) -> list[float]:
+    items = _as_list(value)
+    if not isinstance(items, list) or len(items) != 2:
+        raise _error(AgentState, "invalid", f"{name}: expected [north, east], got {value!r}")
+    return [_state_float(name, items[0]), _state_float(name, items[1])]
+
+
+def _state_id(name: str, value: Any, minimum: int) -> int:
+    if type(value) is not int or value < minimum:
+        raise _error(AgentState, "invalid", f"{name}: expected an integer >= {minimum}, "
+                     f"got {value!r}")
+    return value
+
+
+def encode_state(
+    *, sender: int, seq: int, stamp: float, agent_id: int, position: Any, velocity: Any,
+    reference: Any, tracking_error: Any, jacobi_term: Any = (0.0, 0.0),
+    best_position: Any = None, best_value: float = 0.0,
+    neighbourhood_best_position: Any = None, neighbourhood_best_value: float = 0.0,
+    last_detection_time: float | None = None, mode: str = "idle",
+    concentration: float = 0.0, sampled_at: Any = None, detected: bool = False,
+    eps: Any = (0.0, 0.0), s: Any = (0.0, 0.0),
+) -> bytes:
+    """The wire bytes of ``AgentState(**fields)`` without building the model.
+
+    An agent publishes a state every control tick; building the pydantic model to
+    serialise it once cost most of that (its per-field validators). The checks are the
+    model's: finite numbers, ids and seq in range, agent_id == sender, the vectors of
+    length 2, the non-negative values, a known mode; a failed one raises MessageError
+    naming the field, never a payload a receiver would drop. The bytes are JSON with
+    the model's field order; a test asserts that ``decode`` of them equals the model
+    built from the same fields, and that both refuse the same inputs.
+    """
+    if type(detected) is not bool:
+        raise _error(AgentState, "invalid", f"detected: expected a bool, got {detected!r}")
+    if mode not in _STATE_MODES:
+        raise _error(AgentState, "invalid", f"mode: expected one of {_STATE_MODES}, "
+                     f"got {mode!r}")
+    sender = _state_id("sender", sender, 0)
+    if _state_id("agent_id", agent_id, 1) != sender:
+        raise _error(AgentState, "agent_id_mismatch",
+                     f"agent_id: {agent_id} does not match sender {sender}")
+    fields = {
+        "schema_version": SCHEMA_VERSION, "sender": sender, "seq": _state_id("seq", seq, 0),
+        "stamp": _state_float("stamp", stamp), "agent_id": agent_id,
+        "position": _state_vec("position", position),
+        "velocity": _state_vec("velocity", velocity),
+        "reference": _state_vec("reference", reference),
+        "tracking_error": _state_vec("tracking_error", tracking_error),
+        "jacobi_term": _state_vec("jacobi_term", jacobi_term),
+        "best_position": (None if best_position is None else
+                          _state_vec("best_position", best_position)),
+        "best_value": _state_float("best_value", best_value, 0.0),
+        "neighbourhood_best_position": (
+            None if neighbourhood_best_position is None else
+            _state_vec("neighbourhood_best_position", neighbourhood_best_position)),
+        "neighbourhood_best_value": _state_float("neighbourhood_best_value",
+                                                 neighbourhood_best_value, 0.0),
+        "last_detection_time": (None if last_detection_time is None else
+                                _state_float("last_detection_time", last_detection_time)),
+        "mode": mode,
+        "concentration": _state_float("concentration", concentration, 0.0),
+        "sampled_at": None if sampled_at is None else _state_vec("sampled_at", sampled_at),
+        "detected": detected,
+        "eps": _state_vec("eps", eps),
+        "s": _state_vec("s", s),
+    }
+    data = json.dumps(fields, separators=(",", ":"), allow_nan=False).encode()
+    if len(data) > AgentState.max_bytes:
+        raise _error(AgentState, "too_large", f"encoded size {len(data)} bytes exceeds max "
+                     f"{AgentState.max_bytes}")
+    return data
+
+
 def decode(
     kind: type[_M],
     payload: bytes,
@@ -368,4 +458,5 @@ __all__ = [
     "decode",
     "drop_reason",
     "encode",
+    "encode_state",
 ]

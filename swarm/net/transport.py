@@ -292,6 +292,12 @@ class Transport(ABC):
         self._check_open()
         self._raw_put(self.keys.state(state.agent_id), encode(state))
 
+    def publish_state_payload(self, agent_id: int, payload: bytes) -> None:
+        """Put an encoded state (``messages.encode_state``, whose checks it passed) on
+        ``{swarm}/agent/{agent_id}/state``: the control loop's path, no model built."""
+        self._check_open()
+        self._raw_put(self.keys.state(agent_id), payload)
+
     def subscribe_states(self, agent_ids: Iterable[int]) -> None:
         """Hear exactly these agents (the in-neighbours, a_ij > 0); replaces the previous set.
 

@@ -46,7 +46,7 @@ from swarm.core import controller, dynamics, planning
 from swarm.core.config import GainsConfig, Scenario
 from swarm.core.errors import ConfigError
 from swarm.core.graph import Graph
-from swarm.net.messages import AgentState
+from swarm.net.messages import AgentState, encode_state
 from swarm.policy.base import Heard, Members, Observation, Policy, follow, hears_both_ways
 from swarm.policy.methods import policy_of
 
@@ -294,11 +294,12 @@ def _known(position: np.ndarray | None, value: np.ndarray | None) -> tuple[list 
     return position[0].tolist(), float(value[0])
 
 
-def state_message(
+def state_fields(
     scenario: Scenario, agent_id: int, memory: AgentMemory, seq: int, t: float,
     position: np.ndarray, mode_override: str | None = None,
-) -> AgentState:
-    """The AgentState this agent publishes after a control tick."""
+) -> dict:
+    """The fields of the AgentState this agent publishes after a control tick, as plain
+    Python values (``AgentState(**fields)``, or ``messages.encode_state(**fields)``)."""
     out = memory.last_output
     zero = [0.0, 0.0]
     best, best_value = None, 0.0
@@ -314,7 +315,7 @@ def state_message(
                                     told.neighbourhood_best_value)
         ldt = told.last_detection_time[0]
         last_detection = None if np.isnan(ldt) else float(ldt)
-    return AgentState(
+    return dict(
         sender=agent_id, seq=seq, stamp=t, agent_id=agent_id,
         position=np.asarray(position, float).tolist(),
         velocity=out.u[0].tolist() if out is not None else zero,
@@ -332,6 +333,25 @@ def state_message(
     )
 
 
+def state_message(
+    scenario: Scenario, agent_id: int, memory: AgentMemory, seq: int, t: float,
+    position: np.ndarray, mode_override: str | None = None,
+) -> AgentState:
+    """The AgentState this agent publishes after a control tick."""
+    return AgentState(**state_fields(scenario, agent_id, memory, seq, t, position,
+                                     mode_override))
+
+
+def state_payload(
+    scenario: Scenario, agent_id: int, memory: AgentMemory, seq: int, t: float,
+    position: np.ndarray, mode_override: str | None = None,
+) -> bytes:
+    """The wire bytes of `state_message` (same checks), without building the model:
+    what the agent process puts each tick."""
+    return encode_state(**state_fields(scenario, agent_id, memory, seq, t, position,
+                                       mode_override))
+
+
 __all__ = [
     "AgentContext",
     "AgentMemory",
@@ -346,6 +366,8 @@ __all__ = [
     "reformed_context",
     "sensing_dt",
     "sensing_step",
+    "state_fields",
     "state_message",
+    "state_payload",
     "tracking_error",
 ]

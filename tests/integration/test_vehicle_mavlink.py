@@ -341,6 +341,45 @@ def test_vehicle_link_as_offboard_program(start_vehicle):
         assert vp.stop() == 0, vp.log()
 
 
+def test_pumped_link_reads_in_the_callers_thread_and_hands_the_socket_back(
+        start_vehicle, monkeypatch):
+    """A control loop that pump()s each tick reads the telemetry itself: between pumps
+    the reader thread leaves the socket alone; a command's wait hands it back at once
+    (with a grace far beyond the command timeout, only that can bring the ack); a loop
+    that stops pumping gets its reader back after the grace."""
+    import swarm.mavlink.link as link_module
+
+    monkeypatch.setattr(link_module, "_PUMP_GRACE_S", 30.0)
+    link = MavlinkVehicleLink(3, listen="127.0.0.1:0")
+    with link:
+        vp = start_vehicle("--id", "3", "--listen", "127.0.0.1:0", "--target",
+                           f"127.0.0.1:{link.local_address[1]}", *STILL)
+        link.wait_heartbeat(timeout=STARTUP_S)
+        link.arm()
+        link.set_offboard(prestream_s=0.3)
+        for _ in range(10):  # a 20 Hz loop that pumps
+            link.pump()
+            link.send_velocity(0.0, 0.5)
+            time.sleep(0.05)
+        link.pump()
+        pumped = link.latest_local_position()
+        time.sleep(0.3)  # about 9 fixes at 30 Hz arrive meanwhile, and wait in the socket
+        assert link.latest_local_position() == pumped
+        link.pump()
+        newer = link.latest_local_position()
+        assert newer.time_boot_ms > pumped.time_boot_ms
+        link.hold()  # its ack is heard only if the wait handed the socket to the reader
+        assert link.mode == "AUTO.LOITER"
+
+        monkeypatch.setattr(link_module, "_PUMP_GRACE_S", 0.3)
+        link.pump()
+        stopped_at = link.latest_local_position()
+        assert wait_until(lambda: link.latest_local_position().time_boot_ms
+                          > stopped_at.time_boot_ms + 500, 5.0), "the reader never read again"
+        link.disarm()
+        assert vp.stop() == 0, vp.log()
+
+
 def test_ground_station_connecting_to_the_listen_port_is_answered(start_vehicle):
     # The configured target is a port nobody listens on: the vehicle must not care.
     vp = start_vehicle(
