@@ -258,27 +258,39 @@ def _parse_stream(mav: Any, data: bytes) -> list[Any]:
     return msgs
 
 
-def decode_datagram(mav: Any, data: bytes) -> tuple[list[Any], Counter[str]]:
+def decode_datagram(mav: Any, data: bytes,
+                    wanted: frozenset[int] | None = None) -> tuple[list[Any], Counter[str]]:
     """Parse one UDP datagram with codec mav; return its valid messages and drop counts.
 
     Drop reasons: 'malformed' (bad CRC, garbage, truncated), 'signature_rejected'
     (with a key: any frame it cannot accept, also counted by reason as
     'rejected_unsigned', 'rejected_mavlink1', 'rejected_bad_signature',
     'rejected_replay', 'rejected_stale_stream'), 'unknown_message'.
+    wanted: message ids the caller uses; a whole MAVLink 2 frame of another id is
+    passed over undecoded (counted as 'not_used'): a frame the caller ignores changes
+    nothing whether or not it is genuine, and decoding it was most of the receive cost
+    of an agent (ATTITUDE, GLOBAL_POSITION_INT, SYS_STATUS beside its positions).
     A packet never spans datagrams, so each datagram is parsed by a fresh parser
     that shares mav's signing state (key, replay timestamps, counters): bytes
     left over are a truncated packet, never the start of the next datagram's.
     """
     dropped: Counter[str] = Counter()
     reasons = _rejections(mav.signing)
-    reasons_before = Counter(reasons)
+    reasons_before = dict(reasons)
     bounds = _v2_frame_bounds(data)
     if bounds is not None:
+        if wanted is not None:
+            kept = [(a, b) for a, b in bounds
+                    if int.from_bytes(data[a + 7:a + 10], "little") in wanted]
+            if len(kept) < len(bounds):
+                dropped["not_used"] += len(bounds) - len(kept)
+            bounds = kept
         parser = _frame_decoder(mav)
         msgs = [_decode_frame(parser, data[a:b]) for a, b in bounds]
     else:
         msgs = _parse_stream(mav, data)
-    new_reasons = reasons - reasons_before
+    new_reasons = ({k: n - reasons_before.get(k, 0) for k, n in reasons.items()
+                    if n != reasons_before.get(k, 0)} if reasons != reasons_before else {})
     rejected = sum(new_reasons.values())
     good = []
     for msg in msgs:
@@ -291,6 +303,8 @@ def decode_datagram(mav: Any, data: bytes) -> tuple[list[Any], Counter[str]]:
                 dropped["malformed"] += 1
         elif kind.startswith("UNKNOWN_"):
             dropped["unknown_message"] += 1
+        elif wanted is not None and msg.get_msgId() not in wanted:
+            dropped["not_used"] += 1
         else:
             good.append(msg)
     for reason, n in new_reasons.items():

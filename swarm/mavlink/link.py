@@ -60,6 +60,11 @@ from swarm.mavlink.px4 import (
 )
 
 STOP_POLL_S = 0.25  # s: how often a wait told it may be stopped looks at its stop event
+#: What the link reads from its vehicle (`_on_message`); frames of other ids (ATTITUDE,
+#: GLOBAL_POSITION_INT, SYS_STATUS, ...) are passed over undecoded.
+_USED_MESSAGES = frozenset({
+    mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+    mavlink.MAVLINK_MSG_ID_COMMAND_ACK, mavlink.MAVLINK_MSG_ID_STATUSTEXT})
 
 # --------------------------------------------------------------------------- snapshots
 
@@ -246,10 +251,11 @@ class _LinkBase(ABC):
     def _ingest(self, data: bytes) -> bool:
         """Decode a datagram from the vehicle and update the state; True if it held a
         valid message from the vehicle's autopilot."""
-        msgs, dropped = decode_datagram(self._rx, data)
+        msgs, dropped = decode_datagram(self._rx, data, _USED_MESSAGES)
         from_vehicle = False
         with self._cond:
-            self.counters.update(dropped)
+            if dropped:
+                self.counters.update(dropped)
             for msg in msgs:
                 if (
                     msg.get_srcSystem() != self.agent_id
@@ -489,8 +495,9 @@ class _LinkBase(ABC):
             return self._heartbeat
 
     def silence_s(self) -> float:
-        """Seconds on the link's clock since the last valid message from the vehicle
-        (heartbeat or telemetry); inf before the first."""
+        """Seconds on the link's clock since the last valid message from the vehicle that
+        the link reads (heartbeat, LOCAL_POSITION_NED, ack, status text); inf before the
+        first."""
         with self._cond:
             heard = self._last_heard
         return math.inf if heard is None else max(self._clock() - heard, 0.0)

@@ -173,3 +173,22 @@ def test_a_steps_frames_leave_in_as_few_datagrams_as_fit_and_decode_in_order():
     got = [m.get_type() for d in pack_datagrams(SIGNED) for m in decode_datagram(rx, d)[0]]
     assert got == ["HEARTBEAT", "LOCAL_POSITION_NED", "SET_POSITION_TARGET_LOCAL_NED",
                    "STATUSTEXT", "COMMAND_ACK"]
+
+
+def test_frames_the_caller_does_not_use_are_passed_over_and_the_rest_still_judged():
+    used = frozenset({mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED})
+    joined = b"".join(SIGNED)
+    everything, _ = decode_datagram(new_codec(1, 191, KEY), joined)
+    msgs, dropped = decode_datagram(new_codec(1, 191, KEY), joined, used)
+    assert [m.to_dict() for m in msgs] == [m.to_dict() for m in everything
+                                          if m.get_msgId() in used]
+    assert dict(dropped) == {"not_used": len(SIGNED) - 2}
+    # A forged position among them is still refused; a damaged unused frame is not read.
+    forged = [SIGNED[0], WRONGLY_SIGNED[1], SIGNED[2][:-1] + bytes([SIGNED[2][-1] ^ 1])]
+    msgs, dropped = decode_datagram(new_codec(1, 191, KEY), b"".join(forged), used)
+    assert [m.get_type() for m in msgs] == ["HEARTBEAT"]
+    assert dropped["signature_rejected"] == 1 and dropped["not_used"] == 1
+    # Any other datagram goes through the stream parser, and the filter still applies.
+    msgs, dropped = decode_datagram(new_codec(1, 191, KEY), joined + b"\x00", used)
+    assert [m.get_type() for m in msgs] == ["HEARTBEAT", "LOCAL_POSITION_NED"]
+    assert dropped["not_used"] == len(SIGNED) - 2
