@@ -11,7 +11,9 @@ non-finite floats, and carries a common header:
 Vectors (``Vec2``) are length-2 lists of finite floats: [north, east] in metres
 (positions) or metres per second (velocities, wind), local NED.
 
-``encode`` produces compact JSON (UTF-8 bytes). ``decode`` is the only way a
+``encode`` produces compact JSON (UTF-8 bytes); ``encode_state`` produces the same
+JSON for an AgentState from its fields, with the model's checks but without building
+it (an agent's per-tick path). ``decode`` is the only way a
 received payload becomes a message: it checks the size, the JSON, finiteness,
 the schema version, the fields, and the sender against the id in the key; it
 raises ``MessageError`` whose text names the problem and whose ``reason``
