@@ -152,7 +152,6 @@ def restore_signing_state(mav: Any, state: SigningState) -> None:
         signing.stream_timestamps[key] = max(signing.stream_timestamps.get(key, 0), ts)
 
 
-
 _V2_HEADER = struct.Struct("<BBBBBBBHB")
 _SETPOINT_PAYLOAD = struct.Struct(
     mavlink.MAVLink_set_position_target_local_ned_message.native_format.decode())
@@ -289,8 +288,8 @@ def decode_datagram(mav: Any, data: bytes,
         msgs = [_decode_frame(parser, data[a:b]) for a, b in bounds]
     else:
         msgs = _parse_stream(mav, data)
-    new_reasons = ({k: n - reasons_before.get(k, 0) for k, n in reasons.items()
-                    if n != reasons_before.get(k, 0)} if reasons != reasons_before else {})
+    new_reasons = {k: n - reasons_before.get(k, 0) for k, n in reasons.items()
+                   if n != reasons_before.get(k, 0)}
     rejected = sum(new_reasons.values())
     good = []
     for msg in msgs:
