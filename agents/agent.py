@@ -18,6 +18,7 @@ import logging
 import sys
 import threading
 import time
+from collections import deque
 from dataclasses import replace
 from typing import Literal
 
@@ -39,6 +40,9 @@ from swarm.runtime.loopstats import BoundedStats
 VEHICLE_LOSS_WALL_FLOOR_S = 3.0
 #: A gap between two control ticks longer than this, wall s, is a stall of the agent itself.
 STALL_WALL_S = 0.25
+#: The stats file keeps the times of this many first and this many latest overruns
+#: (the count is always whole).
+MAX_OVERRUN_TIMES = 16
 log = logging.getLogger("swarm.agent")
 
 
@@ -225,6 +229,9 @@ def _fly(sc, config, clock, transport, vehicle, stop, rng) -> int:
     heard: set[int] = set()
     sensor_ok: bool | None = None
     overruns = 0
+    # Sim s of the first and of the latest overruns (MAX_OVERRUN_TIMES of each).
+    first_overruns: list[float] = []
+    latest_overruns: deque[float] = deque(maxlen=MAX_OVERRUN_TIMES)
     t_report = 0.0
     last_drops: dict[str, int] = {}
     lateness = BoundedStats()  # wall s each tick woke after its schedule
@@ -346,6 +353,10 @@ def _fly(sc, config, clock, transport, vehicle, stop, rng) -> int:
             t_next += period
             if t_next < clock.now():
                 overruns += 1
+                if len(first_overruns) < MAX_OVERRUN_TIMES:
+                    first_overruns.append(round(t, 3))
+                else:
+                    latest_overruns.append(round(t, 3))
                 t_next = next_tick(clock.now(), period, phase)
     finally:
         vehicle_lost = vehicle_lost or (
@@ -356,7 +367,7 @@ def _fly(sc, config, clock, transport, vehicle, stop, rng) -> int:
         if config.stats_file:
             _write_stats(config.stats_file, sc, lateness, overruns, wall_start, cpu_start,
                          list(transport.state_latencies), config.time_scale, publish_lag,
-                         list(transport.put_latencies))
+                         list(transport.put_latencies), first_overruns + list(latest_overruns))
         # A lost vehicle would only time out each command (seconds apiece).
         actions = () if vehicle_lost else (vehicle.hold, lambda: vehicle.disarm(force=True))
         for action in actions:
@@ -418,12 +429,15 @@ def _hold_still(vehicle) -> None:
 
 
 def _write_stats(path, sc, lateness: BoundedStats, overruns, wall_start, cpu_start,
-                 latencies, scale, publish_lag: BoundedStats, put_latencies=()):
+                 latencies, scale, publish_lag: BoundedStats, put_latencies=(),
+                 overrun_times=()):
     """Loop timing, CPU and memory of this process, neighbour-state latency (JSON).
 
     publish_lag: sim s from each tick's stamp to its state's put (the sender's share
     of a neighbour's latency); put_latencies: wall s from a neighbour's put to its
-    acceptance here (the network's and this receiver's share)."""
+    acceptance here (the network's and this receiver's share); overrun_times: sim s of
+    the ticks that overran (the first and the latest MAX_OVERRUN_TIMES), to tell a
+    start-up's overruns from the steady run's."""
     import json
     import resource
 
@@ -439,6 +453,7 @@ def _write_stats(path, sc, lateness: BoundedStats, overruns, wall_start, cpu_sta
         "jitter_ms_p99": lateness.percentile(99) * 1e3,
         "jitter_ms_max": lateness.max * 1e3,
         "overruns": overruns,
+        "overrun_times_s": list(overrun_times),
         "cpu_fraction": (time.process_time() - cpu_start) / wall if wall > 0 else 0.0,
         "max_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
         "neighbour_latency_ms_p50": float(np.percentile(lat, 50)) if lat.size else None,

@@ -78,6 +78,10 @@ def _cmd_bench(ns: argparse.Namespace) -> int:
         from swarm.bench.system import main as system_main
 
         return system_main(ns.rest)
+    if ns.suite == "scale":
+        from swarm.bench.scale import main as scale_main
+
+        return scale_main(ns.rest)
     if ns.suite == "soak":
         from swarm.bench.soak import main as soak_main
 
@@ -118,17 +122,19 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("scenarios", help="list the built-in scenarios")
     p.set_defaults(func=_cmd_scenarios)
     p = sub.add_parser(
-        "bench", help="benchmarks: core (default), search, system",
+        "bench", help="benchmarks: core (default), search, system, scale, soak",
         description="core: plume step time per filament at 100/1000/10000 filaments, sample "
         "throughput, simulator agent-steps/s at 4/64/1024 agents. search: localization "
         "benchmark of the paper's method against baselines (`swarm bench search --help`). "
         "system: Zenoh latency, control-loop jitter, CPU/memory per process, largest swarm "
-        "(`swarm bench system --help`). soak: each process's memory over a long secure "
-        "launch (`swarm bench soak --help`).")
-    p.add_argument("suite", nargs="?", choices=["core", "search", "system", "soak"],
+        "(`swarm bench system --help`). scale: a swarm of processes (default 64 agents) "
+        "against the batch simulator on the same scenario (`swarm bench scale --help`). "
+        "soak: each process's memory over a long secure launch (`swarm bench soak --help`).")
+    p.add_argument("suite", nargs="?", choices=["core", "search", "system", "scale", "soak"],
                    default="core",
                    help="which benchmark (default core)")
-    p.add_argument("rest", nargs=argparse.REMAINDER, help="options of the search/system suite")
+    p.add_argument("rest", nargs=argparse.REMAINDER,
+                   help="options of the search, system, scale or soak suite")
     p.set_defaults(func=_cmd_bench)
     for name, help_text in PROCESS_COMMANDS.items():
         sub.add_parser(name, help=help_text + f" (see `swarm {name} --help`)", add_help=False)

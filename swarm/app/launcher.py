@@ -380,6 +380,8 @@ def launch(scenario_name: str, out_dir: Path, time_scale: float = 1.0,
         "states_recorded": {str(i): len(v) for i, v in states.items()},
         "recorder_drops": drops, "wall_s": time.monotonic() - t_wall0,
         "agent_overruns": {str(i): s.get("overruns") for i, s in loops.items()},
+        "agent_overrun_times_s": {str(i): s["overrun_times_s"] for i, s in loops.items()
+                                  if s.get("overrun_times_s")},
         "agent_jitter_ms_p99": {str(i): s.get("jitter_ms_p99") for i, s in loops.items()},
         "secure": not insecure, "restart_policy": restart,
         "deaths": public_deaths(supervisor.deaths),
