@@ -363,10 +363,13 @@ def launch(scenario_name: str, out_dir: Path, time_scale: float = 1.0,
                 time.sleep(0.05)
             # Hear no more: from here on the recording and the rows are final.
             wire.freeze()
+            dead_at_end = supervisor.dead_at_end()
+            # The run is over: the agents stop flying now, not once the rows are built
+            # (for 64 agents that took half a second of CPU they overran in).
+            group.interrupt([name for name in group.procs if name.startswith("agent")])
             states = recorder.arrays()
             truth = recorder.truth
             drops = tr.dropped
-            dead_at_end = supervisor.dead_at_end()
     except BaseException:
         wire.close()  # what was recorded stays readable
         raise

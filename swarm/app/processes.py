@@ -107,6 +107,7 @@ class ProcessGroup:
         self.procs: dict[str, subprocess.Popen] = {}
         self.exit_codes: dict[str, int | None] = {}
         self._commands: dict[str, tuple[list[str], dict | None, int]] = {}
+        self._interrupted: dict[str, int] = {}  # name -> pid sent SIGINT
 
     def start(self, name: str, args: list[str], env: dict | None = None,
               append: bool = False, nice: int = 0) -> subprocess.Popen:
@@ -133,11 +134,18 @@ class ProcessGroup:
     def alive(self) -> list[str]:
         return [n for n, p in self.procs.items() if p.poll() is None]
 
-    def stop(self, names: list[str], timeout_s: float = 10.0) -> None:
+    def interrupt(self, names: list[str]) -> None:
+        """SIGINT to each of names still running, once per process, without waiting
+        (stop() waits). Once only: a second SIGINT that lands after a member's own handler
+        is gone, while it exits, would kill it with the signal instead of its exit code."""
         for n in names:
             p = self.procs.get(n)
-            if p is not None and p.poll() is None:
+            if p is not None and p.poll() is None and self._interrupted.get(n) != p.pid:
                 p.send_signal(signal.SIGINT)
+                self._interrupted[n] = p.pid
+
+    def stop(self, names: list[str], timeout_s: float = 10.0) -> None:
+        self.interrupt(names)
         deadline = time.monotonic() + timeout_s
         for n in names:
             p = self.procs.get(n)

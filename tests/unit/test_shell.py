@@ -162,8 +162,10 @@ def test_a_child_started_nice_runs_at_that_niceness_and_keeps_it_on_restart(tmp_
     group = ProcessGroup(tmp_path)
     base = os.nice(0)
     script = ["-c", "import os; print('niceness', os.nice(0))"]
-    for attempt in (group.start("niced", script, nice=3), group.restart("niced")):
-        assert attempt.wait(timeout=30) == 0
+    # One after the other: a restart while the first still ran would write the same log
+    # from two offsets (the first's "w", the second's append), and one line could be lost.
+    assert group.start("niced", script, nice=3).wait(timeout=30) == 0
+    assert group.restart("niced").wait(timeout=30) == 0
     assert (tmp_path / "niced.log").read_text().split() == ["niceness", str(base + 3)] * 2
     with pytest.raises(ConfigError, match="nice: must be >= 0"):
         group.start("greedy", script, nice=-1)
