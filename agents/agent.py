@@ -352,11 +352,14 @@ def _fly(sc, config, clock, transport, vehicle, stop, rng) -> int:
             seq += 1
             t_next += period
             if t_next < clock.now():
-                overruns += 1
-                if len(first_overruns) < MAX_OVERRUN_TIMES:
-                    first_overruns.append(round(t, 3))
-                else:
-                    latest_overruns.append(round(t, 3))
+                # A tick told to stop while it ran is the run's end, not a control overrun:
+                # a whole swarm stopping at once takes the CPU from the ticks still running.
+                if not stop.is_set():
+                    overruns += 1
+                    if len(first_overruns) < MAX_OVERRUN_TIMES:
+                        first_overruns.append(round(t, 3))
+                    else:
+                        latest_overruns.append(round(t, 3))
                 t_next = next_tick(clock.now(), period, phase)
     finally:
         vehicle_lost = vehicle_lost or (
