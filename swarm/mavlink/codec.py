@@ -156,35 +156,27 @@ _V2_HEADER = struct.Struct("<BBBBBBBHB")
 _SETPOINT_PAYLOAD = struct.Struct(
     mavlink.MAVLink_set_position_target_local_ned_message.native_format.decode())
 _SETPOINT_ID = mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED
-_SETPOINT_CRC_EXTRA = bytes([mavlink.MAVLink_set_position_target_local_ned_message.crc_extra])
+_SETPOINT_CRC_EXTRA = mavlink.MAVLink_set_position_target_local_ned_message.crc_extra
 _SIGNING_TAIL = struct.Struct("<BQ")
 
 
-def pack_velocity_setpoint(mav: Any, time_boot_ms: int, target_system: int,
-                           target_component: int, coordinate_frame: int, type_mask: int,
-                           vx: float, vy: float, yaw: float) -> bytes:
-    """One SET_POSITION_TARGET_LOCAL_NED frame from codec mav, as ``mav.send`` packs it.
+def pack_payload(mav: Any, msg_id: int, crc_extra: int, payload: bytes) -> bytes:
+    """One MAVLink 2 frame of a packed payload from codec mav, as ``mav.send`` packs it.
 
-    The byte-for-byte same frame (a test compares the two): MAVLink 2, the payload's
-    trailing zeros cut, mav's sequence number, signed with mav's key, link id and
-    timestamp (never behind the wall clock) when it signs; mav's seq, timestamp and
-    counters move on as after a send. Only velocity, yaw and the mask are carried
-    (x, y, z, vz, accelerations and yaw rate are 0): an agent sends this 20-50 times a
-    second, and building pymavlink's message object to pack it once cost most of that.
-    Call under the lock that orders the codec's sends.
+    The byte-for-byte same frame (tests compare the two): the payload's trailing zeros
+    cut, mav's sequence number, signed with mav's key, link id and timestamp (never
+    behind the wall clock) when it signs; mav's seq, timestamp and counters move on as
+    after a send. Call under the lock that orders the codec's sends.
     """
-    payload = _SETPOINT_PAYLOAD.pack(time_boot_ms, 0.0, 0.0, 0.0, vx, vy, 0.0, 0.0, 0.0, 0.0,
-                                     yaw, 0.0, type_mask, target_system, target_component,
-                                     coordinate_frame)
     payload = payload.rstrip(b"\0") or payload[:1]
     signing = mav.signing
     signed = bool(signing.sign_outgoing)
     frame = bytearray(_V2_HEADER.pack(
         mavlink.PROTOCOL_MARKER_V2, len(payload), mavlink.MAVLINK_IFLAG_SIGNED if signed else 0,
-        0, mav.seq, mav.srcSystem, mav.srcComponent, _SETPOINT_ID & 0xFFFF, _SETPOINT_ID >> 16))
+        0, mav.seq, mav.srcSystem, mav.srcComponent, msg_id & 0xFFFF, msg_id >> 16))
     frame += payload
     crc = mavlink.x25crc(bytes(frame[1:]))  # pymavlink's own (fastcrc when installed)
-    crc.accumulate(_SETPOINT_CRC_EXTRA)
+    crc.accumulate(_CRC_EXTRA_BYTES[crc_extra])
     frame += struct.pack("<H", crc.crc)
     if signed:
         signing.timestamp = max(signing.timestamp, signing_timestamp_now())
@@ -195,6 +187,44 @@ def pack_velocity_setpoint(mav: Any, time_boot_ms: int, target_system: int,
     mav.total_packets_sent += 1
     mav.total_bytes_sent += len(frame)
     return bytes(frame)
+
+
+_CRC_EXTRA_BYTES = [bytes([b]) for b in range(256)]
+
+
+def pack_velocity_setpoint(mav: Any, time_boot_ms: int, target_system: int,
+                           target_component: int, coordinate_frame: int, type_mask: int,
+                           vx: float, vy: float, yaw: float) -> bytes:
+    """One SET_POSITION_TARGET_LOCAL_NED frame from codec mav, as ``mav.send`` packs it
+    (see `pack_payload`). Only velocity, yaw and the mask are carried (x, y, z, vz,
+    accelerations and yaw rate are 0): an agent sends this 20-50 times a second, and
+    building pymavlink's message object to pack it once cost most of that.
+    """
+    return pack_payload(mav, _SETPOINT_ID, _SETPOINT_CRC_EXTRA, _SETPOINT_PAYLOAD.pack(
+        time_boot_ms, 0.0, 0.0, 0.0, vx, vy, 0.0, 0.0, 0.0, 0.0, yaw, 0.0, type_mask,
+        target_system, target_component, coordinate_frame))
+
+
+_WITHOUT_ARRAYS: dict[type, bool] = {}
+
+
+def pack_message(mav: Any, msg: Any) -> bytes | None:
+    """pymavlink message msg as one frame from codec mav, as ``mav.send`` packs it (the
+    same bytes and codec state after, see `pack_payload`); None for a kind with array
+    fields (a name, a quaternion: pack those with ``mav.send``).
+
+    Its fields are packed in wire order by the kind's own struct, without pymavlink's
+    header object and byte-by-byte framing: a fleet sends about 50 frames a second per
+    vehicle, and pymavlink's packing was a third of their cost.
+    """
+    kind = type(msg)
+    plain = _WITHOUT_ARRAYS.get(kind)
+    if plain is None:
+        plain = _WITHOUT_ARRAYS[kind] = not any(kind.array_lengths)
+    if not plain:
+        return None
+    payload = kind.unpacker.pack(*[getattr(msg, name) for name in kind.ordered_fieldnames])
+    return pack_payload(mav, kind.id, kind.crc_extra, payload)
 
 
 def _v2_frame_bounds(data: bytes) -> list[tuple[int, int]] | None:
@@ -316,6 +346,8 @@ __all__ = [
     "PacketBuffer",
     "decode_datagram",
     "new_codec",
+    "pack_message",
+    "pack_payload",
     "pack_velocity_setpoint",
     "restore_signing_state",
     "signing_state",

@@ -54,6 +54,7 @@ from swarm.core.schedule import tick_phase
 from swarm.mavlink.codec import (
     decode_datagram,
     new_codec,
+    pack_message,
     restore_signing_state,
     signing_state,
 )
@@ -561,20 +562,27 @@ class VehicleModel:
             3,
         )
 
+    def _kinematics(self) -> tuple[float, float, float, float]:
+        """(north, east, vn, ve): position m and ground velocity m/s, as float32 can carry."""
+        physics, row = self._physics, self._row
+        north, east = physics.x[row].tolist()
+        vn, ve = physics.ground_v[row].tolist()
+        return _f32(north), _f32(east), _f32(vn), _f32(ve)
+
     def telemetry(self, msg_id: int) -> Any:
         """The current value of a producible message, or None."""
-        north, east = (_f32(c) for c in self.position[0])
-        vn, ve = (_f32(c) for c in self.ground_velocity[0])
-        down = _f32(-self.config.altitude_m)
-        ms = self.time_boot_ms()
-        if msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
-            return self.heartbeat()
+        # The streamed kinds first, each reading only what it carries: a fleet builds
+        # about 50 of these a second per vehicle.
         if msg_id == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
-            return mavlink.MAVLink_local_position_ned_message(ms, north, east, down, vn, ve, 0.0)
+            north, east, vn, ve = self._kinematics()
+            return mavlink.MAVLink_local_position_ned_message(
+                self.time_boot_ms(), north, east, _f32(-self.config.altitude_m), vn, ve, 0.0)
         if msg_id == mavlink.MAVLINK_MSG_ID_ATTITUDE:
             return mavlink.MAVLink_attitude_message(
-                ms, 0.0, 0.0, _f32(self.yaw), 0.0, 0.0, _f32(self.yaw_rate)
+                self.time_boot_ms(), 0.0, 0.0, _f32(self.yaw), 0.0, 0.0, _f32(self.yaw_rate)
             )
+        if msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
+            return self.heartbeat()
         if msg_id == mavlink.MAVLINK_MSG_ID_SYS_STATUS:
             sensors = (
                 mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
@@ -596,6 +604,8 @@ class VehicleModel:
             )
             return mavlink.MAVLink_extended_sys_state_message(mavlink.MAV_VTOL_STATE_MC, landed)
         if msg_id == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
+            north, east, vn, ve = self._kinematics()
+            ms = self.time_boot_ms()
             lat, lon, alt = self.geodetic(north, east, self.config.altitude_m)
             hdg = _clamp_int(math.degrees(self.yaw) % 360.0 * 100.0, 0, 35999)
             return mavlink.MAVLink_global_position_int_message(
@@ -1011,11 +1021,16 @@ class VehicleEndpoint:
         return Inbound(self._pack(replies), bool(msgs))
 
     def _pack(self, msgs: list[Any]) -> list[bytes]:
+        mav = self._mav
         for msg in msgs:
             if msg is None:
                 continue
             try:
-                self._mav.send(msg)
+                frame = pack_message(mav, msg)  # the same bytes as mav.send, faster
+                if frame is None:
+                    mav.send(msg)
+                else:
+                    mav.file.write(frame)
             except (struct_error, ValueError, TypeError) as err:
                 self.model.counters["encode_errors"] += 1
                 log.warning(

@@ -1,0 +1,90 @@
+"""`codec.pack_message` packs the very frame pymavlink's `send` packs, for every kind.
+
+The fleet packs its telemetry (about 50 frames a second per vehicle) without
+pymavlink's header object. For any message of any MAVLink 2 kind without array
+fields, with any field values its types allow and any codec state (sequence
+number, signing or not, a signing timestamp ahead of or behind the wall clock),
+the bytes and the codec's state after it must be pymavlink's; a kind with arrays
+is left to pymavlink (None).
+"""
+
+from __future__ import annotations
+
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from pymavlink.dialects.v20 import common as mavlink
+
+from swarm.mavlink import codec
+from swarm.mavlink.codec import decode_datagram, new_codec, pack_message
+
+KEY = bytes(range(3, 35))
+PLAIN_KINDS = sorted((k for k in mavlink.mavlink_map.values() if not any(k.array_lengths)),
+                     key=lambda k: k.id)
+ARRAY_KINDS = sorted((k for k in mavlink.mavlink_map.values() if any(k.array_lengths)),
+                     key=lambda k: k.id)
+
+
+def _int(bits: int, signed: bool):
+    return st.integers(-(2 ** (bits - 1)), 2 ** (bits - 1) - 1) if signed else \
+        st.integers(0, 2**bits - 1)
+
+
+FIELD = {
+    "uint8_t": _int(8, False), "int8_t": _int(8, True), "uint16_t": _int(16, False),
+    "int16_t": _int(16, True), "uint32_t": _int(32, False), "int32_t": _int(32, True),
+    "uint64_t": _int(64, False), "int64_t": _int(64, True),
+    "float": st.floats(width=32, allow_nan=False), "double": st.floats(allow_nan=False),
+}
+
+
+@st.composite
+def messages(draw):
+    kind = draw(st.sampled_from(PLAIN_KINDS))
+    values = [draw(FIELD[t]) for t in kind.fieldtypes]  # declaration order, as __init__
+    return kind(*values)
+
+
+def _state(mav) -> tuple:
+    return (mav.seq, mav.signing.timestamp, mav.total_packets_sent, mav.total_bytes_sent)
+
+
+@settings(max_examples=600, deadline=None)
+@given(msg=messages(), seq=st.integers(0, 255), signed=st.booleans(),
+       sysid=st.integers(1, 255), timestamp_ahead=st.integers(-10**9, 10**9))
+def test_the_frame_and_the_codec_state_are_pymavlinks(msg, seq, signed, sysid,
+                                                      timestamp_ahead):
+    now = 600_000_000_000
+    ours, theirs = (new_codec(sysid, 1, KEY if signed else None) for _ in range(2))
+    for mav in (ours, theirs):
+        mav.seq = seq
+        mav.signing.timestamp = now + timestamp_ahead
+    original = codec.signing_timestamp_now
+    codec.signing_timestamp_now = lambda: now  # both read the same wall clock
+    try:
+        frame = pack_message(ours, msg)
+        theirs.send(msg)
+    finally:
+        codec.signing_timestamp_now = original
+    assert [frame] == theirs.file.take(), msg.get_type()
+    assert _state(ours) == _state(theirs)
+
+
+def test_kinds_with_arrays_are_left_to_pymavlink():
+    assert len(PLAIN_KINDS) > 50 and len(ARRAY_KINDS) > 50
+    msg = mavlink.MAVLink_statustext_message(4, b"hello", 0, 0)
+    assert pack_message(new_codec(1, 1), msg) is None
+
+
+def test_fleet_telemetry_decodes_on_the_agent_to_what_was_sent():
+    vehicle, agent = new_codec(7, 1, KEY), new_codec(7, 191, KEY)
+    sent = [mavlink.MAVLink_local_position_ned_message(1000 + k, 1.5 * k, -2.0, -10.0,
+                                                       0.25, -0.5, 0.0) for k in range(3)]
+    sent.append(mavlink.MAVLink_heartbeat_message(2, 12, 157, 393216, 4, 3))
+    frames = [pack_message(vehicle, m) for m in sent]
+    msgs, dropped = decode_datagram(agent, b"".join(frames))
+    assert not dropped
+    assert [m.get_type() for m in msgs] == ["LOCAL_POSITION_NED"] * 3 + ["HEARTBEAT"]
+    assert [(m.time_boot_ms, m.x, m.vy) for m in msgs[:3]] == [
+        (1000 + k, 1.5 * k, -0.5) for k in range(3)]
+    assert (msgs[3].custom_mode, msgs[3].base_mode) == (393216, 157)
+    assert [m.get_seq() for m in msgs] == [0, 1, 2, 3]
