@@ -331,5 +331,5 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-__all__ = ["CpuBudget", "compare", "gathering_figures", "machine_speed_s", "main",
+__all__ = ["CpuBudget", "compare", "gathering_figures", "machine_speed_s", "main", "plot",
            "print_report", "role_of", "run_scale"]

@@ -260,11 +260,94 @@ def _frame_decoder(mav: Any) -> Any:
     return parser
 
 
+def _accepts_signature(parser: Any, msgbuf: bytearray, msg_id: int, signed: bool,
+                       src_system: int, src_component: int) -> tuple[bool, bool]:
+    """(accepted, signature good) of a frame whose CRC is good, by pymavlink's rules and
+    counters (sig_count, goodsig_count, badsig_count, unsigned_count, reject_count) with
+    this module's check_signature, as pymavlink's decode decides them."""
+    signing = parser.signing
+    good = False
+    if signed:
+        signing.sig_count += 1
+    if signing.secret_key is None:
+        return True, good
+    accepted = False
+    if signed:
+        good = accepted = parser.check_signature(msgbuf, src_system, src_component)
+        if good:
+            signing.goodsig_count += 1
+        else:
+            signing.badsig_count += 1
+    if not accepted and signing.allow_unsigned_callback is not None:
+        accepted = signing.allow_unsigned_callback(parser, msg_id)
+        if accepted:
+            signing.unsigned_count += 1
+        else:
+            signing.reject_count += 1
+    return accepted, good
+
+
+def _decode_plain(parser: Any, data: bytes) -> Any:
+    """One whole MAVLink 2 frame of a kind without arrays, decoded as pymavlink's decode
+    does (the same message object, the same signing state and counters after, BAD_DATA
+    "Invalid signature" for a frame it would refuse so), or None for a frame pymavlink
+    must decode itself: an unknown id, a kind with arrays, a bad CRC (its error is the
+    reason). Nothing is changed before it answers None.
+
+    pymavlink's decode spends most of its time on the generic parts (a string check of
+    every field, slices and copies): an agent decodes 30-50 frames a second, a fleet 20
+    per vehicle."""
+    (_, mlen, incompat, compat, seq, src_system, src_component, id_low,
+     id_high) = _V2_HEADER.unpack_from(data)
+    msg_id = id_low | id_high << 16
+    kind = mavlink.mavlink_map.get(msg_id)
+    if kind is None:
+        return None
+    plain = _WITHOUT_ARRAYS.get(kind)
+    if plain is None:
+        plain = _WITHOUT_ARRAYS[kind] = not any(kind.array_lengths)
+    if not plain:
+        return None
+    end = 10 + mlen
+    crc = mavlink.x25crc(data[1:end])
+    crc.accumulate(_CRC_EXTRA_BYTES[kind.crc_extra])
+    received_crc = data[end] | data[end + 1] << 8
+    if crc.crc != received_crc:
+        return None
+    parser._frame_is_v1 = False
+    parser._signature_failed = False
+    msgbuf = bytearray(data)
+    signed = bool(incompat & mavlink.MAVLINK_IFLAG_SIGNED)
+    accepted, good = _accepts_signature(parser, msgbuf, msg_id, signed, src_system,
+                                        src_component)
+    if not accepted:
+        return mavlink.MAVLink_bad_data(bytearray(data), "Invalid signature")
+    unpacker = kind.unpacker
+    payload = data[10:end]
+    if len(payload) < unpacker.size:  # MAVLink 2 cut the trailing zeros
+        payload += bytes(unpacker.size - len(payload))
+    fields = unpacker.unpack(payload[:unpacker.size])
+    msg = kind(*[fields[i] for i in kind.orders])
+    msg._signed = good
+    if good:
+        msg._link_id = msgbuf[-13]
+    msg._msgbuf = msgbuf
+    msg._payload = msgbuf[6:end]  # (pymavlink's own offset)
+    msg._crc = received_crc
+    msg._header = mavlink.MAVLink_header(msg_id, incompat, compat, mlen, seq, src_system,
+                                         src_component)
+    return msg
+
+
 def _decode_frame(parser: Any, data: bytes) -> Any:
-    """One whole frame through pymavlink's decode, as its stream parser would hand it
-    over (a frame it refuses becomes BAD_DATA with the reason), without the byte-by-byte
-    framing and a parser built per datagram: about half the receive cost."""
+    """One whole frame decoded as pymavlink's stream parser would hand it over (a frame
+    it refuses becomes BAD_DATA with the reason), without the byte-by-byte framing and a
+    parser built per datagram, and for kinds without arrays without pymavlink's generic
+    decode (`_decode_plain`)."""
     try:
+        msg = _decode_plain(parser, data)
+        if msg is not None:
+            return msg
         return parser.decode(bytearray(data))
     except mavlink.MAVError as reason:
         return mavlink.MAVLink_bad_data(bytearray(data), reason.message)

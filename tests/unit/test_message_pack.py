@@ -1,21 +1,35 @@
-"""`codec.pack_message` packs the very frame pymavlink's `send` packs, for every kind.
+"""`codec.pack_message` packs the very frame pymavlink's `send` packs, and
+`codec._decode_plain` decodes a frame as pymavlink's `decode` does, for every kind.
 
 The fleet packs its telemetry (about 50 frames a second per vehicle) without
 pymavlink's header object. For any message of any MAVLink 2 kind without array
 fields, with any field values its types allow and any codec state (sequence
 number, signing or not, a signing timestamp ahead of or behind the wall clock),
 the bytes and the codec's state after it must be pymavlink's; a kind with arrays
-is left to pymavlink (None).
+is left to pymavlink (None). And whatever arrives (any such frame, signed with our
+key, another key or none, one byte of it changed, or sent twice), the decoded
+message, the BAD_DATA reason and every signing counter and replay timestamp
+after it must be pymavlink's.
 """
 
 from __future__ import annotations
 
-from hypothesis import given, settings
+import math
+
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink
 
 from swarm.mavlink import codec
-from swarm.mavlink.codec import decode_datagram, new_codec, pack_message
+from swarm.mavlink.codec import (
+    _Codec,
+    _decode_frame,
+    _frame_decoder,
+    _v2_frame_bounds,
+    decode_datagram,
+    new_codec,
+    pack_message,
+)
 
 KEY = bytes(range(3, 35))
 PLAIN_KINDS = sorted((k for k in mavlink.mavlink_map.values() if not any(k.array_lengths)),
@@ -88,3 +102,53 @@ def test_fleet_telemetry_decodes_on_the_agent_to_what_was_sent():
         (1000 + k, 1.5 * k, -0.5) for k in range(3)]
     assert (msgs[3].custom_mode, msgs[3].base_mode) == (393216, 157)
     assert [m.get_seq() for m in msgs] == [0, 1, 2, 3]
+
+
+def _pymavlinks_decode(parser, data: bytes):
+    """The frame through pymavlink's own decode (this module's signature check), its
+    refusals as BAD_DATA, as _decode_frame reports them."""
+    try:
+        return _Codec.decode(parser, bytearray(data))
+    except mavlink.MAVError as reason:
+        return mavlink.MAVLink_bad_data(bytearray(data), reason.message)
+
+
+def _outcome(msg) -> tuple:
+    def plain(value):
+        if isinstance(value, float) and math.isnan(value):
+            return "nan"
+        if isinstance(value, mavlink.MAVLink_header):
+            return sorted(vars(value).items())
+        return value
+    fields = sorted((k, plain(v)) for k, v in vars(msg).items())
+    return msg.get_type(), fields
+
+
+def _signing_state(parser) -> tuple:
+    s = parser.signing
+    return (s.sig_count, s.goodsig_count, s.badsig_count, s.unsigned_count, s.reject_count,
+            s.timestamp, dict(s.stream_timestamps), dict(getattr(s, "rejections", {})))
+
+
+@settings(max_examples=800, deadline=None)
+@given(msg=messages(), sender_key=st.sampled_from([KEY, bytes(32), None]),
+       receiver_keyed=st.booleans(), flip=st.none() | st.tuples(st.integers(0, 400),
+                                                                st.integers(1, 255)),
+       twice=st.booleans())
+def test_a_frame_decodes_as_pymavlink_decodes_it(msg, sender_key, receiver_keyed, flip,
+                                                  twice):
+    sender = new_codec(9, 1, sender_key)
+    frame = bytearray(pack_message(sender, msg))
+    if flip is not None:
+        index, mask = flip
+        assume(index < len(frame))
+        frame[index] ^= mask
+    frame = bytes(frame)
+    assume(_v2_frame_bounds(frame) == [(0, len(frame))])  # what reaches _decode_frame
+    ours, theirs = (_frame_decoder(new_codec(255, 190, KEY if receiver_keyed else None))
+                    for _ in range(2))
+    theirs.signing.timestamp = ours.signing.timestamp  # made a few microseconds apart
+    for _ in range(2 if twice else 1):  # the second time is a replay
+        assert _outcome(_decode_frame(ours, frame)) == _outcome(
+            _pymavlinks_decode(theirs, frame))
+        assert _signing_state(ours) == _signing_state(theirs)
