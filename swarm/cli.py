@@ -124,7 +124,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser(
         "bench", help="benchmarks: core (default), search, system, scale, soak",
         description="core: plume step time per filament at 100/1000/10000 filaments, sample "
-        "throughput, simulator agent-steps/s at 4/64/1024 agents. search: localization "
+        "throughput, simulator agent-steps/s at 4/64/1024 agents, a vehicle fleet's MAVLink "
+        "work per sim second (1 and 64 vehicles, no sockets). search: localization "
         "benchmark of the paper's method against baselines (`swarm bench search --help`). "
         "system: Zenoh latency, control-loop jitter, CPU/memory per process, largest swarm "
         "(`swarm bench system --help`). scale: a swarm of processes (default 64 agents) "

@@ -1,4 +1,5 @@
-"""Core benchmarks (`swarm bench`): plume step and sampling, simulator throughput.
+"""Core benchmarks (`swarm bench`): plume step and sampling, simulator throughput, and
+the vehicle fleet's MAVLink work per vehicle (no sockets).
 
 Prints figures; asserts nothing. Compare ratios within one run: these machines
 are shared and noisy.
@@ -82,6 +83,51 @@ def simulator_rows(sizes=(4, 64, 1024), duration_s: float = 5.0) -> list[dict]:
     return rows
 
 
+def fleet_rows(sizes=(1, 64), sim_s: float = 5.0, setpoint_hz: float = 20.0) -> list[dict]:
+    """CPU ms per sim second of a vehicle fleet's work without its sockets: n signed
+    vehicles on one FleetPhysics at the scenario default 200 Hz, their telemetry at
+    its default rates (about 50 frames/s each), and setpoint_hz signed setpoints/s
+    into each, packed by an agent's codec. Split: physics, telemetry out (due checks,
+    messages, packing, signing), setpoints in (decode, signature, handling)."""
+    from swarm.mavlink.codec import new_codec, pack_velocity_setpoint
+    from swarm.mavlink.physics import FleetPhysics
+    from swarm.mavlink.vehicle import VehicleConfig, VehicleEndpoint
+
+    key = bytes(range(32))
+    rows = []
+    for n in sizes:
+        configs = [VehicleConfig(agent_id=i, signing_key=key.hex(), start=(float(i), 0.0))
+                   for i in range(1, n + 1)]
+        physics = FleetPhysics(configs[0].dynamics, configs[0].physics_hz, 0.0)
+        vehicles = [VehicleEndpoint(c, 0.0, physics) for c in configs]
+        agents = [new_codec(c.agent_id, 191, key) for c in configs]
+        every = max(1, round(configs[0].physics_hz / setpoint_hz))
+        cpu = {"physics": 0.0, "telemetry": 0.0, "setpoints": 0.0}
+        frames = 0
+        for k in range(1, int(sim_s * configs[0].physics_hz) + 1):
+            now = k * physics.dt
+            c0 = time.process_time()
+            physics.advance(now)
+            c1 = time.process_time()
+            for v in vehicles:
+                if v.due(now):
+                    frames += len(v.tick(now))
+            c2 = time.process_time()
+            cpu["physics"] += c1 - c0
+            cpu["telemetry"] += c2 - c1
+            if k % every == 0:
+                for v, agent in zip(vehicles, agents, strict=True):
+                    v.receive(pack_velocity_setpoint(agent, int(now * 1e3), v.model.sysid, 1,
+                                                     1, 3527, 0.1, 0.2, 0.0), now)
+                cpu["setpoints"] += time.process_time() - c2
+        ms = {k: 1e3 * v / sim_s for k, v in cpu.items()}
+        rows.append({"vehicles": n, "ms_per_sim_s": sum(ms.values()),
+                     **{f"{k}_ms": v for k, v in ms.items()},
+                     "frames_per_s_each": frames / sim_s / n,
+                     "setpoints_accepted": sum(v.counters["setpoints"] for v in vehicles)})
+    return rows
+
+
 def print_core_bench() -> None:
     print("plume model (filament step, vectorised; sampling = points x filaments)")
     print(f"{'filaments':>10} {'step (us)':>12} {'ns/filament':>12} {'samples/s':>14}")
@@ -93,6 +139,15 @@ def print_core_bench() -> None:
     for r in simulator_rows():
         print(f"{r['agents']:>7} {r['inverse']:>12} {r['wall_s']:>9.2f} "
               f"{r['agent_steps_per_s']:>14.3e} {r['realtime_factor']:>11.1f}", flush=True)
+    print("\nvehicle fleet without sockets (signed, 200 Hz physics, default telemetry rates, "
+          "20 setpoints/s each; CPU ms per sim s)")
+    print(f"{'vehicles':>8} {'whole':>8} {'per vehicle':>12} {'physics':>8} {'telemetry':>10} "
+          f"{'setpoints':>10} {'frames/s each':>14}")
+    for r in fleet_rows():
+        print(f"{r['vehicles']:>8} {r['ms_per_sim_s']:>8.1f} "
+              f"{r['ms_per_sim_s'] / r['vehicles']:>12.2f} {r['physics_ms']:>8.1f} "
+              f"{r['telemetry_ms']:>10.1f} {r['setpoints_ms']:>10.1f} "
+              f"{r['frames_per_s_each']:>14.0f}", flush=True)
 
 
-__all__ = ["plume_rows", "print_core_bench", "simulator_rows"]
+__all__ = ["fleet_rows", "plume_rows", "print_core_bench", "simulator_rows"]
