@@ -16,11 +16,11 @@ from __future__ import annotations
 
 import math
 
+from codec_twins import codec_state, twin_codecs
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink
 
-from swarm.mavlink import codec
 from swarm.mavlink.codec import (
     _Codec,
     _decode_frame,
@@ -58,29 +58,16 @@ def messages(draw):
     return kind(*values)
 
 
-def _state(mav) -> tuple:
-    return (mav.seq, mav.signing.timestamp, mav.total_packets_sent, mav.total_bytes_sent)
-
-
 @settings(max_examples=600, deadline=None)
 @given(msg=messages(), seq=st.integers(0, 255), signed=st.booleans(),
        sysid=st.integers(1, 255), timestamp_ahead=st.integers(-10**9, 10**9))
 def test_the_frame_and_the_codec_state_are_pymavlinks(msg, seq, signed, sysid,
                                                       timestamp_ahead):
-    now = 600_000_000_000
-    ours, theirs = (new_codec(sysid, 1, KEY if signed else None) for _ in range(2))
-    for mav in (ours, theirs):
-        mav.seq = seq
-        mav.signing.timestamp = now + timestamp_ahead
-    original = codec.signing_timestamp_now
-    codec.signing_timestamp_now = lambda: now  # both read the same wall clock
-    try:
+    with twin_codecs(sysid, 1, KEY if signed else None, seq, timestamp_ahead) as (ours, theirs):
         frame = pack_message(ours, msg)
         theirs.send(msg)
-    finally:
-        codec.signing_timestamp_now = original
     assert [frame] == theirs.file.take(), msg.get_type()
-    assert _state(ours) == _state(theirs)
+    assert codec_state(ours) == codec_state(theirs)
 
 
 def test_kinds_with_arrays_are_left_to_pymavlink():

@@ -11,19 +11,15 @@ from __future__ import annotations
 
 import struct
 
+from codec_twins import codec_state, twin_codecs
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink
 
-from swarm.mavlink import codec
 from swarm.mavlink.codec import decode_datagram, new_codec, pack_velocity_setpoint
 
 KEY = bytes(range(7, 39))
 float32 = st.floats(width=32, allow_nan=False, allow_infinity=False)
-
-
-def _state(mav) -> tuple:
-    return (mav.seq, mav.signing.timestamp, mav.total_packets_sent, mav.total_bytes_sent)
 
 
 @settings(max_examples=400, deadline=None)
@@ -33,23 +29,15 @@ def _state(mav) -> tuple:
        timestamp_ahead=st.integers(-10**9, 10**9))
 def test_the_frame_and_the_codec_state_are_pymavlinks(vx, vy, yaw, mask, target, boot_ms,
                                                       seq, signed, timestamp_ahead):
-    now = 600_000_000_000
-    ours, theirs = (new_codec(target or 1, 191, KEY if signed else None) for _ in range(2))
-    for mav in (ours, theirs):
-        mav.seq = seq
-        mav.signing.timestamp = now + timestamp_ahead
-    original = codec.signing_timestamp_now
-    codec.signing_timestamp_now = lambda: now  # both read the same wall clock
-    try:
+    with twin_codecs(target or 1, 191, KEY if signed else None, seq,
+                     timestamp_ahead) as (ours, theirs):
         frame = pack_velocity_setpoint(ours, boot_ms, target, 1, mavlink.MAV_FRAME_LOCAL_NED,
                                        mask, vx, vy, yaw)
         theirs.send(mavlink.MAVLink_set_position_target_local_ned_message(
             boot_ms, target, 1, mavlink.MAV_FRAME_LOCAL_NED, mask, 0.0, 0.0, 0.0, vx, vy, 0.0,
             0.0, 0.0, 0.0, yaw, 0.0))
-    finally:
-        codec.signing_timestamp_now = original
     assert [frame] == theirs.file.take()
-    assert _state(ours) == _state(theirs)
+    assert codec_state(ours) == codec_state(theirs)
 
 
 def test_a_signed_setpoint_decodes_on_the_vehicle_to_what_was_sent():
