@@ -229,9 +229,11 @@ def _fly(sc, config, clock, transport, vehicle, stop, rng) -> int:
     heard: set[int] = set()
     sensor_ok: bool | None = None
     overruns = 0
-    # Sim s of the first and of the latest overruns (MAX_OVERRUN_TIMES of each).
-    first_overruns: list[float] = []
-    latest_overruns: deque[float] = deque(maxlen=MAX_OVERRUN_TIMES)
+    # Sim s of the first and of the latest overruns (MAX_OVERRUN_TIMES of each). Ticks past
+    # the scenario's end overrun while a launched swarm is being stopped: counted apart.
+    overruns_after_end = 0
+    first_overrun_times: list[float] = []
+    latest_overrun_times: deque[float] = deque(maxlen=MAX_OVERRUN_TIMES)
     t_report = 0.0
     last_drops: dict[str, int] = {}
     lateness = BoundedStats()  # wall s each tick woke after its schedule
@@ -352,14 +354,17 @@ def _fly(sc, config, clock, transport, vehicle, stop, rng) -> int:
             seq += 1
             t_next += period
             if t_next < clock.now():
-                # A tick told to stop while it ran is the run's end, not a control overrun:
-                # a whole swarm stopping at once takes the CPU from the ticks still running.
-                if not stop.is_set():
+                # A tick past the scenario's end, or told to stop while it ran, is the run's
+                # end, not a control overrun: a whole swarm stopping at once takes the CPU
+                # from the ticks still running.
+                if t >= sc.duration_s:
+                    overruns_after_end += 1
+                elif not stop.is_set():
                     overruns += 1
-                    if len(first_overruns) < MAX_OVERRUN_TIMES:
-                        first_overruns.append(round(t, 3))
+                    if len(first_overrun_times) < MAX_OVERRUN_TIMES:
+                        first_overrun_times.append(round(t, 3))
                     else:
-                        latest_overruns.append(round(t, 3))
+                        latest_overrun_times.append(round(t, 3))
                 t_next = next_tick(clock.now(), period, phase)
     finally:
         vehicle_lost = vehicle_lost or (
@@ -370,7 +375,8 @@ def _fly(sc, config, clock, transport, vehicle, stop, rng) -> int:
         if config.stats_file:
             _write_stats(config.stats_file, sc, lateness, overruns, wall_start, cpu_start,
                          list(transport.state_latencies), config.time_scale, publish_lag,
-                         list(transport.put_latencies), first_overruns + list(latest_overruns))
+                         list(transport.put_latencies),
+                         first_overrun_times + list(latest_overrun_times), overruns_after_end)
         # A lost vehicle would only time out each command (seconds apiece).
         actions = () if vehicle_lost else (vehicle.hold, lambda: vehicle.disarm(force=True))
         for action in actions:
@@ -433,14 +439,15 @@ def _hold_still(vehicle) -> None:
 
 def _write_stats(path, sc, lateness: BoundedStats, overruns, wall_start, cpu_start,
                  latencies, scale, publish_lag: BoundedStats, put_latencies=(),
-                 overrun_times=()):
+                 overrun_times=(), overruns_after_end: int = 0):
     """Loop timing, CPU and memory of this process, neighbour-state latency (JSON).
 
     publish_lag: sim s from each tick's stamp to its state's put (the sender's share
     of a neighbour's latency); put_latencies: wall s from a neighbour's put to its
     acceptance here (the network's and this receiver's share); overrun_times: sim s of
     the ticks that overran (the first and the latest MAX_OVERRUN_TIMES), to tell a
-    start-up's overruns from the steady run's."""
+    start-up's overruns from the steady run's; overruns_after_end: ticks at or past the
+    scenario's duration that overran (not in overruns)."""
     import json
     import resource
 
@@ -457,6 +464,7 @@ def _write_stats(path, sc, lateness: BoundedStats, overruns, wall_start, cpu_sta
         "jitter_ms_max": lateness.max * 1e3,
         "overruns": overruns,
         "overrun_times_s": list(overrun_times),
+        "overruns_after_end": overruns_after_end,
         "cpu_fraction": (time.process_time() - cpu_start) / wall if wall > 0 else 0.0,
         "max_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
         "neighbour_latency_ms_p50": float(np.percentile(lat, 50)) if lat.size else None,

@@ -385,6 +385,8 @@ def launch(scenario_name: str, out_dir: Path, time_scale: float = 1.0,
         "agent_overruns": {str(i): s.get("overruns") for i, s in loops.items()},
         "agent_overrun_times_s": {str(i): s["overrun_times_s"] for i, s in loops.items()
                                   if s.get("overrun_times_s")},
+        "agent_overruns_after_end": sum(int(s.get("overruns_after_end") or 0)
+                                        for s in loops.values()),
         "agent_jitter_ms_p99": {str(i): s.get("jitter_ms_p99") for i, s in loops.items()},
         "secure": not insecure, "restart_policy": restart,
         "deaths": public_deaths(supervisor.deaths),

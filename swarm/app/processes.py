@@ -107,7 +107,7 @@ class ProcessGroup:
         self.procs: dict[str, subprocess.Popen] = {}
         self.exit_codes: dict[str, int | None] = {}
         self._commands: dict[str, tuple[list[str], dict | None, int]] = {}
-        self._interrupted: dict[str, int] = {}  # name -> pid sent SIGINT
+        self._interrupted: dict[str, subprocess.Popen] = {}  # name -> the process signalled
 
     def start(self, name: str, args: list[str], env: dict | None = None,
               append: bool = False, nice: int = 0) -> subprocess.Popen:
@@ -140,9 +140,9 @@ class ProcessGroup:
         is gone, while it exits, would kill it with the signal instead of its exit code."""
         for n in names:
             p = self.procs.get(n)
-            if p is not None and p.poll() is None and self._interrupted.get(n) != p.pid:
+            if p is not None and p.poll() is None and self._interrupted.get(n) is not p:
                 p.send_signal(signal.SIGINT)
-                self._interrupted[n] = p.pid
+                self._interrupted[n] = p
 
     def stop(self, names: list[str], timeout_s: float = 10.0) -> None:
         self.interrupt(names)

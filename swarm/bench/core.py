@@ -1,5 +1,6 @@
-"""Core benchmarks (`swarm bench`): plume step and sampling, simulator throughput, and
-the vehicle fleet's MAVLink work per vehicle (no sockets).
+"""Core benchmarks (`swarm bench`): plume step and sampling, simulator throughput, the
+vehicle fleet's MAVLink work per vehicle (no sockets), and an agent tick's parts hot
+and cold.
 
 Prints figures; asserts nothing. Compare ratios within one run: these machines
 are shared and noisy.
@@ -128,6 +129,67 @@ def fleet_rows(sizes=(1, 64), sim_s: float = 5.0, setpoint_hz: float = 20.0) -> 
     return rows
 
 
+def _cpu_per_call_us(fn, calls: int, period_s: float = 0.0) -> float:
+    """CPU us per call of fn, each call period_s after the last (0: back to back)."""
+    start = time.process_time()
+    for _ in range(calls):
+        fn()
+        if period_s:
+            time.sleep(period_s)
+    return (time.process_time() - start) / calls * 1e6
+
+
+def tick_rows(period_s: float = 0.05, cold_calls: int = 100, hot_calls: int = 2000) -> list[dict]:
+    """CPU us of each pure part of an agent's tick (scale-consensus, a signed link), called
+    back to back (hot) and once every period_s as an agent calls it (cold, the wake-up of
+    a bare sleep of period_s taken out): a process that sleeps between ticks finds its
+    caches cold, and the cold figure is what an agent pays."""
+    from pymavlink.dialects.v20 import common as mavlink
+
+    from swarm.app.scenarios import load_scenario
+    from swarm.mavlink.codec import decode_datagram, new_codec, pack_velocity_setpoint
+    from swarm.net.messages import AgentState, decode
+    from swarm.runtime import agent_logic
+
+    sc = load_scenario("scale-consensus", agents=8)
+    rng = np.random.default_rng(0)
+    aid, position = 3, np.array([1.0, 2.0])
+    memory = agent_logic.initial_memory(sc, aid, position, rng)
+    heard = {}
+    for j in memory.context.heard_ids:
+        mj = agent_logic.initial_memory(sc, j, position, rng)
+        mj, _ = agent_logic.control_step(sc, j, mj, 1.0, position, {})
+        heard[j] = decode(AgentState, agent_logic.state_payload(sc, j, mj, 5, 1.0, position),
+                          j, key_agent_id=j)
+    stepped, _ = agent_logic.control_step(sc, aid, memory, 1.0, position, heard)
+    payload = agent_logic.state_payload(sc, aid, stepped, 5, 1.0, position)
+    key = bytes(range(32))
+    vehicle, agent = new_codec(aid, 1, key), new_codec(aid, 191, key)
+    datagrams = []
+    for k in range(cold_calls + hot_calls + 2):
+        vehicle.send(mavlink.MAVLink_local_position_ned_message(k, 1.0, 2.0, -3.0, 0.1, 0.2,
+                                                                0.0))
+        datagrams.append(b"".join(vehicle.file.take()))
+    telemetry = iter(datagrams)
+    wanted = frozenset({mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED})
+    parts = {
+        "control step": lambda: agent_logic.control_step(sc, aid, memory, 1.0, position, heard),
+        "state payload": lambda: agent_logic.state_payload(sc, aid, stepped, 5, 1.0, position),
+        "telemetry datagram decode": lambda: decode_datagram(agent, next(telemetry), wanted),
+        "setpoint pack": lambda: pack_velocity_setpoint(agent, 1000, aid, 1, 1, 3527, 0.1,
+                                                        0.2, 0.0),
+        "a received state's decode": lambda: decode(AgentState, payload, aid,
+                                                    key_agent_id=aid),
+    }
+    wake = _cpu_per_call_us(lambda: None, cold_calls, period_s)
+    rows = []
+    for name, fn in parts.items():
+        cold = _cpu_per_call_us(fn, cold_calls, period_s) - wake
+        hot = _cpu_per_call_us(fn, hot_calls)
+        rows.append({"part": name, "hot_us": hot, "cold_us": cold, "wake_us": wake})
+    return rows
+
+
 def print_core_bench() -> None:
     print("plume model (filament step, vectorised; sampling = points x filaments)")
     print(f"{'filaments':>10} {'step (us)':>12} {'ns/filament':>12} {'samples/s':>14}")
@@ -148,6 +210,15 @@ def print_core_bench() -> None:
               f"{r['ms_per_sim_s'] / r['vehicles']:>12.2f} {r['physics_ms']:>8.1f} "
               f"{r['telemetry_ms']:>10.1f} {r['setpoints_ms']:>10.1f} "
               f"{r['frames_per_s_each']:>14.0f}", flush=True)
+    print("\nan agent tick's pure parts (scale-consensus, signed link): CPU per call back to "
+          "back (hot) and once every 50 ms as an agent runs them (cold, a bare sleep's "
+          "wake-up taken out)")
+    print(f"{'part':>28} {'hot (us)':>9} {'cold (us)':>10} {'cold/hot':>9}")
+    rows = tick_rows()
+    for r in rows:
+        print(f"{r['part']:>28} {r['hot_us']:>9.1f} {r['cold_us']:>10.1f} "
+              f"{r['cold_us'] / r['hot_us']:>9.1f}", flush=True)
+    print(f"{'(a bare 50 ms sleep wakes for':>28} {rows[0]['wake_us']:.0f} us)")
 
 
-__all__ = ["fleet_rows", "plume_rows", "print_core_bench", "simulator_rows"]
+__all__ = ["fleet_rows", "plume_rows", "print_core_bench", "simulator_rows", "tick_rows"]

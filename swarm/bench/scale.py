@@ -42,12 +42,17 @@ TARGET_RATIO = 2.0  # issue 9: within 2x of the batch's final error and time to 
 
 def gathering_figures(times: np.ndarray, positions: np.ndarray, references: np.ndarray,
                       offsets: np.ndarray, source: np.ndarray, theta: float,
-                      radius: float, window_s: float = WINDOW_S) -> dict:
+                      radius: float, window_s: float = WINDOW_S,
+                      keep: np.ndarray | None = None) -> dict:
     """How a run gathered. times (T,) s; positions, references (T, N, 2) m; offsets (N, 2)
-    m; source (2,) m; radius m. The farthest agent's tracking error at the end
+    m; source (2,) m; radius m; keep (N,) bool: the agents counted (a run's survivors, as
+    summary.json counts them; None: all). The farthest agent's tracking error at the end
     (``final_m``, as summary.json's final_tracking_error_m) and over the last window_s
-    (median, p90, max), the rms of every agent's error over that window, and the first
-    time every agent was within radius of the source (None if never)."""
+    (median, p90, max), the rms of every agent's error over that window, the first time
+    every agent was within radius of the source (None if never), and ``agents``, how
+    many were counted."""
+    if keep is not None:
+        positions, references, offsets = positions[:, keep], references[:, keep], offsets[keep]
     summary = summarize(times, positions, references, np.zeros_like(positions), offsets,
                         source, theta, radius)
     tracking = np.linalg.norm(positions - references - offsets[None], axis=-1)  # (T, N)
@@ -60,6 +65,7 @@ def gathering_figures(times: np.ndarray, positions: np.ndarray, references: np.n
         "window_max_m": float(worst[tail].max()),
         "window_rms_m": float(np.sqrt(np.mean(tracking[tail] ** 2))),
         "first_all_within_radius_s": summary["first_time_all_within_radius_s"],
+        "agents": int(positions.shape[1]),
     }
 
 
@@ -72,7 +78,7 @@ def _ratio(a: float | None, b: float | None) -> float | None:
 def compare(batch: dict, processes: dict, overruns: int, dead_at_end: list) -> dict:
     """Ratios processes / batch of `gathering_figures`, and issue 9's checks (None where a
     figure is missing: a run that never gathered has no time to the radius)."""
-    ratios = {key: _ratio(processes[key], batch[key]) for key in batch}
+    ratios = {key: _ratio(processes[key], batch[key]) for key in batch if key != "agents"}
     time_ratio = ratios["first_all_within_radius_s"]
     return {
         "ratios": ratios,
@@ -115,7 +121,7 @@ def _children_cpu(parent: int) -> dict[int, tuple[str, float]]:
     return out
 
 
-class CpuBudget:
+class CpuShares:
     """CPU share of each kind of process between two instants (wall), sampled on a thread.
 
     The launcher and its recorder run in this process: they are 'launcher (recorder)'."""
@@ -129,7 +135,8 @@ class CpuBudget:
 
     def start(self, launch_json: Path, from_s: float, to_s: float) -> None:
         """Sample from wall epoch + from_s to epoch + to_s; the epoch is read from the
-        launch's launch.json once it appears."""
+        launch's launch.json once one written by this launch appears (its epoch, the
+        launch's t = 0, is after this call)."""
         self._thread = threading.Thread(target=self._run, args=(launch_json, from_s, to_s),
                                         daemon=True)
         self._thread.start()
@@ -143,12 +150,15 @@ class CpuBudget:
         return not self._stop.wait(max(0.0, wall - time.time()))
 
     def _run(self, launch_json: Path, from_s: float, to_s: float) -> None:
+        started = time.time()
         epoch = None
         while epoch is None and not self._stop.wait(0.5):
             try:
                 epoch = float(json.loads(launch_json.read_text())["epoch"])
             except (OSError, ValueError, KeyError, TypeError):
                 continue
+            if epoch < started:  # an earlier run's file in the same --out: not this launch
+                epoch = None
         if epoch is None or not self._wait_until(epoch + from_s):
             return
         me = os.getpid()
@@ -173,6 +183,17 @@ def machine_speed_s() -> float:
     start = time.process_time()
     sum(range(10**7))
     return time.process_time() - start
+
+
+def _json_safe(value):
+    """value with every non-finite float as None (JSON has no NaN)."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_safe(v) for v in value]
+    return value
 
 
 def _fmt(value: float | None, unit: str = "", digits: int = 3) -> str:
@@ -204,20 +225,21 @@ def run_scale(scenario: str, agents: int | None, duration_s: float | None, out: 
     """Launch the swarm of processes and simulate the batch on the same scenario; the
     figures of both, their comparison, overruns, deaths and the CPU budget (scale.json)."""
     from swarm.app.launcher import launch
+    from swarm.app.rundir import require_writable
     from swarm.app.scenarios import load_scenario
     from swarm.sim.simulator import simulate
 
     sc = load_scenario(scenario, agents=agents, duration_s=duration_s)
-    out.mkdir(parents=True, exist_ok=True)
+    require_writable(out)
     speed = machine_speed_s()
     print(f"{sc.name}: {sc.n_agents} agents, {sc.duration_s:g} s at {sc.rates.control_hz:g} Hz "
           f"control; machine: sum(range(10**7)) takes {speed:.3f} s of CPU", flush=True)
     batch_run = simulate(sc)
     batch = gathering_figures(batch_run.times, batch_run.positions, batch_run.references,
                               batch_run.offsets, batch_run.source, sc.theta,
-                              sc.success_radius_m, window_s)
+                              sc.success_radius_m, window_s, batch_run.survivors)
     print("batch simulated; launching the processes (real time)", flush=True)
-    budget = CpuBudget()
+    budget = CpuShares()
     run_dir = out / "launch"
     budget.start(run_dir / "launch.json", 0.25 * sc.duration_s, 0.9 * sc.duration_s)
     try:
@@ -227,8 +249,9 @@ def run_scale(scenario: str, agents: int | None, duration_s: float | None, out: 
         budget.stop()
     procs = gathering_figures(result.times, result.positions, result.references,
                               result.offsets, result.source, sc.theta, sc.success_radius_m,
-                              window_s)
+                              window_s, result.survivors)
     overruns = sum(int(v or 0) for v in summary.get("agent_overruns", {}).values())
+    after_end = int(summary.get("agent_overruns_after_end") or 0)
     times = sorted(t for ts in summary.get("agent_overrun_times_s", {}).values() for t in ts)
     dead = list(summary.get("dead_at_end", []))
     report = {
@@ -237,12 +260,13 @@ def run_scale(scenario: str, agents: int | None, duration_s: float | None, out: 
         "machine_sum_range_1e7_cpu_s": speed,
         "batch": batch, "processes": procs,
         "comparison": compare(batch, procs, overruns, dead),
-        "overruns": overruns, "overrun_times_s": times,
+        "overruns": overruns, "overrun_times_s": times, "overruns_after_end": after_end,
         "deaths": summary.get("deaths", []), "dead_at_end": dead,
         "cpu_share": budget.shares, "cpu_processes": budget.counts,
         "cpu_window_s": budget.window_s, "run_dir": str(run_dir),
     }
-    (out / "scale.json").write_text(json.dumps(report, indent=2))
+    (out / "scale.json").write_text(json.dumps(_json_safe(report), indent=2,
+                                               allow_nan=False))
     tb = batch_run.times
     tp = result.times
     plot(tb, np.linalg.norm(batch_run.positions - batch_run.references
@@ -272,10 +296,13 @@ def print_report(r: dict) -> None:
               f"{_fmt(ratios[key], 'x', 2):>7s}")
     early = sum(1 for t in r["overrun_times_s"] if t < 2.0)
     print(f"control overruns: {r['overruns']} (times kept: {len(r['overrun_times_s'])}, "
-          f"{early} of them in the first 2 s)")
-    print(f"deaths: {len(r['deaths'])}, dead at the end: {r['dead_at_end'] or 'none'}")
+          f"{early} of them in the first 2 s); {r['overruns_after_end']} more after the "
+          "run's end, while the swarm was stopped (not counted)")
+    print(f"deaths: {len(r['deaths'])}, dead at the end: {r['dead_at_end'] or 'none'}; "
+          f"agents counted (survivors): {p['agents']} of {r['agents']}")
     if r["cpu_share"]:
         total = sum(r["cpu_share"].values())
+        cores = os.cpu_count() or 1
         parts = ", ".join(f"{role} {100 * share:.1f} %"
                           + (f" ({r['cpu_processes'][role]} x "
                              f"{100 * share / r['cpu_processes'][role]:.2f} %)"
@@ -283,7 +310,7 @@ def print_report(r: dict) -> None:
                           for role, share in sorted(r["cpu_share"].items(),
                                                     key=lambda kv: -kv[1]))
         print(f"CPU over {r['cpu_window_s']:.0f} s of the steady run, of one core: {parts}; "
-              f"in all {100 * total:.0f} % of {os.cpu_count()} cores' {100 * os.cpu_count()} %")
+              f"in all {100 * total:.0f} % of {cores} cores' {100 * cores} %")
     verdict = [
         ("final error within 2x of the batch's", c["final_within_target"]),
         ("(median over the window within 2x)", c["window_median_within_target"]),
@@ -331,5 +358,5 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-__all__ = ["CpuBudget", "compare", "gathering_figures", "machine_speed_s", "main", "plot",
+__all__ = ["CpuShares", "compare", "gathering_figures", "machine_speed_s", "main", "plot",
            "print_report", "role_of", "run_scale"]

@@ -160,6 +160,12 @@ _SETPOINT_CRC_EXTRA = mavlink.MAVLink_set_position_target_local_ned_message.crc_
 _SIGNING_TAIL = struct.Struct("<BQ")
 
 
+_CRC_EXTRA_BYTES = [bytes([b]) for b in range(256)]
+# The kinds whose fields are all scalars: packed and read here by their own struct.
+_PLAIN_KINDS = frozenset(kind for kind in mavlink.mavlink_map.values()
+                         if not any(kind.array_lengths))
+
+
 def pack_payload(mav: Any, msg_id: int, crc_extra: int, payload: bytes) -> bytes:
     """One MAVLink 2 frame of a packed payload from codec mav, as ``mav.send`` packs it.
 
@@ -189,9 +195,6 @@ def pack_payload(mav: Any, msg_id: int, crc_extra: int, payload: bytes) -> bytes
     return bytes(frame)
 
 
-_CRC_EXTRA_BYTES = [bytes([b]) for b in range(256)]
-
-
 def pack_velocity_setpoint(mav: Any, time_boot_ms: int, target_system: int,
                            target_component: int, coordinate_frame: int, type_mask: int,
                            vx: float, vy: float, yaw: float) -> bytes:
@@ -205,9 +208,6 @@ def pack_velocity_setpoint(mav: Any, time_boot_ms: int, target_system: int,
         target_system, target_component, coordinate_frame))
 
 
-_WITHOUT_ARRAYS: dict[type, bool] = {}
-
-
 def pack_message(mav: Any, msg: Any) -> bytes | None:
     """pymavlink message msg as one frame from codec mav, as ``mav.send`` packs it (the
     same bytes and codec state after, see `pack_payload`); None for a kind with array
@@ -218,10 +218,7 @@ def pack_message(mav: Any, msg: Any) -> bytes | None:
     vehicle, and pymavlink's packing was a third of their cost.
     """
     kind = type(msg)
-    plain = _WITHOUT_ARRAYS.get(kind)
-    if plain is None:
-        plain = _WITHOUT_ARRAYS[kind] = not any(kind.array_lengths)
-    if not plain:
+    if kind not in _PLAIN_KINDS:
         return None
     payload = kind.unpacker.pack(*[getattr(msg, name) for name in kind.ordered_fieldnames])
     return pack_payload(mav, kind.id, kind.crc_extra, payload)
@@ -291,24 +288,24 @@ def _decode_plain(parser: Any, data: bytes) -> Any:
     """One whole MAVLink 2 frame of a kind without arrays, decoded as pymavlink's decode
     does (the same message object, the same signing state and counters after, BAD_DATA
     "Invalid signature" for a frame it would refuse so), or None for a frame pymavlink
-    must decode itself: an unknown id, a kind with arrays, a bad CRC (its error is the
-    reason). Nothing is changed before it answers None.
+    must decode itself: an unknown id, a kind with arrays, a length that is not the
+    header's, a bad CRC (its error is the reason). Nothing is changed before it answers
+    None.
 
     pymavlink's decode spends most of its time on the generic parts (a string check of
     every field, slices and copies): an agent decodes 30-50 frames a second, a fleet 20
     per vehicle."""
+    if len(data) < 12:
+        return None
     (_, mlen, incompat, compat, seq, src_system, src_component, id_low,
      id_high) = _V2_HEADER.unpack_from(data)
     msg_id = id_low | id_high << 16
     kind = mavlink.mavlink_map.get(msg_id)
-    if kind is None:
-        return None
-    plain = _WITHOUT_ARRAYS.get(kind)
-    if plain is None:
-        plain = _WITHOUT_ARRAYS[kind] = not any(kind.array_lengths)
-    if not plain:
-        return None
+    signed = bool(incompat & mavlink.MAVLINK_IFLAG_SIGNED)
     end = 10 + mlen
+    if kind not in _PLAIN_KINDS or len(data) != end + 2 + (
+            mavlink.MAVLINK_SIGNATURE_BLOCK_LEN if signed else 0):
+        return None
     crc = mavlink.x25crc(data[1:end])
     crc.accumulate(_CRC_EXTRA_BYTES[kind.crc_extra])
     received_crc = data[end] | data[end + 1] << 8
@@ -317,7 +314,6 @@ def _decode_plain(parser: Any, data: bytes) -> Any:
     parser._frame_is_v1 = False
     parser._signature_failed = False
     msgbuf = bytearray(data)
-    signed = bool(incompat & mavlink.MAVLINK_IFLAG_SIGNED)
     accepted, good = _accepts_signature(parser, msgbuf, msg_id, signed, src_system,
                                         src_component)
     if not accepted:

@@ -34,6 +34,6 @@ def test_bench_scale_prints_both_runs_their_ratios_and_the_cpu_by_process(tmp_pa
     assert report["cpu_processes"].get("vehicles") == 1, report["cpu_processes"]
     assert report["cpu_processes"].get("router") == 1, report["cpu_processes"]
     assert 0 < report["cpu_share"]["agents"] < 3.0, report["cpu_share"]
-    assert isinstance(report["overruns"], int) and len(report["overrun_times_s"]) <= 3 * 32
+    assert report["processes"]["agents"] == 3  # every agent flew to the end
     assert (out / "scale.png").stat().st_size > 10_000
     assert (out / "launch" / "summary.json").exists()

@@ -37,19 +37,26 @@ def test_an_agent_stopped_for_half_a_second_reports_the_overrun_and_when(tmp_pat
                                  "--out", str(out)],
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
+        # launch.json is written before the agents start, and not atomically: both are
+        # waited for.
         deadline = time.monotonic() + 60
-        while not (out / "launch.json").exists() and time.monotonic() < deadline:
-            time.sleep(0.2)
-        epoch = json.loads((out / "launch.json").read_text())["epoch"]
-        pid = _agent_pid(launcher.pid, 2)
-        assert pid is not None
+        epoch = pid = None
+        while (epoch is None or pid is None) and time.monotonic() < deadline:
+            time.sleep(0.1)
+            try:
+                epoch = json.loads((out / "launch.json").read_text())["epoch"]
+            except (OSError, ValueError, KeyError):
+                continue
+            pid = _agent_pid(launcher.pid, 2)
+        assert epoch is not None and pid is not None, "agent 2 never started"
         time.sleep(max(0.0, epoch + 4.0 - time.time()))  # sim t = 4 s, flying
         os.kill(pid, signal.SIGSTOP)
         time.sleep(0.5)
         os.kill(pid, signal.SIGCONT)
         _, err = launcher.communicate(timeout=120)
     finally:
-        launcher.kill() if launcher.poll() is None else None
+        if launcher.poll() is None:
+            launcher.kill()
     assert launcher.returncode == 0, err[-3000:]
     summary = json.loads((out / "summary.json").read_text())
     assert summary["agent_overruns"]["2"] >= 1, summary["agent_overruns"]
@@ -59,3 +66,4 @@ def test_an_agent_stopped_for_half_a_second_reports_the_overrun_and_when(tmp_pat
     stats = json.loads((out / "logs" / "agent2.json").read_text())
     assert stats["overrun_times_s"] == times
     assert len(times) == min(stats["overruns"], 32) and times == sorted(times)
+    assert stats["overruns_after_end"] >= 0 and "agent_overruns_after_end" in summary

@@ -20,6 +20,7 @@ print("ready", flush=True)
 while not stop:
     time.sleep(0.01)
 signal.signal(signal.SIGINT, signal.SIG_DFL)
+print("exiting", flush=True)
 time.sleep(0.5)
 sys.exit(0)
 """
@@ -37,7 +38,10 @@ def test_interrupt_then_stop_signals_once_and_keeps_the_exit_code(tmp_path):
     group.start("agent1", ["-c", MEMBER])
     _wait_ready(group, "agent1")
     group.interrupt(["agent1"])
-    time.sleep(0.1)  # the member has left its handler and is exiting
+    deadline = time.monotonic() + 20
+    while "exiting" not in (group.log_dir / "agent1.log").read_text():  # handler gone
+        assert time.monotonic() < deadline, "member never left its handler"
+        time.sleep(0.02)
     group.stop(["agent1"])
     assert group.exit_codes["agent1"] == 0  # a second SIGINT would make it -2
 

@@ -35,6 +35,22 @@ def test_figures_take_the_farthest_agent_and_the_last_window():
     assert figures["first_all_within_radius_s"] == pytest.approx(5.0)
 
 
+def test_only_the_kept_agents_count_as_summary_json_counts_survivors():
+    times = np.arange(0.0, 4.01, 0.5)
+    errors = np.stack([np.full(times.size, 0.02), np.full(times.size, np.nan)], axis=1)
+    every = scale.gathering_figures(**_run(errors, times), theta=0.001, radius=0.1,
+                                    window_s=2.0)
+    assert np.isnan(every["final_m"])  # a never-heard agent's rows are NaN
+    kept = scale.gathering_figures(**_run(errors, times), theta=0.001, radius=0.1,
+                                   window_s=2.0, keep=np.array([True, False]))
+    assert kept["final_m"] == pytest.approx(0.02) and kept["agents"] == 1
+
+
+def test_the_report_is_written_as_json_without_nan():
+    assert scale._json_safe({"a": [1.0, float("nan")], "b": {"c": float("inf")}}) == {
+        "a": [1.0, None], "b": {"c": None}}
+
+
 def test_the_formation_offsets_are_taken_out_of_the_error():
     times = np.arange(0.0, 4.01, 0.5)
     errors = np.full((times.size, 2), 0.02)
@@ -84,6 +100,13 @@ def test_bad_options_exit_2_naming_the_option(argv, field, capsys):
         scale.main(argv)
     assert exc.value.code == 2
     assert field in capsys.readouterr().err
+
+
+def test_an_unwritable_out_exits_2_naming_it(tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    assert scale.main(["--agents", "2", "--out", str(blocker / "sub")]) == 2
+    assert "--out" in capsys.readouterr().err
 
 
 def test_an_unknown_scenario_exits_2_before_anything_runs(tmp_path, capsys):

@@ -24,6 +24,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from swarm.mavlink.codec import (
     _Codec,
     _decode_frame,
+    _decode_plain,
     _frame_decoder,
     _v2_frame_bounds,
     decode_datagram,
@@ -119,22 +120,22 @@ def _signing_state(parser) -> tuple:
 
 @settings(max_examples=800, deadline=None)
 @given(msg=messages(), sender_key=st.sampled_from([KEY, bytes(32), None]),
-       receiver_keyed=st.booleans(), flip=st.none() | st.tuples(st.integers(0, 400),
-                                                                st.integers(1, 255)),
-       twice=st.booleans())
-def test_a_frame_decodes_as_pymavlink_decodes_it(msg, sender_key, receiver_keyed, flip,
-                                                  twice):
+       receiver_keyed=st.booleans(), flipped=st.booleans(), twice=st.booleans(),
+       data=st.data())
+def test_a_frame_decodes_as_pymavlink_decodes_it(msg, sender_key, receiver_keyed, flipped,
+                                                  twice, data):
     sender = new_codec(9, 1, sender_key)
     frame = bytearray(pack_message(sender, msg))
-    if flip is not None:
-        index, mask = flip
-        assume(index < len(frame))
-        frame[index] ^= mask
+    if flipped:
+        index = data.draw(st.integers(0, len(frame) - 1), label="index")
+        frame[index] ^= data.draw(st.integers(1, 255), label="mask")
     frame = bytes(frame)
     assume(_v2_frame_bounds(frame) == [(0, len(frame))])  # what reaches _decode_frame
     ours, theirs = (_frame_decoder(new_codec(255, 190, KEY if receiver_keyed else None))
                     for _ in range(2))
     theirs.signing.timestamp = ours.signing.timestamp  # made a few microseconds apart
+    if not flipped:  # an intact frame takes the fast path (on a third codec: no state)
+        assert _decode_plain(_frame_decoder(new_codec(255, 190, None)), frame) is not None
     for _ in range(2 if twice else 1):  # the second time is a replay
         assert _outcome(_decode_frame(ours, frame)) == _outcome(
             _pymavlinks_decode(theirs, frame))
