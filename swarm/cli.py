@@ -125,7 +125,8 @@ def build_parser() -> argparse.ArgumentParser:
         "bench", help="benchmarks: core (default), search, system, scale, soak",
         description="core: plume step time per filament at 100/1000/10000 filaments, sample "
         "throughput, simulator agent-steps/s at 4/64/1024 agents, a vehicle fleet's MAVLink "
-        "work per sim second (1 and 64 vehicles, no sockets), an agent tick's parts hot and cold. search: localization "
+        "work per sim second (1 and 64 vehicles, no sockets), an agent tick's parts hot and "
+        "cold. search: localization "
         "benchmark of the paper's method against baselines (`swarm bench search --help`). "
         "system: Zenoh latency, control-loop jitter, CPU/memory per process, largest swarm "
         "(`swarm bench system --help`). scale: a swarm of processes (default 64 agents) "
