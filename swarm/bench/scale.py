@@ -33,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
+from swarm.bench.procfs import child_processes
 from swarm.core.errors import ConfigError, SwarmError
 from swarm.core.metrics import summarize
 
@@ -104,21 +105,7 @@ def role_of(argv: list[str]) -> str:
 
 def _children_cpu(parent: int) -> dict[int, tuple[str, float]]:
     """{pid: (role, CPU s)} of parent's direct children, from /proc."""
-    ticks = os.sysconf("SC_CLK_TCK")
-    out = {}
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
-            if int(fields[1]) != parent:
-                continue
-            argv = [a.decode(errors="replace")
-                    for a in (entry / "cmdline").read_bytes().split(b"\0") if a]
-        except (OSError, ValueError, IndexError):
-            continue
-        out[int(entry.name)] = (role_of(argv), (int(fields[11]) + int(fields[12])) / ticks)
-    return out
+    return {pid: (role_of(argv), cpu) for pid, (argv, cpu) in child_processes(parent).items()}
 
 
 class CpuShares:

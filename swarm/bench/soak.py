@@ -19,25 +19,13 @@ from pathlib import Path
 
 from tabulate import tabulate
 
+from swarm.bench.procfs import child_processes
+
 
 def _children(parent: int) -> dict[int, str]:
     """{pid: short name} of parent's direct children (from /proc)."""
-    out = {}
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            stat = (entry / "stat").read_text()
-            ppid = int(stat.rsplit(")", 1)[1].split()[1])
-            if ppid != parent:
-                continue
-            argv = (entry / "cmdline").read_bytes().split(b"\0")
-        except (OSError, ValueError, IndexError):
-            continue
-        words = [a.decode(errors="replace") for a in argv if a]
-        name = " ".join(words[3:6]) if len(words) > 5 else " ".join(words[-2:])
-        out[int(entry.name)] = name
-    return out
+    return {pid: " ".join(argv[3:6]) if len(argv) > 5 else " ".join(argv[-2:])
+            for pid, (argv, _) in child_processes(parent).items()}
 
 
 def _rss_kb(pid: int) -> int | None:
