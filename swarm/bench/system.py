@@ -239,16 +239,15 @@ def _io_floor(hz: float, epoch: float, duration_s: float, out: str, endpoint: st
               heard: str) -> int:
     """The I/O floor of an agent: its Zenoh session, a put of a state-sized payload per
     tick and subscriptions to the states an agent hears; no decoding, no work."""
-    import zenoh
 
     from swarm.net.netconfig import NetworkConfig
-    from swarm.net.zenoh_transport import to_zenoh_config
+    from swarm.net.zenoh_transport import open_session, to_zenoh_config
     from swarm.runtime.clock import SimClock
 
     clock = SimClock(epoch=epoch)
     received = [0]
     conf = to_zenoh_config(NetworkConfig(mode="client", connect=[endpoint]))
-    with zenoh.open(conf) as session:
+    with open_session(conf, "bench floor: cannot open zenoh session") as session:
         subs = [session.declare_subscriber(f"swarm/agent/{j}/state",
                                            lambda _s: received.__setitem__(0, received[0] + 1))
                 for j in (int(x) for x in heard.split(",") if x)]
@@ -278,7 +277,7 @@ def _cold_listener(epoch: float, duration_s: float, out: str, endpoint: str) -> 
     import zenoh
 
     from swarm.net.netconfig import NetworkConfig
-    from swarm.net.zenoh_transport import put_wall_time, to_zenoh_config
+    from swarm.net.zenoh_transport import open_session, put_wall_time, to_zenoh_config
 
     ages: list[float] = []
 
@@ -288,7 +287,7 @@ def _cold_listener(epoch: float, duration_s: float, out: str, endpoint: str) -> 
             ages.append(time.time() - sent)
 
     conf = to_zenoh_config(NetworkConfig(mode="client", connect=[endpoint]))
-    with zenoh.open(conf) as session:
+    with open_session(conf, "bench floor: cannot open zenoh session") as session:
         sub = session.declare_subscriber("bench/floor/state", on_sample)
         # Figures from the steady state only, as the CPU figures.
         while time.time() < epoch + min(2.0, duration_s / 4):
@@ -307,17 +306,16 @@ def _cold_listener(epoch: float, duration_s: float, out: str, endpoint: str) -> 
 
 def raw_ping(endpoint: str, work: Path, count: int = 500) -> dict:
     """One-way latency floor: zenoh-python ping-pong with a child process, RTT / 2."""
-    import zenoh
 
     from swarm.net.netconfig import NetworkConfig
-    from swarm.net.zenoh_transport import to_zenoh_config
+    from swarm.net.zenoh_transport import open_session, to_zenoh_config
 
     group = ProcessGroup(work)
     pong = group.start("pong", ["-m", "swarm.bench.system", "--pong", endpoint])
     try:
         conf = to_zenoh_config(NetworkConfig(mode="client", connect=[endpoint]))
         rtts = []
-        with zenoh.open(conf) as session:
+        with open_session(conf, "bench floor: cannot open zenoh session") as session:
             import threading
 
             # Ready when the pong's liveliness token is seen (declared after its subscriber).
@@ -345,14 +343,14 @@ def raw_ping(endpoint: str, work: Path, count: int = 500) -> dict:
 
 
 def _pong(endpoint: str) -> int:
-    import zenoh
 
     from swarm.app.shell import StopOnSignals
     from swarm.net.netconfig import NetworkConfig
-    from swarm.net.zenoh_transport import to_zenoh_config
+    from swarm.net.zenoh_transport import open_session, to_zenoh_config
 
     conf = to_zenoh_config(NetworkConfig(mode="client", connect=[endpoint]))
-    with StopOnSignals() as stop, zenoh.open(conf) as session:
+    with (StopOnSignals() as stop,
+          open_session(conf, "bench floor: cannot open zenoh session") as session):
         pub = session.declare_publisher("bench/pong", express=True)
         sub = session.declare_subscriber("bench/ping",
                                          lambda s: pub.put(s.payload.to_bytes()))

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import re
 import threading
 from collections.abc import Callable
@@ -50,8 +51,26 @@ def put_wall_time(stamp: zenoh.Timestamp | None) -> float | None:
         return None
 
 
+#: zenoh's runtimes handed over to one thread (by default rx, tx, net, acc and app run
+#: on six): each message then wakes one zenoh thread of a process instead of several,
+#: which costs a router about a quarter less CPU and a receiver about a tenth less at our
+#: rates (docs/benchmarks.md, issue 9's sixth pass). RON, as zenoh's ZENOH_RUNTIME reads it.
+ONE_THREAD_RUNTIME = ("(rx: (handover: app), acc: (handover: app), tx: (handover: app), "
+                      "net: (handover: app), app: (worker_threads: 1))")
+
+
+def prefer_one_runtime_thread() -> str:
+    """Set ZENOH_RUNTIME to ONE_THREAD_RUNTIME unless the user set it; the value in force.
+
+    zenoh reads the variable once, when the process first uses a runtime (its first
+    session), so this is called before every open; child processes inherit it."""
+    return os.environ.setdefault("ZENOH_RUNTIME", ONE_THREAD_RUNTIME)
+
+
 def open_session(conf: zenoh.Config, failure: str) -> zenoh.Session:
-    """zenoh.open(conf); LinkError "failure: reason" when it cannot open."""
+    """zenoh.open(conf) on one runtime thread unless ZENOH_RUNTIME says otherwise
+    (``prefer_one_runtime_thread``); LinkError "failure: reason" when it cannot open."""
+    prefer_one_runtime_thread()
     try:
         return zenoh.open(conf)
     except zenoh.ZError as err:
