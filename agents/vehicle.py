@@ -321,7 +321,8 @@ def _signing_persistence(
 
 def _loop(ports: list[_Port], physics: FleetPhysics, clock: SimClock,
           stop: threading.Event) -> None:
-    """Step the fleet once per wake-up, emit what is due, and serve every socket."""
+    """Step the fleet once per wake-up (one a physics step), emit what is due, and serve
+    every socket that holds datagrams."""
     wait_s = min(clock.wall_seconds(physics.dt), 0.02)
     by_socket = {port.sock: port for port in ports}
     socks = list(by_socket)
@@ -352,7 +353,13 @@ def _loop(ports: list[_Port], physics: FleetPhysics, clock: SimClock,
                     if port.save is not None:
                         port.save()
         until_step = clock.wall_seconds(physics.t + physics.dt - clock.now())
-        readable, _, _ = select.select(socks, [], [], min(max(until_step, 0.0), wait_s))
+        # Asleep until the next physics step, not until the next datagram: what arrived
+        # meanwhile is read at the step, as an autopilot reads its offboard setpoints at
+        # its controller's rate. So the fleet wakes once a step, not also once per
+        # setpoint (each agent's tick, spread over the period: 1280/s for 64 agents).
+        if until_step > 0.0:
+            time.sleep(min(until_step, wait_s))
+        readable, _, _ = select.select(socks, [], [], 0.0)
         if readable:
             # One instant for the whole wake-up: the fleet steps once, not per datagram.
             now = clock.now()
