@@ -533,3 +533,37 @@ def test_cli_exit_codes(tmp_path):
         taken.bind(("127.0.0.1", 0))
         r = run("--listen", f"127.0.0.1:{taken.getsockname()[1]}", "--target", "127.0.0.1:9")
     assert r.returncode == 1 and "cannot bind" in r.stderr
+
+
+def _wakeups(pid: int) -> int:
+    """Voluntary context switches of the process's main thread (its wake-ups)."""
+    status = Path(f"/proc/{pid}/status").read_text()
+    return int(re.search(r"voluntary_ctxt_switches:\s+(\d+)", status).group(1))
+
+
+def test_the_vehicle_wakes_once_a_physics_step_however_fast_setpoints_come(start_vehicle):
+    """1000 setpoints a second: the vehicle reads them at its 200 Hz steps (as an autopilot
+    reads offboard setpoints at its controller's rate), not one wake-up per datagram, and
+    still follows them."""
+    link = MavlinkVehicleLink(3, listen="127.0.0.1:0")
+    with link:
+        vp = start_vehicle("--id", "3", "--listen", "127.0.0.1:0", "--target",
+                           f"127.0.0.1:{link.local_address[1]}", "--physics-hz", "200",
+                           *STILL)
+        assert link.wait_heartbeat(timeout=STARTUP_S) is not None, vp.log()
+        link.arm()
+        link.set_offboard(prestream_s=0.3)
+        w0, t0 = _wakeups(vp.proc.pid), time.monotonic()
+        sent = 0
+        while time.monotonic() < t0 + 2.0:
+            link.send_velocity(0.0, 1.0)
+            sent += 1
+            time.sleep(0.001)  # pacing: about 1000 datagrams a second
+        elapsed = time.monotonic() - t0
+        rate, flood = (_wakeups(vp.proc.pid) - w0) / elapsed, sent / elapsed
+        assert flood > 250, f"only {flood:.0f} setpoints/s sent: not a flood"
+        # Woken per datagram it would be about 200 + flood a second.
+        assert rate < 200 + 0.5 * flood, f"{rate:.0f} wake-ups/s for {flood:.0f} setpoints/s"
+        link.pump()
+        assert link.latest_local_position().ve == pytest.approx(1.0, abs=1e-3)
+        assert vp.stop() == 0, vp.log()
