@@ -838,4 +838,5 @@ __all__ = [
     "MavlinkVehicleLink",
     "PositionFix",
     "VehicleLink",
+    "wanted_per_datagram",
 ]

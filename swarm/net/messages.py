@@ -27,6 +27,7 @@ import math
 import re
 from typing import Annotated, Any, ClassVar, Literal, TypeVar
 
+import pydantic_core
 from pydantic import (
     BaseModel,
     BeforeValidator,
@@ -274,6 +275,11 @@ def _state_id(name: str, value: Any, minimum: int) -> int:
     return value
 
 
+def _plain_pair(value: Any) -> bool:
+    return type(value) is list and len(value) == 2 and type(value[0]) is float \
+        and type(value[1]) is float
+
+
 def encode_state(
     *, sender: int, seq: int, stamp: float, agent_id: int, position: Any, velocity: Any,
     reference: Any, tracking_error: Any, jacobi_term: Any = (0.0, 0.0),
@@ -292,7 +298,61 @@ def encode_state(
     naming the field, never a payload a receiver would drop. The bytes are JSON with
     the model's field order; a test asserts that ``decode`` of them equals the model
     built from the same fields, and that both refuse the same inputs.
+
+    What an agent's tick passes (floats, lists of two floats, None) is written as it is
+    by pydantic-core's JSON writer (a fifth of the json module's time); anything else,
+    or a NaN or an infinity, goes through the field-by-field checks, which name the
+    field (``_encode_state_checked``, the same writer). Both give the same bytes
+    (tested).
     """
+    if (type(sender) is int and sender >= 0 and agent_id == sender and type(agent_id) is int
+            and agent_id >= 1 and type(seq) is int and seq >= 0 and type(detected) is bool
+            and mode in _STATE_MODES and type(stamp) is float
+            and type(best_value) is float and best_value >= 0.0
+            and type(neighbourhood_best_value) is float and neighbourhood_best_value >= 0.0
+            and type(concentration) is float and concentration >= 0.0
+            and (last_detection_time is None or type(last_detection_time) is float)
+            and _plain_pair(position) and _plain_pair(velocity) and _plain_pair(reference)
+            and _plain_pair(tracking_error) and _plain_pair(jacobi_term)
+            and _plain_pair(eps) and _plain_pair(s)
+            and (best_position is None or _plain_pair(best_position))
+            and (neighbourhood_best_position is None or _plain_pair(neighbourhood_best_position))
+            and (sampled_at is None or _plain_pair(sampled_at))):
+        data = pydantic_core.to_json({
+            "schema_version": SCHEMA_VERSION, "sender": sender, "seq": seq,
+            "stamp": stamp, "agent_id": agent_id, "position": position,
+            "velocity": velocity, "reference": reference,
+            "tracking_error": tracking_error, "jacobi_term": jacobi_term,
+            "best_position": best_position, "best_value": best_value,
+            "neighbourhood_best_position": neighbourhood_best_position,
+            "neighbourhood_best_value": neighbourhood_best_value,
+            "last_detection_time": last_detection_time, "mode": mode,
+            "concentration": concentration, "sampled_at": sampled_at,
+            "detected": detected, "eps": eps, "s": s,
+        })
+        # to_json writes a NaN or an infinity as the constant; the only string values
+        # are the keys and a known mode, so these bytes appear only for such a number,
+        # and the checks below then name its field.
+        if b"NaN" not in data and b"Infinity" not in data and len(data) <= AgentState.max_bytes:
+            return data
+    return _encode_state_checked(
+        sender=sender, seq=seq, stamp=stamp, agent_id=agent_id, position=position,
+        velocity=velocity, reference=reference, tracking_error=tracking_error,
+        jacobi_term=jacobi_term, best_position=best_position, best_value=best_value,
+        neighbourhood_best_position=neighbourhood_best_position,
+        neighbourhood_best_value=neighbourhood_best_value,
+        last_detection_time=last_detection_time, mode=mode, concentration=concentration,
+        sampled_at=sampled_at, detected=detected, eps=eps, s=s)
+
+
+def _encode_state_checked(
+    *, sender: Any, seq: Any, stamp: Any, agent_id: Any, position: Any, velocity: Any,
+    reference: Any, tracking_error: Any, jacobi_term: Any, best_position: Any,
+    best_value: Any, neighbourhood_best_position: Any, neighbourhood_best_value: Any,
+    last_detection_time: Any, mode: Any, concentration: Any, sampled_at: Any,
+    detected: Any, eps: Any, s: Any,
+) -> bytes:
+    """`encode_state` field by field: every check names its field (MessageError)."""
     if type(detected) is not bool:
         raise _error(AgentState, "invalid", f"detected: expected a bool, got {detected!r}")
     if mode not in _STATE_MODES:
@@ -327,7 +387,7 @@ def encode_state(
         "eps": _state_vec("eps", eps),
         "s": _state_vec("s", s),
     }
-    data = json.dumps(fields, separators=(",", ":"), allow_nan=False).encode()
+    data = pydantic_core.to_json(fields)  # every number is checked finite above
     if len(data) > AgentState.max_bytes:
         raise _error(AgentState, "too_large", f"encoded size {len(data)} bytes exceeds max "
                      f"{AgentState.max_bytes}")

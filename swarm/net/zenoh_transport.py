@@ -308,10 +308,12 @@ class ZenohTransport(Transport):
 
 
 __all__ = [
+    "ONE_THREAD_RUNTIME",
     "RECONNECT",
     "ZENOH_DEFAULT_PORT",
     "ZenohTransport",
     "open_session",
+    "prefer_one_runtime_thread",
     "put_wall_time",
     "tls_section",
     "to_zenoh_config",

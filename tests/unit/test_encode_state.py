@@ -17,7 +17,14 @@ from hypothesis import strategies as st
 from pydantic import ValidationError
 
 from swarm.core.errors import MessageError
-from swarm.net.messages import AgentState, decode, drop_reason, encode, encode_state
+from swarm.net.messages import (
+    AgentState,
+    _encode_state_checked,
+    decode,
+    drop_reason,
+    encode,
+    encode_state,
+)
 
 FIELDS = dict(sender=3, seq=7, stamp=12.5, agent_id=3, position=[1.0, -2.0],
               velocity=[0.1, 0.2], reference=[3.0, 4.0], tracking_error=[0.5, -0.5],
@@ -84,3 +91,42 @@ def test_encode_state_names_the_bad_field():
         encode_state(**{**FIELDS, "concentration": -0.1})
     with pytest.raises(MessageError, match="eps"):
         encode_state(**{**FIELDS, "eps": [1.0]})
+
+
+plain_floats = st.one_of(st.floats(), st.sampled_from([0.0, -0.0, 1e300, -1e-300]))
+
+
+@st.composite
+def plain_fields(draw):
+    """What an agent's tick passes: floats and lists of two floats (NaN and the
+    infinities included), None for the optional ones."""
+    fields = dict(FIELDS)
+    for name in VECTORS:
+        fields[name] = [draw(plain_floats), draw(plain_floats)]
+    for name in OPTIONAL_VECTORS:
+        fields[name] = draw(st.one_of(st.none(), st.tuples(plain_floats, plain_floats)
+                                      .map(list)))
+    for name in FLOATS:
+        fields[name] = draw(plain_floats)
+    fields["last_detection_time"] = draw(st.one_of(st.none(), plain_floats))
+    return fields
+
+
+@settings(max_examples=600, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(plain_fields())
+def test_the_plain_path_gives_the_checked_paths_bytes_and_refusals(fields):
+    """encode_state's fast path (plain floats, json refusing NaN) against the
+    field-by-field checks: the same bytes, or the same refusal naming the same field."""
+    def outcome(encoder):
+        try:
+            return encoder(**fields)
+        except MessageError as err:
+            return ("refused", str(err), drop_reason(err))
+    assert outcome(encode_state) == outcome(_encode_state_checked)
+
+
+def test_a_nan_on_the_plain_path_is_named():
+    fields = {**FIELDS, "jacobi_term": [0.0, math.inf], "sampled_at": [math.nan, 1.0]}
+    with pytest.raises(MessageError, match="jacobi_term") as err:
+        encode_state(**fields)
+    assert drop_reason(err.value) == "non_finite"
