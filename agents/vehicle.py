@@ -113,13 +113,14 @@ class _Port:
                     counters["send_errors"] += 1
                     log.debug("send to %s failed: %s", addr, err)
 
-    def receive(self, now: float) -> None:
-        """Handle what the socket holds, as received at sim time `now` (s)."""
+    def receive(self, now: float) -> bool:
+        """Handle what the socket holds, as received at sim time `now` (s); True if it
+        held more than one call reads (a flood: the loop comes back without sleeping)."""
         for _ in range(256):  # bounded, so a flood cannot starve the physics
             try:
                 data, addr = self.sock.recvfrom(65535)
             except (BlockingIOError, InterruptedError):
-                break
+                return False
             except OSError as err:  # ICMP errors surface here on some systems
                 self.endpoint.counters["receive_errors"] += 1
                 log.debug("recvfrom failed: %s", err)
@@ -131,6 +132,7 @@ class _Port:
                 while len(self.peers) > _MAX_PEERS:
                     del self.peers[next(iter(self.peers))]
             self.send(inbound.replies)
+        return True
 
 
 MAX_DATAGRAM_BYTES = 1200
@@ -329,6 +331,7 @@ def _loop(ports: list[_Port], physics: FleetPhysics, clock: SimClock,
     last_wake = time.monotonic()
     last_steps = -1
     next_save_step = 0
+    flooded = False  # a socket held more than one read takes: no sleep before the next
     while not stop.is_set():
         wake = time.monotonic()
         stalled = wake - last_wake - wait_s
@@ -357,15 +360,16 @@ def _loop(ports: list[_Port], physics: FleetPhysics, clock: SimClock,
         # meanwhile is read at the step, as an autopilot reads its offboard setpoints at
         # its controller's rate. So the fleet wakes once a step, not also once per
         # setpoint (each agent's tick, spread over the period: 1280/s for 64 agents).
-        if until_step > 0.0:
+        if until_step > 0.0 and not flooded:
             time.sleep(min(until_step, wait_s))
         readable, _, _ = select.select(socks, [], [], 0.0)
+        flooded = False
         if readable:
             # One instant for the whole wake-up: the fleet steps once, not per datagram.
             now = clock.now()
             physics.advance(now)
             for sock in readable:
-                by_socket[sock].receive(now)
+                flooded = by_socket[sock].receive(now) or flooded
 
 
 # --------------------------------------------------------------------------- the CLI

@@ -246,15 +246,6 @@ def _v2_frame_bounds(data: bytes) -> list[tuple[int, int]] | None:
     return bounds or None
 
 
-def holds_message(data: bytes, msg_id: int) -> bool:
-    """True if data is whole MAVLink 2 frames by their headers (``_v2_frame_bounds``) and
-    one of them names msg_id; nothing is checked or decoded (a header can lie: the
-    frames are judged when decoded)."""
-    bounds = _v2_frame_bounds(data)
-    return bounds is not None and any(
-        int.from_bytes(data[a + 7:a + 10], "little") == msg_id for a, _ in bounds)
-
-
 def _frame_decoder(mav: Any) -> Any:
     """A parser that shares mav's signing state, kept on mav (one per receiving codec)."""
     parser = getattr(mav, "_frame_decoder", None)
@@ -433,7 +424,6 @@ __all__ = [
     "SIGNATURE_REASONS",
     "PacketBuffer",
     "decode_datagram",
-    "holds_message",
     "new_codec",
     "pack_message",
     "pack_payload",

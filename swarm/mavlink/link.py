@@ -47,7 +47,7 @@ from typing import Any, NamedTuple, Protocol, runtime_checkable
 from pymavlink.dialects.v20 import common as mavlink
 
 from swarm.core.errors import ConfigError, LinkError
-from swarm.mavlink.codec import decode_datagram, holds_message, new_codec, pack_velocity_setpoint
+from swarm.mavlink.codec import decode_datagram, new_codec, pack_velocity_setpoint
 from swarm.mavlink.px4 import (
     DEFAULT_PORT_BASE,
     PX4_AUTO_LOITER,
@@ -65,24 +65,6 @@ STOP_POLL_S = 0.25  # s: how often a wait told it may be stopped looks at its st
 _USED_MESSAGES = frozenset({
     mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
     mavlink.MAVLINK_MSG_ID_COMMAND_ACK, mavlink.MAVLINK_MSG_ID_STATUSTEXT})
-#: What the link reads from a datagram when a later one of the same read holds a position:
-#: that older position is passed over undecoded (counted not_used), as the loop reads
-#: only the latest position each tick.
-_USED_BUT_POSITION = _USED_MESSAGES - {mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED}
-
-def wanted_per_datagram(datagrams: list[bytes]) -> list[frozenset[int]]:
-    """The ids to decode in each of the datagrams one read found, in their order.
-
-    A tick reads one position, the latest: at 30 Hz of telemetry and a 20 Hz loop every
-    other pump finds two, and checking and unpacking the older one cost about a tenth of
-    an agent's tick. So a position followed by a later datagram that holds one is passed
-    over (``_USED_BUT_POSITION``); every other frame is judged, in the order it came."""
-    lpn = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
-    newest = max((i for i, data in enumerate(datagrams) if holds_message(data, lpn)),
-                 default=-1)
-    return [_USED_MESSAGES if i >= newest else _USED_BUT_POSITION
-            for i in range(len(datagrams))]
-
 
 # --------------------------------------------------------------------------- snapshots
 
@@ -266,10 +248,10 @@ class _LinkBase(ABC):
 
     # -- receiving --------------------------------------------------------------------
 
-    def _ingest(self, data: bytes, wanted: frozenset[int] = _USED_MESSAGES) -> bool:
-        """Decode a datagram from the vehicle (the frames of ids in wanted) and update the
-        state; True if it held a valid message from the vehicle's autopilot."""
-        msgs, dropped = decode_datagram(self._rx, data, wanted)
+    def _ingest(self, data: bytes) -> bool:
+        """Decode a datagram from the vehicle and update the state; True if it held a
+        valid message from the vehicle's autopilot."""
+        msgs, dropped = decode_datagram(self._rx, data, _USED_MESSAGES)
         from_vehicle = False
         with self._cond:
             if dropped:
@@ -752,12 +734,11 @@ class MavlinkVehicleLink(_LinkBase):
             self._drain(sock)
 
     def _drain(self, sock: socket.socket) -> None:
-        queued = []
         for _ in range(256):
             try:
                 data, addr = sock.recvfrom(65535)
             except (BlockingIOError, InterruptedError):
-                break
+                return
             except OSError:  # ICMP port-unreachable echoes, or closed
                 with self._cond:
                     self.counters["receive_errors"] += 1
@@ -766,10 +747,7 @@ class MavlinkVehicleLink(_LinkBase):
                 with self._cond:
                     self.counters["wrong_source_address"] += 1
                 continue
-            queued.append((data, addr))
-        plan = wanted_per_datagram([data for data, _ in queued])
-        for (data, addr), wanted in zip(queued, plan, strict=True):
-            if self._ingest(data, wanted) and self._explicit_vehicle is None:
+            if self._ingest(data) and self._explicit_vehicle is None:
                 with self._cond:
                     self._vehicle_addr = addr
 
@@ -838,5 +816,4 @@ __all__ = [
     "MavlinkVehicleLink",
     "PositionFix",
     "VehicleLink",
-    "wanted_per_datagram",
 ]

@@ -305,7 +305,7 @@ def encode_state(
     field (``_encode_state_checked``, the same writer). Both give the same bytes
     (tested).
     """
-    if (type(sender) is int and sender >= 0 and agent_id == sender and type(agent_id) is int
+    if (type(sender) is int and sender >= 0 and type(agent_id) is int and agent_id == sender
             and agent_id >= 1 and type(seq) is int and seq >= 0 and type(detected) is bool
             and mode in _STATE_MODES and type(stamp) is float
             and type(best_value) is float and best_value >= 0.0

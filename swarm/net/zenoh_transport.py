@@ -1,7 +1,7 @@
 """The Zenoh transport: ``Transport`` on a real Zenoh session (a shell module).
 
 This module and ``swarm.net.router`` are the only ones that import zenoh.
-Zenoh facts respected here (DESIGN section 6): callbacks run on zenoh's threads,
+Zenoh facts respected here (DESIGN section 6): callbacks run on threads zenoh starts,
 so they only decode, validate and store, and never raise; subscribers are
 undeclared before the session closes; multicast scouting is off unless asked;
 a put right after a remote subscribe can be lost (``wait_for_subscribers``).
@@ -51,26 +51,28 @@ def put_wall_time(stamp: zenoh.Timestamp | None) -> float | None:
         return None
 
 
-#: zenoh's runtimes handed over to one thread (by default rx, tx, net, acc and app run
-#: on six): each message then wakes one zenoh thread of a process instead of several,
-#: which costs a router about a quarter less CPU and a receiver about a tenth less at our
-#: rates (docs/benchmarks.md, issue 9's sixth pass). RON, as zenoh's ZENOH_RUNTIME reads it.
-ONE_THREAD_RUNTIME = ("(rx: (handover: app), acc: (handover: app), tx: (handover: app), "
-                      "net: (handover: app), app: (worker_threads: 1))")
+#: zenoh's receiving runtimes handed over to its app thread (by default rx runs on two
+#: threads, net, acc and app on one each): a received message then crosses fewer thread
+#: hand-offs. tx keeps a thread of its own: on app's one worker, a router pushing a burst
+#: of express messages (the plume server's 64 readings at once) into a peer's two-batch
+#: queue could not drain it meanwhile, and dropped most of the burst (a test holds this).
+#: RON, as zenoh reads ZENOH_RUNTIME (docs/benchmarks.md, issue 9's sixth pass).
+LEAN_RUNTIME = ("(rx: (handover: app), acc: (handover: app), net: (handover: app), "
+                "app: (worker_threads: 1))")
 
 
-def prefer_one_runtime_thread() -> str:
-    """Set ZENOH_RUNTIME to ONE_THREAD_RUNTIME unless the user set it; the value in force.
+def prefer_lean_runtime() -> str:
+    """Set ZENOH_RUNTIME to LEAN_RUNTIME unless the user set it; the value in force.
 
     zenoh reads the variable once, when the process first uses a runtime (its first
     session), so this is called before every open; child processes inherit it."""
-    return os.environ.setdefault("ZENOH_RUNTIME", ONE_THREAD_RUNTIME)
+    return os.environ.setdefault("ZENOH_RUNTIME", LEAN_RUNTIME)
 
 
 def open_session(conf: zenoh.Config, failure: str) -> zenoh.Session:
-    """zenoh.open(conf) on one runtime thread unless ZENOH_RUNTIME says otherwise
-    (``prefer_one_runtime_thread``); LinkError "failure: reason" when it cannot open."""
-    prefer_one_runtime_thread()
+    """zenoh.open(conf) on the lean runtime unless ZENOH_RUNTIME says otherwise
+    (``prefer_lean_runtime``); LinkError "failure: reason" when it cannot open."""
+    prefer_lean_runtime()
     try:
         return zenoh.open(conf)
     except zenoh.ZError as err:
@@ -308,12 +310,12 @@ class ZenohTransport(Transport):
 
 
 __all__ = [
-    "ONE_THREAD_RUNTIME",
+    "LEAN_RUNTIME",
     "RECONNECT",
     "ZENOH_DEFAULT_PORT",
     "ZenohTransport",
     "open_session",
-    "prefer_one_runtime_thread",
+    "prefer_lean_runtime",
     "put_wall_time",
     "tls_section",
     "to_zenoh_config",

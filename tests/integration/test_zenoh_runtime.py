@@ -1,25 +1,29 @@
-"""Our processes run zenoh on one runtime thread unless ZENOH_RUNTIME says otherwise.
+"""Our processes run zenoh on its lean runtime unless ZENOH_RUNTIME says otherwise.
 
-Real zenoh in a real child process: the threads zenoh starts are named after its
+Real zenoh in real child processes. The threads zenoh starts are named after its
 runtimes (app-0, rx-0, tx-0, net-0, ...), read from /proc/self/task/*/comm after a
-state has crossed a TCP link between two sessions.
+state has crossed a TCP link between two sessions. And a burst of express messages
+(the plume server's readings, all at once) goes through a router process whole.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import socket
 import subprocess
 import sys
+import time
 
 import pytest
 
-from swarm.net.zenoh_transport import ONE_THREAD_RUNTIME, prefer_one_runtime_thread
+from swarm.net.router import READY_PREFIX
+from swarm.net.zenoh_transport import LEAN_RUNTIME, prefer_lean_runtime
 
 pytestmark = pytest.mark.integration
 
-_CHILD = r"""
-import json, os, socket, threading
+_THREADS = r"""
+import json, os, socket, time
 from swarm.net.messages import AgentState
 from swarm.net.netconfig import NetworkConfig
 from swarm.net.zenoh_transport import ZenohTransport
@@ -35,48 +39,121 @@ with ZenohTransport(NetworkConfig(mode="peer", listen=[endpoint])) as listener, 
     listener.subscribe_states([2])
     state = AgentState(sender=2, agent_id=2, seq=0, stamp=0.0, position=[1.0, 2.0],
                        velocity=[0.0, 0.0], reference=[0.0, 0.0], tracking_error=[1.0, 2.0])
-    for _ in range(100):
+    deadline = time.monotonic() + 20.0
+    while not heard and time.monotonic() < deadline:
         sender.publish_state(state)
-        if listener.latest_states(0.0, 10.0):
-            heard = True
-            break
-        threading.Event().wait(0.05)
+        time.sleep(0.05)
+        heard = bool(listener.latest_states(0.0, 10.0))
     names = sorted(open(f"/proc/self/task/{t}/comm").read().strip()
                    for t in os.listdir("/proc/self/task"))
 print(json.dumps({"names": names, "heard": heard, "env": os.environ.get("ZENOH_RUNTIME")}))
 """
 
+_ZENOH_RUNTIMES = {"app", "rx", "tx", "net", "acc"}
 
-def _zenoh_threads(env_value: str | None) -> dict:
+
+def _clean_env(zenoh_runtime: str | None) -> dict:
     env = {k: v for k, v in os.environ.items() if k != "ZENOH_RUNTIME"}
-    if env_value is not None:
-        env["ZENOH_RUNTIME"] = env_value
-    out = subprocess.run([sys.executable, "-c", _CHILD], env=env, capture_output=True,
-                         text=True, timeout=60, check=True).stdout
+    if zenoh_runtime is not None:
+        env["ZENOH_RUNTIME"] = zenoh_runtime
+    return env
+
+
+def _zenoh_threads(zenoh_runtime: str | None) -> dict:
+    out = subprocess.run([sys.executable, "-c", _THREADS], env=_clean_env(zenoh_runtime),
+                         capture_output=True, text=True, timeout=90, check=True).stdout
     result = json.loads(out.strip().splitlines()[-1])
-    result["zenoh"] = [n for n in result["names"]
-                       if n.split("-")[0] in {"app", "rx", "tx", "net", "acc"}]
+    result["runtimes"] = {n.split("-")[0] for n in result["names"]
+                          if n.split("-")[0] in _ZENOH_RUNTIMES}
     return result
 
 
-def test_a_session_runs_on_one_zenoh_thread_by_default_and_still_delivers():
+def test_a_session_runs_on_the_lean_runtime_by_default_and_still_delivers():
     got = _zenoh_threads(None)
-    assert got["heard"], "a state put on the one-thread runtime never came back"
-    assert got["env"] == ONE_THREAD_RUNTIME
-    # app-1.. are its blocking pool (tokio names them alike); no rx, tx, net or acc thread.
-    assert {n.split("-")[0] for n in got["zenoh"]} == {"app"}, got["names"]
+    assert got["heard"], "a state put on the lean runtime never came back"
+    assert got["env"] == LEAN_RUNTIME
+    # app (and its blocking pool, app-1..) and tx; no rx, net or acc thread.
+    assert got["runtimes"] == {"app", "tx"}, got["names"]
 
 
 def test_a_users_zenoh_runtime_wins():
-    got = _zenoh_threads("()")  # zenoh's own defaults: rx on two threads, tx, net, app
+    got = _zenoh_threads("()")  # zenoh's own defaults
     assert got["heard"]
     assert got["env"] == "()"
-    assert {"rx-0", "rx-1", "tx-0"} <= set(got["zenoh"]), got["names"]
+    assert {"rx", "tx", "net"} <= got["runtimes"], got["names"]
 
 
-def test_prefer_one_runtime_thread_keeps_a_value_already_set(monkeypatch):
+def test_prefer_lean_runtime_keeps_a_value_already_set(monkeypatch):
     monkeypatch.setenv("ZENOH_RUNTIME", "(app: (worker_threads: 2))")
-    assert prefer_one_runtime_thread() == "(app: (worker_threads: 2))"
+    assert prefer_lean_runtime() == "(app: (worker_threads: 2))"
     monkeypatch.delenv("ZENOH_RUNTIME")
-    assert prefer_one_runtime_thread() == ONE_THREAD_RUNTIME
-    assert os.environ["ZENOH_RUNTIME"] == ONE_THREAD_RUNTIME
+    assert prefer_lean_runtime() == LEAN_RUNTIME
+    assert os.environ["ZENOH_RUNTIME"] == LEAN_RUNTIME
+
+
+_BURST = r"""
+import sys, time
+import zenoh
+from swarm.net.netconfig import NetworkConfig
+from swarm.net.zenoh_transport import open_session, to_zenoh_config
+
+role, endpoint, n, bursts = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4])
+session = open_session(to_zenoh_config(NetworkConfig(mode="client", connect=[endpoint])),
+                       "burst test")
+if role == "sub":
+    got = [0]
+    sub = session.declare_subscriber("burst/**", lambda s: got.__setitem__(0, got[0] + 1))
+    print("ready", flush=True)
+    deadline = time.monotonic() + 30.0
+    while got[0] < n * bursts and time.monotonic() < deadline:
+        time.sleep(0.05)
+    time.sleep(0.5)  # anything beyond the count would show too
+    print(got[0], flush=True)
+else:
+    # As our transport puts: express, dropped rather than blocked under congestion.
+    pubs = [session.declare_publisher(f"burst/{i}/sensor", express=True,
+                                      congestion_control=zenoh.CongestionControl.DROP)
+            for i in range(n)]
+    time.sleep(1.0)
+    for _ in range(bursts):
+        for pub in pubs:
+            pub.put(b"x" * 200)
+        time.sleep(0.25)
+    time.sleep(0.5)
+session.close()
+"""
+
+
+def test_a_burst_of_express_messages_crosses_a_router_whole():
+    """64 readings put back to back, 10 times, through a router process: all arrive. On
+    a runtime whose tx shared app's one thread, the router dropped most of each burst."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    endpoint = f"tcp/127.0.0.1:{port}"
+    env = _clean_env(None) | {"RUST_LOG": "error"}
+    router = subprocess.Popen([sys.executable, "-m", "swarm.app.router", "--insecure",
+                               "--listen", endpoint], stdout=subprocess.PIPE,
+                              stderr=subprocess.DEVNULL, text=True, env=env,
+                              start_new_session=True)
+    try:
+        assert router.stdout is not None
+        for line in router.stdout:  # it says when it listens
+            if line.startswith(READY_PREFIX):
+                break
+        else:
+            pytest.fail("the router exited before it listened")
+        sub = subprocess.Popen([sys.executable, "-c", _BURST, "sub", endpoint, "64", "10"],
+                               stdout=subprocess.PIPE, text=True, env=env)
+        assert sub.stdout is not None
+        assert sub.stdout.readline().strip() == "ready"
+        time.sleep(0.5)  # the subscription reaches the router
+        subprocess.run([sys.executable, "-c", _BURST, "pub", endpoint, "64", "10"], env=env,
+                       timeout=60, check=True)
+        received = int(sub.communicate(timeout=60)[0].strip().splitlines()[-1])
+        assert received == 640, f"{received} of 640 express messages arrived"
+    finally:
+        router.kill()
+        router.wait(10)
+        if router.stdout is not None:
+            router.stdout.close()
