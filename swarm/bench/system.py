@@ -389,7 +389,12 @@ def _print_latency(r: dict, ping: dict, cold: dict, loop: dict) -> None:
 
 def print_system_bench(duration_s: float = 15.0, sizes=(8, 16, 32, 48, 64),
                        rate_hz: float = 20.0) -> list[dict]:
+    from swarm.bench.scale import machine_speed_s
+
     rows = []
+    # The same VM ran this Python 2x slower at some hours than at others: without this
+    # figure, two runs' CPU cannot be compared.
+    print(f"machine: sum(range(10**7)) takes {machine_speed_s():.3f} s of CPU", flush=True)
     with tempfile.TemporaryDirectory(prefix="swarm-bench-") as tmp:
         tmp = Path(tmp)
         print("per node at 50 Hz control, 200 Hz physics (4 agents; CPU in the steady state)",
