@@ -239,7 +239,6 @@ def _io_floor(hz: float, epoch: float, duration_s: float, out: str, endpoint: st
               heard: str) -> int:
     """The I/O floor of an agent: its Zenoh session, a put of a state-sized payload per
     tick and subscriptions to the states an agent hears; no decoding, no work."""
-
     from swarm.net.netconfig import NetworkConfig
     from swarm.net.zenoh_transport import open_session, to_zenoh_config
     from swarm.runtime.clock import SimClock
@@ -306,7 +305,6 @@ def _cold_listener(epoch: float, duration_s: float, out: str, endpoint: str) -> 
 
 def raw_ping(endpoint: str, work: Path, count: int = 500) -> dict:
     """One-way latency floor: zenoh-python ping-pong with a child process, RTT / 2."""
-
     from swarm.net.netconfig import NetworkConfig
     from swarm.net.zenoh_transport import open_session, to_zenoh_config
 
@@ -343,7 +341,6 @@ def raw_ping(endpoint: str, work: Path, count: int = 500) -> dict:
 
 
 def _pong(endpoint: str) -> int:
-
     from swarm.app.shell import StopOnSignals
     from swarm.net.netconfig import NetworkConfig
     from swarm.net.zenoh_transport import open_session, to_zenoh_config

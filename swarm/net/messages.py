@@ -275,9 +275,10 @@ def _state_id(name: str, value: Any, minimum: int) -> int:
     return value
 
 
-def _plain_pair(value: Any) -> bool:
-    return type(value) is list and len(value) == 2 and type(value[0]) is float \
-        and type(value[1]) is float
+#: AgentState's fields by kind, for encode_state's checks.
+_STATE_PAIRS = ("position", "velocity", "reference", "tracking_error", "jacobi_term", "eps", "s")
+_STATE_OPTIONAL_PAIRS = ("best_position", "neighbourhood_best_position", "sampled_at")
+_STATE_NON_NEGATIVE = ("best_value", "neighbourhood_best_value", "concentration")
 
 
 def encode_state(
@@ -299,94 +300,41 @@ def encode_state(
     the model's field order; a test asserts that ``decode`` of them equals the model
     built from the same fields, and that both refuse the same inputs.
 
-    What an agent's tick passes (floats, lists of two floats, None) is written as it is
-    by pydantic-core's JSON writer (a fifth of the json module's time); anything else,
-    or a NaN or an infinity, goes through the field-by-field checks, which name the
-    field (``_encode_state_checked``, the same writer). Both give the same bytes
-    (tested).
+    The JSON is pydantic-core's writer, as the model's own (``encode``): a fifth of the
+    json module's time.
     """
-    if (type(sender) is int and sender >= 0 and type(agent_id) is int and agent_id == sender
-            and agent_id >= 1 and type(seq) is int and seq >= 0 and type(detected) is bool
-            and mode in _STATE_MODES and type(stamp) is float
-            and type(best_value) is float and best_value >= 0.0
-            and type(neighbourhood_best_value) is float and neighbourhood_best_value >= 0.0
-            and type(concentration) is float and concentration >= 0.0
-            and (last_detection_time is None or type(last_detection_time) is float)
-            and _plain_pair(position) and _plain_pair(velocity) and _plain_pair(reference)
-            and _plain_pair(tracking_error) and _plain_pair(jacobi_term)
-            and _plain_pair(eps) and _plain_pair(s)
-            and (best_position is None or _plain_pair(best_position))
-            and (neighbourhood_best_position is None or _plain_pair(neighbourhood_best_position))
-            and (sampled_at is None or _plain_pair(sampled_at))):
-        data = pydantic_core.to_json({
-            "schema_version": SCHEMA_VERSION, "sender": sender, "seq": seq,
-            "stamp": stamp, "agent_id": agent_id, "position": position,
-            "velocity": velocity, "reference": reference,
-            "tracking_error": tracking_error, "jacobi_term": jacobi_term,
-            "best_position": best_position, "best_value": best_value,
-            "neighbourhood_best_position": neighbourhood_best_position,
-            "neighbourhood_best_value": neighbourhood_best_value,
-            "last_detection_time": last_detection_time, "mode": mode,
-            "concentration": concentration, "sampled_at": sampled_at,
-            "detected": detected, "eps": eps, "s": s,
-        })
-        # to_json writes a NaN or an infinity as the constant; the only string values
-        # are the keys and a known mode, so these bytes appear only for such a number,
-        # and the checks below then name its field.
-        if b"NaN" not in data and b"Infinity" not in data and len(data) <= AgentState.max_bytes:
-            return data
-    return _encode_state_checked(
-        sender=sender, seq=seq, stamp=stamp, agent_id=agent_id, position=position,
-        velocity=velocity, reference=reference, tracking_error=tracking_error,
-        jacobi_term=jacobi_term, best_position=best_position, best_value=best_value,
-        neighbourhood_best_position=neighbourhood_best_position,
-        neighbourhood_best_value=neighbourhood_best_value,
-        last_detection_time=last_detection_time, mode=mode, concentration=concentration,
-        sampled_at=sampled_at, detected=detected, eps=eps, s=s)
-
-
-def _encode_state_checked(
-    *, sender: Any, seq: Any, stamp: Any, agent_id: Any, position: Any, velocity: Any,
-    reference: Any, tracking_error: Any, jacobi_term: Any, best_position: Any,
-    best_value: Any, neighbourhood_best_position: Any, neighbourhood_best_value: Any,
-    last_detection_time: Any, mode: Any, concentration: Any, sampled_at: Any,
-    detected: Any, eps: Any, s: Any,
-) -> bytes:
-    """`encode_state` field by field: every check names its field (MessageError)."""
+    fields = {  # the model's field order, which is the wire's
+        "schema_version": SCHEMA_VERSION, "sender": sender, "seq": seq, "stamp": stamp,
+        "agent_id": agent_id, "position": position, "velocity": velocity,
+        "reference": reference, "tracking_error": tracking_error,
+        "jacobi_term": jacobi_term, "best_position": best_position,
+        "best_value": best_value, "neighbourhood_best_position": neighbourhood_best_position,
+        "neighbourhood_best_value": neighbourhood_best_value,
+        "last_detection_time": last_detection_time, "mode": mode,
+        "concentration": concentration, "sampled_at": sampled_at, "detected": detected,
+        "eps": eps, "s": s,
+    }
     if type(detected) is not bool:
         raise _error(AgentState, "invalid", f"detected: expected a bool, got {detected!r}")
     if mode not in _STATE_MODES:
         raise _error(AgentState, "invalid", f"mode: expected one of {_STATE_MODES}, "
                      f"got {mode!r}")
-    sender = _state_id("sender", sender, 0)
-    if _state_id("agent_id", agent_id, 1) != sender:
+    if _state_id("agent_id", agent_id, 1) != _state_id("sender", sender, 0):
         raise _error(AgentState, "agent_id_mismatch",
                      f"agent_id: {agent_id} does not match sender {sender}")
-    fields = {
-        "schema_version": SCHEMA_VERSION, "sender": sender, "seq": _state_id("seq", seq, 0),
-        "stamp": _state_float("stamp", stamp), "agent_id": agent_id,
-        "position": _state_vec("position", position),
-        "velocity": _state_vec("velocity", velocity),
-        "reference": _state_vec("reference", reference),
-        "tracking_error": _state_vec("tracking_error", tracking_error),
-        "jacobi_term": _state_vec("jacobi_term", jacobi_term),
-        "best_position": (None if best_position is None else
-                          _state_vec("best_position", best_position)),
-        "best_value": _state_float("best_value", best_value, 0.0),
-        "neighbourhood_best_position": (
-            None if neighbourhood_best_position is None else
-            _state_vec("neighbourhood_best_position", neighbourhood_best_position)),
-        "neighbourhood_best_value": _state_float("neighbourhood_best_value",
-                                                 neighbourhood_best_value, 0.0),
-        "last_detection_time": (None if last_detection_time is None else
-                                _state_float("last_detection_time", last_detection_time)),
-        "mode": mode,
-        "concentration": _state_float("concentration", concentration, 0.0),
-        "sampled_at": None if sampled_at is None else _state_vec("sampled_at", sampled_at),
-        "detected": detected,
-        "eps": _state_vec("eps", eps),
-        "s": _state_vec("s", s),
-    }
+    # Checked values replace the given ones in place: the keys keep the wire's order.
+    fields["seq"] = _state_id("seq", seq, 0)
+    fields["stamp"] = _state_float("stamp", stamp)
+    for name in _STATE_PAIRS:
+        fields[name] = _state_vec(name, fields[name])
+    for name in _STATE_OPTIONAL_PAIRS:
+        if fields[name] is not None:
+            fields[name] = _state_vec(name, fields[name])
+    for name in _STATE_NON_NEGATIVE:
+        fields[name] = _state_float(name, fields[name], 0.0)
+    if last_detection_time is not None:
+        fields["last_detection_time"] = _state_float("last_detection_time",
+                                                     last_detection_time)
     data = pydantic_core.to_json(fields)  # every number is checked finite above
     if len(data) > AgentState.max_bytes:
         raise _error(AgentState, "too_large", f"encoded size {len(data)} bytes exceeds max "

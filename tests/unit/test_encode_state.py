@@ -17,14 +17,7 @@ from hypothesis import strategies as st
 from pydantic import ValidationError
 
 from swarm.core.errors import MessageError
-from swarm.net.messages import (
-    AgentState,
-    _encode_state_checked,
-    decode,
-    drop_reason,
-    encode,
-    encode_state,
-)
+from swarm.net.messages import AgentState, decode, drop_reason, encode, encode_state
 
 FIELDS = dict(sender=3, seq=7, stamp=12.5, agent_id=3, position=[1.0, -2.0],
               velocity=[0.1, 0.2], reference=[3.0, 4.0], tracking_error=[0.5, -0.5],
@@ -114,18 +107,21 @@ def plain_fields(draw):
 
 @settings(max_examples=600, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(plain_fields())
-def test_the_plain_path_gives_the_checked_paths_bytes_and_refusals(fields):
-    """encode_state's fast path (plain floats, json refusing NaN) against the
-    field-by-field checks: the same bytes, or the same refusal naming the same field."""
-    def outcome(encoder):
-        try:
-            return encoder(**fields)
-        except MessageError as err:
-            return ("refused", str(err), drop_reason(err))
-    assert outcome(encode_state) == outcome(_encode_state_checked)
+def test_an_agents_plain_floats_give_the_models_own_bytes(fields):
+    """What an agent's tick passes (floats, NaN and infinities among them): encode_state
+    gives byte for byte what the model's own serialisation gives, or both refuse."""
+    try:
+        expected = encode(AgentState(**fields))
+    except ValidationError:
+        expected = None
+    try:
+        got = encode_state(**fields)
+    except MessageError:
+        got = None
+    assert got == expected, fields
 
 
-def test_a_nan_on_the_plain_path_is_named():
+def test_a_nan_or_an_infinity_is_named():
     fields = {**FIELDS, "jacobi_term": [0.0, math.inf], "sampled_at": [math.nan, 1.0]}
     with pytest.raises(MessageError, match="jacobi_term") as err:
         encode_state(**fields)
