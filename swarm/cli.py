@@ -10,6 +10,7 @@ applications built on it (``agents``, ``plume_server``).
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from importlib import metadata
@@ -143,7 +144,23 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+#: Exit status of a command whose reader went away (`swarm bench core | head`): what a
+#: shell reports for a process ended by SIGPIPE (128 + 13), as for any Unix filter.
+EXIT_BROKEN_PIPE = 141
+
+
 def main(argv: list[str] | None = None) -> int:
+    try:
+        return _main(argv)
+    except BrokenPipeError:
+        # The reader closed the pipe: stop quietly. Python would print a traceback here,
+        # and again at exit when it flushes stdout, so stdout now points at /dev/null.
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return EXIT_BROKEN_PIPE
+
+
+def _main(argv: list[str] | None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] in PROCESS_COMMANDS:
         program = process_command(argv[0])
@@ -169,6 +186,7 @@ def main(argv: list[str] | None = None) -> int:
 
 __all__ = [
     "COMMAND_GROUP",
+    "EXIT_BROKEN_PIPE",
     "PROCESS_COMMANDS",
     "build_parser",
     "main",

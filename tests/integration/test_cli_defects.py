@@ -3,6 +3,7 @@
 Real processes (`python -m swarm ...`), each a few seconds at most.
 """
 
+import os
 import subprocess
 import sys
 
@@ -58,3 +59,17 @@ def test_a_graph_without_a_spanning_tree_is_refused_by_every_entry(cut_graph, tm
         line = _one_error_line(run, prefix)
         assert "agent(s) 3, 4" in line and "graph.pinning" in line, line
     assert not (tmp_path / "launch").exists()  # nothing started, nothing written
+
+
+def test_a_reader_that_goes_away_ends_the_command_quietly_as_sigpipe_would():
+    # `swarm scenarios | head -0`: the pipe's reader is gone before the first line is
+    # written, so every write fails with EPIPE (Python ignores SIGPIPE and raises).
+    read_end, write_end = os.pipe()
+    os.close(read_end)
+    try:
+        run = subprocess.run([sys.executable, "-m", "swarm", "scenarios"], stdout=write_end,
+                             stderr=subprocess.PIPE, text=True, timeout=60.0)
+    finally:
+        os.close(write_end)
+    assert "Traceback" not in run.stderr and "BrokenPipeError" not in run.stderr, run.stderr
+    assert run.returncode == 141, (run.returncode, run.stderr)
