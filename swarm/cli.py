@@ -179,8 +179,8 @@ def _main(argv: list[str] | None) -> int:
     except SwarmError as err:
         print(f"swarm {ns.command}: failed: {err}", file=sys.stderr)
         return 1
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
+    except KeyboardInterrupt as err:  # its text, if any, says where (StartupStopped)
+        print(f"interrupted{': ' + str(err) if str(err) else ''}", file=sys.stderr)
         return 130
 
 

@@ -45,6 +45,7 @@ from swarm.app.processes import (
     ProcessGroup,
     free_tcp_port,
     free_udp_base,
+    stop_check,
     wait_for_members,
     wait_for_router,
 )
@@ -287,14 +288,16 @@ def launch(scenario_name: str, out_dir: Path, time_scale: float = 1.0,
     try:
         router = group.start("router", [*SWARM_COMMAND, "router", "--listen", endpoint,
                                         *(cred_args or ["--insecure"])])
-        wait_for_router(endpoint, 15.0, router, logs / "router.log", cred)
+        wait_for_router(endpoint, 15.0, router, logs / "router.log", cred, stop=stop)
         epoch = time.time() + startup_delay_s
         clock_args = ["--epoch", repr(epoch), "--time-scale", repr(time_scale)]
         wire.event("start", -startup_delay_s * time_scale, scenario_toml=scenario_to_toml(sc),
                    epoch=epoch, time_scale=time_scale, secure=not insecure)
         if sc.mode == "plume":
+            stop_check(stop, "starting the swarm")
             group.start("plume", [*SWARM_COMMAND, "plume-server", "--scenario", scen_arg, *net,
                                   *clock_args], extra_env)
+        stop_check(stop, "starting the swarm")
         if vehicles == "fleet":
             fleet_signing = [] if cred is None else [
                 "--signing-key-file", str(vehicle_key_file(cred, "{id}"))]
@@ -303,6 +306,7 @@ def launch(scenario_name: str, out_dir: Path, time_scale: float = 1.0,
                                      *fleet_signing, *clock_args], extra_env)
         else:
             for aid in range(1, n + 1):
+                stop_check(stop, "starting the swarm")
                 group.start(f"vehicle{aid}", [*SWARM_COMMAND, "vehicle", "--id", str(aid),
                                               "--scenario", scen_arg, "--port-base", str(base),
                                               *signing(aid), *clock_args], extra_env)
@@ -311,6 +315,9 @@ def launch(scenario_name: str, out_dir: Path, time_scale: float = 1.0,
                         credentials=cred, absent=sorted(away))
         nice = agent_niceness(n) if agent_nice is None else agent_nice
         for aid in present:
+            # A stop lands here as the event (a SIGINT's own exception can be lost in a
+            # fork: StartupStopped says why): 64 agents take seconds to start.
+            stop_check(stop, "starting the swarm")
             group.start(f"agent{aid}", [*SWARM_COMMAND, "agent", "--id", str(aid),
                                         "--scenario", scen_arg, "--port-base", str(base),
                                         "--stats-file", str(logs / f"agent{aid}.json"),
@@ -325,7 +332,8 @@ def launch(scenario_name: str, out_dir: Path, time_scale: float = 1.0,
             roles = ["plume"] if sc.mode == "plume" else []
             try:
                 wait_for_members(tr, present, roles,
-                                 max(1.0, epoch - time.time()) + STARTUP_GRACE_S, group)
+                                 max(1.0, epoch - time.time()) + STARTUP_GRACE_S, group,
+                                 stop=stop)
             except SwarmError as err:
                 log.warning("%s; going on", err)
             last_print = 0.0

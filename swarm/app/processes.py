@@ -21,6 +21,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterable
 from pathlib import Path
@@ -168,16 +169,34 @@ class ProcessGroup:
             self.stop(names)
 
 
+class StartupStopped(KeyboardInterrupt):
+    """A stop (SIGINT, SIGTERM or a caller's stop event) while a swarm was starting.
+
+    A KeyboardInterrupt, so that every shell treats it as the user's interrupt. The
+    launcher raises it itself from its stop event: a SIGINT's own KeyboardInterrupt
+    can be lost while it starts processes, since Python runs the signal's handler
+    wherever it next runs Python code, logging's after-fork hook among others, and
+    drops an exception raised there ("Exception ignored in: _releaseLock")."""
+
+
+def stop_check(stop: threading.Event | None, what: str) -> None:
+    """Raise StartupStopped (naming what was being done) if stop is set."""
+    if stop is not None and stop.is_set():
+        raise StartupStopped(f"stopped while {what}")
+
+
 def wait_until(
     condition: Callable[[], bool], timeout_s: float, what: str, poll_s: float = 0.05,
-    alive: Callable[[], str | None] | None = None,
+    alive: Callable[[], str | None] | None = None, stop: threading.Event | None = None,
 ) -> None:
     """Return once condition() holds; SwarmError naming `what` after timeout_s wall s.
 
-    alive() may return a reason to give up early (a child that exited), or None.
+    alive() may return a reason to give up early (a child that exited), or None; a
+    set stop raises StartupStopped.
     """
     deadline = time.monotonic() + timeout_s
     while True:
+        stop_check(stop, f"waiting for {what}")
         if condition():
             return
         reason = alive() if alive is not None else None
@@ -198,7 +217,8 @@ def _exited(proc: subprocess.Popen, log_path: Path | None) -> str | None:
 
 
 def wait_for_router(endpoint: str, timeout_s: float, proc: subprocess.Popen,
-                    log_path: Path | None = None, credentials: Path | None = None) -> None:
+                    log_path: Path | None = None, credentials: Path | None = None,
+                    stop: threading.Event | None = None) -> None:
     """Until a client session to endpoint opens (the router accepts members); with
     credentials, as the launcher (mutual TLS)."""
     from swarm.net.acl import LAUNCHER
@@ -215,11 +235,12 @@ def wait_for_router(endpoint: str, timeout_s: float, proc: subprocess.Popen,
             return False
 
     wait_until(accepts, timeout_s, f"the router at {endpoint}", poll_s=0.1,
-               alive=lambda: _exited(proc, log_path))
+               alive=lambda: _exited(proc, log_path), stop=stop)
 
 
 def wait_for_members(transport, agent_ids: Iterable[int], roles: Iterable[str],
-                     timeout_s: float, group: ProcessGroup | None = None) -> None:
+                     timeout_s: float, group: ProcessGroup | None = None,
+                     stop: threading.Event | None = None) -> None:
     """Until every agent id and role holds its liveliness token on transport."""
     want_ids, want_roles = set(agent_ids), set(roles)
 
@@ -235,7 +256,8 @@ def wait_for_members(transport, agent_ids: Iterable[int], roles: Iterable[str],
         return f"process(es) exited: {', '.join(gone)}" if gone else None
 
     try:
-        wait_until(lambda: not missing(), timeout_s, "the swarm's members", alive=dead)
+        wait_until(lambda: not missing(), timeout_s, "the swarm's members", alive=dead,
+                   stop=stop)
     except SwarmError as err:
         raise SwarmError(f"{err} (still missing: {missing() or 'none'})") from None
 
@@ -243,9 +265,11 @@ def wait_for_members(transport, agent_ids: Iterable[int], roles: Iterable[str],
 
 __all__ = [
     "ProcessGroup",
+    "StartupStopped",
     "free_tcp_port",
     "free_udp_base",
     "wait_for_members",
     "wait_for_router",
+    "stop_check",
     "wait_until",
 ]

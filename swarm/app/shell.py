@@ -400,7 +400,9 @@ def run_process(
         except SwarmError as err:
             print(f"{prog}: failed: {err}", file=sys.stderr)
             return EXIT_LINK_FAILURE
-        except KeyboardInterrupt:  # a SIGINT before the handler was installed
+        except KeyboardInterrupt as err:  # a SIGINT before the handler was installed,
+            if str(err):  # or a stop during start-up (processes.StartupStopped)
+                print(f"{prog}: {err}", file=sys.stderr)
             return EXIT_OK
 
 

@@ -211,6 +211,7 @@ def run_scale(scenario: str, agents: int | None, duration_s: float | None, out: 
               window_s: float = WINDOW_S) -> dict:
     """Launch the swarm of processes and simulate the batch on the same scenario; the
     figures of both, their comparison, overruns, deaths and the CPU budget (scale.json)."""
+    from swarm.app import shell
     from swarm.app.launcher import launch
     from swarm.app.rundir import require_writable
     from swarm.app.scenarios import load_scenario
@@ -229,11 +230,16 @@ def run_scale(scenario: str, agents: int | None, duration_s: float | None, out: 
     budget = CpuShares()
     run_dir = out / "launch"
     budget.start(run_dir / "launch.json", 0.25 * sc.duration_s, 0.9 * sc.duration_s)
+    # SIGINT / SIGTERM stop the launch through its event, as `swarm launch`'s do: a
+    # KeyboardInterrupt can be lost while the launcher forks (processes.StartupStopped).
     try:
-        summary, result = launch(scenario, run_dir, 1.0, sc.duration_s, agents=agents,
-                                 return_result=True)
+        with shell.StopOnSignals() as stop:
+            summary, result = launch(scenario, run_dir, 1.0, sc.duration_s, agents=agents,
+                                     return_result=True, stop_event=stop)
     finally:
         budget.stop()
+    if stop.is_set():  # a partial run says nothing of the target: no figures from it
+        raise KeyboardInterrupt(f"stopped before the run's end (run directory {run_dir})")
     procs = gathering_figures(result.times, result.positions, result.references,
                               result.offsets, result.source, sc.theta, sc.success_radius_m,
                               window_s, result.survivors)

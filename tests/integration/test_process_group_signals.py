@@ -3,11 +3,16 @@ handler while it exits (as every shell does on leaving StopOnSignals) keeps its 
 
 from __future__ import annotations
 
+import os
+import signal
+import subprocess
+import sys
+import threading
 import time
 
 import pytest
 
-from swarm.app.processes import ProcessGroup
+from swarm.app.processes import ProcessGroup, StartupStopped, wait_until
 
 pytestmark = [pytest.mark.integration]
 
@@ -61,3 +66,45 @@ def test_a_restarted_member_is_signalled_again(tmp_path):
     group.stop(["agent1"], timeout_s=10.0)
     assert group.exit_codes["agent1"] == 0
     assert time.monotonic() - started < 5.0  # stopped by its SIGINT, not killed at 10 s
+
+
+def test_waiting_stops_at_once_when_the_stop_is_set():
+    stop = threading.Event()
+    stop.set()
+    t0 = time.monotonic()
+    with pytest.raises(StartupStopped, match="waiting for the swarm's members"):
+        wait_until(lambda: False, 30.0, "the swarm's members", stop=stop)
+    assert time.monotonic() - t0 < 1.0
+
+
+@pytest.mark.system
+def test_sigint_while_a_launch_starts_its_agents_stops_it_at_once(tmp_path):
+    # 24 agents take seconds to start and to answer on this machine's two cores. The
+    # SIGINT lands as soon as the first agent's log exists, i.e. while the launcher is
+    # still starting agents or waiting for them: the launch stops there, not once all of
+    # them are up and the run has begun (the stop event was only read by the run's loop).
+    out = tmp_path / "run"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "swarm", "launch", "scale-consensus", "--agents", "24",
+         "--duration", "30", "--insecure", "--out", str(out)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 60
+        while not (out / "logs" / "agent1.log").exists():
+            assert proc.poll() is None and time.monotonic() < deadline, proc.stderr.read()
+            time.sleep(0.01)
+        t_signal = time.monotonic()
+        proc.send_signal(signal.SIGINT)
+        printed, err = proc.communicate(timeout=60)
+        stopped_after_s = time.monotonic() - t_signal
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 0, err
+    assert "stopped while" in err and "the swarm" in err, err
+    assert "launching scale-consensus" not in printed, printed  # the run never began
+    # Its members were stopped (SIGINT, then SIGKILL after 10 s), none left behind.
+    assert stopped_after_s < 25.0, stopped_after_s
+    left = subprocess.run(["pgrep", "-f", str(out)], capture_output=True, text=True).stdout
+    assert not left.strip(), left
