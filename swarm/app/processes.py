@@ -60,6 +60,17 @@ def free_udp_base(count: int) -> int:
 
 
 _PR_SET_PDEATHSIG = 1  # linux/prctl.h
+_AUTOGROUP = "/proc/self/autogroup"  # sched(7): "/autogroup-ID nice N"; writing N sets it
+
+
+def _set_autogroup_nice(value: int) -> None:
+    """Give this process's session group (its autogroup) the niceness value, where the
+    kernel has autogroups; raising it needs no privilege. Nothing otherwise."""
+    try:
+        with open(_AUTOGROUP, "w") as f:
+            f.write(str(value))
+    except OSError:  # no autogroups here, or not allowed: the process's niceness applies
+        pass
 
 
 def _term_with_parent(parent: int, nice: int = 0) -> Callable[[], None] | None:
@@ -71,10 +82,19 @@ def _term_with_parent(parent: int, nice: int = 0) -> Callable[[], None] | None:
     scheduler then lets none of its wake-ups (a datagram, a sample arriving) preempt a
     running process. Niceness alone did not protect a 64-vehicle fleet: each datagram
     it sent woke an agent that took the core from it at once, and a burst of them held
-    it off its physics for 0.3 s."""
+    it off its physics for 0.3 s.
+
+    Where the kernel groups processes by session (autogroup, on by default in most
+    distributions' kernels), the niceness is also the child's session group's: every
+    child starts a session of its own, and the scheduler shares the cores between
+    those groups first, by each group's own niceness, whatever the niceness of the
+    processes in them. Without it 64 agents at nice 5 were 64 groups at nice 0: the
+    fleet, one group among 67, waited on the run queue 98 % of the time and stalled
+    for up to 1.5 s, about once a second."""
     def renice() -> None:
         if nice:
             os.nice(nice)
+            _set_autogroup_nice(os.nice(0))
             if hasattr(os, "sched_setscheduler") and hasattr(os, "SCHED_BATCH"):
                 try:
                     os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))

@@ -208,11 +208,11 @@ def plot(times_b, worst_b, times_p, worst_p, radius: float, title: str, path: Pa
 
 
 def run_scale(scenario: str, agents: int | None, duration_s: float | None, out: Path,
-              window_s: float = WINDOW_S) -> dict:
+              window_s: float = WINDOW_S, agent_nice: int | None = None) -> dict:
     """Launch the swarm of processes and simulate the batch on the same scenario; the
     figures of both, their comparison, overruns, deaths and the CPU budget (scale.json)."""
     from swarm.app import shell
-    from swarm.app.launcher import launch
+    from swarm.app.launcher import agent_niceness, launch
     from swarm.app.rundir import require_writable
     from swarm.app.scenarios import load_scenario
     from swarm.sim.simulator import simulate
@@ -235,7 +235,8 @@ def run_scale(scenario: str, agents: int | None, duration_s: float | None, out: 
     try:
         with shell.StopOnSignals() as stop:
             summary, result = launch(scenario, run_dir, 1.0, sc.duration_s, agents=agents,
-                                     return_result=True, stop_event=stop)
+                                     return_result=True, stop_event=stop,
+                                     agent_nice=agent_nice)
     finally:
         budget.stop()
     if stop.is_set():  # a partial run says nothing of the target: no figures from it
@@ -251,6 +252,7 @@ def run_scale(scenario: str, agents: int | None, duration_s: float | None, out: 
         "scenario": sc.name, "agents": sc.n_agents, "duration_s": sc.duration_s,
         "control_hz": sc.rates.control_hz, "window_s": window_s,
         "machine_sum_range_1e7_cpu_s": speed,
+        "agent_nice": agent_niceness(sc.n_agents) if agent_nice is None else agent_nice,
         "batch": batch, "processes": procs,
         "comparison": compare(batch, procs, overruns, dead),
         "overruns": overruns, "overrun_times_s": times, "overruns_after_end": after_end,
@@ -331,7 +333,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, default=None,
                    help="directory for scale.json, scale.png and the launch's run "
                    "directory (default runs/bench-scale-N)")
+    p.add_argument("--agent-nice", type=int, default=None, metavar="N",
+                   help="niceness added to each agent process, 0-19, as `swarm launch "
+                   "--agent-nice` (default: the launch's own choice for N agents)")
     ns = p.parse_args(argv)
+    if ns.agent_nice is not None and not 0 <= ns.agent_nice <= 19:
+        p.error(f"--agent-nice: 0-19, got {ns.agent_nice}")
     if not 1 <= ns.agents <= 255:
         p.error(f"--agents: 1-255, got {ns.agents}")
     if not (math.isfinite(ns.duration) and ns.duration > 0):
@@ -342,7 +349,8 @@ def main(argv: list[str] | None = None) -> int:
         p.error(f"--window: in (0, --duration], got {ns.window}")
     out = ns.out or Path("runs") / f"bench-scale-{ns.agents}"
     try:
-        report = run_scale(ns.scenario, ns.agents, ns.duration, out, ns.window)
+        report = run_scale(ns.scenario, ns.agents, ns.duration, out, ns.window,
+                           agent_nice=ns.agent_nice)
     except SwarmError as err:
         print(f"swarm bench scale: error: {err}", file=sys.stderr)
         return 2 if isinstance(err, ConfigError) else 1

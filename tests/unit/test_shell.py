@@ -171,3 +171,38 @@ def test_a_child_started_nice_runs_at_that_niceness_and_keeps_it_on_restart(tmp_
         group.start("greedy", script, nice=-1)
     assert agent_niceness(NICE_ABOVE_AGENTS) == 0
     assert agent_niceness(NICE_ABOVE_AGENTS + 1) == AGENT_NICE > 0
+
+
+# Busy for 3 s on CPU 0, then print how many loop passes it made.
+_SPINNER = """
+import os, time
+os.sched_setaffinity(0, {0})
+t0 = time.monotonic()
+while time.monotonic() < t0 + 0.5:  # both on CPU 0 before counting
+    pass
+n, t1 = 0, time.monotonic()
+while time.monotonic() < t1 + 3.0:
+    n += 1
+print('passes', n)
+"""
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_setaffinity"), reason="needs CPU affinity")
+def test_a_niced_child_yields_the_cpu_to_a_plain_one_though_each_has_a_session(tmp_path):
+    # Each child starts a session of its own, and a kernel with autogroups shares a CPU
+    # between sessions by the session group's niceness: a child whose process alone was
+    # niced got as much CPU as a plain one (both groups at nice 0). Niced by 10, its
+    # group's weight is a tenth of the plain one's.
+    from swarm.app.processes import ProcessGroup
+
+    group = ProcessGroup(tmp_path)
+    plain = group.start("plain", ["-c", _SPINNER])
+    niced = group.start("niced", ["-c", _SPINNER], nice=10)
+    assert plain.wait(timeout=60) == 0 and niced.wait(timeout=60) == 0
+    passes = {name: int((tmp_path / f"{name}.log").read_text().split()[-1])
+              for name in ("plain", "niced")}
+    assert passes["niced"] < 0.5 * passes["plain"], passes
+    if os.path.exists("/proc/self/autogroup"):
+        group.start("group", ["-c", "print(open('/proc/self/autogroup').read())"],
+                    nice=3).wait(timeout=30)
+        assert (tmp_path / "group.log").read_text().split()[-1] == str(os.nice(0) + 3)
