@@ -235,18 +235,25 @@ def _bare_loop(hz: float, epoch: float, duration_s: float, out: str) -> int:
     return 0
 
 
+def _floor_session(endpoint: str):
+    """A plain client session to endpoint (no TLS: the floors' router is insecure), on the
+    runtime our processes use, so the floors compare like with like."""
+    from swarm.net.netconfig import NetworkConfig
+    from swarm.net.zenoh_transport import open_session, to_zenoh_config
+
+    return open_session(to_zenoh_config(NetworkConfig(mode="client", connect=[endpoint])),
+                        "bench floor: cannot open zenoh session")
+
+
 def _io_floor(hz: float, epoch: float, duration_s: float, out: str, endpoint: str,
               heard: str) -> int:
     """The I/O floor of an agent: its Zenoh session, a put of a state-sized payload per
     tick and subscriptions to the states an agent hears; no decoding, no work."""
-    from swarm.net.netconfig import NetworkConfig
-    from swarm.net.zenoh_transport import open_session, to_zenoh_config
     from swarm.runtime.clock import SimClock
 
     clock = SimClock(epoch=epoch)
     received = [0]
-    conf = to_zenoh_config(NetworkConfig(mode="client", connect=[endpoint]))
-    with open_session(conf, "bench floor: cannot open zenoh session") as session:
+    with _floor_session(endpoint) as session:
         subs = [session.declare_subscriber(f"swarm/agent/{j}/state",
                                            lambda _s: received.__setitem__(0, received[0] + 1))
                 for j in (int(x) for x in heard.split(",") if x)]
@@ -275,8 +282,7 @@ def _cold_listener(epoch: float, duration_s: float, out: str, endpoint: str) -> 
     which a 50 Hz loop never is); one way, time.time() - the put's stamp."""
     import zenoh
 
-    from swarm.net.netconfig import NetworkConfig
-    from swarm.net.zenoh_transport import open_session, put_wall_time, to_zenoh_config
+    from swarm.net.zenoh_transport import put_wall_time
 
     ages: list[float] = []
 
@@ -285,8 +291,7 @@ def _cold_listener(epoch: float, duration_s: float, out: str, endpoint: str) -> 
         if sent is not None:
             ages.append(time.time() - sent)
 
-    conf = to_zenoh_config(NetworkConfig(mode="client", connect=[endpoint]))
-    with open_session(conf, "bench floor: cannot open zenoh session") as session:
+    with _floor_session(endpoint) as session:
         sub = session.declare_subscriber("bench/floor/state", on_sample)
         # Figures from the steady state only, as the CPU figures.
         while time.time() < epoch + min(2.0, duration_s / 4):
@@ -305,15 +310,11 @@ def _cold_listener(epoch: float, duration_s: float, out: str, endpoint: str) -> 
 
 def raw_ping(endpoint: str, work: Path, count: int = 500) -> dict:
     """One-way latency floor: zenoh-python ping-pong with a child process, RTT / 2."""
-    from swarm.net.netconfig import NetworkConfig
-    from swarm.net.zenoh_transport import open_session, to_zenoh_config
-
     group = ProcessGroup(work)
     pong = group.start("pong", ["-m", "swarm.bench.system", "--pong", endpoint])
     try:
-        conf = to_zenoh_config(NetworkConfig(mode="client", connect=[endpoint]))
         rtts = []
-        with open_session(conf, "bench floor: cannot open zenoh session") as session:
+        with _floor_session(endpoint) as session:
             import threading
 
             # Ready when the pong's liveliness token is seen (declared after its subscriber).
@@ -342,12 +343,8 @@ def raw_ping(endpoint: str, work: Path, count: int = 500) -> dict:
 
 def _pong(endpoint: str) -> int:
     from swarm.app.shell import StopOnSignals
-    from swarm.net.netconfig import NetworkConfig
-    from swarm.net.zenoh_transport import open_session, to_zenoh_config
 
-    conf = to_zenoh_config(NetworkConfig(mode="client", connect=[endpoint]))
-    with (StopOnSignals() as stop,
-          open_session(conf, "bench floor: cannot open zenoh session") as session):
+    with StopOnSignals() as stop, _floor_session(endpoint) as session:
         pub = session.declare_publisher("bench/pong", express=True)
         sub = session.declare_subscriber("bench/ping",
                                          lambda s: pub.put(s.payload.to_bytes()))
