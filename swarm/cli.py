@@ -151,7 +151,11 @@ EXIT_BROKEN_PIPE = 141
 
 def main(argv: list[str] | None = None) -> int:
     try:
-        return _main(argv)
+        code = _main(argv)
+        # Block-buffered into a pipe: the last write fails here, not at exit, where
+        # Python would only report it ("Exception ignored ... BrokenPipeError").
+        sys.stdout.flush()
+        return code
     except BrokenPipeError:
         # The reader closed the pipe: stop quietly. Python would print a traceback here,
         # and again at exit when it flushes stdout, so stdout now points at /dev/null.

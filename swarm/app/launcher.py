@@ -318,8 +318,8 @@ def launch(scenario_name: str, out_dir: Path, time_scale: float = 1.0,
                         credentials=cred, absent=sorted(away))
         nice = agent_niceness(n) if agent_nice is None else agent_nice
         for aid in present:
-            # A stop lands here as the event (a SIGINT's own exception can be lost in a
-            # fork: StartupStopped says why): 64 agents take seconds to start.
+            # 64 agents take seconds to start, and waiting for them longer: a stop ends
+            # the start-up here, not once every member is up and the run's loop reads it.
             stop_check(stop, "starting the swarm")
             group.start(f"agent{aid}", [*SWARM_COMMAND, "agent", "--id", str(aid),
                                         "--scenario", scen_arg, "--port-base", str(base),
@@ -340,12 +340,14 @@ def launch(scenario_name: str, out_dir: Path, time_scale: float = 1.0,
             except SwarmError as err:
                 log.warning("%s; going on", err)
             last_print = 0.0
+            reached_end = False
             print(f"launching {sc.name}: {n} agents + vehicles"
                   f"{' + plume server' if sc.mode == 'plume' else ''} + router at {endpoint}; "
                   f"time scale {time_scale:g}; logs in {logs}/", flush=True)
             while not stop.is_set():
                 sim_t = (time.time() - epoch) * time_scale
                 if sim_t >= sc.duration_s:
+                    reached_end = True
                     break
                 supervisor.check(sim_t)
                 for death in public_deaths(supervisor.deaths[deaths_written:]):
@@ -393,6 +395,7 @@ def launch(scenario_name: str, out_dir: Path, time_scale: float = 1.0,
         "shell": "processes", "time_scale": time_scale, "exit_codes": codes,
         "states_recorded": {str(i): len(v) for i, v in states.items()},
         "recorder_drops": drops, "wall_s": time.monotonic() - t_wall0,
+        "stopped_early": not reached_end,
         "agent_overruns": {str(i): s.get("overruns") for i, s in loops.items()},
         "agent_overrun_times_s": {str(i): s["overrun_times_s"] for i, s in loops.items()
                                   if s.get("overrun_times_s")},

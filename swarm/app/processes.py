@@ -23,6 +23,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections import deque
 from collections.abc import Callable, Iterable
 from pathlib import Path
 
@@ -63,14 +64,79 @@ _PR_SET_PDEATHSIG = 1  # linux/prctl.h
 _AUTOGROUP = "/proc/self/autogroup"  # sched(7): "/autogroup-ID nice N"; writing N sets it
 
 
+#: The kernel takes one autogroup write per 100 ms from a process without CAP_SYS_ADMIN
+#: (EAGAIN otherwise, whoever wrote last): the pace of _AutogroupNicer's retries, s.
+_AUTOGROUP_RETRY_S = 0.11
+
+
+def _write_autogroup_nice(path: str, value: int) -> None:
+    """Write value (the group's niceness) to an autogroup file; OSError as the kernel says
+    (EAGAIN: too soon after another write; ENOENT: no autogroups, or no such process)."""
+    fd = os.open(path, os.O_WRONLY)
+    try:
+        os.write(fd, str(value).encode())
+    finally:
+        os.close(fd)
+
+
 def _set_autogroup_nice(value: int) -> None:
     """Give this process's session group (its autogroup) the niceness value, where the
-    kernel has autogroups; raising it needs no privilege. Nothing otherwise."""
+    kernel has autogroups; raising it needs no privilege. Nothing otherwise, nor when the
+    kernel says it is too soon after another write (ProcessGroup then sees to it)."""
     try:
-        with open(_AUTOGROUP, "w") as f:
-            f.write(str(value))
-    except OSError:  # no autogroups here, or not allowed: the process's niceness applies
+        _write_autogroup_nice(_AUTOGROUP, value)
+    except OSError:  # no autogroups here, too soon, or not allowed
         pass
+
+
+def autogroup_nice(pid: int) -> int | None:
+    """The niceness of process pid's autogroup; None where there are none (or no pid)."""
+    try:
+        fields = Path(f"/proc/{pid}/autogroup").read_text().split()
+    except OSError:
+        return None
+    return int(fields[-1]) if len(fields) == 3 and fields[1] == "nice" else None
+
+
+class _AutogroupNicer:
+    """Sets children's autogroup niceness from a thread of its own, one write per
+    _AUTOGROUP_RETRY_S: without CAP_SYS_ADMIN the kernel refuses a write within 100 ms of
+    the last one, so of 64 agents started in a second only a few niced their own groups
+    in their pre-exec. A child that has exited is passed over (its pid may be reused)."""
+
+    def __init__(self) -> None:
+        self._pending: deque[tuple[subprocess.Popen, int]] = deque()
+        self._cond = threading.Condition()
+        self._thread: threading.Thread | None = None
+
+    def submit(self, proc: subprocess.Popen, value: int) -> None:
+        with self._cond:
+            self._pending.append((proc, value))
+            if self._thread is None:
+                self._thread = threading.Thread(target=self._run, name="autogroup-nicer",
+                                                daemon=True)
+                self._thread.start()
+            self._cond.notify()
+
+    def _run(self) -> None:
+        while True:
+            with self._cond:
+                while not self._pending:
+                    self._cond.wait()
+                proc, value = self._pending[0]
+            if proc.poll() is None:
+                try:
+                    _write_autogroup_nice(f"/proc/{proc.pid}/autogroup", value)
+                except BlockingIOError:  # EAGAIN: too soon; the same child again later
+                    time.sleep(_AUTOGROUP_RETRY_S)
+                    continue
+                except OSError as err:
+                    log.debug("autogroup of %d not set: %s", proc.pid, err)
+            with self._cond:
+                self._pending.popleft()
+
+
+_AUTOGROUP_NICER = _AutogroupNicer()
 
 
 def _term_with_parent(parent: int, nice: int = 0) -> Callable[[], None] | None:
@@ -145,6 +211,12 @@ class ProcessGroup:
                 env={**os.environ, **(env or {}), "PYTHONUNBUFFERED": "1"},
             )
         self.procs[name] = proc
+        if nice:
+            # The child's pre-exec nices its own autogroup, unless the kernel found it too
+            # soon after another such write: then a thread does it, at the kernel's pace.
+            wanted = min(19, os.nice(0) + nice)
+            if autogroup_nice(proc.pid) not in (None, wanted):
+                _AUTOGROUP_NICER.submit(proc, wanted)
         return proc
 
     def restart(self, name: str) -> subprocess.Popen:
@@ -193,10 +265,12 @@ class StartupStopped(KeyboardInterrupt):
     """A stop (SIGINT, SIGTERM or a caller's stop event) while a swarm was starting.
 
     A KeyboardInterrupt, so that every shell treats it as the user's interrupt. The
-    launcher raises it itself from its stop event: a SIGINT's own KeyboardInterrupt
-    can be lost while it starts processes, since Python runs the signal's handler
-    wherever it next runs Python code, logging's after-fork hook among others, and
-    drops an exception raised there ("Exception ignored in: _releaseLock")."""
+    launcher raises it from its stop event, so its caller should turn signals into
+    that event (``shell.StopOnSignals``) rather than rely on Python's own
+    KeyboardInterrupt: Python runs a signal's handler wherever Python code runs next,
+    logging's after-fork hook inside ``subprocess`` among others, and drops what is
+    raised there ("Exception ignored in: _releaseLock"), so a SIGINT that lands while
+    members are being forked can be lost."""
 
 
 def stop_check(stop: threading.Event | None, what: str) -> None:
@@ -285,6 +359,7 @@ def wait_for_members(transport, agent_ids: Iterable[int], roles: Iterable[str],
 
 __all__ = [
     "ProcessGroup",
+    "autogroup_nice",
     "StartupStopped",
     "free_tcp_port",
     "free_udp_base",

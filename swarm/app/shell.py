@@ -40,6 +40,8 @@ from swarm.core.errors import ConfigError, GraphError, LinkError, SwarmError
 EXIT_OK = 0
 EXIT_LINK_FAILURE = 1
 EXIT_BAD_INPUT = 2
+#: Stopped by a signal before its work began (a launch's start-up): 128 + SIGINT.
+EXIT_INTERRUPTED = 130
 
 LOG_FORMAT = "%(asctime)s %(name)s %(levelname)s %(message)s"
 
@@ -377,7 +379,8 @@ def run_process(
 
     0: body returned (stopped by a signal or done); 1: LinkError (a link could
     not open or failed) or another SwarmError; 2: bad input (ConfigError,
-    GraphError, or argparse's own usage error). Errors print one line on
+    GraphError, or argparse's own usage error); 130: stopped before its work began
+    (a KeyboardInterrupt with a text, as processes.StartupStopped). Errors print one line on
     stderr, `prog: error: ...` once.
     """
     try:
@@ -400,10 +403,11 @@ def run_process(
         except SwarmError as err:
             print(f"{prog}: failed: {err}", file=sys.stderr)
             return EXIT_LINK_FAILURE
-        except KeyboardInterrupt as err:  # a SIGINT before the handler was installed,
-            if str(err):  # or a stop during start-up (processes.StartupStopped)
+        except KeyboardInterrupt as err:
+            if str(err):  # a stop during start-up (processes.StartupStopped): nothing ran
                 print(f"{prog}: {err}", file=sys.stderr)
-            return EXIT_OK
+                return EXIT_INTERRUPTED
+            return EXIT_OK  # a SIGINT before the handler was installed
 
 
 def _one_error_line(prog: str, err: Exception) -> str:
@@ -438,6 +442,7 @@ def parse_id_list(text: str, flag: str) -> list[int]:
 
 __all__ = [
     "EXIT_BAD_INPUT",
+    "EXIT_INTERRUPTED",
     "MAX_SYSTEM_ID",
     "EXIT_LINK_FAILURE",
     "EXIT_OK",

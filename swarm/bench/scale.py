@@ -239,7 +239,7 @@ def run_scale(scenario: str, agents: int | None, duration_s: float | None, out: 
                                      agent_nice=agent_nice)
     finally:
         budget.stop()
-    if stop.is_set():  # a partial run says nothing of the target: no figures from it
+    if summary.get("stopped_early"):  # a partial run says nothing of the target
         raise KeyboardInterrupt(f"stopped before the run's end (run directory {run_dir})")
     procs = gathering_figures(result.times, result.positions, result.references,
                               result.offsets, result.source, sc.theta, sc.success_radius_m,

@@ -46,8 +46,13 @@ def soak(scenario: str, minutes: float, every_s: float, warmup_s: float,
     out = Path(tempfile.mkdtemp(prefix="soak-"))
     stop = threading.Event()
     duration = minutes * 60.0 * time_scale + 20.0
-    thread = threading.Thread(target=lambda: launch(scenario, out / "run", time_scale,
-                                                    duration, stop_event=stop), daemon=True)
+    def run() -> None:
+        try:
+            launch(scenario, out / "run", time_scale, duration, stop_event=stop)
+        except KeyboardInterrupt:  # stopped while it started (StartupStopped): no run
+            pass
+
+    thread = threading.Thread(target=run, daemon=True)
     thread.start()
     t0 = time.monotonic()
     samples: dict[str, list[tuple[float, int]]] = {}

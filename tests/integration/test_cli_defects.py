@@ -67,8 +67,11 @@ def test_a_reader_that_goes_away_ends_the_command_quietly_as_sigpipe_would():
     read_end, write_end = os.pipe()
     os.close(read_end)
     try:
+        # Block-buffered, as stdout into a pipe is unless PYTHONUNBUFFERED is set: then the
+        # write that fails is the last flush, not a print.
+        env = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}
         run = subprocess.run([sys.executable, "-m", "swarm", "scenarios"], stdout=write_end,
-                             stderr=subprocess.PIPE, text=True, timeout=60.0)
+                             stderr=subprocess.PIPE, text=True, timeout=60.0, env=env)
     finally:
         os.close(write_end)
     assert "Traceback" not in run.stderr and "BrokenPipeError" not in run.stderr, run.stderr

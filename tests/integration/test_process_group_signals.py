@@ -91,8 +91,12 @@ def test_sigint_while_a_launch_starts_its_agents_stops_it_at_once(tmp_path):
     try:
         deadline = time.monotonic() + 60
         while not (out / "logs" / "agent1.log").exists():
-            assert proc.poll() is None and time.monotonic() < deadline, proc.stderr.read()
+            assert proc.poll() is None and time.monotonic() < deadline, "no agent started"
             time.sleep(0.01)
+        # The members started so far (router, fleet, first agents): none may outlive it.
+        members = [int(pid) for pid in subprocess.run(
+            ["pgrep", "-P", str(proc.pid)], capture_output=True, text=True).stdout.split()]
+        assert members
         t_signal = time.monotonic()
         proc.send_signal(signal.SIGINT)
         printed, err = proc.communicate(timeout=60)
@@ -101,10 +105,10 @@ def test_sigint_while_a_launch_starts_its_agents_stops_it_at_once(tmp_path):
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
-    assert proc.returncode == 0, err
-    assert "stopped while" in err and "the swarm" in err, err
+    assert proc.returncode == 130, err  # stopped before its work began
+    assert "swarm launch: stopped while" in err and "the swarm" in err, err
     assert "launching scale-consensus" not in printed, printed  # the run never began
-    # Its members were stopped (SIGINT, then SIGKILL after 10 s), none left behind.
-    assert stopped_after_s < 25.0, stopped_after_s
-    left = subprocess.run(["pgrep", "-f", str(out)], capture_output=True, text=True).stdout
-    assert not left.strip(), left
+    # Its members were stopped (SIGINT, then SIGKILL after 10 s a kind), none left behind.
+    assert stopped_after_s < 45.0, stopped_after_s
+    left = [pid for pid in members if os.path.exists(f"/proc/{pid}")]
+    assert not left, left

@@ -2,6 +2,8 @@
 
 import os
 import signal
+import subprocess
+import sys
 import threading
 
 import numpy as np
@@ -173,18 +175,30 @@ def test_a_child_started_nice_runs_at_that_niceness_and_keeps_it_on_restart(tmp_
     assert agent_niceness(NICE_ABOVE_AGENTS + 1) == AGENT_NICE > 0
 
 
-# Busy for 3 s on CPU 0, then print how many loop passes it made.
+# Busy for 3 s on one CPU (given as argv[1]), then print how many loop passes it made.
 _SPINNER = """
-import os, time
-os.sched_setaffinity(0, {0})
+import os, sys, time
+os.sched_setaffinity(0, {int(sys.argv[1])})
 t0 = time.monotonic()
-while time.monotonic() < t0 + 0.5:  # both on CPU 0 before counting
+while time.monotonic() < t0 + 0.5:  # both on the CPU before counting
     pass
 n, t1 = 0, time.monotonic()
 while time.monotonic() < t1 + 3.0:
     n += 1
 print('passes', n)
 """
+
+# Wait up to 10 s for this process's autogroup to reach niceness argv[1]; say which.
+_AUTOGROUP_WAITER = """
+import sys, time
+from swarm.app.processes import autogroup_nice
+import os
+wanted, deadline = int(sys.argv[1]), time.monotonic() + 10.0
+while autogroup_nice(os.getpid()) != wanted and time.monotonic() < deadline:
+    time.sleep(0.02)
+print('autogroup', autogroup_nice(os.getpid()))
+"""
+_HAS_AUTOGROUPS = os.path.exists("/proc/self/autogroup")
 
 
 @pytest.mark.skipif(not hasattr(os, "sched_setaffinity"), reason="needs CPU affinity")
@@ -195,14 +209,41 @@ def test_a_niced_child_yields_the_cpu_to_a_plain_one_though_each_has_a_session(t
     # group's weight is a tenth of the plain one's.
     from swarm.app.processes import ProcessGroup
 
+    cpu = str(min(os.sched_getaffinity(0)))
     group = ProcessGroup(tmp_path)
-    plain = group.start("plain", ["-c", _SPINNER])
-    niced = group.start("niced", ["-c", _SPINNER], nice=10)
+    plain = group.start("plain", ["-c", _SPINNER, cpu])
+    niced = group.start("niced", ["-c", _SPINNER, cpu], nice=10)
     assert plain.wait(timeout=60) == 0 and niced.wait(timeout=60) == 0
     passes = {name: int((tmp_path / f"{name}.log").read_text().split()[-1])
               for name in ("plain", "niced")}
     assert passes["niced"] < 0.5 * passes["plain"], passes
-    if os.path.exists("/proc/self/autogroup"):
-        group.start("group", ["-c", "print(open('/proc/self/autogroup').read())"],
-                    nice=3).wait(timeout=30)
-        assert (tmp_path / "group.log").read_text().split()[-1] == str(os.nice(0) + 3)
+
+
+@pytest.mark.skipif(not _HAS_AUTOGROUPS, reason="no autogroups in this kernel")
+def test_every_niced_child_gets_its_autogroup_niced_though_the_kernel_paces_the_writes(
+        tmp_path):
+    # Without CAP_SYS_ADMIN the kernel takes one autogroup write per 100 ms: of children
+    # started at once, only the first niced its group in its pre-exec. Run as a user
+    # would (root without CAP_SYS_ADMIN, via setpriv), six children all get there.
+    import shutil
+
+    prefix: list[str] = []
+    if os.geteuid() == 0:
+        if shutil.which("setpriv") is None:
+            pytest.skip("root, and no setpriv to drop CAP_SYS_ADMIN with")
+        prefix = ["setpriv", "--bounding-set", "-sys_admin"]
+    wanted = min(19, os.nice(0) + 3)
+    script = f"""
+import sys
+from pathlib import Path
+from swarm.app.processes import ProcessGroup
+group = ProcessGroup(Path(sys.argv[1]))
+procs = [group.start(f"c{{i}}", ["-c", {_AUTOGROUP_WAITER!r}, "{wanted}"], nice=3)
+         for i in range(6)]
+sys.exit(max(p.wait(timeout=60) for p in procs))
+"""
+    run = subprocess.run([*prefix, sys.executable, "-c", script, str(tmp_path)],
+                         capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stderr
+    seen = [(tmp_path / f"c{i}.log").read_text().split()[-1] for i in range(6)]
+    assert seen == [str(wanted)] * 6, seen
