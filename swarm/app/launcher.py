@@ -190,7 +190,7 @@ class Supervisor:
 
 #: Niceness added to agent processes in swarms larger than this (see ``agent_niceness``).
 NICE_ABOVE_AGENTS = 8
-#: 10, not 5: with the niceness in force across sessions (processes._set_autogroup_nice),
+#: 10, not 5: with the niceness in force across sessions (processes.autogroup_nice),
 #: 64 agents at nice 5 still stalled the fleet 38 times a minute on two cores; at 10 it
 #: did not stall, and the agents overran instead (docs/benchmarks.md, seventh pass).
 AGENT_NICE = 10

@@ -61,7 +61,6 @@ def free_udp_base(count: int) -> int:
 
 
 _PR_SET_PDEATHSIG = 1  # linux/prctl.h
-_AUTOGROUP = "/proc/self/autogroup"  # sched(7): "/autogroup-ID nice N"; writing N sets it
 
 
 #: The kernel takes one autogroup write per 100 ms from a process without CAP_SYS_ADMIN
@@ -70,23 +69,15 @@ _AUTOGROUP_RETRY_S = 0.11
 
 
 def _write_autogroup_nice(path: str, value: int) -> None:
-    """Write value (the group's niceness) to an autogroup file; OSError as the kernel says
-    (EAGAIN: too soon after another write; ENOENT: no autogroups, or no such process)."""
+    """Write value (the group's niceness) to an autogroup file (sched(7): it reads
+    "/autogroup-ID nice N", and writing N sets it; raising it needs no privilege);
+    OSError as the kernel says (EAGAIN: too soon after another write; ENOENT: no
+    autogroups, or no such process)."""
     fd = os.open(path, os.O_WRONLY)
     try:
         os.write(fd, str(value).encode())
     finally:
         os.close(fd)
-
-
-def _set_autogroup_nice(value: int) -> None:
-    """Give this process's session group (its autogroup) the niceness value, where the
-    kernel has autogroups; raising it needs no privilege. Nothing otherwise, nor when the
-    kernel says it is too soon after another write (ProcessGroup then sees to it)."""
-    try:
-        _write_autogroup_nice(_AUTOGROUP, value)
-    except OSError:  # no autogroups here, too soon, or not allowed
-        pass
 
 
 def autogroup_nice(pid: int) -> int | None:
@@ -160,7 +151,10 @@ def _term_with_parent(parent: int, nice: int = 0) -> Callable[[], None] | None:
     def renice() -> None:
         if nice:
             os.nice(nice)
-            _set_autogroup_nice(os.nice(0))
+            try:  # the session group's niceness too (below)
+                _write_autogroup_nice("/proc/self/autogroup", os.nice(0))
+            except OSError:  # no autogroups, not allowed, or too soon: ProcessGroup.start
+                pass  # sees to the last
             if hasattr(os, "sched_setscheduler") and hasattr(os, "SCHED_BATCH"):
                 try:
                     os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
