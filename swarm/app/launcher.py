@@ -506,6 +506,12 @@ def run_result(sc, states: dict[int, np.ndarray], truth: PlumeTruth | None) -> R
     )
 
 
+#: s a recording's messages may wait to be taken, many at once: one wake-up per period
+#: instead of one per message (1280 a second at 64 agents); a file's log times are
+#: when they were taken.
+RECORD_BATCH_S = 0.05
+
+
 def subscribe_recording(tr, wire) -> None:
     """Subscribe wire (a SwarmRecorder) to every message kind it records on transport tr."""
     from swarm.net.messages import LauncherCommand, SensorReading
@@ -515,7 +521,8 @@ def subscribe_recording(tr, wire) -> None:
             (tr.keys.truth(), PlumeTruth, wire.on_truth),
             (f"{tr.keys.swarm}/agent/*/sensor", SensorReading, wire.on_sensor),
             (tr.keys.command(), LauncherCommand, wire.on_command)):
-        tr.subscribe(key, kind, callback, maxlen=1, with_payload=True)
+        tr.subscribe(key, kind, callback, maxlen=1, with_payload=True,
+                     batch_s=RECORD_BATCH_S)
 
 
 def foxglove_sink(address: str):

@@ -144,7 +144,9 @@ class Transport(ABC):
 
     @abstractmethod
     def _raw_subscribe(self, key_expr: str, callback: _RawCallback,
-                       timed: bool = False) -> _Handle: ...
+                       timed: bool = False, batch_s: float | None = None) -> _Handle:
+        """batch_s: the callback may run up to this late, for many samples at once (a
+        transport that has no cheaper way delivers each at once)."""
 
     @abstractmethod
     def _raw_token(self, key: str) -> _Handle: ...
@@ -496,6 +498,7 @@ class Transport(ABC):
         *,
         maxlen: int = 1024,
         with_payload: bool = False,
+        batch_s: float | None = None,
     ) -> Subscription[_M]:
         """Deliver every valid ``kind`` message on ``key_expr`` (no reordering filter).
 
@@ -504,6 +507,9 @@ class Transport(ABC):
         oldest are dropped beyond ``maxlen``, counted as ``queue_full``) for ``drain()``.
         with_payload: call ``callback(msg, payload)`` with the validated wire bytes too
         (recorders keep what was sent without encoding it again).
+        batch_s: the messages may be delivered up to this many seconds late, many at a
+        time, in arrival order (zenoh: from a ring drained by one thread, instead of a
+        thread woken per message; for a recorder of every state, not for a control loop).
         """
         self._check_open()
         sub: Subscription[_M] = Subscription(self, key_expr, maxlen)
@@ -524,7 +530,8 @@ class Transport(ABC):
                     self._drop("queue_full", f"{key_expr}: oldest queued message dropped")
                 sub._queue.append(msg)
 
-        sub._handle = self._keep(self._raw_subscribe(key_expr, self._guarded(key_expr, on_sample)))
+        sub._handle = self._keep(self._raw_subscribe(
+            key_expr, self._guarded(key_expr, on_sample), batch_s=batch_s))
         return sub
 
     # -- plume sampling (queryable) ------------------------------------------------------
@@ -725,7 +732,7 @@ class InMemoryTransport(Transport):
         self.bus.put(key, data)
 
     def _raw_subscribe(self, key_expr: str, callback: _RawCallback,
-                       timed: bool = False) -> _Handle:
+                       timed: bool = False, batch_s: float | None = None) -> _Handle:
         return self.bus.subscribe(key_expr, callback)  # untimed: the bus has no clock
 
     def _raw_token(self, key: str) -> _Handle:

@@ -9,6 +9,7 @@ a put right after a remote subscribe can be lost (``wait_for_subscribers``).
 
 from __future__ import annotations
 
+import itertools
 import json
 import logging
 import os
@@ -145,6 +146,85 @@ class _ZenohToken:
         self._token.undeclare()
 
 
+#: Samples a batched subscription's ring holds for its drainer; beyond, the oldest are
+#: dropped (zenoh's RingChannel, which never blocks zenoh's own thread): 12 s of a
+#: 64-agent swarm's states at 20 Hz, where the drainer takes them every BATCH_S.
+BATCH_RING_CAPACITY = 16384
+
+
+class _Drainer:
+    """One thread that empties every batched subscription's ring every period_s and
+    runs its callback on each sample: one wake-up per period however many samples came,
+    where a callback subscriber wakes zenoh's Python callback thread for each (at 1280
+    states/s, a recorder's CPU 6.7 % against 10.5 % in a raw test, docs/benchmarks.md)."""
+
+    def __init__(self, period_s: float, on_error: Callable[[str], None]) -> None:
+        self.period_s = period_s
+        self._on_error = on_error
+        # Re-entrant: a callback run by the drain may itself undeclare a subscription.
+        self._lock = threading.RLock()
+        self._subs: dict[int, tuple[Any, Callable[[zenoh.Sample], None]]] = {}
+        self._ids = itertools.count()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="zenoh-drain", daemon=True)
+        self._thread.start()
+
+    def add(self, subscriber: Any, on_sample: Callable[[zenoh.Sample], None]) -> int:
+        with self._lock:
+            n = next(self._ids)
+            self._subs[n] = (subscriber, on_sample)
+            return n
+
+    def remove(self, n: int) -> None:
+        """Deliver what subscription n's ring still holds, then forget it (a drain
+        running meanwhile finishes first)."""
+        with self._lock:
+            entry = self._subs.pop(n, None)
+            if entry is not None:
+                self._empty(*entry)
+
+    def drain(self) -> None:
+        with self._lock:
+            for subscriber, on_sample in list(self._subs.values()):
+                self._empty(subscriber, on_sample)
+
+    def _empty(self, subscriber: Any, on_sample: Callable[[zenoh.Sample], None]) -> None:
+        while True:
+            try:
+                sample = subscriber.try_recv()
+            except zenoh.ZError as err:  # undeclared under us: nothing more to take
+                self._on_error(zerror_text(err))
+                return
+            if sample is None:
+                return
+            try:
+                on_sample(sample)
+            except Exception as err:  # noqa: BLE001 (one bad sample, not the thread)
+                self._on_error(repr(err))
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.period_s):
+            self.drain()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not threading.current_thread():
+            self._thread.join(5.0)
+
+
+class _BatchedSubscriber:
+    """A subscriber whose samples the drainer delivers; undeclare stops that first."""
+
+    def __init__(self, subscriber: Any, drainer: _Drainer, n: int) -> None:
+        self._subscriber = subscriber
+        self._drainer = drainer
+        self._n = n
+
+    def undeclare(self) -> None:
+        self._drainer.remove(self._n)
+        self._subscriber.undeclare()
+
+
 class ZenohTransport(Transport):
     """``Transport`` over an Eclipse Zenoh session.
 
@@ -171,6 +251,7 @@ class ZenohTransport(Transport):
         self.network = network
         self._express = express
         self._publishers: dict[str, zenoh.Publisher] = {}
+        self._drainer: _Drainer | None = None  # started by the first batched subscription
         self._owns_session = session is None
         if session is None:
             session = open_session(
@@ -218,7 +299,7 @@ class ZenohTransport(Transport):
             raise LinkError(f"put on {key} failed: {zerror_text(err)}") from None
 
     def _raw_subscribe(self, key_expr: str, callback: _RawCallback,
-                       timed: bool = False) -> _Handle:
+                       timed: bool = False, batch_s: float | None = None) -> _Handle:
         def on_sample(sample: zenoh.Sample) -> None:
             if sample.kind == zenoh.SampleKind.DELETE:
                 callback(str(sample.key_expr), None)
@@ -229,9 +310,18 @@ class ZenohTransport(Transport):
                 callback(str(sample.key_expr), sample.payload.to_bytes())
 
         try:
-            return self._session.declare_subscriber(key_expr, on_sample)
+            if batch_s is None:
+                return self._session.declare_subscriber(key_expr, on_sample)
+            subscriber = self._session.declare_subscriber(
+                key_expr, zenoh.handlers.RingChannel(BATCH_RING_CAPACITY))
         except zenoh.ZError as err:
             raise LinkError(f"cannot subscribe to {key_expr}: {zerror_text(err)}") from None
+        with self._lock:
+            if self._drainer is None:
+                self._drainer = _Drainer(
+                    batch_s, lambda why: self._drop("callback_error", f"{key_expr}: {why}"))
+            drainer = self._drainer
+        return _BatchedSubscriber(subscriber, drainer, drainer.add(subscriber, on_sample))
 
     def _raw_token(self, key: str) -> _Handle:
         try:
@@ -301,6 +391,9 @@ class ZenohTransport(Transport):
         with self._lock:
             publishers = list(self._publishers.values())
             self._publishers.clear()
+            drainer, self._drainer = self._drainer, None
+        if drainer is not None:  # its subscriptions are undeclared already
+            drainer.stop()
         for pub in publishers:
             self._undeclare(pub)
         if self._owns_session:
@@ -310,6 +403,7 @@ class ZenohTransport(Transport):
 
 
 __all__ = [
+    "BATCH_RING_CAPACITY",
     "LEAN_RUNTIME",
     "RECONNECT",
     "ZENOH_DEFAULT_PORT",

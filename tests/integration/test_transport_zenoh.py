@@ -7,6 +7,7 @@ real subprocess (tiers ``integration`` and ``system``), with two client sessions
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import os
@@ -346,6 +347,55 @@ def test_state_latency(pair, capsys, request):
             f"decode+validate included: p50 {p50:.0f} us, p99 {p99:.0f} us (n={len(latency)})"
         )
     assert 0 < p50 < 50_000
+
+
+def _delivery_bursts(times: list[float], gap_s: float = 0.005) -> int:
+    """How many runs of callbacks, a new one wherever two came more than gap_s apart."""
+    return 1 + sum(1 for a, b in itertools.pairwise(times) if b - a > gap_s) if times else 0
+
+
+def test_a_batched_subscription_delivers_all_in_order_a_few_at_a_time(client_config):
+    """40 states put 10 ms apart reach a batch_s=0.1 subscriber in order, from the one
+    drain thread, in a handful of runs of callbacks (a callback subscriber is called
+    about once per put); a callback that fails is counted and the next state still
+    arrives; closing the transport stops the drain thread."""
+    with ZenohTransport(client_config) as a, ZenohTransport(client_config) as b:
+        got: list[tuple[int, str, float]] = []
+
+        def on_state(msg: AgentState) -> None:
+            got.append((msg.seq, threading.current_thread().name, time.monotonic()))
+            if msg.seq == 7:
+                raise RuntimeError("a recorder's bad moment")
+
+        b.subscribe(b.keys.all_states(), AgentState, on_state, batch_s=0.1)
+        assert a.wait_for_subscribers(a.keys.state(2), DEADLINE_S)
+        time.sleep(0.3)  # a put right after a remote subscribe can be lost (DESIGN 6)
+        for seq in range(40):
+            a.publish_state(make_state(2, seq))
+            time.sleep(0.01)
+        assert wait_until(lambda: len(got) == 40, DEADLINE_S), f"{len(got)} of 40"
+        assert [seq for seq, _, _ in got] == list(range(40))
+        assert {name for _, name, _ in got} == {"zenoh-drain"}
+        assert _delivery_bursts([t for _, _, t in got]) <= 12
+        assert b.dropped == {"callback_error": 1}
+    assert not any(t.name == "zenoh-drain" for t in threading.enumerate())
+
+
+def test_closing_a_batched_subscription_delivers_what_its_ring_holds(client_config):
+    """States that reached the ring but not yet the drain (its period is 60 s here) are
+    delivered when the subscription closes, not lost."""
+    with ZenohTransport(client_config) as a, ZenohTransport(client_config) as b:
+        got: list[int] = []
+        sub = b.subscribe(b.keys.all_states(), AgentState, lambda m: got.append(m.seq),
+                          batch_s=60.0)
+        assert a.wait_for_subscribers(a.keys.state(2), DEADLINE_S)
+        time.sleep(0.3)
+        for seq in range(5):
+            a.publish_state(make_state(2, seq))
+        time.sleep(1.0)  # into the ring; the drain will not run for a minute
+        assert got == []
+        sub.close()
+        assert got == list(range(5))
 
 
 def test_open_fails_cleanly_without_a_router():
