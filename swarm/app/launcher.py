@@ -374,7 +374,9 @@ def launch(scenario_name: str, out_dir: Path, time_scale: float = 1.0,
                     print(f"  t = {max(sim_t, 0):6.1f} / {sc.duration_s:g} s  connected "
                           f"{who}  {info}", flush=True)
                 time.sleep(0.05)
-            # Hear no more: from here on the recording and the rows are final.
+            # Hear no more: from here on the recording and the rows are final. What
+            # arrived before this instant and waits in a batch is taken first.
+            tr.flush()
             wire.freeze()
             dead_at_end = supervisor.dead_at_end()
             # The run is over: the agents stop flying now, not once the rows are built

@@ -140,6 +140,7 @@ def view(ns: argparse.Namespace, stop: threading.Event) -> dict | None:
                     print(f"  t = {sim_now():7.1f} s  states {wire.counts['/swarm/state']}"
                           f"  agents heard {sorted(wire.latest)}", flush=True)
                 stop.wait(0.1)
+            tr.flush()  # what arrived and waits in a batch is recorded, then no more
             wire.freeze()
             drops = tr.dropped
     except BaseException:

@@ -25,6 +25,7 @@ from __future__ import annotations
 import collections
 import itertools
 import logging
+import math
 import threading
 import time
 from abc import ABC, abstractmethod
@@ -184,6 +185,7 @@ class Transport(ABC):
 
     def close(self) -> None:
         """Undeclare everything (subscribers first), then close the link. Idempotent."""
+        self.flush()  # what batched subscriptions hold reaches their callbacks first
         with self._lock:
             if self._closed:
                 return
@@ -196,6 +198,11 @@ class Transport(ABC):
         for handle in handles:
             self._undeclare(handle)
         self._raw_close()
+
+    def flush(self) -> None:
+        """Deliver now what batched subscriptions (``subscribe(batch_s=...)``) hold; a
+        transport that delivers each message at once has nothing to do."""
+        return None
 
     def __enter__(self) -> Self:
         return self
@@ -512,6 +519,8 @@ class Transport(ABC):
         thread woken per message; for a recorder of every state, not for a control loop).
         """
         self._check_open()
+        if batch_s is not None and not (math.isfinite(batch_s) and batch_s > 0):
+            raise ValueError(f"batch_s: must be a finite number of seconds > 0, got {batch_s}")
         sub: Subscription[_M] = Subscription(self, key_expr, maxlen)
 
         def on_sample(key: str, data: bytes | None) -> None:

@@ -148,81 +148,129 @@ class _ZenohToken:
 
 #: Samples a batched subscription's ring holds for its drainer; beyond, the oldest are
 #: dropped (zenoh's RingChannel, which never blocks zenoh's own thread): 12 s of a
-#: 64-agent swarm's states at 20 Hz, where the drainer takes them every BATCH_S.
+#: 64-agent swarm's states at 20 Hz, where the drainer takes them every 0.05 s.
 BATCH_RING_CAPACITY = 16384
 
 
+class _Ring:
+    """One batched subscription: its zenoh subscriber (a RingChannel), what to run on
+    each sample, and a lock held while its samples are delivered."""
+
+    def __init__(self, subscriber: Any, on_sample: Callable[[zenoh.Sample], None],
+                 key_expr: str) -> None:
+        self.subscriber = subscriber
+        self.on_sample = on_sample
+        self.key_expr = key_expr
+        self.lock = threading.RLock()  # re-entrant: a callback may close its own ring
+        self.open = True
+
+
 class _Drainer:
-    """One thread that empties every batched subscription's ring every period_s and
-    runs its callback on each sample: one wake-up per period however many samples came,
-    where a callback subscriber wakes zenoh's Python callback thread for each (at 1280
-    states/s, a recorder's CPU 6.7 % against 10.5 % in a raw test, docs/benchmarks.md)."""
+    """One thread that empties every batched subscription's ring every period_s (the
+    shortest any subscription asked for) and runs its callback on each sample: one
+    wake-up per period however many samples came, where a callback subscriber wakes
+    zenoh's Python callback thread for each (at 1280 states/s, a recorder's CPU 6.7 %
+    against 10.5 % in a raw test, docs/benchmarks.md).
 
-    def __init__(self, period_s: float, on_error: Callable[[str], None]) -> None:
+    on_drop(reason, text) counts: ``callback_error`` (a sample's handling raised) and
+    ``ring_full`` (a drain took a whole ring's worth: older samples may have been
+    dropped by the ring)."""
+
+    def __init__(self, period_s: float, on_drop: Callable[[str, str], None]) -> None:
         self.period_s = period_s
-        self._on_error = on_error
-        # Re-entrant: a callback run by the drain may itself undeclare a subscription.
-        self._lock = threading.RLock()
-        self._subs: dict[int, tuple[Any, Callable[[zenoh.Sample], None]]] = {}
+        self._on_drop = on_drop
+        self._lock = threading.Lock()  # the table only, never held while delivering
+        self._rings: dict[int, _Ring] = {}
         self._ids = itertools.count()
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="zenoh-drain", daemon=True)
-        self._thread.start()
+        self._wake = threading.Event()  # a shorter period, or the stop
+        self._local = threading.local()  # .ring: the ring this thread delivers now
+        self._stopped = False
+        self.thread = threading.Thread(target=self._run, name="zenoh-drain", daemon=True)
+        self.thread.start()
 
-    def add(self, subscriber: Any, on_sample: Callable[[zenoh.Sample], None]) -> int:
+    def add(self, ring: _Ring, period_s: float) -> int:
         with self._lock:
             n = next(self._ids)
-            self._subs[n] = (subscriber, on_sample)
+            self._rings[n] = ring
+            if period_s < self.period_s:
+                self.period_s = period_s
+                self._wake.set()  # the thread waits on the old, longer period
             return n
 
     def remove(self, n: int) -> None:
-        """Deliver what subscription n's ring still holds, then forget it (a drain
-        running meanwhile finishes first)."""
+        """Deliver what ring n still holds, then forget it; its callback is not running
+        when this returns (on another thread). Called from that ring's own callback, it
+        delivers no more. It waits for a delivery of that ring under way on another
+        thread: do not call it holding a lock that ring's callback takes."""
         with self._lock:
-            entry = self._subs.pop(n, None)
-            if entry is not None:
-                self._empty(*entry)
+            ring = self._rings.pop(n, None)
+        if ring is None:
+            return
+        with ring.lock:
+            if ring.open and getattr(self._local, "ring", None) is not ring:
+                self._empty(ring)
+            ring.open = False
 
     def drain(self) -> None:
+        """Deliver what every ring holds now."""
         with self._lock:
-            for subscriber, on_sample in list(self._subs.values()):
-                self._empty(subscriber, on_sample)
+            rings = list(self._rings.values())
+        for ring in rings:
+            with ring.lock:
+                self._empty(ring)
 
-    def _empty(self, subscriber: Any, on_sample: Callable[[zenoh.Sample], None]) -> None:
-        while True:
+    def _empty(self, ring: _Ring) -> None:
+        outer, self._local.ring = getattr(self._local, "ring", None), ring
+        try:
+            self._deliver(ring)
+        finally:
+            self._local.ring = outer
+
+    def _deliver(self, ring: _Ring) -> None:
+        taken = 0
+        while ring.open:
             try:
-                sample = subscriber.try_recv()
-            except zenoh.ZError as err:  # undeclared under us: nothing more to take
-                self._on_error(zerror_text(err))
+                sample = ring.subscriber.try_recv()
+            except zenoh.ZError as err:
+                self._on_drop("callback_error", f"{ring.key_expr}: {zerror_text(err)}")
                 return
             if sample is None:
-                return
+                break
+            taken += 1
             try:
-                on_sample(sample)
+                ring.on_sample(sample)
             except Exception as err:  # noqa: BLE001 (one bad sample, not the thread)
-                self._on_error(repr(err))
+                self._on_drop("callback_error", f"{ring.key_expr}: {err!r}")
+        if taken >= BATCH_RING_CAPACITY:
+            self._on_drop("ring_full", f"{ring.key_expr}: {taken} samples in one drain; "
+                          "older ones may have been dropped")
 
     def _run(self) -> None:
-        while not self._stop.wait(self.period_s):
+        while True:
+            self._wake.wait(self.period_s)
+            self._wake.clear()
+            if self._stopped:
+                return
             self.drain()
 
     def stop(self) -> None:
-        self._stop.set()
-        if self._thread is not threading.current_thread():
-            self._thread.join(5.0)
+        self._stopped = True
+        self._wake.set()
+        if self.thread is not threading.current_thread():
+            self.thread.join(5.0)
 
 
 class _BatchedSubscriber:
     """A subscriber whose samples the drainer delivers; undeclare stops that first."""
 
-    def __init__(self, subscriber: Any, drainer: _Drainer, n: int) -> None:
-        self._subscriber = subscriber
+    def __init__(self, ring: _Ring, drainer: _Drainer, n: int) -> None:
+        self._ring = ring
         self._drainer = drainer
         self._n = n
 
     def undeclare(self) -> None:
         self._drainer.remove(self._n)
-        self._subscriber.undeclare()
+        self._ring.subscriber.undeclare()
 
 
 class ZenohTransport(Transport):
@@ -316,12 +364,25 @@ class ZenohTransport(Transport):
                 key_expr, zenoh.handlers.RingChannel(BATCH_RING_CAPACITY))
         except zenoh.ZError as err:
             raise LinkError(f"cannot subscribe to {key_expr}: {zerror_text(err)}") from None
+        ring = _Ring(subscriber, on_sample, key_expr)
         with self._lock:
-            if self._drainer is None:
-                self._drainer = _Drainer(
-                    batch_s, lambda why: self._drop("callback_error", f"{key_expr}: {why}"))
+            closed = self._closed
+            if not closed and self._drainer is None:
+                self._drainer = _Drainer(batch_s, self._drop)
             drainer = self._drainer
-        return _BatchedSubscriber(subscriber, drainer, drainer.add(subscriber, on_sample))
+        if closed or drainer is None:  # closed meanwhile: no thread started after it
+            self._undeclare(subscriber)
+            raise LinkError(f"{type(self).__name__} is closed")
+        return _BatchedSubscriber(ring, drainer, drainer.add(ring, batch_s))
+
+    def flush(self) -> None:
+        """Deliver now what batched subscriptions hold (e.g. before a recorder's last
+        look): what arrived up to this call is delivered when it returns."""
+        with self._lock:
+            drainer = None if self._closed else self._drainer
+        # From a callback the drain runs, the rest of its pass delivers what is left.
+        if drainer is not None and threading.current_thread() is not drainer.thread:
+            drainer.drain()
 
     def _raw_token(self, key: str) -> _Handle:
         try:

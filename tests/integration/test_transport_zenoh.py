@@ -356,9 +356,9 @@ def _delivery_bursts(times: list[float], gap_s: float = 0.005) -> int:
 
 def test_a_batched_subscription_delivers_all_in_order_a_few_at_a_time(client_config):
     """40 states put 10 ms apart reach a batch_s=0.1 subscriber in order, from the one
-    drain thread, in a handful of runs of callbacks (a callback subscriber is called
-    about once per put); a callback that fails is counted and the next state still
-    arrives; closing the transport stops the drain thread."""
+    drain thread, in a few runs of callbacks, about one per 0.1 s of putting (a
+    callback subscriber is called once per put); a callback that fails is counted and
+    the next state still arrives; closing the transport stops the drain thread."""
     with ZenohTransport(client_config) as a, ZenohTransport(client_config) as b:
         got: list[tuple[int, str, float]] = []
 
@@ -370,32 +370,86 @@ def test_a_batched_subscription_delivers_all_in_order_a_few_at_a_time(client_con
         b.subscribe(b.keys.all_states(), AgentState, on_state, batch_s=0.1)
         assert a.wait_for_subscribers(a.keys.state(2), DEADLINE_S)
         time.sleep(0.3)  # a put right after a remote subscribe can be lost (DESIGN 6)
+        started = time.monotonic()
         for seq in range(40):
             a.publish_state(make_state(2, seq))
             time.sleep(0.01)
+        putting_s = time.monotonic() - started
         assert wait_until(lambda: len(got) == 40, DEADLINE_S), f"{len(got)} of 40"
         assert [seq for seq, _, _ in got] == list(range(40))
         assert {name for _, name, _ in got} == {"zenoh-drain"}
-        assert _delivery_bursts([t for _, _, t in got]) <= 12
+        assert _delivery_bursts([t for _, _, t in got]) <= putting_s / 0.1 + 3
         assert b.dropped == {"callback_error": 1}
     assert not any(t.name == "zenoh-drain" for t in threading.enumerate())
 
 
+def _put_until_seen(a: ZenohTransport, b: ZenohTransport, n: int) -> None:
+    """Put states 0..n-1 of agent 2 once b's plain (callback) subscriber is live, and
+    return once it has seen all n: they have reached b's rings too."""
+    seen: list[int] = []
+    b.subscribe(b.keys.state(2), AgentState, lambda m: seen.append(m.seq))
+    assert a.wait_for_subscribers(a.keys.state(2), DEADLINE_S)
+    time.sleep(0.3)  # a put right after a remote subscribe can be lost (DESIGN 6)
+    for seq in range(n):
+        a.publish_state(make_state(2, seq))
+    assert wait_until(lambda: len(seen) == n, DEADLINE_S), f"{len(seen)} of {n}"
+
+
 def test_closing_a_batched_subscription_delivers_what_its_ring_holds(client_config):
     """States that reached the ring but not yet the drain (its period is 60 s here) are
-    delivered when the subscription closes, not lost."""
+    delivered when the subscription closes, and when the transport closes: not lost."""
     with ZenohTransport(client_config) as a, ZenohTransport(client_config) as b:
         got: list[int] = []
         sub = b.subscribe(b.keys.all_states(), AgentState, lambda m: got.append(m.seq),
                           batch_s=60.0)
-        assert a.wait_for_subscribers(a.keys.state(2), DEADLINE_S)
-        time.sleep(0.3)
-        for seq in range(5):
-            a.publish_state(make_state(2, seq))
-        time.sleep(1.0)  # into the ring; the drain will not run for a minute
-        assert got == []
+        at_close: list[int] = []
+        b.subscribe(b.keys.all_states(), AgentState, lambda m: at_close.append(m.seq),
+                    batch_s=60.0)
+        _put_until_seen(a, b, 5)
+        assert got == [] and at_close == []  # the drain will not run for a minute
         sub.close()
         assert got == list(range(5))
+        b.close()
+        assert at_close == list(range(5))
+        assert b.dropped == {}
+
+
+def test_a_shorter_batch_period_takes_effect_at_once(client_config):
+    """A batch_s=0.05 subscription declared after a batch_s=30 one gets its states
+    within a second, not after the first one's 30 s period."""
+    with ZenohTransport(client_config) as a, ZenohTransport(client_config) as b:
+        slow: list[int] = []
+        fast: list[int] = []
+        b.subscribe(b.keys.all_states(), AgentState, lambda m: slow.append(m.seq), batch_s=30.0)
+        b.subscribe(b.keys.all_states(), AgentState, lambda m: fast.append(m.seq), batch_s=0.05)
+        _put_until_seen(a, b, 3)
+        assert wait_until(lambda: fast == [0, 1, 2], 1.0), fast
+
+
+def test_a_batched_subscription_closed_by_its_own_callback_stops_quietly(client_config):
+    """A callback that closes its own subscription is not called again, and nothing is
+    counted as an error."""
+    with ZenohTransport(client_config) as a, ZenohTransport(client_config) as b:
+        got: list[int] = []
+        holder = {}
+
+        def on_state(msg: AgentState) -> None:
+            got.append(msg.seq)
+            holder["sub"].close()
+
+        holder["sub"] = b.subscribe(b.keys.all_states(), AgentState, on_state, batch_s=0.05)
+        _put_until_seen(a, b, 5)
+        time.sleep(0.3)  # several drain periods
+        assert got == [0]
+        assert b.dropped == {}
+
+
+@pytest.mark.parametrize("batch_s", [0.0, -1.0, math.nan, math.inf])
+def test_a_batch_period_that_is_not_a_positive_number_is_refused(pair, batch_s):
+    _, b = pair
+    with pytest.raises(ValueError, match="batch_s"):
+        b.subscribe(b.keys.all_states(), AgentState, lambda m: None, batch_s=batch_s)
+    assert not any(t.name == "zenoh-drain" for t in threading.enumerate())
 
 
 def test_open_fails_cleanly_without_a_router():
