@@ -15,6 +15,7 @@ import logging
 import os
 import re
 import threading
+import weakref
 from collections.abc import Callable
 from typing import Any
 
@@ -273,6 +274,28 @@ class _BatchedSubscriber:
         self._ring.subscriber.undeclare()
 
 
+#: Transports not yet closed, closed at interpreter exit (_close_left_open).
+_OPEN: weakref.WeakSet[ZenohTransport] = weakref.WeakSet()
+
+
+def _close_left_open() -> None:
+    """Close every transport still open, before Python joins its threads at exit: a
+    subscriber's callback thread (zenoh's, not a daemon) ends only when the subscriber
+    goes, so a script that never closed its transport would wait at exit for ever."""
+    for transport in list(_OPEN):
+        try:
+            transport.close()
+        except Exception as err:  # noqa: BLE001 (exiting: say it, close the others)
+            _log.warning("closing a zenoh transport at exit failed: %r", err)
+
+
+# threading's own exit hook runs before the non-daemon threads are joined (atexit runs
+# after, too late); CPython has had it since 3.9, where concurrent.futures uses it.
+_register_at_thread_exit = getattr(threading, "_register_atexit", None)
+if _register_at_thread_exit is not None:
+    _register_at_thread_exit(_close_left_open)
+
+
 class ZenohTransport(Transport):
     """``Transport`` over an Eclipse Zenoh session.
 
@@ -314,6 +337,7 @@ class ZenohTransport(Transport):
             if self._owns_session:
                 self._session.close()
             raise
+        _OPEN.add(self)
 
     @property
     def session(self) -> zenoh.Session:
@@ -453,6 +477,7 @@ class ZenohTransport(Transport):
             publishers = list(self._publishers.values())
             self._publishers.clear()
             drainer, self._drainer = self._drainer, None
+        _OPEN.discard(self)
         if drainer is not None:  # its subscriptions are undeclared already
             drainer.stop()
         for pub in publishers:

@@ -452,6 +452,31 @@ def test_a_batch_period_that_is_not_a_positive_number_is_refused(pair, batch_s):
     assert not any(t.name == "zenoh-drain" for t in threading.enumerate())
 
 
+_LEFT_OPEN = r"""
+import sys
+from swarm.net.messages import AgentState
+from swarm.net.netconfig import NetworkConfig
+from swarm.net.zenoh_transport import ZenohTransport
+
+t = ZenohTransport(NetworkConfig(mode="client", connect=[sys.argv[1]]))
+t.subscribe_states([2])
+t.subscribe(t.keys.all_states(), AgentState, lambda m: None, batch_s=0.05)
+print("open", flush=True)
+"""
+
+
+def test_a_script_that_never_closes_its_transport_still_exits(client_config):
+    """A transport left open (callback subscribers, whose zenoh threads Python would
+    wait for, and a batched one) is closed at exit: the script ends at once, rc 0. Before,
+    it waited for ever."""
+    started = time.monotonic()
+    run = subprocess.run([sys.executable, "-c", _LEFT_OPEN, client_config.connect[0]],
+                         capture_output=True, text=True, timeout=60)
+    assert run.returncode == 0, run.stderr
+    assert run.stdout.strip() == "open"
+    assert time.monotonic() - started < 30.0
+
+
 def test_open_fails_cleanly_without_a_router():
     with pytest.raises(LinkError, match="cannot open zenoh session"):
         ZenohTransport(NetworkConfig(mode="client", connect=[f"tcp/127.0.0.1:{free_port()}"]))
