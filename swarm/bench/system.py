@@ -6,7 +6,11 @@ because these machines are shared VMs whose scheduling alone adds milliseconds:
 - CPU per node (one agent + its share of the vehicles' fleet process) at 50 Hz
   control and 200 Hz physics, beside an I/O-floor process that does only an
   agent's network traffic (the same Zenoh puts and neighbour subscriptions, no
-  work) and a bare Python loop sleeping at the control rate;
+  work), a tick-logic floor that runs only an agent's tick work (control step,
+  state encoding, a neighbour's state decoded, setpoint packed; no I/O) at the
+  control rate and then back to back, and a bare Python loop sleeping at the
+  control rate; from these, an agent's floor (I/O-only + the logic's cost beyond
+  the bare loop's);
 - neighbour-state latency between agent processes over Zenoh (p50, p99: the age
   of a neighbour's state when the receiving agent's transport accepts it), split
   into the sender's tick work before its put and put -> accepted (from the
@@ -126,6 +130,9 @@ def run_swarm(n: int, control_hz: float, duration_s: float, work: Path,
             group.start("floor_io", ["-m", "swarm.bench.system", "--io-floor", hz,
                                      repr(epoch), repr(duration_s), str(work / "floor_io.json"),
                                      endpoint, ",".join(map(str, heard))])
+            group.start("floor_logic", ["-m", "swarm.bench.system", "--logic-floor", hz,
+                                        repr(epoch), repr(duration_s),
+                                        str(work / "floor_logic.json")])
         # CPU is measured in the steady state: from 2 s after t = 0 (start-up, imports and
         # arming are not the per-tick cost) to 1 s before the end.
         while time.time() < epoch + min(2.0, duration_s / 4):
@@ -140,7 +147,7 @@ def run_swarm(n: int, control_hz: float, duration_s: float, work: Path,
         cpu1 = {name: _proc_cpu_rss(p.pid) for name, p in group.procs.items()}
         wall = time.monotonic() - t0
         for name in [f"agent{i}" for i in range(1, n + 1)] + (
-                ["floor_loop", "floor_io", "floor_rx"] if floors else []):
+                ["floor_loop", "floor_io", "floor_rx", "floor_logic"] if floors else []):
             try:  # a late agent is stopped by stop_all; its stats are still written
                 group.procs[name].wait(timeout=max(1.0, deadline - time.time()))
             except subprocess.TimeoutExpired:
@@ -195,7 +202,7 @@ def run_swarm(n: int, control_hz: float, duration_s: float, work: Path,
         "exit_codes_ok": all(c == 0 for c in group.exit_codes.values()),
     })
     if floors:
-        for name in ("floor_loop", "floor_io", "floor_rx"):
+        for name in ("floor_loop", "floor_io", "floor_rx", "floor_logic"):
             f = work / f"{name}.json"
             result[name] = json.loads(f.read_text()) if f.exists() else None
             if result[name] is not None:
@@ -232,6 +239,73 @@ def _bare_loop(hz: float, epoch: float, duration_s: float, out: str) -> int:
         "jitter_ms_p50": lateness.percentile(50) * 1e3,
         "jitter_ms_p99": lateness.percentile(99) * 1e3, "ticks": lateness.count,
         "cpu_fraction": (time.process_time() - c0) / wall if wall > 0 else 0.0}))
+    return 0
+
+
+def tick_logic(sc, agent_id: int):
+    """One control tick of agent agent_id's pure logic, as a zero-argument callable.
+
+    What every tick of an agent computes, without its I/O: the control step from one
+    fresh neighbour's state, the state's encoding, a neighbour's state decoded with
+    every check the transport makes, and the velocity setpoint packed. Its telemetry
+    decoding and the sockets are left out, so this is a lower bound on the tick.
+    """
+    from swarm.mavlink.codec import new_codec, pack_velocity_setpoint
+    from swarm.net import messages
+    from swarm.runtime import agent_logic
+
+    rng = np.random.default_rng(0)
+    ctx = agent_logic.agent_context(sc, agent_id)
+    heard = ctx.heard_ids[0] if ctx.heard_ids else agent_id
+    position, other = np.array([1.0, 2.0]), np.array([3.0, 1.0])
+    memory = agent_logic.initial_memory(sc, agent_id, position, rng)
+    peer = agent_logic.initial_memory(sc, heard, other, rng)
+    peer, _ = agent_logic.control_step(sc, heard, peer, 0.1, other, {})
+    payload = agent_logic.state_payload(sc, heard, peer, 1, 0.1, other)
+    neighbours = {heard: messages.decode(messages.AgentState, payload, key_sender=heard)}
+    mav = new_codec(255, 190)
+    seq = [0]
+
+    def tick() -> tuple:
+        state = messages.decode(messages.AgentState, payload, key_sender=heard)
+        mem, out = agent_logic.control_step(sc, agent_id, memory, 0.2, position, neighbours)
+        agent_logic.state_payload(sc, agent_id, mem, seq[0], 0.2, position)
+        seq[0] += 1
+        return state, pack_velocity_setpoint(mav, seq[0], 1, 1, 1, 3527, float(out.u[0, 0]),
+                                              float(out.u[0, 1]), 0.0)
+
+    return tick
+
+
+def _logic_floor(hz: float, epoch: float, duration_s: float, out: str,
+                 back_to_back: int = 2000) -> int:
+    """The agent's tick logic alone (`tick_logic`), at the control rate between sleeps
+    as an agent runs it, then `back_to_back` times in a row: CPU us per tick each way.
+    The ratio is what this machine charges a tick for the caches it finds cold."""
+    from swarm.runtime.clock import SimClock
+
+    sc = bench_scenario(4, hz)
+    tick = tick_logic(sc, 2)
+    for _ in range(50):  # imports, first calls and specialisation are not the tick
+        tick()
+    clock = SimClock(epoch=epoch)
+    clock.sleep_until(0.0)
+    c0, t_next, ticks = time.process_time(), max(clock.now(), 0.0), 0
+    w0 = time.monotonic()
+    while t_next < duration_s:
+        clock.sleep_until(t_next)
+        tick()
+        ticks += 1
+        t_next += 1.0 / hz
+    wall, cpu = time.monotonic() - w0, time.process_time() - c0
+    c1 = time.process_time()
+    for _ in range(back_to_back):
+        tick()
+    hot = (time.process_time() - c1) / back_to_back
+    Path(out).write_text(json.dumps({
+        "ticks": ticks, "cpu_fraction": cpu / wall if wall > 0 else 0.0,
+        "us_per_tick_at_rate": cpu / ticks * 1e6 if ticks else None,
+        "us_per_tick_back_to_back": hot * 1e6}))
     return 0
 
 
@@ -381,6 +455,37 @@ def _print_latency(r: dict, ping: dict, cold: dict, loop: dict) -> None:
           f"{loop.get('jitter_ms_p99', 0) + 2:.2f} ms", flush=True)
 
 
+def agent_floor_fraction(r: dict) -> float | None:
+    """A lower bound on one agent's CPU (fraction of a core) in run r, from its floors:
+    the I/O-only agent (sleeps, puts and receives as an agent does) plus the tick
+    logic's own cost at the rate (the logic floor's CPU less the bare loop's, since
+    both floors sleep as an agent does). An agent's MAVLink I/O and its vehicle come
+    on top."""
+    io, logic, loop = (r.get(k) or {} for k in ("floor_io", "floor_logic", "floor_loop"))
+    parts = [f.get("cpu_fraction_steady") for f in (io, logic, loop)]
+    if any(x is None or not np.isfinite(x) for x in parts):
+        return None
+    return parts[0] + max(0.0, parts[1] - parts[2])
+
+
+def _print_logic_floor(r: dict) -> None:
+    logic, loop = r.get("floor_logic") or {}, r.get("floor_loop") or {}
+    hot, cold = logic.get("us_per_tick_back_to_back"), logic.get("us_per_tick_at_rate")
+    if not hot or not cold:
+        print("  tick logic floor: n/a (its process wrote no figures)", flush=True)
+        return
+    wake_us = (loop.get("cpu_fraction") or 0.0) / r["control_hz"] * 1e6
+    floor = agent_floor_fraction(r)
+    print(f"  the agent's tick logic alone, no I/O (control step, state encoded, a "
+          f"neighbour's state decoded, setpoint packed): {hot:.0f} us a tick back to back, "
+          f"{cold:.0f} us a tick at {r['control_hz']:g} Hz between sleeps ({cold / hot:.1f}x; "
+          f"the bare loop's sleep and wake-up alone {wake_us:.0f} us), "
+          f"{_pct(logic.get('cpu_fraction_steady'))} of a core", flush=True)
+    print(f"  -> an agent's floor in this run, before its MAVLink I/O and its vehicle: "
+          f"I/O-only + tick logic - bare loop = {_pct(floor)}; the agent measured "
+          f"{_pct(r['agent_cpu_fraction'])}", flush=True)
+
+
 def print_system_bench(duration_s: float = 15.0, sizes=(8, 16, 32, 48, 64),
                        rate_hz: float = 20.0) -> list[dict]:
     from swarm.bench.scale import machine_speed_s
@@ -403,6 +508,7 @@ def print_system_bench(duration_s: float = 15.0, sizes=(8, 16, 32, 48, 64),
                   f"; floors beside it: I/O-only agent {_pct(io.get('cpu_fraction_steady'))}, "
                   f"bare loop {_pct(loop.get('cpu_fraction_steady'))}; router "
                   f"{_pct(r['router_cpu_fraction'])}", flush=True)
+            _print_logic_floor(r)
             if "raw_ping" in r:
                 _print_latency(r, r["raw_ping"], r["floor_rx"] or {}, loop)
                 print(f"  loop jitter p99: agents median {r['jitter_ms_p99_median']:.2f} ms, "
@@ -434,10 +540,11 @@ def print_system_bench(duration_s: float = 15.0, sizes=(8, 16, 32, 48, 64),
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(
         prog="swarm bench system",
-        description="CPU per node (agent + vehicle) beside an I/O-only agent and a bare "
-        "loop, neighbour-state latency over Zenoh beside a raw zenoh ping, loop jitter "
-        "beside a bare sleep loop, and the largest swarm of processes kept at rate; every "
-        "floor is measured in the same run. Prints figures; asserts nothing.")
+        description="CPU per node (agent + vehicle) beside an I/O-only agent, the agent's "
+        "tick logic alone (at the rate and back to back) and a bare loop, neighbour-state "
+        "latency over Zenoh beside a raw zenoh ping, loop jitter beside a bare sleep loop, "
+        "and the largest swarm of processes kept at rate; every floor is measured in the "
+        "same run. Prints figures; asserts nothing.")
     p.add_argument("--duration", type=float, default=15.0, help="seconds per run (default 15)")
     p.add_argument("--sizes", default="8,16,32,48,64",
                    help="swarm sizes to try for the largest-swarm search (default "
@@ -449,6 +556,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--bare-loop", nargs=4, help=argparse.SUPPRESS)
     p.add_argument("--io-floor", nargs=6, help=argparse.SUPPRESS)
     p.add_argument("--cold-listener", nargs=4, help=argparse.SUPPRESS)
+    p.add_argument("--logic-floor", nargs=4, help=argparse.SUPPRESS)
     ns = p.parse_args(argv)
     if ns.pong:
         return _pong(ns.pong)
@@ -458,6 +566,9 @@ def main(argv: list[str] | None = None) -> int:
     if ns.cold_listener:
         epoch, dur, out, endpoint = ns.cold_listener
         return _cold_listener(float(epoch), float(dur), out, endpoint)
+    if ns.logic_floor:
+        hz, epoch, dur, out = ns.logic_floor
+        return _logic_floor(float(hz), float(epoch), float(dur), out)
     if ns.io_floor:
         hz, epoch, dur, out, endpoint, heard = ns.io_floor
         return _io_floor(float(hz), float(epoch), float(dur), out, endpoint, heard)
@@ -481,5 +592,5 @@ if __name__ == "__main__":
     sys.exit(main())
 
 
-__all__ = ["bench_scenario", "kept_at_rate", "main", "print_system_bench", "raw_ping",
-           "run_swarm"]
+__all__ = ["agent_floor_fraction", "bench_scenario", "kept_at_rate", "main",
+           "print_system_bench", "raw_ping", "run_swarm", "tick_logic"]
