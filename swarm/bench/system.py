@@ -526,7 +526,8 @@ def print_system_bench(duration_s: float = 15.0, sizes=(8, 16, 32, 48, 64),
                   f"({r['agents_flown']}/{n} flew), p99 jitter median "
                   f"{r['jitter_ms_p99_median']:.2f} ms (bare loop "
                   f"{loop.get('jitter_ms_p99', 0):.2f} ms), node CPU "
-                  f"{_pct(r['node_cpu_fraction'])}, latency p50 "
+                  f"{_pct(r['node_cpu_fraction'])} (agent {_pct(r['agent_cpu_fraction'])}, "
+                  f"its floor {_pct(agent_floor_fraction(r))}), latency p50 "
                   f"{r['latency_ms_p50'] or 0:.2f} ms -> {'kept' if ok else 'not kept'}",
                   flush=True)
             if not ok:
