@@ -328,20 +328,31 @@ def _loop(ports: list[_Port], physics: FleetPhysics, clock: SimClock,
     wait_s = min(clock.wall_seconds(physics.dt), 0.02)
     by_socket = {port.sock: port for port in ports}
     socks = list(by_socket)
-    last_wake = time.monotonic()
+    # Monotonic s when the sockets were last looked at, and up to when a deaf spell
+    # has been held already (a spell is held once, however many steps follow it).
+    listened = held_to = time.monotonic()
+
+    def hold_while_deaf() -> None:
+        """Before physics runs over a gap: the part of it this process was not reading
+        its sockets (not scheduled: a busy host), beyond a step's sleep, is not the
+        offboard program's silence. Its setpoints sit unread in the sockets, so
+        COM_OF_LOSS_T counts only the time it listened, as PX4's would on a live link.
+        Measured from the last read, not the last wake-up: an oversleep between the
+        telemetry and the read (a starved sleeper wakes late) is a deaf spell too."""
+        nonlocal held_to
+        now_wall = time.monotonic()
+        deaf = now_wall - max(listened, held_to) - wait_s
+        if deaf > _STALL_WALL_S:
+            held_to = now_wall
+            physics.hold_loss_clocks(clock.time_scale * deaf)
+            log.warning("vehicles %s: process stalled %.2f s; offboard-loss clocks held",
+                        ",".join(str(p.config.agent_id) for p in ports), deaf)
+
     last_steps = -1
     next_save_step = 0
     flooded = False  # a socket held more than one read takes: no sleep before the next
     while not stop.is_set():
-        wake = time.monotonic()
-        stalled = wake - last_wake - wait_s
-        last_wake = wake
-        if stalled > _STALL_WALL_S:
-            # This process was not scheduled (a busy host): COM_OF_LOSS_T counts only
-            # the time it was listening, as PX4's own timeout would on a live link.
-            physics.hold_loss_clocks(clock.time_scale * stalled)
-            log.warning("vehicles %s: process stalled %.2f s; offboard-loss clocks held",
-                        ",".join(str(p.config.agent_id) for p in ports), stalled)
+        hold_while_deaf()
         now = clock.now()
         physics.advance(now)
         if physics.steps != last_steps:  # telemetry and heartbeats: at most once a step
@@ -365,11 +376,13 @@ def _loop(ports: list[_Port], physics: FleetPhysics, clock: SimClock,
         readable, _, _ = select.select(socks, [], [], 0.0)
         flooded = False
         if readable:
+            hold_while_deaf()
             # One instant for the whole wake-up: the fleet steps once, not per datagram.
             now = clock.now()
             physics.advance(now)
             for sock in readable:
                 flooded = by_socket[sock].receive(now) or flooded
+        listened = time.monotonic()
 
 
 # --------------------------------------------------------------------------- the CLI

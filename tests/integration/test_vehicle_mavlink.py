@@ -567,3 +567,50 @@ def test_the_vehicle_wakes_once_a_physics_step_however_fast_setpoints_come(start
         link.pump()
         assert link.latest_local_position().ve == pytest.approx(1.0, abs=1e-3)
         assert vp.stop() == 0, vp.log()
+
+
+def _stream(link: MavlinkVehicleLink, stop, hz: float = 20.0) -> None:
+    while not stop.wait(1.0 / hz):
+        link.send_velocity(0.0, 1.0)
+
+
+def test_a_stalled_vehicle_does_not_call_queued_setpoints_lost_but_real_silence_is(
+        start_vehicle):
+    """The vehicle process not scheduled for 1.5 s (SIGSTOP: a busy host), while its
+    offboard program keeps streaming: the setpoints sit in its socket, so COM_OF_LOSS_T
+    (1 s) must not fire. It fired on the first step after the wake-up, before the read,
+    whenever the stall fell in the step's sleep. Silence that is the program's own is
+    still a loss, stall or not."""
+    import threading
+
+    link = MavlinkVehicleLink(4, listen="127.0.0.1:0")
+    with link:
+        vp = start_vehicle("--id", "4", "--listen", "127.0.0.1:0", "--target",
+                           f"127.0.0.1:{link.local_address[1]}", *STILL)
+        assert link.wait_heartbeat(timeout=STARTUP_S) is not None, vp.log()
+        link.arm()
+        link.set_offboard(prestream_s=0.3)
+        stop = threading.Event()
+        streamer = threading.Thread(target=_stream, args=(link, stop), daemon=True)
+        streamer.start()
+        try:
+            for _ in range(3):  # three stalls, wherever in its loop each one falls
+                time.sleep(0.4)
+                os.kill(vp.proc.pid, signal.SIGSTOP)
+                time.sleep(1.5)
+                os.kill(vp.proc.pid, signal.SIGCONT)
+            time.sleep(1.5)  # a heartbeat or two after the last wake-up
+            assert "Offboard signal lost" not in vp.log(), vp.log()
+            assert link.mode == "OFFBOARD", vp.log()
+            assert "offboard-loss clocks held" in vp.log()
+        finally:
+            stop.set()
+            streamer.join(2.0)
+        # The program goes quiet, then the vehicle stalls: the loss comes, late by the
+        # stall at most.
+        os.kill(vp.proc.pid, signal.SIGSTOP)
+        time.sleep(1.5)
+        os.kill(vp.proc.pid, signal.SIGCONT)
+        wait_until(lambda: link.mode == "AUTO.LOITER", 4.0)
+        assert "Offboard signal lost" in vp.log()
+        assert vp.stop() == 0, vp.log()
