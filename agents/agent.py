@@ -206,17 +206,22 @@ def _fly(sc, config, clock, transport, vehicle, stop, rng) -> int:
     if not _await_vehicle(vehicle, config.heartbeat_timeout_s, stop):
         log.info("agent %d: stopped before the vehicle answered; it was never armed", aid)
         return 0
+    # Everything slow comes before OFFBOARD: from then on the vehicle fails safe after
+    # COM_OF_LOSS_T (1 s) without a setpoint. On a host whose cores are all taken (64
+    # agents starting at once) the collection below took over a second of wall time,
+    # and every vehicle of such a launch left OFFBOARD once, about 1 s after entering it.
+    fix = vehicle.latest_position()  # disarmed, the vehicle stands still
+    memory = agent_logic.initial_memory(sc, aid, np.array([fix.north, fix.east]), rng)
+    _warm_up_tick(sc, aid, memory, np.array([fix.north, fix.east]))
+    shell.freeze_startup_objects()
     vehicle.arm()
     if stop.is_set():  # a signal during arming: do not take OFFBOARD, land in the hold below
         log.info("agent %d: stopped while arming", aid)
     else:
         vehicle.set_offboard()
         log.info("agent %d: armed, OFFBOARD", aid)
-    fix = vehicle.latest_position()
-    memory = agent_logic.initial_memory(sc, aid, np.array([fix.north, fix.east]), rng)
     period = 1.0 / sc.rates.control_hz
     sense_period = 1.0 / sc.rates.sensing_hz
-    shell.freeze_startup_objects()
     phase = tick_phase(aid, period) if config.spread_ticks else 0.0
     t_next = next_tick(max(clock.now(), 0.0), period, phase)
     if clock.now() < 0:  # wait for the launch's t = 0 while holding still
@@ -388,6 +393,14 @@ def _fly(sc, config, clock, transport, vehicle, stop, rng) -> int:
         log.error("agent %d: vehicle lost at exit (silent for > %.1f s)", aid, loss_after_s)
         return shell.EXIT_LINK_FAILURE
     return shell.EXIT_OK
+
+
+def _warm_up_tick(sc, aid: int, memory, position: np.ndarray) -> None:
+    """Run the control tick's pure steps once, results dropped, so that their first run
+    (lazy imports, first calls) is not the first tick in OFFBOARD. Neither step draws
+    on the planning rng: the flight is the same with or without this."""
+    warm, _ = agent_logic.control_step(sc, aid, memory, 0.0, position, {})
+    agent_logic.state_payload(sc, aid, warm, 0, 0.0, position)
 
 
 def _report_vehicle(aid: int, vehicle, lost: bool, config: AgentConfig,

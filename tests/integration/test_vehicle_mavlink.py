@@ -614,3 +614,35 @@ def test_a_stalled_vehicle_does_not_call_queued_setpoints_lost_but_real_silence_
         wait_until(lambda: link.mode == "AUTO.LOITER", 4.0)
         assert "Offboard signal lost" in vp.log()
         assert vp.stop() == 0, vp.log()
+
+
+def test_an_agent_slow_to_start_keeps_the_stream_from_the_moment_it_enters_offboard(
+        start_vehicle, monkeypatch):
+    """Whatever an agent does once at start-up (here its collection, slowed to 1.5 s as
+    on a host whose cores 64 starting agents take) comes before it enters OFFBOARD:
+    from then on every gap in its setpoints counts towards COM_OF_LOSS_T (1 s). The
+    agent process's own code flies a real vehicle process over UDP; only the Zenoh
+    side is in memory (agent 1 hears nobody)."""
+    from agents import agent
+    from swarm.app import shell
+    from swarm.net.transport import InMemoryTransport
+
+    real_freeze = shell.freeze_startup_objects
+
+    def slow_freeze() -> None:
+        time.sleep(1.5)
+        real_freeze()
+
+    monkeypatch.setattr(shell, "freeze_startup_objects", slow_freeze)
+    agent_port = free_udp_port()
+    vp = start_vehicle("--id", "1", "--listen", "127.0.0.1:0", "--target",
+                       f"127.0.0.1:{agent_port}", *STILL)
+    vp.listen_port()
+    config = agent.AgentConfig(agent_id=1, scenario="scale-consensus",
+                               mavlink_listen=f"127.0.0.1:{agent_port}", duration_s=2.5,
+                               heartbeat_timeout_s=STARTUP_S)
+    assert agent.run(config, transport=InMemoryTransport()) == 0
+    log = vp.log()
+    assert "mode OFFBOARD" in log, log
+    assert "Offboard signal lost" not in log, log
+    assert vp.stop() == 0, vp.log()
