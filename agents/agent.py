@@ -243,6 +243,9 @@ def _fly(sc, config, clock, transport, vehicle, stop, rng) -> int:
     last_drops: dict[str, int] = {}
     lateness = BoundedStats()  # wall s each tick woke after its schedule
     publish_lag = BoundedStats()  # sim s from a tick's stamp to its state's put
+    # sim s since the position each tick flies on was received (the vehicle's telemetry
+    # is 30 Hz: up to 33 ms; more means the vehicle, or this process's reading, lags)
+    position_age = BoundedStats(bin_s=1e-3, max_s=5.0)
     t_reclaim = -np.inf
     left_offboard = False
     vehicle_lost = False
@@ -302,6 +305,7 @@ def _fly(sc, config, clock, transport, vehicle, stop, rng) -> int:
                     transport.subscribe_states(subscribed)
                     memory = replace(memory, context=ctx)
             fix = vehicle.latest_position()
+            position_age.add(t - fix.stamp)
             position = np.array([fix.north, fix.east])
             now_heard = set(neighbours)
             if now_heard != heard:
@@ -374,14 +378,15 @@ def _fly(sc, config, clock, transport, vehicle, stop, rng) -> int:
     finally:
         vehicle_lost = vehicle_lost or (
             min(vehicle.silence_s(), clock.now() - listening_since) > loss_after_s)
-        log.info("agent %d: stopping (%s); %d overruns; drops %s", aid,
+        log.info("agent %d: stopping (%s); %d overruns; drops %s; vehicle link %s", aid,
                  "vehicle lost: not commanding it" if vehicle_lost else "hold, disarm",
-                 overruns, transport.dropped)
+                 overruns, transport.dropped, _link_counters(vehicle))
         if config.stats_file:
             _write_stats(config.stats_file, sc, lateness, overruns, wall_start, cpu_start,
                          list(transport.state_latencies), config.time_scale, publish_lag,
                          list(transport.put_latencies),
-                         first_overrun_times + list(latest_overrun_times), overruns_after_end)
+                         first_overrun_times + list(latest_overrun_times), overruns_after_end,
+                         position_age)
         # A lost vehicle would only time out each command (seconds apiece).
         actions = () if vehicle_lost else (vehicle.hold, lambda: vehicle.disarm(force=True))
         for action in actions:
@@ -393,6 +398,17 @@ def _fly(sc, config, clock, transport, vehicle, stop, rng) -> int:
         log.error("agent %d: vehicle lost at exit (silent for > %.1f s)", aid, loss_after_s)
         return shell.EXIT_LINK_FAILURE
     return shell.EXIT_OK
+
+
+def _link_counters(vehicle) -> dict[str, int]:
+    """The vehicle link's counters (frames not used, rejected, ...), copied while its
+    reader thread may still count."""
+    for _ in range(3):
+        try:
+            return dict(sorted(getattr(vehicle, "counters", {}).items()))
+        except RuntimeError:  # changed size during the copy: copy again
+            continue
+    return {}
 
 
 def _warm_up_tick(sc, aid: int, memory, position: np.ndarray) -> None:
@@ -452,7 +468,8 @@ def _hold_still(vehicle) -> None:
 
 def _write_stats(path, sc, lateness: BoundedStats, overruns, wall_start, cpu_start,
                  latencies, scale, publish_lag: BoundedStats, put_latencies=(),
-                 overrun_times=(), overruns_after_end: int = 0):
+                 overrun_times=(), overruns_after_end: int = 0,
+                 position_age: BoundedStats | None = None):
     """Loop timing, CPU and memory of this process, neighbour-state latency (JSON).
 
     publish_lag: sim s from each tick's stamp to its state's put (the sender's share
@@ -460,7 +477,8 @@ def _write_stats(path, sc, lateness: BoundedStats, overruns, wall_start, cpu_sta
     acceptance here (the network's and this receiver's share); overrun_times: sim s of
     the ticks that overran (the first and the latest MAX_OVERRUN_TIMES), to tell a
     start-up's overruns from the steady run's; overruns_after_end: ticks at or past the
-    scenario's duration that overran (not in overruns)."""
+    scenario's duration that overran (not in overruns); position_age: sim s from the
+    receipt of the position each tick used to the tick."""
     import json
     import resource
 
@@ -488,6 +506,12 @@ def _write_stats(path, sc, lateness: BoundedStats, overruns, wall_start, cpu_sta
         "publish_lag_ms_p50": publish_lag.percentile(50) / scale * 1e3,
         "publish_lag_ms_p99": publish_lag.percentile(99) / scale * 1e3,
     }
+    if position_age is not None and position_age.count:
+        stats.update({
+            "position_age_ms_p50": position_age.percentile(50) / scale * 1e3,
+            "position_age_ms_p99": position_age.percentile(99) / scale * 1e3,
+            "position_age_ms_max": position_age.max / scale * 1e3,
+        })
     with open(path, "w") as fh:
         json.dump(stats, fh, indent=2)
 

@@ -196,6 +196,23 @@ NICE_ABOVE_AGENTS = 8
 AGENT_NICE = 10
 
 
+#: Vehicles per fleet process. A fleet is one thread, so one core at most, and one
+#: scheduling entity (its own session, nice 0) beside each agent's: 64 vehicles in one
+#: fleet got 21-26 % of a core beside 64 agents, and the positions the agents flew on
+#: were up to 0.5 s old (p99 0.36 s); two fleets of 32 got 37-39 % together, and those
+#: positions were at most 0.05 s old at p99 (docs/benchmarks.md, ninth pass).
+FLEET_SIZE = 32
+
+
+def fleet_ranges(n_vehicles: int, size: int | None = None) -> list[tuple[int, int]]:
+    """The ids (first, last), 1-based and inclusive, of each fleet process of a launch
+    (size: vehicles per fleet, default FLEET_SIZE)."""
+    size = FLEET_SIZE if size is None else size
+    if size < 1:
+        raise ValueError(f"fleet_ranges: size must be >= 1, got {size!r}")
+    return [(lo, min(n_vehicles, lo + size - 1)) for lo in range(1, n_vehicles + 1, size)]
+
+
 def agent_niceness(n_agents: int) -> int:
     """Default niceness added to each agent process of an n-agent launch: 0 up to
     NICE_ABOVE_AGENTS agents (they never fill the cores), AGENT_NICE above, so that
@@ -221,8 +238,9 @@ def launch(scenario_name: str, out_dir: Path, time_scale: float = 1.0,
 
     Everything heard is recorded in out_dir/run.mcap (``swarm.app.recording``); with
     foxglove ("HOST:PORT") the same channels are served live to the Foxglove app.
-    vehicles "fleet" simulates every vehicle in one process (`swarm vehicle --id 1-N`,
-    one MAVLink endpoint each, as PX4 SITL instances); "each" gives each its own.
+    vehicles "fleet" simulates the vehicles in fleet processes of up to FLEET_SIZE
+    (`swarm vehicle --id 1-32`, one MAVLink endpoint each, as PX4 SITL instances);
+    "each" gives each its own.
 
     absent ("5" or "2,5-6"): agents whose process is not started (their vehicles
     are: powered, disarmed, at their starts); they may join mid-run with
@@ -304,9 +322,13 @@ def launch(scenario_name: str, out_dir: Path, time_scale: float = 1.0,
         if vehicles == "fleet":
             fleet_signing = [] if cred is None else [
                 "--signing-key-file", str(vehicle_key_file(cred, "{id}"))]
-            group.start("vehicles", [*SWARM_COMMAND, "vehicle", "--id", f"1-{n}",
-                                     "--scenario", scen_arg, "--port-base", str(base),
-                                     *fleet_signing, *clock_args], extra_env)
+            fleets = fleet_ranges(n)
+            for lo, hi in fleets:
+                # One fleet keeps the plain name (logs/vehicles.log) it always had.
+                group.start("vehicles" if len(fleets) == 1 else f"vehicles{lo}-{hi}",
+                            [*SWARM_COMMAND, "vehicle", "--id", f"{lo}-{hi}",
+                             "--scenario", scen_arg, "--port-base", str(base),
+                             *fleet_signing, *clock_args], extra_env)
         else:
             for aid in range(1, n + 1):
                 stop_check(stop, "starting the swarm")
@@ -578,9 +600,9 @@ class LaunchOptions(FrozenConfig):
                                "a random spanning-tree graph from the scenario's seed, starts "
                                "on a disc about the scenario's", json_schema_extra={"metavar": "N"})
     vehicles: Literal["fleet", "each"] = Field(
-        "fleet", description="simulate every vehicle in one process (one MAVLink endpoint "
-        "per vehicle, as today's PX4 SITL instances: agents and MAVSDK see no difference), "
-        "or each in a process of its own")
+        "fleet", description=f"simulate the vehicles in fleet processes of up to "
+        f"{FLEET_SIZE} (one MAVLink endpoint per vehicle, as today's PX4 SITL instances: "
+        "agents and MAVSDK see no difference), or each in a process of its own")
     agent_nice: int | None = Field(
         None, ge=0, le=19, description="niceness added to each agent process (default: "
         f"{AGENT_NICE} above {NICE_ABOVE_AGENTS} agents, else 0), so that the router, plume "
@@ -663,6 +685,7 @@ def main(argv: list[str] | None = None) -> int:
 
 __all__ = [
     "AGENT_NICE",
+    "FLEET_SIZE",
     "NICE_ABOVE_AGENTS",
     "ROW_FIELDS",
     "LaunchOptions",
@@ -672,6 +695,7 @@ __all__ = [
     "agent_niceness",
     "build_parser",
     "failed_times",
+    "fleet_ranges",
     "foxglove_option",
     "foxglove_sink",
     "launch",
