@@ -76,6 +76,21 @@ def _ratio(a: float | None, b: float | None) -> float | None:
     return a / b
 
 
+def position_ages(agent_stats: list[dict]) -> dict | None:
+    """How old the positions the agents flew on were at their ticks (from each agent's
+    stats file): the median over agents of their p50 and p99, and the worst agent's
+    max, wall ms. None when no agent wrote them. The vehicles' telemetry is 30 Hz, so
+    up to 33 ms is the stream's own spacing; more is the simulator, or the agent's
+    reading, lagging: a position 0.4 s old flown at 5 m/s is 2 m wrong."""
+    rows = [r for r in agent_stats if r.get("position_age_ms_p99") is not None]
+    if not rows:
+        return None
+    return {"p50_ms": float(np.median([r["position_age_ms_p50"] for r in rows])),
+            "p99_ms": float(np.median([r["position_age_ms_p99"] for r in rows])),
+            "max_ms": float(max(r["position_age_ms_max"] for r in rows)),
+            "agents": len(rows)}
+
+
 def compare(batch: dict, processes: dict, overruns: int, dead_at_end: list) -> dict:
     """Ratios processes / batch of `gathering_figures`, and issue 9's checks (None where a
     figure is missing: a run that never gathered has no time to the radius)."""
@@ -248,6 +263,12 @@ def run_scale(scenario: str, agents: int | None, duration_s: float | None, out: 
     after_end = int(summary.get("agent_overruns_after_end") or 0)
     times = sorted(t for ts in summary.get("agent_overrun_times_s", {}).values() for t in ts)
     dead = list(summary.get("dead_at_end", []))
+    agent_stats = []
+    for path in sorted((run_dir / "logs").glob("agent*.json")):
+        try:
+            agent_stats.append(json.loads(path.read_text()))
+        except (OSError, ValueError):
+            continue  # an agent killed before it wrote its stats: its figures are missing
     report = {
         "scenario": sc.name, "agents": sc.n_agents, "duration_s": sc.duration_s,
         "control_hz": sc.rates.control_hz, "window_s": window_s,
@@ -257,6 +278,7 @@ def run_scale(scenario: str, agents: int | None, duration_s: float | None, out: 
         "comparison": compare(batch, procs, overruns, dead),
         "overruns": overruns, "overrun_times_s": times, "overruns_after_end": after_end,
         "deaths": summary.get("deaths", []), "dead_at_end": dead,
+        "position_age": position_ages(agent_stats),
         "cpu_share": budget.shares, "cpu_processes": budget.counts,
         "cpu_window_s": budget.window_s, "run_dir": str(run_dir),
     }
@@ -293,6 +315,11 @@ def print_report(r: dict) -> None:
     print(f"control overruns: {r['overruns']} (times kept: {len(r['overrun_times_s'])}, "
           f"{early} of them in the first 2 s); {r['overruns_after_end']} more after the "
           "run's end, while the swarm was stopped (not counted)")
+    age = r.get("position_age")
+    if age:
+        print(f"positions the agents flew on, age at the tick: p50 {age['p50_ms']:.0f} ms, "
+              f"p99 {age['p99_ms']:.0f} ms (median of {age['agents']} agents), worst "
+              f"{age['max_ms']:.0f} ms (telemetry at 30 Hz: up to 33 ms is its spacing)")
     print(f"deaths: {len(r['deaths'])}, dead at the end: {r['dead_at_end'] or 'none'}; "
           f"agents counted (survivors): {p['agents']} of {r['agents']}")
     if r["cpu_share"]:
@@ -360,4 +387,5 @@ def main(argv: list[str] | None = None) -> int:
 
 
 __all__ = ["CpuShares", "compare", "gathering_figures", "machine_speed_s", "main", "plot",
+           "position_ages",
            "print_report", "role_of", "run_scale"]

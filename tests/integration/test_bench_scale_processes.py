@@ -35,5 +35,10 @@ def test_bench_scale_prints_both_runs_their_ratios_and_the_cpu_by_process(tmp_pa
     assert report["cpu_processes"].get("router") == 1, report["cpu_processes"]
     assert 0 < report["cpu_share"]["agents"] < 3.0, report["cpu_share"]
     assert report["processes"]["agents"] == 3  # every agent flew to the end
+    # Every agent timed the positions it flew on; 3 agents leave the fleet its core, so
+    # the median tick flies on one at most about a telemetry period (33 ms) old.
+    age = report["position_age"]
+    assert age["agents"] == 3 and age["p50_ms"] <= 40.0, age
+    assert "positions the agents flew on, age at the tick" in run.stdout
     assert (out / "scale.png").stat().st_size > 10_000
     assert (out / "launch" / "summary.json").exists()

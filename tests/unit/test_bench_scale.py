@@ -136,3 +136,13 @@ def test_child_processes_are_read_from_proc_with_their_command_and_cpu():
     finally:
         child.kill()
         child.wait()
+
+
+def test_position_ages_take_the_median_agent_and_the_worst_max():
+    stats = [{"position_age_ms_p50": p50, "position_age_ms_p99": p99,
+              "position_age_ms_max": mx} for p50, p99, mx in
+             ((1.0, 40.0, 90.0), (2.0, 50.0, 260.0), (30.0, 400.0, 550.0))]
+    stats.append({"ticks": 10})  # an agent from before the figure: left out
+    ages = scale.position_ages(stats)
+    assert ages == {"p50_ms": 2.0, "p99_ms": 50.0, "max_ms": 550.0, "agents": 3}
+    assert scale.position_ages([{"ticks": 10}]) is None
