@@ -214,6 +214,9 @@ def _fly(sc, config, clock, transport, vehicle, stop, rng) -> int:
     memory = agent_logic.initial_memory(sc, aid, np.array([fix.north, fix.east]), rng)
     _warm_up_tick(sc, aid, memory, np.array([fix.north, fix.east]))
     shell.freeze_startup_objects()
+    if stop.is_set():  # a signal during that work: the vehicle was never armed
+        log.info("agent %d: stopped before arming; the vehicle was never armed", aid)
+        return 0
     vehicle.arm()
     if stop.is_set():  # a signal during arming: do not take OFFBOARD, land in the hold below
         log.info("agent %d: stopped while arming", aid)
@@ -243,8 +246,9 @@ def _fly(sc, config, clock, transport, vehicle, stop, rng) -> int:
     last_drops: dict[str, int] = {}
     lateness = BoundedStats()  # wall s each tick woke after its schedule
     publish_lag = BoundedStats()  # sim s from a tick's stamp to its state's put
-    # sim s since the position each tick flies on was received (the vehicle's telemetry
-    # is 30 Hz: up to 33 ms; more means the vehicle, or this process's reading, lags)
+    # sim s since the link took in the position each tick flies on (read from the socket
+    # by the tick's pump): gaps in the vehicle's 30 Hz telemetry show (up to 33 ms is its
+    # spacing; more is a lagging simulator), a datagram's wait in the socket does not
     position_age = BoundedStats(bin_s=1e-3, max_s=5.0)
     t_reclaim = -np.inf
     left_offboard = False
@@ -478,7 +482,8 @@ def _write_stats(path, sc, lateness: BoundedStats, overruns, wall_start, cpu_sta
     the ticks that overran (the first and the latest MAX_OVERRUN_TIMES), to tell a
     start-up's overruns from the steady run's; overruns_after_end: ticks at or past the
     scenario's duration that overran (not in overruns); position_age: sim s from the
-    receipt of the position each tick used to the tick."""
+    link's taking in of the position each tick used (its read from the socket) to the
+    tick."""
     import json
     import resource
 

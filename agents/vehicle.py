@@ -377,12 +377,17 @@ def _loop(ports: list[_Port], physics: FleetPhysics, clock: SimClock,
         flooded = False
         if readable:
             hold_while_deaf()
+            # From here on the datagrams are stamped `now`: a stall while they are read
+            # is a deaf spell for the next hold, or the ones read after it would be
+            # judged as sent before it.
+            listened = time.monotonic()
             # One instant for the whole wake-up: the fleet steps once, not per datagram.
             now = clock.now()
             physics.advance(now)
             for sock in readable:
                 flooded = by_socket[sock].receive(now) or flooded
-        listened = time.monotonic()
+        else:
+            listened = time.monotonic()
 
 
 # --------------------------------------------------------------------------- the CLI

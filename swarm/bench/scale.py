@@ -77,11 +77,12 @@ def _ratio(a: float | None, b: float | None) -> float | None:
 
 
 def position_ages(agent_stats: list[dict]) -> dict | None:
-    """How old the positions the agents flew on were at their ticks (from each agent's
-    stats file): the median over agents of their p50 and p99, and the worst agent's
-    max, wall ms. None when no agent wrote them. The vehicles' telemetry is 30 Hz, so
-    up to 33 ms is the stream's own spacing; more is the simulator, or the agent's
-    reading, lagging: a position 0.4 s old flown at 5 m/s is 2 m wrong."""
+    """How old the positions the agents flew on were at their ticks, counted from the
+    link's read of each (each agent's stats file): the median over agents of their p50
+    and p99, and the worst agent's max, wall ms. None when no agent wrote them. The
+    vehicles' telemetry is 30 Hz, so up to 33 ms is the stream's own spacing; more is
+    the simulator lagging (a datagram's wait in the socket before the read does not
+    show): a position 0.4 s old flown at 5 m/s is 2 m wrong."""
     rows = [r for r in agent_stats if r.get("position_age_ms_p99") is not None]
     if not rows:
         return None
@@ -317,7 +318,8 @@ def print_report(r: dict) -> None:
           "run's end, while the swarm was stopped (not counted)")
     age = r.get("position_age")
     if age:
-        print(f"positions the agents flew on, age at the tick: p50 {age['p50_ms']:.0f} ms, "
+        print(f"positions the agents flew on, age at the tick since read: p50 "
+              f"{age['p50_ms']:.0f} ms, "
               f"p99 {age['p99_ms']:.0f} ms (median of {age['agents']} agents), worst "
               f"{age['max_ms']:.0f} ms (telemetry at 30 Hz: up to 33 ms is its spacing)")
     print(f"deaths: {len(r['deaths'])}, dead at the end: {r['dead_at_end'] or 'none'}; "

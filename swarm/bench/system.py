@@ -104,9 +104,13 @@ def run_swarm(n: int, control_hz: float, duration_s: float, work: Path,
         wait_for_router(endpoint, 15.0, router, work / "router.log")
         epoch = time.time() + startup_s
         clock = ["--epoch", repr(epoch), "--time-scale", "1.0"]
-        if vehicles == "fleet":
-            group.start("vehicles", [*SWARM_COMMAND, "vehicle", "--id", f"1-{n}", "--scenario",
-                                     str(scen), "--port-base", str(base), *clock])
+        if vehicles == "fleet":  # as `swarm launch` does: a fleet per FLEET_SIZE vehicles
+            from swarm.app.launcher import fleet_ranges
+
+            for lo, hi in fleet_ranges(n):
+                group.start(f"vehicles{lo}-{hi}", [*SWARM_COMMAND, "vehicle", "--id",
+                                                   f"{lo}-{hi}", "--scenario", str(scen),
+                                                   "--port-base", str(base), *clock])
         else:
             for i in range(1, n + 1):
                 group.start(f"vehicle{i}", [*SWARM_COMMAND, "vehicle", "--id", str(i),
@@ -476,11 +480,13 @@ def _print_logic_floor(r: dict) -> None:
         return
     wake_us = (loop.get("cpu_fraction") or 0.0) / r["control_hz"] * 1e6
     floor = agent_floor_fraction(r)
+    # The ratio leaves out the sleep and wake-up, which the bare loop pays too.
     print(f"  the agent's tick logic alone, no I/O (control step, state encoded, a "
           f"neighbour's state decoded, setpoint packed): {hot:.0f} us a tick back to back, "
-          f"{cold:.0f} us a tick at {r['control_hz']:g} Hz between sleeps ({cold / hot:.1f}x; "
-          f"the bare loop's sleep and wake-up alone {wake_us:.0f} us), "
-          f"{_pct(logic.get('cpu_fraction_steady'))} of a core", flush=True)
+          f"{cold:.0f} us a tick at {r['control_hz']:g} Hz between sleeps, of which the "
+          f"bare loop's sleep and wake-up {wake_us:.0f} us ({(cold - wake_us) / hot:.1f}x "
+          f"the work back to back), {_pct(logic.get('cpu_fraction_steady'))} of a core",
+          flush=True)
     print(f"  -> an agent's floor in this run, before its MAVLink I/O and its vehicle: "
           f"I/O-only + tick logic - bare loop = {_pct(floor)}; the agent measured "
           f"{_pct(r['agent_cpu_fraction'])}", flush=True)

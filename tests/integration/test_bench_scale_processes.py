@@ -39,6 +39,6 @@ def test_bench_scale_prints_both_runs_their_ratios_and_the_cpu_by_process(tmp_pa
     # the median tick flies on one at most about a telemetry period (33 ms) old.
     age = report["position_age"]
     assert age["agents"] == 3 and age["p50_ms"] <= 40.0, age
-    assert "positions the agents flew on, age at the tick" in run.stdout
+    assert "positions the agents flew on, age at the tick since read" in run.stdout
     assert (out / "scale.png").stat().st_size > 10_000
     assert (out / "launch" / "summary.json").exists()

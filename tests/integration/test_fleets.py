@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import pytest
 
@@ -35,7 +36,7 @@ def test_a_launch_flies_every_vehicle_from_fleets_of_its_size(tmp_path, monkeypa
     assert not (logs / "vehicles.log").exists()
     for (lo, hi), others in (((1, 2), (3, 4)), ((3, 4), (1, 2))):
         text = (logs / f"vehicles{lo}-{hi}.log").read_text()
-        for i in (lo, hi):
-            assert f"vehicle {i} stopped" in text and "setpoints=" in text, text
+        for i in (lo, hi):  # each of its vehicles was flown by its agent
+            assert re.search(rf"vehicle {i} stopped: .*setpoints=\d+", text), text
         assert all(f"vehicle {i} stopped" not in text for i in others), text
     assert json.loads((out / "summary.json").read_text())["dead_at_end"] == []

@@ -1,7 +1,7 @@
 """Many agents over processes: `swarm launch scale-consensus --agents N` in real time.
 
-N agent processes, one fleet process simulating their N vehicles (N MAVLink
-endpoints, signed), the router with its ACL for an N-node spanning tree, and the
+N agent processes, fleet processes of up to 32 simulating their N vehicles (N
+MAVLink endpoints, signed), the router with its ACL for an N-node spanning tree, and the
 recording launcher, on this machine's cores, at the scenario's 20 Hz control and
 200 Hz physics. The batch simulator runs the same scenario beside it; the test
 prints both and asserts that every member flew to the end and that the swarm
@@ -48,8 +48,9 @@ def test_many_agents_over_processes_gather_on_the_reference(tmp_path):
     assert len(summary["deaths"]) <= 2, summary["deaths"]
     recorded = summary["states_recorded"]
     assert len(recorded) == AGENTS and min(int(v) for v in recorded.values()) > 400, recorded
-    # One fleet process carried every vehicle: N endpoints answered their agents.
-    fleet_log = (out / "logs" / "vehicles.log").read_text()
+    # The fleet processes (one per launcher.FLEET_SIZE vehicles) carried every vehicle:
+    # N endpoints answered their agents.
+    fleet_log = "".join(p.read_text() for p in sorted((out / "logs").glob("vehicles*.log")))
     assert all(f"vehicle {i} stopped" in fleet_log for i in range(1, AGENTS + 1))
 
     sc = load_scenario("scale-consensus", agents=AGENTS, duration_s=DURATION_S)

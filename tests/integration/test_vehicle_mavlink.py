@@ -607,12 +607,16 @@ def test_a_stalled_vehicle_does_not_call_queued_setpoints_lost_but_real_silence_
             stop.set()
             streamer.join(2.0)
         # The program goes quiet, then the vehicle stalls: the loss comes, late by the
-        # stall at most.
+        # stall at most (held once: the spell is not held again at the next step).
+        before = len(vp.log())
         os.kill(vp.proc.pid, signal.SIGSTOP)
         time.sleep(1.5)
         os.kill(vp.proc.pid, signal.SIGCONT)
         wait_until(lambda: link.mode == "AUTO.LOITER", 4.0)
-        assert "Offboard signal lost" in vp.log()
+        after = vp.log()[before:]
+        assert "Offboard signal lost" in after, after
+        held = [float(x) for x in re.findall(r"stalled ([\d.]+) s; offboard-loss", after)]
+        assert 1.2 <= sum(held) <= 2.2, after
         assert vp.stop() == 0, vp.log()
 
 

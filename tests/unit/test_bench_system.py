@@ -30,9 +30,10 @@ def test_the_tick_logic_decodes_a_neighbour_and_packs_the_controllers_command():
 
 def test_the_logic_floor_writes_its_ticks_and_both_costs(tmp_path):
     out = tmp_path / "logic.json"
-    assert system._logic_floor(50.0, time.time(), 0.6, str(out), back_to_back=200) == 0
+    # t = 0 after the floor's start-up (its scenario, its warm-up ticks): 0.6 s at 50 Hz.
+    assert system._logic_floor(50.0, time.time() + 1.0, 0.6, str(out), back_to_back=200) == 0
     figures = json.loads(out.read_text())
-    assert 20 <= figures["ticks"] <= 31  # 0.6 s at 50 Hz, less what start-up took
+    assert 29 <= figures["ticks"] <= 31
     assert figures["us_per_tick_back_to_back"] > 0.0
     assert figures["us_per_tick_at_rate"] > 0.0
     assert 0.0 < figures["cpu_fraction"] < 1.0
