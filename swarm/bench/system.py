@@ -539,8 +539,12 @@ def print_system_bench(duration_s: float = 15.0, sizes=(8, 16, 32, 48, 64),
             if not ok:
                 break
             largest = n
+        from swarm.app.launcher import fleet_ranges
+
+        fleets = len(fleet_ranges(largest))
         print(f"largest swarm kept at {rate_hz:g} Hz on this machine: {largest} agents "
-              f"({largest} agent processes + 1 fleet process + router)", flush=True)
+              f"({largest} agent processes + {fleets} fleet process{'es' if fleets > 1 else ''}"
+              " + router)", flush=True)
     return rows
 
 
