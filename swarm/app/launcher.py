@@ -213,6 +213,14 @@ def fleet_ranges(n_vehicles: int, size: int | None = None) -> list[tuple[int, in
     return [(lo, min(n_vehicles, lo + size - 1)) for lo in range(1, n_vehicles + 1, size)]
 
 
+def fleet_processes(n_vehicles: int) -> list[tuple[str, str]]:
+    """(process name, `--id` range) of each fleet process of a launch: one fleet keeps
+    the plain name (logs/vehicles.log) it always had, several are vehicles{lo}-{hi}."""
+    ranges = fleet_ranges(n_vehicles)
+    return [("vehicles" if len(ranges) == 1 else f"vehicles{lo}-{hi}", f"{lo}-{hi}")
+            for lo, hi in ranges]
+
+
 def agent_niceness(n_agents: int) -> int:
     """Default niceness added to each agent process of an n-agent launch: 0 up to
     NICE_ABOVE_AGENTS agents (they never fill the cores), AGENT_NICE above, so that
@@ -322,13 +330,10 @@ def launch(scenario_name: str, out_dir: Path, time_scale: float = 1.0,
         if vehicles == "fleet":
             fleet_signing = [] if cred is None else [
                 "--signing-key-file", str(vehicle_key_file(cred, "{id}"))]
-            fleets = fleet_ranges(n)
-            for lo, hi in fleets:
-                # One fleet keeps the plain name (logs/vehicles.log) it always had.
-                group.start("vehicles" if len(fleets) == 1 else f"vehicles{lo}-{hi}",
-                            [*SWARM_COMMAND, "vehicle", "--id", f"{lo}-{hi}",
-                             "--scenario", scen_arg, "--port-base", str(base),
-                             *fleet_signing, *clock_args], extra_env)
+            for name, ids in fleet_processes(n):
+                group.start(name, [*SWARM_COMMAND, "vehicle", "--id", ids, "--scenario",
+                                   scen_arg, "--port-base", str(base), *fleet_signing,
+                                   *clock_args], extra_env)
         else:
             for aid in range(1, n + 1):
                 stop_check(stop, "starting the swarm")
@@ -695,6 +700,7 @@ __all__ = [
     "agent_niceness",
     "build_parser",
     "failed_times",
+    "fleet_processes",
     "fleet_ranges",
     "foxglove_option",
     "foxglove_sink",

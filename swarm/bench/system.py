@@ -39,7 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
-from swarm.app.launcher import SWARM_COMMAND
+from swarm.app.launcher import SWARM_COMMAND, fleet_processes
 from swarm.app.processes import (
     ProcessGroup,
     free_tcp_port,
@@ -105,12 +105,9 @@ def run_swarm(n: int, control_hz: float, duration_s: float, work: Path,
         epoch = time.time() + startup_s
         clock = ["--epoch", repr(epoch), "--time-scale", "1.0"]
         if vehicles == "fleet":  # as `swarm launch` does: a fleet per FLEET_SIZE vehicles
-            from swarm.app.launcher import fleet_ranges
-
-            for lo, hi in fleet_ranges(n):
-                group.start(f"vehicles{lo}-{hi}", [*SWARM_COMMAND, "vehicle", "--id",
-                                                   f"{lo}-{hi}", "--scenario", str(scen),
-                                                   "--port-base", str(base), *clock])
+            for name, ids in fleet_processes(n):
+                group.start(name, [*SWARM_COMMAND, "vehicle", "--id", ids, "--scenario",
+                                   str(scen), "--port-base", str(base), *clock])
         else:
             for i in range(1, n + 1):
                 group.start(f"vehicle{i}", [*SWARM_COMMAND, "vehicle", "--id", str(i),
@@ -539,12 +536,11 @@ def print_system_bench(duration_s: float = 15.0, sizes=(8, 16, 32, 48, 64),
             if not ok:
                 break
             largest = n
-        from swarm.app.launcher import fleet_ranges
-
-        fleets = len(fleet_ranges(largest))
-        print(f"largest swarm kept at {rate_hz:g} Hz on this machine: {largest} agents "
-              f"({largest} agent processes + {fleets} fleet process{'es' if fleets > 1 else ''}"
-              " + router)", flush=True)
+        fleets = len(fleet_processes(largest))
+        layout = (f" ({largest} agent processes + {fleets} fleet process"
+                  f"{'es' if fleets > 1 else ''} + router)" if largest else "")
+        print(f"largest swarm kept at {rate_hz:g} Hz on this machine: {largest} agents{layout}",
+              flush=True)
     return rows
 
 

@@ -19,6 +19,8 @@ def test_fleet_ranges_cover_every_vehicle_once_in_order():
     assert launcher.fleet_ranges(5, size=2) == [(1, 2), (3, 4), (5, 5)]
     with pytest.raises(ValueError, match="size must be >= 1"):
         launcher.fleet_ranges(4, size=0)
+    assert launcher.fleet_processes(4) == [("vehicles", "1-4")]
+    assert launcher.fleet_processes(40) == [("vehicles1-32", "1-32"), ("vehicles33-40", "33-40")]
 
 
 def test_a_launch_flies_every_vehicle_from_fleets_of_its_size(tmp_path, monkeypatch):
