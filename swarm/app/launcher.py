@@ -419,7 +419,7 @@ def launch(scenario_name: str, out_dir: Path, time_scale: float = 1.0,
         group.stop_all()
     sim_end = (time.time() - epoch) * time_scale
     codes = dict(group.exit_codes)
-    loops = _agent_loop_stats(logs, n)
+    loops = agent_loop_stats(logs, n)
     extras = {
         "shell": "processes", "time_scale": time_scale, "exit_codes": codes,
         "states_recorded": {str(i): len(v) for i, v in states.items()},
@@ -567,7 +567,7 @@ def foxglove_sink(address: str):
         raise ConfigError(f"--foxglove: cannot serve on {address}: {err}") from None
 
 
-def _agent_loop_stats(logs: Path, n: int) -> dict[int, dict]:
+def agent_loop_stats(logs: Path, n: int) -> dict[int, dict]:
     """Each agent's loop statistics (its --stats-file), {} for one that wrote none."""
     import json
 
@@ -697,6 +697,7 @@ __all__ = [
     "Recorder",
     "Supervisor",
     "absent_ids",
+    "agent_loop_stats",
     "agent_niceness",
     "build_parser",
     "failed_times",

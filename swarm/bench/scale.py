@@ -228,7 +228,7 @@ def run_scale(scenario: str, agents: int | None, duration_s: float | None, out: 
     """Launch the swarm of processes and simulate the batch on the same scenario; the
     figures of both, their comparison, overruns, deaths and the CPU budget (scale.json)."""
     from swarm.app import shell
-    from swarm.app.launcher import agent_niceness, launch
+    from swarm.app.launcher import agent_loop_stats, agent_niceness, launch
     from swarm.app.rundir import require_writable
     from swarm.app.scenarios import load_scenario
     from swarm.sim.simulator import simulate
@@ -264,12 +264,8 @@ def run_scale(scenario: str, agents: int | None, duration_s: float | None, out: 
     after_end = int(summary.get("agent_overruns_after_end") or 0)
     times = sorted(t for ts in summary.get("agent_overrun_times_s", {}).values() for t in ts)
     dead = list(summary.get("dead_at_end", []))
-    agent_stats = []
-    for path in sorted((run_dir / "logs").glob("agent*.json")):
-        try:
-            agent_stats.append(json.loads(path.read_text()))
-        except (OSError, ValueError):
-            continue  # an agent killed before it wrote its stats: its figures are missing
+    # The stats files the launcher read for its summary ({} for an agent that wrote none).
+    agent_stats = list(agent_loop_stats(run_dir / "logs", sc.n_agents).values())
     report = {
         "scenario": sc.name, "agents": sc.n_agents, "duration_s": sc.duration_s,
         "control_hz": sc.rates.control_hz, "window_s": window_s,
