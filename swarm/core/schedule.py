@@ -10,6 +10,11 @@ import math
 
 _GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
 
+#: A gap between two wake-ups of a real-time loop (an agent's tick, a vehicle fleet's
+#: step) longer than this, wall s, means the process itself was stalled (not scheduled
+#: on a busy host, or stopped): its own silence over the gap is not its peer's.
+STALL_WALL_S = 0.25
+
 
 def tick_phase(agent_id: int, period_s: float) -> float:
     """Where in each control period agent_id ticks, sim s in [0, period_s).
@@ -28,4 +33,4 @@ def next_tick(now: float, period_s: float, phase_s: float) -> float:
     return phase_s + k * period_s
 
 
-__all__ = ["next_tick", "tick_phase"]
+__all__ = ["STALL_WALL_S", "next_tick", "tick_phase"]
