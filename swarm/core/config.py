@@ -302,6 +302,13 @@ class Scenario(FrozenConfig):
         return [list(o) for o in self.formation_offsets]
 
 
+def evaluation_target(scenario: Scenario) -> np.ndarray:
+    """Where a run of scenario is judged from, (2,) [north, east] m: fixed mode flies to
+    ``reference``, so that is its target; a plume run searches for ``plume.source``."""
+    return np.array(scenario.reference if scenario.mode == "fixed" else scenario.plume.source,
+                    float)
+
+
 def format_validation_error(err: ValidationError, source: str) -> str:
     """One line per problem: `source: field.path: message (got value)`."""
     lines = []
@@ -355,6 +362,7 @@ __all__ = [
     "SensorConfig",
     "WindConfig",
     "chirp_samples_per_period",
+    "evaluation_target",
     "format_validation_error",
     "scenario_from_dict",
 ]

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from swarm.core import controller, dynamics, plume
-from swarm.core.config import Scenario
+from swarm.core.config import Scenario, evaluation_target
 from swarm.core.graph import Graph, padded_in_neighbours
 from swarm.core.membership import both_ways
 from swarm.policy.base import Heard, Members, Observation, Policy, follow, hears_both_ways
@@ -234,7 +234,7 @@ def simulate(
     jacobi = np.zeros((n, 2))
     reference = np.tile(np.array(sc.reference, float), (n, 1)) if fixed else x.copy()
     cruise = np.full(n, np.inf)
-    source = np.array(sc.reference if fixed else sc.plume.source, float)
+    source = evaluation_target(sc)
     inverse = controller.CentralisedInverse(g) if gains.inverse == "centralised" else None
 
     wind_state = plume.initial_wind(sc.wind)
