@@ -115,7 +115,10 @@ def _metavar(name: str, annotation: Any) -> str:
 
 
 def _help(field: Any, default: Any, env: str | None, kind: str) -> str:
-    text = (field.description or "").rstrip(".")
+    # A flag that turns a field off says what the flag does ("flag_help"); the field's
+    # description says what the field means.
+    extra = field.json_schema_extra if isinstance(field.json_schema_extra, dict) else {}
+    text = str(extra.get("flag_help") or field.description or "").rstrip(".")
     shown = None
     if field.is_required():
         shown = "required"
