@@ -212,6 +212,7 @@ class AgentLoop:
         self.sensor_ok: bool | None = None
         self.seq = 0
         self.t_next = 0.0
+        self.t_first_tick: float | None = None  # sim s of the first control tick
         self.t_sense = 0.0
         self.t_report = 0.0
         self.last_drops: dict[str, int] = {}
@@ -313,6 +314,7 @@ class AgentLoop:
             clock.sleep_until(min(0.0, clock.now() + 0.1 * clock.time_scale))
         self.t_sense = clock.now()
         self.listening_since = self.t_last_tick = clock.now()
+        self.t_first_tick = self.t_next
         if self.options.measure_latency:
             self.transport.latency_clock = clock.now
 
