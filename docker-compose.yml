@@ -1,7 +1,8 @@
-# The swarm in containers (DESIGN.md section 7): one Zenoh router, one plume
-# server, and for each graph node one simulated vehicle and one agent. Every
-# built-in scenario has 4 agents, hence vehicle1..4 and agent1..4; Compose
-# gives replicas no index, so each service sets its own AGENT_ID.
+# The swarm in containers (docs/architecture.md, "Containers"): one Zenoh
+# router, one plume server, and for each graph node one simulated vehicle and
+# one agent. Every built-in scenario has 4 agents, hence vehicle1..4 and
+# agent1..4; Compose gives replicas no index, so each service sets its own
+# AGENT_ID.
 #
 #   docker compose build
 #   SWARM_EPOCH=$(date +%s) docker compose up
@@ -71,8 +72,10 @@
 # container, reaches nobody. This way a restarted agent, whose container may get
 # a new address, is found again by its vehicle.
 #
-# Tested without a Docker engine by tests/integration/test_compose.py, which
-# runs each service's command, with its environment, as a local process.
+# Tested in a real Docker engine, where one answers, by
+# tests/integration/test_compose_docker.py (build, up, locate the source, stop,
+# down), and without one by tests/integration/test_compose.py, which runs each
+# service's command, with its environment, as a local process.
 
 x-swarm-env: &swarm-env
   SWARM_EPOCH: ${SWARM_EPOCH:-}  # checked by the commands that need it (see the top)

@@ -1,4 +1,5 @@
-"""Filament (puff) odor plume, meandering wind and the sensor model (DESIGN.md section 4).
+"""Filament (puff) odor plume, meandering wind and the sensor model (docs/architecture.md,
+"Plume model").
 
 A pure module: every function takes its state and parameters and returns new
 values. No I/O, no clock, no module state; randomness only from a
@@ -44,13 +45,14 @@ Mean plume (what ``gaussian_plume`` and ``filament_mean_concentration`` give)
     (``filament_mean_concentration``; exact except within about r0 of the source,
     where it also counts the puffs 'younger than zero' of the virtual segment,
     and beyond x ~ U max_age_s, where the filaments have been retired). The
-    DESIGN.md formula is its paraxial (slender-plume) limit R' ~ x' + rho^2/(2x'):
-    because sy^2 = D x / U + r0^2 = D x' / U exactly, it is exact on the
-    centreline, and off axis its relative error is about
-    -rho^2 / (2 x'^2) + U rho^4 / (8 D x'^3), i.e. -3 D / (8 U x') at rho = sy
-    (-0.8 % at x = 5 m with the default parameters) and about 0 at rho = 2 sy.
-    No correction of the DESIGN formula is needed for the check; the along-wind
-    spread it neglects only matters near the source or in very light wind.
+    Gaussian-plume formula that every plume model is checked against (``gaussian_plume``)
+    is its paraxial (slender-plume) limit R' ~ x' + rho^2/(2x'): because
+    sy^2 = D x / U + r0^2 = D x' / U exactly, it is exact on the centreline, and off
+    axis its relative error is about -rho^2 / (2 x'^2) + U rho^4 / (8 D x'^3), i.e.
+    -3 D / (8 U x') at rho = sy (-0.8 % at x = 5 m with the default parameters) and
+    about 0 at rho = 2 sy. No correction of the Gaussian-plume formula is needed for
+    the check; the along-wind spread it neglects only matters near the source or in
+    very light wind.
 """
 
 from __future__ import annotations
@@ -466,13 +468,14 @@ def gaussian_plume(
     *,
     height: float | None = None,
 ) -> np.ndarray:
-    """Time-averaged Gaussian plume of DESIGN.md section 4, points (P, 2) m -> (P,) mass/m^3.
+    """Time-averaged Gaussian plume (docs/architecture.md, "Plume model"), points (P, 2) m
+    -> (P,) mass/m^3.
 
     C = q / (2 pi U sy sz) exp(-y^2 / (2 sy^2)) exp(-dz^2 / (2 sz^2)),
     sy^2 = sz^2 = 2 K t + r0^2 + gamma t, t = x / U, x downwind and y crosswind
     of the source (wind_direction: rad, heading the wind blows toward, from
     north), dz = height - source_height (height defaults to the source height,
-    the DESIGN formula); 0 upwind (x <= 0).
+    the formula's own); 0 upwind (x <= 0).
 
     This is the slender-plume limit of the filament model's exact mean
     (``filament_mean_concentration``): exact on the centreline, off axis low by

@@ -1,7 +1,8 @@
 """docker-compose.yml, run without Docker: every service's command as a local process.
 
-No Docker engine runs on these machines (DESIGN.md section 7), so this test does
-what Compose would do, with plain processes on 127.0.0.1:
+Where no Docker engine runs (docs/architecture.md, "Containers"; with one,
+``test_compose_docker.py`` runs the file for real), this test does what Compose
+would do, with plain processes on 127.0.0.1:
 
 - parse the file (PyYAML expands the anchors and the ``<<:`` merge keys) and
   interpolate ``${VAR...}`` from the variables this test chooses, as Compose

@@ -46,7 +46,8 @@ def _frame(direction: float) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _sigma2(cfg: PlumeConfig, x: float, speed: float) -> float:
-    """DESIGN.md sy^2 = sz^2 at downwind distance x."""
+    """The Gaussian-plume formula's sy^2 = sz^2 at downwind distance x (docs/architecture.md,
+    "Plume model")."""
     t = x / speed
     return 2.0 * cfg.diffusivity * t + cfg.initial_radius**2 + cfg.growth_rate * t
 
@@ -147,7 +148,7 @@ def developed() -> _Developed:
 
 def test_time_averaged_concentration_matches_gaussian_plume(developed: _Developed) -> None:
     # 1500 samples (150 s) of ~7500 passing filaments: the standard error of each
-    # mean is 2-4 % (estimated across seeds); the DESIGN formula itself is exact
+    # mean is 2-4 % (estimated across seeds); the Gaussian-plume formula itself is exact
     # on the centreline and < 1 % low at y = sy. Tolerance 15 %.
     expected = gaussian_plume(developed.points, developed.cfg, developed.speed, developed.direction)
     ratio = developed.mean_c / expected
@@ -189,7 +190,8 @@ def test_gaussian_plume_formula_integrates_to_release_rate_and_is_zero_upwind() 
 
 @pytest.mark.parametrize("speed", [1.0, 0.3])
 def test_exact_filament_mean_equals_age_integral_and_bounds_design_formula(speed: float) -> None:
-    """The closed form is the age integral of the expected puff; DESIGN is its paraxial limit."""
+    """The closed form is the age integral of the expected puff; the Gaussian-plume formula
+    is its paraxial limit."""
     cfg = PlumeConfig(diffusivity=0.05, growth_rate=0.02, initial_radius=0.2, max_age_s=1e4)
     d = 2.0 * cfg.diffusivity + cfg.growth_rate
 
