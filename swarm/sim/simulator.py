@@ -45,6 +45,9 @@ class RunResult:
     wind_direction: float = 0.0
     #: (N,) s, when each agent failed (scenario.dropout); inf for the survivors.
     failed_at: np.ndarray | None = None
+    #: The plume's last state (filament centres in 3-D, ages, ...); None in fixed mode
+    #: and for a run recorded over processes.
+    final_plume: plume.PlumeState | None = None
 
     @property
     def survivors(self) -> np.ndarray:
@@ -141,6 +144,11 @@ class Membership:
             self.graph = self._graph()
             changed = True
         return changed
+
+
+def warmup_steps(sc: Scenario, plume_dt: float) -> int:
+    """Plume steps of plume_dt s that develop the plume for plume.warmup_s before t = 0."""
+    return int(round(sc.plume.warmup_s / plume_dt))
 
 
 def step_environment(wind_state, plume_state, sc: Scenario, plume_dt: float,
@@ -241,7 +249,7 @@ def simulate(
     plume_state = plume.initial_plume(sc.plume)
     if not fixed:
         policy_state = policy.initial(x - offsets, sensing_dt, plan_rng, Members.all(offsets))
-        for _ in range(int(round(sc.plume.warmup_s / plume_dt))):
+        for _ in range(warmup_steps(sc, plume_dt)):
             wind_state, plume_state = step_environment(
                 wind_state, plume_state, sc, plume_dt, wind_rng, plume_rng)
     # Whom each agent's decision layer hears, padded to the largest count K: (N, K): its
@@ -317,7 +325,7 @@ def simulate(
     return rec.result(
         scenario=sc, source=source, offsets=offsets, final_filaments=filaments,
         wind_direction=0.0 if fixed else float(wind_state.direction),
-        failed_at=members.failed_at.copy(),
+        failed_at=members.failed_at.copy(), final_plume=None if fixed else plume_state,
     )
 
 
@@ -331,4 +339,5 @@ __all__ = [
     "simulate",
     "step_environment",
     "timing_of",
+    "warmup_steps",
 ]
