@@ -1,0 +1,86 @@
+"""Fly one simulated PX4-like vehicle over MAVLink with the project's vehicle link.
+
+Waits for the vehicle's heartbeat, arms, enters OFFBOARD (streaming setpoints
+first, as PX4 requires), flies a velocity leg while printing its position,
+holds (AUTO.LOITER) and disarms. The link, ``swarm.mavlink.link.MavlinkVehicleLink``,
+is the one every agent process flies with; it would fly PX4 SITL the same way.
+
+Run a vehicle yourself and fly it (PX4 SITL ports: it listens on 14580, this
+script on 14540); ``--drift zero --disturbance zero`` turns off the paper's
+drift f(x, t) and disturbance, so the leg is straight:
+
+    swarm vehicle --id 1 --drift zero --disturbance zero &
+    python3 examples/fly_one_vehicle.py --seconds 5 --vn 2 --ve 1
+
+or let the script start that vehicle and stop it at the end:
+
+    python3 examples/fly_one_vehicle.py --start-vehicle
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import subprocess
+import sys
+import time
+
+from swarm.mavlink.link import MavlinkVehicleLink
+
+
+def fly(link: MavlinkVehicleLink, vn: float, ve: float, seconds: float) -> None:
+    hb = link.wait_heartbeat(timeout=15.0)
+    print(f"heartbeat from vehicle {hb.system}: mode {hb.mode}, armed {hb.armed}", flush=True)
+    while link.latest_position() is None:  # telemetry follows the first heartbeat
+        link.wait_heartbeat(timeout=5.0)
+    start = link.latest_position()
+    link.arm()
+    link.set_offboard()  # streams zero-velocity setpoints for 1 s, then switches
+    print(f"armed, mode {link.mode}; flying vn {vn} m/s, ve {ve} m/s for {seconds} s",
+          flush=True)
+    t0 = next_print = time.monotonic()
+    while (now := time.monotonic()) - t0 < seconds:
+        link.send_velocity(vn, ve)  # PX4 needs > 2 Hz; the link's default rate is 20 Hz
+        if now >= next_print:
+            pos = link.latest_position()
+            print(f"  t {now - t0:4.1f} s  north {pos.north:7.2f} m  east {pos.east:7.2f} m",
+                  flush=True)
+            next_print += 0.5
+        time.sleep(link.setpoint_period_s)
+    link.hold()  # AUTO.LOITER: the vehicle holds where it is, no setpoints needed
+    end = link.latest_position()
+    print(f"holding, mode {link.mode}", flush=True)
+    link.disarm()
+    print(f"disarmed; moved {end.north - start.north:.2f} m north, "
+          f"{end.east - start.east:.2f} m east", flush=True)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--id", type=int, default=1, help="the vehicle's MAVLink system id")
+    p.add_argument("--port-base", type=int, default=14540,
+                   help="PX4 SITL offboard port of instance 0 (default 14540)")
+    p.add_argument("--start-vehicle", action="store_true",
+                   help="start `swarm vehicle` here (no drift, no disturbance) and stop it")
+    p.add_argument("--seconds", type=float, default=5.0, help="length of the leg, s")
+    p.add_argument("--vn", type=float, default=2.0, help="velocity north, m/s")
+    p.add_argument("--ve", type=float, default=1.0, help="velocity east, m/s")
+    args = p.parse_args()
+
+    vehicle = None
+    if args.start_vehicle:
+        vehicle = subprocess.Popen(
+            [sys.executable, "-m", "swarm", "vehicle", "--id", str(args.id), "--port-base",
+             str(args.port_base), "--drift", "zero", "--disturbance", "zero", "--gcs", "None"],
+            start_new_session=True)
+    try:
+        with MavlinkVehicleLink(args.id, port_base=args.port_base) as link:
+            fly(link, args.vn, args.ve, args.seconds)
+    finally:
+        if vehicle is not None:
+            vehicle.send_signal(signal.SIGINT)  # the vehicle exits 0 on SIGINT
+            vehicle.wait(timeout=10)
+
+
+if __name__ == "__main__":
+    main()
