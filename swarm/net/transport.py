@@ -93,6 +93,20 @@ class Subscription(Generic[_M]):
             self._handle = None
 
 
+def check_staleness(staleness_s: float) -> float:
+    """staleness_s (sim s) if it is > 0, else ConfigError naming it."""
+    if not staleness_s > 0:
+        raise ConfigError(f"staleness_s: must be > 0, got {staleness_s!r}")
+    return staleness_s
+
+
+def is_fresh(now: float, stamp: float, staleness_s: float) -> bool:
+    """The one staleness rule of every table of received states (all sim s): a state
+    stamped ``stamp`` is fresh at ``now`` while now - stamp <= staleness_s. A stamp
+    ahead of now is fresh: ``Admission`` bounds how far ahead a kept stamp can be."""
+    return now - stamp <= staleness_s
+
+
 @dataclass
 class _Held(Generic[_M]):
     msg: _M
@@ -367,13 +381,12 @@ class Transport(ABC):
         """Latest state of each subscribed agent whose stamp is within ``staleness_s`` of
         ``now`` (sim s); older ones are left out (a hung process keeps its liveliness token
         for the whole lease, so staleness is what protects the controller)."""
-        if not staleness_s > 0:
-            raise ConfigError(f"staleness_s: must be > 0, got {staleness_s!r}")
+        check_staleness(staleness_s)
         with self._lock:
             return {
                 i: held.msg
                 for i, held in self._states.items()
-                if now - held.msg.stamp <= staleness_s
+                if is_fresh(now, held.msg.stamp, staleness_s)
             }
 
     # -- sensor readings -----------------------------------------------------------------
@@ -769,4 +782,6 @@ __all__ = [
     "InMemoryTransport",
     "Subscription",
     "Transport",
+    "check_staleness",
+    "is_fresh",
 ]
