@@ -322,6 +322,45 @@ def filament_radius_sq(ages: np.ndarray, cfg: PlumeConfig) -> np.ndarray:
     return cfg.initial_radius**2 + cfg.growth_rate * np.asarray(ages, dtype=float)
 
 
+def _filament_terms(state: PlumeState, cfg: PlumeConfig,
+                    ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The filament side of ``concentration``'s product: (5, M) rows and (M,) weights.
+
+    Positions are taken relative to ref (3,) m, the source."""
+    # -d^2/(2 r^2) = (2 p.f - |p|^2 - |f|^2) / (2 r^2) as one (P, 5) @ (5, M)
+    # product. Coordinates are taken relative to the source to keep the
+    # expansion's cancellation error negligible (~1e-12 at 100 m). The filament
+    # side is built row-wise as (5, M): operations over a length-3 inner axis
+    # are several times slower in numpy.
+    n_live = state.n_active
+    dense = 8 * n_live >= 7 * state.capacity
+    if dense:
+        # A developed plume fills its buffer: computing the few dead slots with
+        # zero weight is cheaper than gathering the live ones.
+        rel, ages = state.positions, state.ages
+    else:
+        idx = np.flatnonzero(state.active)
+        rel, ages = np.take(state.positions, idx, axis=0), np.take(state.ages, idx)
+    n_f = ages.shape[0]
+    # Dead slots have age inf, hence inv_r2 = 0 when growth_rate > 0: their rows
+    # of f_t are 0 and their exponent is 0, never NaN.
+    inv_r2 = 1.0 / filament_radius_sq(ages, cfg)
+    weights = inv_r2 * np.sqrt(inv_r2)
+    weights *= puff_mass(cfg) / (2.0 * math.pi) ** 1.5
+    if dense:
+        weights *= state.active
+    f_t = np.empty((5, n_f))
+    f_t[:3] = rel.T
+    for axis in range(3):
+        f_t[axis] -= ref[axis]
+    np.einsum("ij,ij->j", f_t[:3], f_t[:3], out=f_t[4])
+    f_t[4] *= -0.5
+    f_t[4] *= inv_r2
+    f_t[:3] *= inv_r2
+    np.multiply(inv_r2, -0.5, out=f_t[3])
+    return f_t, weights
+
+
 def concentration(
     state: PlumeState,
     cfg: PlumeConfig,
@@ -349,37 +388,9 @@ def concentration(
         raise ValueError(f"chunk_elements: must be >= 1, got {chunk_elements!r}")
     z = cfg.source_height if height is None else float(height)
 
-    # -d^2/(2 r^2) = (2 p.f - |p|^2 - |f|^2) / (2 r^2) as one (P, 5) @ (5, M)
-    # product. Coordinates are taken relative to the source to keep the
-    # expansion's cancellation error negligible (~1e-12 at 100 m). The filament
-    # side is built row-wise as (5, M): operations over a length-3 inner axis
-    # are several times slower in numpy.
     ref = _source3(cfg)
-    dense = 8 * n_live >= 7 * state.capacity
-    if dense:
-        # A developed plume fills its buffer: computing the few dead slots with
-        # zero weight is cheaper than gathering the live ones.
-        rel, ages = state.positions, state.ages
-    else:
-        idx = np.flatnonzero(state.active)
-        rel, ages = np.take(state.positions, idx, axis=0), np.take(state.ages, idx)
-    n_f = ages.shape[0]
-    # Dead slots have age inf, hence inv_r2 = 0 when growth_rate > 0: their rows
-    # of f_t are 0 and their exponent is 0, never NaN.
-    inv_r2 = 1.0 / filament_radius_sq(ages, cfg)
-    weights = inv_r2 * np.sqrt(inv_r2)
-    weights *= puff_mass(cfg) / (2.0 * math.pi) ** 1.5
-    if dense:
-        weights *= state.active
-    f_t = np.empty((5, n_f))
-    f_t[:3] = rel.T
-    for axis in range(3):
-        f_t[axis] -= ref[axis]
-    np.einsum("ij,ij->j", f_t[:3], f_t[:3], out=f_t[4])
-    f_t[4] *= -0.5
-    f_t[4] *= inv_r2
-    f_t[:3] *= inv_r2
-    np.multiply(inv_r2, -0.5, out=f_t[3])
+    f_t, weights = _filament_terms(state, cfg, ref)
+    n_f = f_t.shape[1]
     p_aug = np.empty((p.shape[0], 5))
     p_aug[:, :2] = p - ref[:2]
     p_aug[:, 2] = z - ref[2]
