@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import logging
 import os
 import sys
@@ -38,169 +39,57 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
-from pydantic import Field
+from pydantic import Field, ValidationError
 
 from swarm.app import shell
 from swarm.app.processes import (
     ProcessGroup,
+    Supervisor,
     free_tcp_port,
     free_udp_base,
     stop_check,
     wait_for_members,
     wait_for_router,
 )
+from swarm.app.recording import (
+    McapSink,
+    Recorder,
+    SwarmRecorder,
+    foxglove_sink,
+    subscribe_recording,
+)
 from swarm.app.report import print_summary
-from swarm.core.config import FrozenConfig
+from swarm.app.rundir import offsets_of, run_result, write_run
+from swarm.core.config import FrozenConfig, Scenario, evaluation_target, format_validation_error
 from swarm.core.errors import ConfigError, SwarmError
 from swarm.net.messages import AgentState, PlumeTruth
-from swarm.policy.methods import policy_of
 from swarm.sim.simulator import RunResult
 
 log = logging.getLogger("swarm.launch")
 
 STARTUP_DELAY_S = 6.0  # wall s between starting processes and sim t = 0 (4 agents)
-STARTUP_CPU_S = 1.5  # CPU s one more agent costs to start (measured: about 1.2)
+STARTUP_CPU_S = 1.5  # CPU s one more agent costs to start (imports, session), with a margin
 STARTUP_GRACE_S = 10.0  # wall s after t = 0 to wait for every member's liveliness token
 #: How a child process runs a `swarm` command: the same interpreter, this package.
 SWARM_COMMAND = ("-m", "swarm")
-MODE_CODES = {"idle": 0, "surge": 1, "cast": 2, "search": 3, "hold": 0}
 FOXGLOVE_DEFAULT = "127.0.0.1:8765"  # the Foxglove app's default WebSocket address
-
-
-#: Columns of a recorded state row (Recorder.rows): sim s, m, m, m, m, m/s, -, code.
-ROW_FIELDS = ("stamp", "x_n", "x_e", "ref_n", "ref_e", "eps_n", "eps_e", "s_n", "s_e",
-              "u_n", "u_e", "concentration", "mode")
-
-
-def state_row(msg: AgentState) -> tuple[float, ...]:
-    """One AgentState as a row of ROW_FIELDS (about 10x smaller than the message)."""
-    return (msg.stamp, *msg.position, *msg.reference, *msg.eps, *msg.s, *msg.velocity,
-            msg.concentration, float(MODE_CODES.get(msg.mode, 0)))
-
-
-class Recorder:
-    """Keeps every AgentState heard on the wire as a compact row (callbacks only append).
-
-    Rows, not messages: a launch records every state of every agent (200 per
-    second for 4 agents at 50 Hz), and a pydantic message per state grew the
-    launcher by tens of MB a minute."""
-
-    def __init__(self) -> None:
-        self.lock = threading.Lock()
-        self.rows: dict[int, list[tuple[float, ...]]] = {}
-        self.last: dict[int, AgentState] = {}
-        self.truth: PlumeTruth | None = None
-
-    def on_state(self, msg: AgentState) -> None:
-        row = state_row(msg)
-        with self.lock:
-            self.rows.setdefault(msg.agent_id, []).append(row)
-            self.last[msg.agent_id] = msg
-
-    def on_truth(self, msg: PlumeTruth) -> None:
-        self.truth = msg
-
-    def latest(self) -> dict[int, AgentState]:
-        with self.lock:
-            return dict(self.last)
-
-    def arrays(self) -> dict[int, np.ndarray]:
-        """{agent id: (K, len(ROW_FIELDS)) rows sorted by stamp}."""
-        with self.lock:
-            items = {i: list(v) for i, v in self.rows.items() if v}
-        out = {}
-        for i, rows in items.items():
-            arr = np.array(rows, dtype=float)
-            out[i] = arr[np.argsort(arr[:, 0], kind="stable")]
-        return out
-
-
-def resample(states: dict[int, np.ndarray], n: int, times: np.ndarray) -> dict:
-    """Latest-before values of each agent on a uniform time grid; states from
-    Recorder.arrays()."""
-    out = {k: np.full((times.size, n, 2), np.nan) for k in ("x", "ref", "eps", "s", "u")}
-    conc = np.zeros((times.size, n))
-    modes = np.zeros((times.size, n), dtype=np.int8)
-    cols = {"x": 1, "ref": 3, "eps": 5, "s": 7, "u": 9}
-    for aid, rows in states.items():
-        if not 1 <= aid <= n or rows.size == 0:
-            continue
-        idx = np.maximum(np.searchsorted(rows[:, 0], times, side="right") - 1, 0)
-        picked = rows[idx]
-        for k, c in cols.items():
-            out[k][:, aid - 1] = picked[:, c:c + 2]
-        conc[:, aid - 1] = picked[:, 11]
-        modes[:, aid - 1] = picked[:, 12].astype(np.int8)
-    return {**out, "conc": conc, "modes": modes}
-
-
-class Supervisor:
-    """Watches a ProcessGroup during a launch: records deaths, restarts on failure.
-
-    policy "on-failure": a member that exits early is started again after a back-off
-    of backoff_s * 2**k wall s (k = restarts so far, at most max_backoff_s), up to
-    max_restarts times; "no": it stays dead. Never raises.
-    """
-
-    def __init__(self, group: ProcessGroup, policy: str = "on-failure",
-                 backoff_s: float = 1.0, max_backoff_s: float = 8.0,
-                 max_restarts: int = 5) -> None:
-        self.group, self.policy = group, policy
-        self.backoff_s, self.max_backoff_s, self.max_restarts = (
-            backoff_s, max_backoff_s, max_restarts)
-        self.deaths: list[dict] = []
-        self._restarts: dict[str, int] = {}
-        self._due: dict[str, tuple[float, dict]] = {}  # name -> (wall time, its death)
-
-    def check(self, sim_t: float) -> None:
-        """Record new deaths and start what is due (call every loop)."""
-        now = time.monotonic()
-        for name, proc in list(self.group.procs.items()):
-            code = proc.poll()
-            if code is None or name in self._due or self._recorded(name, proc):
-                continue
-            death = {"process": name, "at_s": round(sim_t, 2), "at_unix_s": time.time(),
-                     "exit_code": code, "pid": proc.pid, "restarted_at_s": None}
-            self.deaths.append(death)
-            k = self._restarts.get(name, 0)
-            if self.policy == "on-failure" and k < self.max_restarts:
-                wait = min(self.backoff_s * 2**k, self.max_backoff_s)
-                log.warning("%s exited with %s at t = %.1f s; restarting in %.0f s", name,
-                            code, sim_t, wait)
-                self._due[name] = (now + wait, death)
-            else:
-                log.error("%s exited with %s at t = %.1f s; not restarted (policy %s, %d "
-                          "restarts)", name, code, sim_t, self.policy, k)
-        for name, (when, death) in list(self._due.items()):
-            if now >= when:
-                del self._due[name]
-                self._restarts[name] = self._restarts.get(name, 0) + 1
-                self.group.restart(name)
-                death["restarted_at_s"] = round(sim_t, 2)
-                death["restarted_at_unix_s"] = time.time()
-                log.info("%s restarted at t = %.1f s", name, sim_t)
-
-    def _recorded(self, name: str, proc) -> bool:
-        return any(d["process"] == name and d["pid"] == proc.pid for d in self.deaths)
-
-    def dead_at_end(self) -> list[str]:
-        """Members not running now (one waiting out its restart back-off counts too)."""
-        return sorted(n for n, p in self.group.procs.items() if p.poll() is not None)
 
 
 #: Niceness added to agent processes in swarms larger than this (see ``agent_niceness``).
 NICE_ABOVE_AGENTS = 8
-#: 10, not 5: with the niceness in force across sessions (processes.autogroup_nice),
-#: 64 agents at nice 5 still stalled the fleet 38 times a minute on two cores; at 10 it
-#: did not stall, and the agents overran instead (docs/benchmarks.md, seventh pass).
+#: The niceness of each agent past NICE_ABOVE_AGENTS. The scheduler shares the cores
+#: between sessions first (``processes.autogroup_nice``), and every agent is a session
+#: of its own: a fleet process, one session among dozens of agents, gets its physics
+#: rate only if each agent's share is far below its own. A mild niceness still lets a
+#: crowd of agents stall the fleet; this one makes the agents the ones that wait.
 AGENT_NICE = 10
 
 
-#: Vehicles per fleet process. A fleet is one thread, so one core at most, and one
-#: scheduling entity (its own session, nice 0) beside each agent's: 64 vehicles in one
-#: fleet got 21-26 % of a core beside 64 agents, and the positions the agents flew on
-#: were up to 0.5 s old (p99 0.36 s); two fleets of 32 got 37-39 % together, and those
-#: positions were at most 0.05 s old at p99 (docs/benchmarks.md, ninth pass).
+#: Vehicles per fleet process. A fleet is one thread, so it gets one core at most, and
+#: one scheduling share (its own session, nice 0) beside each agent's: the more
+#: vehicles one fleet steps, the older the positions their agents fly on. Fleets of 32
+#: keep a 64-agent launch's positions about as fresh as the telemetry's own 30 Hz
+#: spacing (`swarm bench scale --agents 64` prints their age).
 FLEET_SIZE = 32
 
 
@@ -229,26 +118,400 @@ def agent_niceness(n_agents: int) -> int:
     return AGENT_NICE if n_agents > NICE_ABOVE_AGENTS else 0
 
 
+# -- the plan: every process of a launch, decided before one starts -------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class Member:
+    """One process of a launch: its name (its log is logs/NAME.log), its command line
+    after the interpreter (``python ARGS...``) and the niceness added to it."""
+
+    name: str
+    args: tuple[str, ...]
+    nice: int = 0
+
+
+@dataclasses.dataclass(frozen=True)
+class LaunchPlan:
+    """What a launch starts, decided once (``plan_launch``): its ports, its credentials
+    and each member's command line. Building the command lines is pure: `swarm launch`
+    and `swarm bench system` start their members from the same plan.
+
+    scenario_file: the scenario every member reads (absolute path); logs: the members'
+    logs and the agents' stats files; credentials: the directory of
+    ``make_swarm_credentials`` (None: insecure); present / absent: agent ids started or
+    not; agent_nice: niceness added to each agent; startup_delay_s: wall s from the
+    router's readiness to sim t = 0; agent_duration_s: sim s after which each agent stops
+    by itself (None: when the launcher stops it).
+    """
+
+    scenario: Scenario
+    scenario_file: Path
+    logs: Path
+    router_port: int
+    port_base: int
+    credentials: Path | None
+    time_scale: float
+    vehicles: Literal["fleet", "each"]
+    present: tuple[int, ...]
+    absent: tuple[int, ...]
+    agent_nice: int
+    startup_delay_s: float
+    agent_duration_s: float | None = None
+
+    @property
+    def endpoint(self) -> str:
+        """The router's Zenoh endpoint (TLS unless insecure), on this host."""
+        return f"{'tcp' if self.credentials is None else 'tls'}/127.0.0.1:{self.router_port}"
+
+    def _credential_args(self) -> list[str]:
+        return [] if self.credentials is None else ["--credentials", str(self.credentials)]
+
+    def _signing(self, vehicle: int | str) -> list[str]:
+        """--signing-key-file of vehicle id ("{id}": each fleet vehicle's own)."""
+        from swarm.app.credentials import vehicle_key_file
+
+        if self.credentials is None:
+            return []
+        return ["--signing-key-file", str(vehicle_key_file(self.credentials, vehicle))]
+
+    def _clock(self, epoch: float) -> list[str]:
+        return ["--epoch", repr(epoch), "--time-scale", repr(self.time_scale)]
+
+    def _network(self) -> list[str]:
+        return ["--mode", "client", "--connect", self.endpoint, *self._credential_args()]
+
+    def router(self) -> Member:
+        return Member("router", (*SWARM_COMMAND, "router", "--listen", self.endpoint,
+                                 *(self._credential_args() or ["--insecure"])))
+
+    def plume_server(self, epoch: float) -> Member | None:
+        """The plume server of a plume scenario (None in fixed mode)."""
+        if self.scenario.mode != "plume":
+            return None
+        return Member("plume", (*SWARM_COMMAND, "plume-server", "--scenario",
+                                str(self.scenario_file), *self._network(), *self._clock(epoch)))
+
+    def vehicle_members(self, epoch: float) -> list[Member]:
+        """Every vehicle, powered at its start, of every agent (absent ones' too): in fleets
+        of up to FLEET_SIZE, or each in a process of its own."""
+        common = ["--scenario", str(self.scenario_file), "--port-base", str(self.port_base)]
+        if self.vehicles == "fleet":
+            return [Member(name, (*SWARM_COMMAND, "vehicle", "--id", ids, *common,
+                                  *self._signing("{id}"), *self._clock(epoch)))
+                    for name, ids in fleet_processes(self.scenario.n_agents)]
+        return [Member(f"vehicle{aid}", (*SWARM_COMMAND, "vehicle", "--id", str(aid), *common,
+                                         *self._signing(aid), *self._clock(epoch)))
+                for aid in range(1, self.scenario.n_agents + 1)]
+
+    def agent(self, aid: int, epoch: float) -> Member:
+        duration = ([] if self.agent_duration_s is None
+                    else ["--duration", repr(self.agent_duration_s)])
+        return Member(f"agent{aid}", (
+            *SWARM_COMMAND, "agent", "--id", str(aid), "--scenario", str(self.scenario_file),
+            "--port-base", str(self.port_base),
+            "--stats-file", str(self.logs / f"agent{aid}.json"), *self._signing(aid),
+            *self._network(), *self._clock(epoch), *duration), self.agent_nice)
+
+    def agent_members(self, epoch: float) -> list[Member]:
+        return [self.agent(aid, epoch) for aid in self.present]
+
+    def join_info(self, epoch: float) -> dict:
+        """What a member started by hand needs to join this launch (launch.json; no
+        secret: the credentials are paths to files of mode 0600)."""
+        from swarm.app.credentials import vehicle_key_file
+
+        cred = None if self.credentials is None else str(Path(self.credentials).resolve())
+        scenario = str(self.scenario_file)
+        return {
+            "endpoint": self.endpoint, "epoch": epoch, "time_scale": self.time_scale,
+            "port_base": self.port_base, "scenario": scenario, "credentials": cred,
+            "absent": list(self.absent),
+            "agent_command": [
+                "swarm", "agent", "--id", "N", "--scenario", scenario, "--port-base",
+                str(self.port_base), "--mode", "client", "--connect", self.endpoint,
+                *(["--credentials", cred, "--signing-key-file",
+                   str(vehicle_key_file(cred, "N"))] if cred else []),
+                "--epoch", repr(epoch), "--time-scale", repr(self.time_scale)],
+        }
+
+
+def startup_delay_s(n_agents: int, cpus: int) -> float:
+    """Wall s from the router's readiness to sim t = 0 for n_agents on cpus cores: every
+    member starts at once, and each one's start-up (imports, session, arming) costs CPU."""
+    return STARTUP_DELAY_S + STARTUP_CPU_S * max(0, n_agents - 4) / max(1, cpus)
+
+
+def plan_launch(opts: LaunchOptions, sc: Scenario, out_dir: Path, *, router_port: int,
+                port_base: int, credentials: Path | None, cpus: int = 1,
+                agent_duration_s: float | None = None) -> LaunchPlan:
+    """The plan of a launch of sc (the scenario opts names, as loaded) into out_dir, on
+    ports and credentials already chosen (``prepare_launch`` chooses them). Pure: it
+    starts, opens and writes nothing. ConfigError names a bad --absent."""
+    away = absent_ids(opts.absent, sc.n_agents)
+    out_dir = Path(out_dir)
+    return LaunchPlan(
+        scenario=sc, scenario_file=(out_dir / "scenario.toml").resolve(),
+        logs=out_dir / "logs", router_port=router_port, port_base=port_base,
+        credentials=credentials, time_scale=opts.time_scale, vehicles=opts.vehicles,
+        present=tuple(i for i in range(1, sc.n_agents + 1) if i not in away),
+        absent=tuple(sorted(away)),
+        agent_nice=agent_niceness(sc.n_agents) if opts.agent_nice is None else opts.agent_nice,
+        startup_delay_s=startup_delay_s(sc.n_agents, cpus), agent_duration_s=agent_duration_s)
+
+
+def prepare_launch(opts: LaunchOptions, out_dir: Path) -> LaunchPlan:
+    """Load and check the scenario (before anything starts), choose free ports, make
+    the credentials (unless insecure) and write the scenario every member reads, then
+    plan the launch."""
+    from swarm.app.credentials import make_swarm_credentials
+    from swarm.app.scenarios import load_scenario, scenario_to_toml
+    from swarm.runtime.agent_logic import require_flyable
+
+    sc = load_scenario(opts.scenario, agents=opts.agents, duration_s=opts.duration_s)
+    require_flyable(sc)
+    absent_ids(opts.absent, sc.n_agents)  # a bad --absent before a file is written
+    out_dir = Path(out_dir)
+    (out_dir / "logs").mkdir(parents=True, exist_ok=True)
+    if opts.insecure:
+        log.warning("--insecure: the router takes any session and MAVLink is unsigned; "
+                    "anyone on this host's network can read and steer the swarm")
+        cred = None
+    else:
+        cred = make_swarm_credentials(sc, out_dir / "credentials")
+    plan = plan_launch(opts, sc, out_dir, router_port=opts.router_port or free_tcp_port(),
+                       port_base=opts.port_base or free_udp_base(sc.n_agents),
+                       credentials=cred, cpus=os.cpu_count() or 1)
+    # Every member reads the scenario the launcher loaded (resized, durations
+    # overridden), so they cannot disagree with it.
+    plan.scenario_file.write_text(scenario_to_toml(sc))
+    return plan
+
+
+# -- the steps: start, fly, land, finish --------------------------------------------------
+
+
+def start_members(group: ProcessGroup, members: list[Member | None], env: dict | None = None,
+                  stop: threading.Event | None = None) -> None:
+    """Start each member (None: none to start) in group, in order; a set stop ends the
+    start-up before the next one (64 agents take seconds to start)."""
+    for member in members:
+        if member is not None:
+            stop_check(stop, "starting the swarm")
+            group.start(member.name, list(member.args), env, nice=member.nice)
+
+
+def start_swarm(plan: LaunchPlan, group: ProcessGroup, wire, stop: threading.Event,
+                env: dict | None = None) -> float:
+    """Start the router, then (once it accepts sessions) the plume server, the vehicles
+    and the agents, and write launch.json beside the logs; returns the epoch (wall s of
+    sim t = 0). env: added to every member's environment but the router's."""
+    from swarm.app.scenarios import scenario_to_toml
+
+    router = plan.router()
+    start_members(group, [router])
+    wait_for_router(plan.endpoint, 15.0, group.procs[router.name],
+                    plan.logs / f"{router.name}.log", plan.credentials, stop=stop)
+    epoch = time.time() + plan.startup_delay_s
+    wire.event("start", -plan.startup_delay_s * plan.time_scale,
+               scenario_toml=scenario_to_toml(plan.scenario), epoch=epoch,
+               time_scale=plan.time_scale, secure=plan.credentials is not None)
+    start_members(group, [plan.plume_server(epoch), *plan.vehicle_members(epoch)], env, stop)
+    (plan.logs.parent / "launch.json").write_text(
+        json.dumps(plan.join_info(epoch), indent=1) + "\n")
+    start_members(group, plan.agent_members(epoch), env, stop)
+    return epoch
+
+
+def progress_line(sim_t: float, sc: Scenario, members: list[int],
+                  latest: dict[int, AgentState], offsets: np.ndarray,
+                  target: np.ndarray) -> str:
+    """The live progress line at sim_t s: who is connected (past 12 agents a count and
+    who is missing), and the spread of the latest positions about their formation and
+    their largest distance to target (2,) m; offsets (N, 2) m."""
+    n = sc.n_agents
+    if latest:
+        ids = sorted(latest)
+        centred = np.array([latest[i].position for i in ids]) - offsets[[i - 1 for i in ids]]
+        spread = np.linalg.norm(centred - centred.mean(0), axis=1).max()
+        dist = np.linalg.norm(centred - target, axis=1).max()
+        info = f"spread {spread:6.2f} m, max distance to source {dist:6.2f} m"
+    else:
+        info = "waiting for agents"
+    # A long list says nothing: past 12 agents, who is missing.
+    missing = sorted(set(range(1, n + 1)) - set(members))
+    who = (f"{members}" if n <= 12 else f"{len(members)}/{n}" +
+           (f" (missing {missing[:8]}{' ...' if len(missing) > 8 else ''})"
+            if missing else ""))
+    return f"  t = {max(sim_t, 0):6.1f} / {sc.duration_s:g} s  connected {who}  {info}"
+
+
+def fly(plan: LaunchPlan, epoch: float, tr, recorder: Recorder, wire,
+        supervisor: Supervisor, stop: threading.Event, progress_every_s: float) -> bool:
+    """Until the scenario's end (True) or a stop (False): supervise the members, record
+    their deaths (wire.death) and print progress every progress_every_s wall s."""
+    sc = plan.scenario
+    offsets, target = offsets_of(sc), evaluation_target(sc)
+    written, last_print = 0, 0.0
+    while not stop.is_set():
+        sim_t = (time.time() - epoch) * plan.time_scale
+        if sim_t >= sc.duration_s:
+            return True
+        supervisor.check(sim_t)
+        for death in public_deaths(supervisor.deaths[written:]):
+            wire.death(death)
+        written = len(supervisor.deaths)
+        if time.monotonic() - last_print >= progress_every_s:
+            last_print = time.monotonic()
+            print(progress_line(sim_t, sc, sorted(tr.alive_members()), recorder.latest(),
+                                offsets, target), flush=True)
+        time.sleep(0.05)
+    return False
+
+
+@dataclasses.dataclass(frozen=True)
+class Flight:
+    """What a launch's flight leaves for its summary: the state rows by agent
+    (Recorder.arrays()), the last plume truth, the recorder's drops, the members dead at
+    the end, and whether it reached the scenario's end (False: stopped)."""
+
+    states: dict[int, np.ndarray]
+    truth: PlumeTruth | None
+    drops: int
+    dead_at_end: list[str]
+    reached_end: bool
+
+
+def land(tr, wire, recorder: Recorder, supervisor: Supervisor, group: ProcessGroup,
+         reached_end: bool) -> Flight:
+    """End the recording and tell the agents to stop (they land: hold and disarm)."""
+    # Hear no more: from here on the recording and the rows are final. What arrived
+    # before this instant and waits in a batch is taken first.
+    tr.flush()
+    wire.freeze()
+    dead_at_end = supervisor.dead_at_end()
+    # The agents stop flying now, not once the rows are built: building them for 64
+    # agents takes CPU they would overrun in.
+    group.interrupt([name for name in group.procs if name.startswith("agent")])
+    return Flight(recorder.arrays(), recorder.truth, tr.dropped, dead_at_end, reached_end)
+
+
+def summary_extras(plan: LaunchPlan, flight: Flight, exit_codes: dict, loops: dict,
+                   deaths: list[dict], restart: str, wall_s: float) -> dict:
+    """The summary fields of a launch beyond the run's metrics: exit codes, states
+    recorded, the agents' loop statistics (loops: agent_loop_stats), deaths."""
+    return {
+        "shell": "processes", "time_scale": plan.time_scale, "exit_codes": exit_codes,
+        "states_recorded": {str(i): len(v) for i, v in flight.states.items()},
+        "recorder_drops": flight.drops, "wall_s": wall_s,
+        "stopped_early": not flight.reached_end,
+        "agent_overruns": {str(i): s.get("overruns") for i, s in loops.items()},
+        "agent_overrun_times_s": {str(i): s["overrun_times_s"] for i, s in loops.items()
+                                  if s.get("overrun_times_s")},
+        "agent_overruns_after_end": sum(int(s.get("overruns_after_end") or 0)
+                                        for s in loops.values()),
+        "agent_jitter_ms_p99": {str(i): s.get("jitter_ms_p99") for i, s in loops.items()},
+        "secure": plan.credentials is not None, "restart_policy": restart,
+        "deaths": public_deaths(deaths),
+        "dead_at_end": flight.dead_at_end,
+    }
+
+
+def finish(plan: LaunchPlan, out_dir: Path, flight: Flight, extras: dict, wire,
+           deaths: list[dict], sim_end: float) -> tuple[dict, RunResult]:
+    """Close the recording with its end event, then write the run directory from the
+    recorded rows; (summary, RunResult). SwarmError if no state was recorded."""
+    wire.event("end", sim_end, summary_extra=extras)
+    wire.close()
+    if not flight.states:
+        raise SwarmError(f"no agent state was recorded (see {plan.logs}/)")
+    sc = plan.scenario
+    result = run_result(sc, flight.states, flight.truth)
+    failed = lost_agents(sc.n_agents, flight.states, deaths, flight.dead_at_end)
+    if failed:  # the figures are over the agents that flew to the end
+        result = dataclasses.replace(result, failed_at=failed_times(sc.n_agents, failed))
+    return write_run(result, out_dir, extra=extras), result
+
+
+def open_recording(plan: LaunchPlan, out_dir: Path, foxglove: str | None):
+    """(SwarmRecorder to out_dir/run.mcap, and to Foxglove on HOST:PORT if given; the
+    Recorder of its state rows)."""
+    sinks: list = [McapSink(Path(out_dir) / "run.mcap")]
+    if foxglove is not None:
+        sinks.append(foxglove_sink(foxglove))
+    recorder = Recorder()
+    wire = SwarmRecorder(sinks, np.array(plan.scenario.graph.adjacency, float),
+                         offsets_of(plan.scenario), rows=recorder)
+    return wire, recorder
+
+
+def run_launch(opts: LaunchOptions, out_dir: Path, *, stop_event: threading.Event | None = None,
+               extra_env: dict | None = None, progress_every_s: float = 2.0
+               ) -> tuple[dict, RunResult]:
+    """Run the swarm of opts into out_dir: plan, start, fly, land, finish. Returns the
+    summary written to out_dir/summary.json and the recorded RunResult. A stop_event set
+    during the start-up raises StartupStopped; set later, the run ends early."""
+    from swarm.net.acl import LAUNCHER
+    from swarm.net.netconfig import NetworkConfig
+    from swarm.net.zenoh_transport import ZenohTransport
+
+    plan = prepare_launch(opts, out_dir)
+    stop = stop_event or threading.Event()
+    wire, recorder = open_recording(plan, out_dir, opts.foxglove)
+    group = ProcessGroup(plan.logs)
+    supervisor = Supervisor(group, opts.restart, logger=log)
+    t_wall0 = time.monotonic()
+    sc = plan.scenario
+    try:
+        epoch = start_swarm(plan, group, wire, stop, extra_env)
+        network = NetworkConfig(mode="client", connect=[plan.endpoint], swarm="swarm",
+                                credentials=plan.credentials)
+        with ZenohTransport(network, identity=LAUNCHER) as tr:
+            tr.declare_alive_role("recorder")
+            subscribe_recording(tr, wire)
+            # Ready when every member holds its liveliness token (agents declare theirs
+            # once their vehicle answers); a late one is reported, not fatal.
+            try:
+                wait_for_members(tr, plan.present, ["plume"] if sc.mode == "plume" else [],
+                                 max(1.0, epoch - time.time()) + STARTUP_GRACE_S, group,
+                                 stop=stop)
+            except SwarmError as err:
+                log.warning("%s; going on", err)
+            print(f"launching {sc.name}: {sc.n_agents} agents + vehicles"
+                  f"{' + plume server' if sc.mode == 'plume' else ''} + router at "
+                  f"{plan.endpoint}; time scale {plan.time_scale:g}; logs in {plan.logs}/",
+                  flush=True)
+            reached_end = fly(plan, epoch, tr, recorder, wire, supervisor, stop,
+                              progress_every_s)
+            flight = land(tr, wire, recorder, supervisor, group, reached_end)
+    except BaseException:
+        wire.close()  # what was recorded stays readable
+        raise
+    finally:
+        group.stop_all()
+    extras = summary_extras(plan, flight, dict(group.exit_codes),
+                            agent_loop_stats(plan.logs, sc.n_agents), supervisor.deaths,
+                            opts.restart, time.monotonic() - t_wall0)
+    return finish(plan, out_dir, flight, extras, wire, supervisor.deaths,
+                  (time.time() - epoch) * plan.time_scale)
+
+
 def launch(scenario_name: str, out_dir: Path, time_scale: float = 1.0,
-           duration_s: float | None = None, router_port: int | None = None,
-           port_base: int | None = None, progress_every_s: float = 2.0,
+           duration_s: float | None = None, *, progress_every_s: float = 2.0,
            stop_event: threading.Event | None = None, extra_env: dict | None = None,
-           return_result: bool = False, insecure: bool = False,
-           restart: str = "on-failure",
-           foxglove: str | None = None, vehicles: str = "fleet",
-           agents: int | None = None,
-           absent: str | None = None,
-           agent_nice: int | None = None) -> dict | tuple[dict, RunResult]:
+           return_result: bool = False, **options) -> dict | tuple[dict, RunResult]:
     """Run the swarm; returns the summary dict written to out_dir/summary.json (and the
     recorded RunResult with it when return_result). The summary counts each agent's
     control overruns (ticks that started a whole period late) from its stats file,
     and lists the members that died (``deaths``) and those dead at the end.
 
-    Everything heard is recorded in out_dir/run.mcap (``swarm.app.recording``); with
-    foxglove ("HOST:PORT") the same channels are served live to the Foxglove app.
-    vehicles "fleet" simulates the vehicles in fleet processes of up to FLEET_SIZE
-    (`swarm vehicle --id 1-32`, one MAVLink endpoint each, as PX4 SITL instances);
-    "each" gives each its own.
+    options: the other fields of LaunchOptions, as `swarm launch` takes them
+    (router_port, port_base, insecure, restart, agents, vehicles, agent_nice, absent,
+    foxglove); ConfigError names a bad one. Everything heard is recorded in
+    out_dir/run.mcap (``swarm.app.recording``); with foxglove ("HOST:PORT") the same
+    channels are served live to the Foxglove app. vehicles "fleet" simulates the
+    vehicles in fleet processes of up to FLEET_SIZE (`swarm vehicle --id 1-32`, one
+    MAVLink endpoint each, as PX4 SITL instances); "each" gives each its own.
 
     absent ("5" or "2,5-6"): agents whose process is not started (their vehicles
     are: powered, disarmed, at their starts); they may join mid-run with
@@ -258,192 +521,13 @@ def launch(scenario_name: str, out_dir: Path, time_scale: float = 1.0,
     agent_nice: added to every agent process's niceness (None: ``agent_niceness(n)``).
     The vehicles stand for hardware, which never waits for a CPU: when the agents
     ask for more than the cores, the simulator must not be the one starved."""
-    if vehicles not in ("fleet", "each"):
-        raise ConfigError(f"--vehicles: 'fleet' or 'each', got {vehicles!r}")
-    from swarm.app.credentials import make_swarm_credentials, vehicle_key_file
-    from swarm.app.recording import McapSink, SwarmRecorder
-    from swarm.app.rundir import write_run
-    from swarm.app.scenarios import load_scenario, scenario_to_toml
-    from swarm.net.acl import LAUNCHER
-    from swarm.net.netconfig import NetworkConfig
-    from swarm.net.zenoh_transport import ZenohTransport
-
-    sc = load_scenario(scenario_name, agents=agents, duration_s=duration_s)
-    from swarm.runtime.agent_logic import require_flyable
-
-    require_flyable(sc)  # before anything starts
-    n = sc.n_agents
-    away = absent_ids(absent, n)
-    present = [i for i in range(1, n + 1) if i not in away]
-    out_dir = Path(out_dir)
-    logs = out_dir / "logs"
-    logs.mkdir(parents=True, exist_ok=True)
-    stop = stop_event or threading.Event()
-    port = router_port or free_tcp_port()
-    base = port_base or free_udp_base(n)
-    if insecure:
-        log.warning("--insecure: the router takes any session and MAVLink is unsigned; "
-                    "anyone on this host's network can read and steer the swarm")
-        cred = None
-    else:
-        cred = make_swarm_credentials(sc, out_dir / "credentials")
-    endpoint = f"{'tcp' if insecure else 'tls'}/127.0.0.1:{port}"
-    cred_args = [] if cred is None else ["--credentials", str(cred)]
-    net = ["--mode", "client", "--connect", endpoint, *cred_args]
-
-    def signing(aid: int) -> list[str]:
-        return [] if cred is None else ["--signing-key-file", str(vehicle_key_file(cred, aid))]
-
-    source = np.array(sc.reference if sc.mode == "fixed" else sc.plume.source, float)
-    offsets = offsets_of(sc)
-    sinks: list = [McapSink(out_dir / "run.mcap")]
-    if foxglove is not None:
-        sinks.append(foxglove_sink(foxglove))
-    recorder = Recorder()
-    wire = SwarmRecorder(sinks, np.array(sc.graph.adjacency, float), offsets, rows=recorder)
-    group = ProcessGroup(logs)
-    supervisor = Supervisor(group, restart)
-    deaths_written = 0
-    # Every member reads the scenario the launcher loaded (resized, durations overridden),
-    # from the run directory, so they cannot disagree with it.
-    scen_file = out_dir / "scenario.toml"
-    scen_file.write_text(scenario_to_toml(sc))
-    scen_arg = str(scen_file.resolve())
-    t_wall0 = time.monotonic()
-    summary: dict = {}
-    # Each member's start-up (imports, session, arming) costs about a CPU second, and
-    # they all start at once: t = 0 waits for them on this machine's cores.
-    startup_delay_s = STARTUP_DELAY_S + STARTUP_CPU_S * max(0, n - 4) / (os.cpu_count() or 1)
     try:
-        router = group.start("router", [*SWARM_COMMAND, "router", "--listen", endpoint,
-                                        *(cred_args or ["--insecure"])])
-        wait_for_router(endpoint, 15.0, router, logs / "router.log", cred, stop=stop)
-        epoch = time.time() + startup_delay_s
-        clock_args = ["--epoch", repr(epoch), "--time-scale", repr(time_scale)]
-        wire.event("start", -startup_delay_s * time_scale, scenario_toml=scenario_to_toml(sc),
-                   epoch=epoch, time_scale=time_scale, secure=not insecure)
-        if sc.mode == "plume":
-            stop_check(stop, "starting the swarm")
-            group.start("plume", [*SWARM_COMMAND, "plume-server", "--scenario", scen_arg, *net,
-                                  *clock_args], extra_env)
-        stop_check(stop, "starting the swarm")
-        if vehicles == "fleet":
-            fleet_signing = [] if cred is None else [
-                "--signing-key-file", str(vehicle_key_file(cred, "{id}"))]
-            for name, ids in fleet_processes(n):
-                group.start(name, [*SWARM_COMMAND, "vehicle", "--id", ids, "--scenario",
-                                   scen_arg, "--port-base", str(base), *fleet_signing,
-                                   *clock_args], extra_env)
-        else:
-            for aid in range(1, n + 1):
-                stop_check(stop, "starting the swarm")
-                group.start(f"vehicle{aid}", [*SWARM_COMMAND, "vehicle", "--id", str(aid),
-                                              "--scenario", scen_arg, "--port-base", str(base),
-                                              *signing(aid), *clock_args], extra_env)
-        write_join_info(out_dir / "launch.json", endpoint=endpoint, epoch=epoch,
-                        time_scale=time_scale, port_base=base, scenario=scen_arg,
-                        credentials=cred, absent=sorted(away))
-        nice = agent_niceness(n) if agent_nice is None else agent_nice
-        for aid in present:
-            # 64 agents take seconds to start, and waiting for them longer: a stop ends
-            # the start-up here, not once every member is up and the run's loop reads it.
-            stop_check(stop, "starting the swarm")
-            group.start(f"agent{aid}", [*SWARM_COMMAND, "agent", "--id", str(aid),
-                                        "--scenario", scen_arg, "--port-base", str(base),
-                                        "--stats-file", str(logs / f"agent{aid}.json"),
-                                        *signing(aid), *net, *clock_args], extra_env,
-                        nice=nice)
-        with ZenohTransport(NetworkConfig(mode="client", connect=[endpoint], swarm="swarm",
-                                          credentials=cred), identity=LAUNCHER) as tr:
-            tr.declare_alive_role("recorder")
-            subscribe_recording(tr, wire)
-            # Ready when every member holds its liveliness token (agents declare theirs
-            # once their vehicle answers); a late one is reported, not fatal.
-            roles = ["plume"] if sc.mode == "plume" else []
-            try:
-                wait_for_members(tr, present, roles,
-                                 max(1.0, epoch - time.time()) + STARTUP_GRACE_S, group,
-                                 stop=stop)
-            except SwarmError as err:
-                log.warning("%s; going on", err)
-            last_print = 0.0
-            reached_end = False
-            print(f"launching {sc.name}: {n} agents + vehicles"
-                  f"{' + plume server' if sc.mode == 'plume' else ''} + router at {endpoint}; "
-                  f"time scale {time_scale:g}; logs in {logs}/", flush=True)
-            while not stop.is_set():
-                sim_t = (time.time() - epoch) * time_scale
-                if sim_t >= sc.duration_s:
-                    reached_end = True
-                    break
-                supervisor.check(sim_t)
-                for death in public_deaths(supervisor.deaths[deaths_written:]):
-                    wire.death(death)
-                deaths_written = len(supervisor.deaths)
-                if time.monotonic() - last_print >= progress_every_s:
-                    last_print = time.monotonic()
-                    latest = recorder.latest()
-                    members = sorted(tr.alive_members())
-                    if latest:
-                        pos = np.array([latest[i].position for i in sorted(latest)])
-                        off = offsets[[i - 1 for i in sorted(latest)]]
-                        centred = pos - off
-                        spread = np.linalg.norm(centred - centred.mean(0), axis=1).max()
-                        dist = np.linalg.norm(centred - source, axis=1).max()
-                        info = f"spread {spread:6.2f} m, max distance to source {dist:6.2f} m"
-                    else:
-                        info = "waiting for agents"
-                    # A long list says nothing: past 12 agents, who is missing.
-                    missing = sorted(set(range(1, n + 1)) - set(members))
-                    who = (f"{members}" if n <= 12 else f"{len(members)}/{n}" +
-                           (f" (missing {missing[:8]}{' ...' if len(missing) > 8 else ''})"
-                            if missing else ""))
-                    print(f"  t = {max(sim_t, 0):6.1f} / {sc.duration_s:g} s  connected "
-                          f"{who}  {info}", flush=True)
-                time.sleep(0.05)
-            # Hear no more: from here on the recording and the rows are final. What
-            # arrived before this instant and waits in a batch is taken first.
-            tr.flush()
-            wire.freeze()
-            dead_at_end = supervisor.dead_at_end()
-            # The run is over: the agents stop flying now, not once the rows are built
-            # (for 64 agents that took half a second of CPU they overran in).
-            group.interrupt([name for name in group.procs if name.startswith("agent")])
-            states = recorder.arrays()
-            truth = recorder.truth
-            drops = tr.dropped
-    except BaseException:
-        wire.close()  # what was recorded stays readable
-        raise
-    finally:
-        group.stop_all()
-    sim_end = (time.time() - epoch) * time_scale
-    codes = dict(group.exit_codes)
-    loops = agent_loop_stats(logs, n)
-    extras = {
-        "shell": "processes", "time_scale": time_scale, "exit_codes": codes,
-        "states_recorded": {str(i): len(v) for i, v in states.items()},
-        "recorder_drops": drops, "wall_s": time.monotonic() - t_wall0,
-        "stopped_early": not reached_end,
-        "agent_overruns": {str(i): s.get("overruns") for i, s in loops.items()},
-        "agent_overrun_times_s": {str(i): s["overrun_times_s"] for i, s in loops.items()
-                                  if s.get("overrun_times_s")},
-        "agent_overruns_after_end": sum(int(s.get("overruns_after_end") or 0)
-                                        for s in loops.values()),
-        "agent_jitter_ms_p99": {str(i): s.get("jitter_ms_p99") for i, s in loops.items()},
-        "secure": not insecure, "restart_policy": restart,
-        "deaths": public_deaths(supervisor.deaths),
-        "dead_at_end": dead_at_end,
-    }
-    wire.event("end", sim_end, summary_extra=extras)
-    wire.close()
-    if not states:
-        raise SwarmError(f"no agent state was recorded (see {logs}/)")
-    result = run_result(sc, states, truth)
-    failed = lost_agents(n, states, supervisor.deaths, dead_at_end)
-    if failed:  # the figures are over the agents that flew to the end
-        result = dataclasses.replace(result, failed_at=failed_times(n, failed))
-    summary = write_run(result, out_dir, extra=extras)
+        opts = LaunchOptions(scenario=scenario_name, out=out_dir, time_scale=time_scale,
+                             duration_s=duration_s, **options)
+    except ValidationError as err:
+        raise ConfigError(format_validation_error(err, "launch")) from None
+    summary, result = run_launch(opts, Path(out_dir), stop_event=stop_event,
+                                 extra_env=extra_env, progress_every_s=progress_every_s)
     return (summary, result) if return_result else summary
 
 
@@ -480,97 +564,13 @@ def absent_ids(text: str | None, n: int) -> set[int]:
     return ids
 
 
-def write_join_info(path: Path, *, endpoint: str, epoch: float, time_scale: float,
-                    port_base: int, scenario: str, credentials: Path | None,
-                    absent: list[int]) -> None:
-    """What a member started by hand needs to join this launch (JSON, no secret: the
-    credentials are paths to files of mode 0600)."""
-    import json
-
-    from swarm.app.credentials import vehicle_key_file
-
-    cred = None if credentials is None else str(Path(credentials).resolve())
-    info = {
-        "endpoint": endpoint, "epoch": epoch, "time_scale": time_scale,
-        "port_base": port_base, "scenario": scenario, "credentials": cred, "absent": absent,
-        "agent_command": ["swarm", "agent", "--id", "N", "--scenario", scenario,
-                          "--port-base", str(port_base), "--mode", "client", "--connect",
-                          endpoint, *(["--credentials", cred, "--signing-key-file",
-                                       str(vehicle_key_file(cred, "N"))] if cred else []),
-                          "--epoch", repr(epoch), "--time-scale", repr(time_scale)],
-    }
-    path.write_text(json.dumps(info, indent=1) + "\n")
-
-
 def public_deaths(deaths: list[dict]) -> list[dict]:
     """Supervisor death records as the summary and the recording keep them (no pid)."""
     return [{k: v for k, v in d.items() if k != "pid"} for d in deaths]
 
 
-def offsets_of(sc) -> np.ndarray:
-    """The formation offsets (N, 2) m the scenario's method flies with (follower
-    policies, the baselines, gather on the source: zeros)."""
-    if policy_of(sc).flown_by == "sliding-mode":
-        return np.array(sc.offsets(), float)
-    return np.zeros((sc.n_agents, 2))
-
-
-def run_result(sc, states: dict[int, np.ndarray], truth: PlumeTruth | None) -> RunResult:
-    """The RunResult of a run over processes from its recorded state rows
-    (Recorder.arrays()) and last plume truth: rows resampled latest-before on the
-    scenario's record grid, from the first state heard."""
-    dt = 1.0 / sc.rates.record_hz
-    times = np.arange(0.0, sc.duration_s + 1e-9, dt)
-    first = min(float(rows[0, 0]) for rows in states.values())
-    times = times[times >= first]
-    rs = resample(states, sc.n_agents, times)
-    filaments = (np.array(truth.filaments, float).reshape(-1, 2) if truth is not None
-                 else np.zeros((0, 2)))
-    source = np.array(sc.reference if sc.mode == "fixed" else sc.plume.source, float)
-    return RunResult(
-        scenario=sc, times=times, positions=rs["x"], references=rs["ref"], eps=rs["eps"],
-        s=rs["s"], u=rs["u"], concentration=rs["conc"], modes=rs["modes"], source=source,
-        offsets=offsets_of(sc), final_filaments=filaments,
-        wind_direction=float(np.deg2rad(sc.wind.direction_deg)),
-    )
-
-
-#: s a recording's messages may wait to be taken, many at once: one wake-up per period
-#: instead of one per message (1280 a second at 64 agents); a file's log times are
-#: when they were taken.
-RECORD_BATCH_S = 0.05
-
-
-def subscribe_recording(tr, wire) -> None:
-    """Subscribe wire (a SwarmRecorder) to every message kind it records on transport tr."""
-    from swarm.net.messages import LauncherCommand, SensorReading
-
-    for key, kind, callback in (
-            (tr.keys.all_states(), AgentState, wire.on_state),
-            (tr.keys.truth(), PlumeTruth, wire.on_truth),
-            (f"{tr.keys.swarm}/agent/*/sensor", SensorReading, wire.on_sensor),
-            (tr.keys.command(), LauncherCommand, wire.on_command)):
-        tr.subscribe(key, kind, callback, maxlen=1, with_payload=True,
-                     batch_s=RECORD_BATCH_S)
-
-
-def foxglove_sink(address: str):
-    """A FoxgloveSink serving on "HOST:PORT" (ConfigError naming --foxglove if it cannot)."""
-    from swarm.app.recording import FoxgloveSink
-
-    host, _, port = address.rpartition(":")
-    if not host or not port.isdigit() or not 0 < int(port) < 65536:
-        raise ConfigError(f"--foxglove: expected HOST:PORT, got {address!r}")
-    try:
-        return FoxgloveSink(host, int(port))
-    except Exception as err:  # noqa: BLE001 (the SDK raises its own error types)
-        raise ConfigError(f"--foxglove: cannot serve on {address}: {err}") from None
-
-
 def agent_loop_stats(logs: Path, n: int) -> dict[int, dict]:
     """Each agent's loop statistics (its --stats-file), {} for one that wrote none."""
-    import json
-
     stats = {}
     for aid in range(1, n + 1):
         try:
@@ -660,10 +660,7 @@ def _launch(opts: LaunchOptions, stop: threading.Event) -> int:
                        duration_s=opts.duration_s)
     out = opts.out or Path("runs") / f"{sc.name}-launch"
     require_writable(out)
-    summary = launch(opts.scenario, out, opts.time_scale, opts.duration_s, opts.router_port,
-                     opts.port_base, stop_event=stop, insecure=opts.insecure,
-                     restart=opts.restart, foxglove=opts.foxglove, vehicles=opts.vehicles,
-                     agents=opts.agents, absent=opts.absent, agent_nice=opts.agent_nice)
+    summary, _ = run_launch(opts, out, stop_event=stop)
     print_summary(summary, out)
     bad = {k: v for k, v in summary["exit_codes"].items() if v != 0}
     if bad:
@@ -691,30 +688,40 @@ def main(argv: list[str] | None = None) -> int:
 __all__ = [
     "AGENT_NICE",
     "FLEET_SIZE",
+    "FOXGLOVE_DEFAULT",
     "NICE_ABOVE_AGENTS",
-    "ROW_FIELDS",
+    "STARTUP_CPU_S",
+    "STARTUP_DELAY_S",
+    "STARTUP_GRACE_S",
+    "SWARM_COMMAND",
+    "Flight",
     "LaunchOptions",
-    "Recorder",
-    "Supervisor",
+    "LaunchPlan",
+    "Member",
     "absent_ids",
     "agent_loop_stats",
     "agent_niceness",
     "build_parser",
     "failed_times",
+    "finish",
     "fleet_processes",
     "fleet_ranges",
+    "fly",
     "foxglove_option",
-    "foxglove_sink",
+    "land",
     "launch",
     "lost_agents",
-    "offsets_of",
-    "public_deaths",
-    "run_result",
-    "subscribe_recording",
-    "write_join_info",
     "main",
-    "resample",
-    "state_row",
+    "open_recording",
+    "plan_launch",
+    "prepare_launch",
+    "progress_line",
+    "public_deaths",
+    "run_launch",
+    "start_members",
+    "start_swarm",
+    "startup_delay_s",
+    "summary_extras",
 ]
 
 

@@ -29,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+from swarm.app.procfs import autogroup_nice, write_autogroup_nice
 from swarm.core.errors import ConfigError, LinkError, SwarmError
 
 log = logging.getLogger("swarm.processes")
@@ -68,27 +69,6 @@ _PR_SET_PDEATHSIG = 1  # linux/prctl.h
 _AUTOGROUP_RETRY_S = 0.11
 
 
-def _write_autogroup_nice(path: str, value: int) -> None:
-    """Write value (the group's niceness) to an autogroup file (sched(7): it reads
-    "/autogroup-ID nice N", and writing N sets it; raising it needs no privilege);
-    OSError as the kernel says (EAGAIN: too soon after another write; ENOENT: no
-    autogroups, or no such process)."""
-    fd = os.open(path, os.O_WRONLY)
-    try:
-        os.write(fd, str(value).encode())
-    finally:
-        os.close(fd)
-
-
-def autogroup_nice(pid: int) -> int | None:
-    """The niceness of process pid's autogroup; None where there are none (or no pid)."""
-    try:
-        fields = Path(f"/proc/{pid}/autogroup").read_text().split()
-    except OSError:
-        return None
-    return int(fields[-1]) if len(fields) == 3 and fields[1] == "nice" else None
-
-
 class _AutogroupNicer:
     """Sets children's autogroup niceness from a thread of its own, one write per
     _AUTOGROUP_RETRY_S: without CAP_SYS_ADMIN the kernel refuses a write within 100 ms of
@@ -117,7 +97,7 @@ class _AutogroupNicer:
                 proc, value = self._pending[0]
             if proc.poll() is None:
                 try:
-                    _write_autogroup_nice(f"/proc/{proc.pid}/autogroup", value)
+                    write_autogroup_nice(proc.pid, value)
                 except BlockingIOError:  # EAGAIN: too soon; the same child again later
                     time.sleep(_AUTOGROUP_RETRY_S)
                     continue
@@ -152,7 +132,7 @@ def _term_with_parent(parent: int, nice: int = 0) -> Callable[[], None] | None:
         if nice:
             os.nice(nice)
             try:  # the session group's niceness too (below)
-                _write_autogroup_nice("/proc/self/autogroup", os.nice(0))
+                write_autogroup_nice("self", os.nice(0))
             except OSError:  # no autogroups, not allowed, or too soon: ProcessGroup.start
                 pass  # sees to the last
             if hasattr(os, "sched_setscheduler") and hasattr(os, "SCHED_BATCH"):
@@ -255,6 +235,62 @@ class ProcessGroup:
             self.stop(names)
 
 
+class Supervisor:
+    """Watches a ProcessGroup during a launch: records deaths, restarts on failure.
+
+    policy "on-failure": a member that exits early is started again after a back-off
+    of backoff_s * 2**k wall s (k = restarts so far, at most max_backoff_s), up to
+    max_restarts times; "no": it stays dead. Never raises. Each death and restart is
+    told on logger (default: this module's).
+    """
+
+    def __init__(self, group: ProcessGroup, policy: str = "on-failure",
+                 backoff_s: float = 1.0, max_backoff_s: float = 8.0,
+                 max_restarts: int = 5, logger: logging.Logger | None = None) -> None:
+        self.group, self.policy = group, policy
+        self.log = logger or log
+        self.backoff_s, self.max_backoff_s, self.max_restarts = (
+            backoff_s, max_backoff_s, max_restarts)
+        self.deaths: list[dict] = []
+        self._restarts: dict[str, int] = {}
+        self._due: dict[str, tuple[float, dict]] = {}  # name -> (wall time, its death)
+
+    def check(self, sim_t: float) -> None:
+        """Record new deaths and start what is due (call every loop)."""
+        now = time.monotonic()
+        for name, proc in list(self.group.procs.items()):
+            code = proc.poll()
+            if code is None or name in self._due or self._recorded(name, proc):
+                continue
+            death = {"process": name, "at_s": round(sim_t, 2), "at_unix_s": time.time(),
+                     "exit_code": code, "pid": proc.pid, "restarted_at_s": None}
+            self.deaths.append(death)
+            k = self._restarts.get(name, 0)
+            if self.policy == "on-failure" and k < self.max_restarts:
+                wait = min(self.backoff_s * 2**k, self.max_backoff_s)
+                self.log.warning("%s exited with %s at t = %.1f s; restarting in %.0f s",
+                                 name, code, sim_t, wait)
+                self._due[name] = (now + wait, death)
+            else:
+                self.log.error("%s exited with %s at t = %.1f s; not restarted (policy %s, "
+                               "%d restarts)", name, code, sim_t, self.policy, k)
+        for name, (when, death) in list(self._due.items()):
+            if now >= when:
+                del self._due[name]
+                self._restarts[name] = self._restarts.get(name, 0) + 1
+                self.group.restart(name)
+                death["restarted_at_s"] = round(sim_t, 2)
+                death["restarted_at_unix_s"] = time.time()
+                self.log.info("%s restarted at t = %.1f s", name, sim_t)
+
+    def _recorded(self, name: str, proc) -> bool:
+        return any(d["process"] == name and d["pid"] == proc.pid for d in self.deaths)
+
+    def dead_at_end(self) -> list[str]:
+        """Members not running now (one waiting out its restart back-off counts too)."""
+        return sorted(n for n, p in self.group.procs.items() if p.poll() is not None)
+
+
 class StartupStopped(KeyboardInterrupt):
     """A stop (SIGINT, SIGTERM or a caller's stop event) while a swarm was starting.
 
@@ -353,6 +389,7 @@ def wait_for_members(transport, agent_ids: Iterable[int], roles: Iterable[str],
 
 __all__ = [
     "ProcessGroup",
+    "Supervisor",
     "autogroup_nice",
     "StartupStopped",
     "free_tcp_port",

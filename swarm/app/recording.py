@@ -47,6 +47,7 @@ from typing import Any, Literal, Protocol
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from swarm.core.errors import ConfigError
 from swarm.net.messages import AgentState, LauncherCommand, PlumeTruth, SensorReading
 
 TOPIC_STATE = "/swarm/state"
@@ -278,6 +279,56 @@ class FoxgloveSink:
 
 # -- the recorder ----------------------------------------------------------------------------
 
+#: AgentState.mode as the small integer a state row keeps (hold flies as idle: 0).
+MODE_CODES = {"idle": 0, "surge": 1, "cast": 2, "search": 3, "hold": 0}
+
+#: Columns of a recorded state row (Recorder.rows): sim s, m, m, m, m, m/s, -, code.
+ROW_FIELDS = ("stamp", "x_n", "x_e", "ref_n", "ref_e", "eps_n", "eps_e", "s_n", "s_e",
+              "u_n", "u_e", "concentration", "mode")
+
+
+def state_row(msg: AgentState) -> tuple[float, ...]:
+    """One AgentState as a row of ROW_FIELDS (about 10x smaller than the message)."""
+    return (msg.stamp, *msg.position, *msg.reference, *msg.eps, *msg.s, *msg.velocity,
+            msg.concentration, float(MODE_CODES.get(msg.mode, 0)))
+
+
+class Recorder:
+    """Keeps every AgentState heard on the wire as a compact row (callbacks only append).
+
+    Rows, not messages: a launch records every state of every agent (200 per
+    second for 4 agents at 50 Hz), and a pydantic message per state grew the
+    launcher by tens of MB a minute."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.rows: dict[int, list[tuple[float, ...]]] = {}
+        self.last: dict[int, AgentState] = {}
+        self.truth: PlumeTruth | None = None
+
+    def on_state(self, msg: AgentState) -> None:
+        row = state_row(msg)
+        with self.lock:
+            self.rows.setdefault(msg.agent_id, []).append(row)
+            self.last[msg.agent_id] = msg
+
+    def on_truth(self, msg: PlumeTruth) -> None:
+        self.truth = msg
+
+    def latest(self) -> dict[int, AgentState]:
+        with self.lock:
+            return dict(self.last)
+
+    def arrays(self) -> dict[int, np.ndarray]:
+        """{agent id: (K, len(ROW_FIELDS)) rows sorted by stamp}."""
+        with self.lock:
+            items = {i: list(v) for i, v in self.rows.items() if v}
+        out = {}
+        for i, rows in items.items():
+            arr = np.array(rows, dtype=float)
+            out[i] = arr[np.argsort(arr[:, 0], kind="stable")]
+        return out
+
 
 def _ns(seconds: float) -> int:
     return max(0, int(round(seconds * 1e9)))
@@ -289,7 +340,7 @@ class SwarmRecorder:
 
     adjacency (N, N) and offsets (N, 2) m draw the graph and the references; a sink
     that fails is dropped and counted (``sink_errors``), never raised into a callback.
-    rows (optional, e.g. the launcher's Recorder) gets every state and truth under the
+    rows (optional, a Recorder) gets every state and truth under the
     same lock as the sinks, so its order is the file's.
     """
 
@@ -414,6 +465,34 @@ class SwarmRecorder:
             self.sinks = []
 
 
+#: s a recording's messages may wait to be taken, many at once: one wake-up per period
+#: instead of one per message (1280 a second at 64 agents); a file's log times are
+#: when they were taken.
+RECORD_BATCH_S = 0.05
+
+
+def subscribe_recording(tr, wire) -> None:
+    """Subscribe wire (a SwarmRecorder) to every message kind it records on transport tr."""
+    for key, kind, callback in (
+            (tr.keys.all_states(), AgentState, wire.on_state),
+            (tr.keys.truth(), PlumeTruth, wire.on_truth),
+            (f"{tr.keys.swarm}/agent/*/sensor", SensorReading, wire.on_sensor),
+            (tr.keys.command(), LauncherCommand, wire.on_command)):
+        tr.subscribe(key, kind, callback, maxlen=1, with_payload=True,
+                     batch_s=RECORD_BATCH_S)
+
+
+def foxglove_sink(address: str) -> FoxgloveSink:
+    """A FoxgloveSink serving on "HOST:PORT" (ConfigError naming --foxglove if it cannot)."""
+    host, _, port = address.rpartition(":")
+    if not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise ConfigError(f"--foxglove: expected HOST:PORT, got {address!r}")
+    try:
+        return FoxgloveSink(host, int(port))
+    except Exception as err:  # noqa: BLE001 (the SDK raises its own error types)
+        raise ConfigError(f"--foxglove: cannot serve on {address}: {err}") from None
+
+
 # -- reading back ----------------------------------------------------------------------------
 
 
@@ -470,18 +549,25 @@ def read_recording(path: Path) -> Recording:
 __all__ = [
     "CHANNELS",
     "FOXGLOVE_SCHEMAS",
+    "MODE_CODES",
+    "RECORD_BATCH_S",
+    "ROW_FIELDS",
     "FoxgloveSink",
     "LauncherEvent",
     "McapSink",
     "ProcessDeath",
+    "Recorder",
     "Recording",
     "Sink",
     "SwarmRecorder",
     "decode_point_cloud",
+    "foxglove_sink",
     "foxglove_time",
     "graph_scene",
     "point_cloud",
     "poses_in_frame",
     "read_recording",
+    "state_row",
+    "subscribe_recording",
     "world_point",
 ]

@@ -24,9 +24,8 @@ from swarm.core.errors import ConfigError
 def replay(recording: Path, out_dir: Path, figures: bool = True) -> dict:
     """Rebuild the run directory from a run.mcap; returns the summary. ConfigError names
     the file when it cannot."""
-    from swarm.app.launcher import Recorder, run_result
-    from swarm.app.recording import read_recording
-    from swarm.app.rundir import write_run
+    from swarm.app.recording import Recorder, read_recording
+    from swarm.app.rundir import run_result, write_run
     from swarm.app.scenarios import load_scenario_text
 
     if not recording.is_file():

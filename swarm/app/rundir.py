@@ -1,5 +1,9 @@
 """The run directory: time series, summary.json, figures. Shell module: writes files.
 
+A launch's run is rebuilt from its recorded state rows (``run_result``: the rows of
+``swarm.app.recording.Recorder`` resampled on the scenario's record grid), so
+`swarm launch`, `swarm replay` and `swarm simulate` write the same directory.
+
 Layout (documented in the README):
     timeseries.npz   arrays t (T,), x/ref/eps/s/u (T, N, 2), concentration (T, N),
                      mode (T, N) int8 (0 idle, 1 surge, 2 cast, 3 search), source (2,),
@@ -17,9 +21,12 @@ from pathlib import Path
 
 import numpy as np
 
+from swarm.core.config import evaluation_target
 from swarm.core.errors import ConfigError
 from swarm.core.metrics import SETTLE_WINDOW_S, stayed_within, summarize
 from swarm.core.planning import MODE_NAMES
+from swarm.net.messages import PlumeTruth
+from swarm.policy.methods import policy_of
 from swarm.sim.simulator import RunResult
 
 
@@ -69,6 +76,57 @@ def summary_of(result: RunResult, extra: dict | None = None) -> dict:
     return summary
 
 
+def resample(states: dict[int, np.ndarray], n: int, times: np.ndarray) -> dict:
+    """Latest-before values of each agent on a time grid.
+
+    states: {agent id: (K, 13) rows of recording.ROW_FIELDS sorted by stamp}
+    (Recorder.arrays()); n agents; times (T,) sim s. Returns x, ref, eps, s, u
+    (T, n, 2) (NaN for an agent never heard; before its first row, its first), conc
+    (T, n) and modes (T, n) int8."""
+    out = {k: np.full((times.size, n, 2), np.nan) for k in ("x", "ref", "eps", "s", "u")}
+    conc = np.zeros((times.size, n))
+    modes = np.zeros((times.size, n), dtype=np.int8)
+    cols = {"x": 1, "ref": 3, "eps": 5, "s": 7, "u": 9}
+    for aid, rows in states.items():
+        if not 1 <= aid <= n or rows.size == 0:
+            continue
+        idx = np.maximum(np.searchsorted(rows[:, 0], times, side="right") - 1, 0)
+        picked = rows[idx]
+        for k, c in cols.items():
+            out[k][:, aid - 1] = picked[:, c:c + 2]
+        conc[:, aid - 1] = picked[:, 11]
+        modes[:, aid - 1] = picked[:, 12].astype(np.int8)
+    return {**out, "conc": conc, "modes": modes}
+
+
+def offsets_of(sc) -> np.ndarray:
+    """The formation offsets (N, 2) m the scenario's method flies with (follower
+    policies, the baselines, gather on the source: zeros)."""
+    if policy_of(sc).flown_by == "sliding-mode":
+        return np.array(sc.offsets(), float)
+    return np.zeros((sc.n_agents, 2))
+
+
+def run_result(sc, states: dict[int, np.ndarray], truth: PlumeTruth | None) -> RunResult:
+    """The RunResult of a run over processes from its recorded state rows
+    (Recorder.arrays()) and last plume truth: rows resampled latest-before on the
+    scenario's record grid, from the first state heard."""
+    dt = 1.0 / sc.rates.record_hz
+    times = np.arange(0.0, sc.duration_s + 1e-9, dt)
+    first = min(float(rows[0, 0]) for rows in states.values())
+    times = times[times >= first]
+    rs = resample(states, sc.n_agents, times)
+    filaments = (np.array(truth.filaments, float).reshape(-1, 2) if truth is not None
+                 else np.zeros((0, 2)))
+    source = evaluation_target(sc)
+    return RunResult(
+        scenario=sc, times=times, positions=rs["x"], references=rs["ref"], eps=rs["eps"],
+        s=rs["s"], u=rs["u"], concentration=rs["conc"], modes=rs["modes"], source=source,
+        offsets=offsets_of(sc), final_filaments=filaments,
+        wind_direction=float(np.deg2rad(sc.wind.direction_deg)),
+    )
+
+
 def write_run(result: RunResult, out_dir: Path, figures: bool = True,
               extra: dict | None = None) -> dict:
     """Write the whole run directory; returns the summary dict."""
@@ -104,4 +162,5 @@ def write_run(result: RunResult, out_dir: Path, figures: bool = True,
     return summary
 
 
-__all__ = ["require_writable", "summary_of", "write_run"]
+__all__ = ["offsets_of", "require_writable", "resample", "run_result", "summary_of",
+           "write_run"]

@@ -92,10 +92,15 @@ def view(ns: argparse.Namespace, stop: threading.Event) -> dict | None:
     """Watch (and record) until the end; returns the replayed summary when recording."""
     import numpy as np
 
-    from swarm.app.launcher import Recorder, foxglove_sink, offsets_of, subscribe_recording
-    from swarm.app.recording import McapSink, SwarmRecorder
+    from swarm.app.recording import (
+        McapSink,
+        Recorder,
+        SwarmRecorder,
+        foxglove_sink,
+        subscribe_recording,
+    )
     from swarm.app.replay import replay
-    from swarm.app.rundir import require_writable
+    from swarm.app.rundir import offsets_of, require_writable
     from swarm.app.scenarios import load_scenario, scenario_to_toml
     from swarm.net.netconfig import NetworkConfig
     from swarm.net.zenoh_transport import ZenohTransport

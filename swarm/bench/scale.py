@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from swarm.bench.procfs import child_processes
+from swarm.app.procfs import child_processes
 from swarm.core.errors import ConfigError, SwarmError
 from swarm.core.metrics import summarize
 

@@ -49,7 +49,7 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import Field, ValidationError, field_validator, model_validator
 from scipy.stats import binomtest
 from tabulate import tabulate
 
@@ -62,6 +62,7 @@ from swarm.core.config import (
     format_validation_error,
     scenario_from_dict,
 )
+from swarm.core.configbase import FrozenConfig
 from swarm.core.errors import ConfigError, SwarmError
 from swarm.core.graph import spanning_tree_graph
 from swarm.core.methods import MethodConfig
@@ -87,11 +88,7 @@ _SET_DIR = "bench_sets"
 Range = Annotated[list[float], Field(min_length=2, max_length=2)]
 
 
-class _Frozen(BaseModel):
-    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
-
-
-class DrawRanges(_Frozen):
+class DrawRanges(FrozenConfig):
     """[low, high] of each quantity drawn per scenario (uniform)."""
 
     source_north_m: Range = [-20.0, 20.0]
@@ -135,7 +132,7 @@ class DrawRanges(_Frozen):
         return self
 
 
-class VariantConfig(_Frozen):
+class VariantConfig(FrozenConfig):
     """Scenario changes of the paper-consensus+ variant (on top of its structural change)."""
 
     delta0_s: float | None = Field(None, gt=0.0, description="planning.delta0_s override")
@@ -151,7 +148,7 @@ class VariantConfig(_Frozen):
     )
 
 
-class BenchSet(_Frozen):
+class BenchSet(FrozenConfig):
     """A benchmark set file (swarm/bench_sets/*.toml)."""
 
     name: str
@@ -817,42 +814,49 @@ def _parse_methods(text: str | None, bench: BenchSet) -> list[str]:
     return list(dict.fromkeys(methods))
 
 
+def _search_runs(ns: argparse.Namespace) -> tuple[BenchSet, list[str], list[Scenario]]:
+    """The set, methods and scenarios a `swarm bench search` command line asks for
+    (ConfigError naming a bad option)."""
+    if ns.quick and ns.set_name not in (None, "ci"):
+        raise ConfigError(f"--quick runs the ci set; it cannot be combined with --set "
+                          f"{ns.set_name}")
+    if ns.workers < 1:
+        raise ConfigError(f"--workers: must be >= 1, got {ns.workers}")
+    if ns.scenarios is not None and ns.scenarios < 1:
+        raise ConfigError(f"--scenarios: must be >= 1, got {ns.scenarios}")
+    bench = load_bench_set("ci" if ns.quick else ns.set_name or "default")
+    if ns.duration is not None:
+        if not (math.isfinite(ns.duration) and ns.duration > 0):
+            raise ConfigError(f"--duration: must be a positive number, got {ns.duration}")
+        bench = bench.model_copy(update={"duration_s": ns.duration})
+    methods = _parse_methods(ns.methods, bench)
+    if ns.scenarios is not None:
+        bench = bench.model_copy(update={"n_scenarios": min(ns.scenarios, bench.n_scenarios)})
+    from swarm.app.scenarios import load_scenario
+
+    base = load_scenario(bench.base_scenario)
+    if ns.shell == "processes":
+        if not (math.isfinite(ns.time_scale) and 0 < ns.time_scale <= 100):
+            raise ConfigError(f"--time-scale: must be in (0, 100], got {ns.time_scale}")
+        if ns.methods is None:
+            methods = ["paper-consensus", "paper-consensus+"]
+        # The first N scenarios of the whole set that are small enough to launch.
+        whole = bench.model_copy(update={"n_scenarios": load_bench_set(
+            "ci" if ns.quick else ns.set_name or "default").n_scenarios})
+        small = [s for s in generate_scenarios(whole, base) if s.n_agents <= ns.max_agents]
+        scenarios = small[: ns.scenarios or len(small)]
+    else:
+        scenarios = generate_scenarios(bench, base)
+    return bench, methods, scenarios
+
+
 def main_search(argv: Sequence[str] | None = None) -> int:
     """`swarm bench search [...]`; returns the exit code (2 on bad input)."""
     parser = build_parser()
     ns = parser.parse_args(list(sys.argv[1:] if argv is None else argv))
     prog = parser.prog
     try:
-        if ns.quick and ns.set_name not in (None, "ci"):
-            raise ConfigError(f"--quick runs the ci set; it cannot be combined with --set "
-                              f"{ns.set_name}")
-        if ns.workers < 1:
-            raise ConfigError(f"--workers: must be >= 1, got {ns.workers}")
-        if ns.scenarios is not None and ns.scenarios < 1:
-            raise ConfigError(f"--scenarios: must be >= 1, got {ns.scenarios}")
-        bench = load_bench_set("ci" if ns.quick else ns.set_name or "default")
-        if ns.duration is not None:
-            if not (math.isfinite(ns.duration) and ns.duration > 0):
-                raise ConfigError(f"--duration: must be a positive number, got {ns.duration}")
-            bench = bench.model_copy(update={"duration_s": ns.duration})
-        methods = _parse_methods(ns.methods, bench)
-        if ns.scenarios is not None:
-            bench = bench.model_copy(update={"n_scenarios": min(ns.scenarios, bench.n_scenarios)})
-        from swarm.app.scenarios import load_scenario
-
-        base = load_scenario(bench.base_scenario)
-        if ns.shell == "processes":
-            if not (math.isfinite(ns.time_scale) and 0 < ns.time_scale <= 100):
-                raise ConfigError(f"--time-scale: must be in (0, 100], got {ns.time_scale}")
-            if ns.methods is None:
-                methods = ["paper-consensus", "paper-consensus+"]
-            # The first N scenarios of the whole set that are small enough to launch.
-            whole = bench.model_copy(update={"n_scenarios": load_bench_set(
-                "ci" if ns.quick else ns.set_name or "default").n_scenarios})
-            small = [s for s in generate_scenarios(whole, base) if s.n_agents <= ns.max_agents]
-            scenarios = small[: ns.scenarios or len(small)]
-        else:
-            scenarios = generate_scenarios(bench, base)
+        bench, methods, scenarios = _search_runs(ns)
     except SwarmError as err:
         print(f"{prog}: error: {err}", file=sys.stderr)
         return 2

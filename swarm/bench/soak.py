@@ -19,23 +19,13 @@ from pathlib import Path
 
 from tabulate import tabulate
 
-from swarm.bench.procfs import child_processes
+from swarm.app.procfs import child_processes, rss_kb
 
 
 def _children(parent: int) -> dict[int, str]:
     """{pid: short name} of parent's direct children (from /proc)."""
     return {pid: " ".join(argv[3:6]) if len(argv) > 5 else " ".join(argv[-2:])
             for pid, (argv, _) in child_processes(parent).items()}
-
-
-def _rss_kb(pid: int) -> int | None:
-    try:
-        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1])
-    except OSError:
-        return None
-    return None
 
 
 def soak(scenario: str, minutes: float, every_s: float, warmup_s: float,
@@ -62,7 +52,7 @@ def soak(scenario: str, minutes: float, every_s: float, warmup_s: float,
         now = time.monotonic() - t0
         procs = {me: "launcher (this process)", **_children(me)}
         for pid, name in procs.items():
-            rss = _rss_kb(pid)
+            rss = rss_kb(pid)
             if rss is not None:
                 samples.setdefault(f"{name} [{pid}]", []).append((now, rss))
         print(f"  {now:6.0f} s: {len(procs)} processes, "

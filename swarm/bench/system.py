@@ -39,7 +39,15 @@ from pathlib import Path
 
 import numpy as np
 
-from swarm.app.launcher import SWARM_COMMAND, fleet_processes
+from swarm.app.launcher import (
+    LaunchOptions,
+    LaunchPlan,
+    Member,
+    agent_loop_stats,
+    fleet_processes,
+    plan_launch,
+    start_members,
+)
 from swarm.app.processes import (
     ProcessGroup,
     free_tcp_port,
@@ -47,6 +55,7 @@ from swarm.app.processes import (
     wait_for_router,
     wait_until,
 )
+from swarm.app.procfs import cpu_seconds, rss_kb
 
 PONG_ALIVE_KEY = "bench/alive/pong"
 
@@ -63,92 +72,94 @@ def bench_scenario(n: int, control_hz: float):
 
 
 def _proc_cpu_rss(pid: int) -> tuple[float, float]:
-    """(CPU seconds, RSS MB) of a live process from /proc."""
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-        ticks = os.sysconf("SC_CLK_TCK")
-        cpu = (int(stat[11]) + int(stat[12])) / ticks
-        rss = 0.0
-        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-            if line.startswith("VmRSS:"):
-                rss = int(line.split()[1]) / 1024.0
-        return cpu, rss
-    except (OSError, IndexError, ValueError):
-        return float("nan"), float("nan")
+    """(CPU seconds, RSS MB) of a live process (NaN for one gone)."""
+    cpu, rss = cpu_seconds(pid), rss_kb(pid)
+    return (float("nan") if cpu is None else cpu,
+            float("nan") if rss is None else rss / 1024.0)
+
+
+#: The floor processes run beside a swarm: (name, the `swarm.bench.system` flag).
+FLOORS = (("floor_loop", "--bare-loop"), ("floor_rx", "--cold-listener"),
+          ("floor_io", "--io-floor"), ("floor_logic", "--logic-floor"))
+
+
+def floor_members(sc, control_hz: float, epoch: float, duration_s: float, logs: Path,
+                  endpoint: str) -> list[Member]:
+    """The floors' processes, each writing its figures to logs/NAME.json: a bare sleep
+    loop, a cold listener of raw zenoh puts, an I/O-floor process (agent 2's Zenoh
+    traffic, no work) and the tick logic alone."""
+    hz, times = repr(control_hz), (repr(epoch), repr(duration_s))
+    heard = ([j + 1 for j in np.flatnonzero(np.array(sc.graph.adjacency)[1])]
+             if sc.n_agents > 1 else [])
+    extra = {"--bare-loop": (hz, *times), "--cold-listener": (*times,),
+             "--io-floor": (hz, *times), "--logic-floor": (hz, *times)}
+    tail = {"--cold-listener": (endpoint,), "--io-floor": (endpoint, ",".join(map(str, heard)))}
+    return [Member(name, ("-m", "swarm.bench.system", flag, *extra[flag],
+                          str(logs / f"{name}.json"), *tail.get(flag, ())))
+            for name, flag in FLOORS]
+
+
+def swarm_plan(n: int, control_hz: float, duration_s: float, work: Path,
+               vehicles: str = "fleet") -> LaunchPlan:
+    """The plan of a benchmark swarm in work: `swarm launch`'s members for
+    ``bench_scenario(n, control_hz)`` in real time, insecure, agents at nice 0 that stop
+    by themselves after duration_s (the scenario written to work/scenario.toml)."""
+    from swarm.app.scenarios import scenario_to_toml
+
+    sc = bench_scenario(n, control_hz)
+    work.mkdir(parents=True, exist_ok=True)
+    opts = LaunchOptions(scenario=str(work / "scenario.toml"), time_scale=1.0, insecure=True,
+                         vehicles=vehicles, agent_nice=0)
+    plan = plan_launch(opts, sc, work, router_port=free_tcp_port(), port_base=free_udp_base(n),
+                       credentials=None, agent_duration_s=duration_s)
+    plan.logs.mkdir(exist_ok=True)
+    plan.scenario_file.write_text(scenario_to_toml(sc))
+    return plan
+
+
+def _steady_cpu(group: ProcessGroup, epoch: float, duration_s: float, ping: bool,
+                endpoint: str, logs: Path, result: dict) -> tuple[dict, dict, float]:
+    """CPU and RSS of every member at the start and the end of the steady state: from 2 s
+    after t = 0 (start-up, imports and arming are not the per-tick cost) to 1 s before
+    the end; (before, after, wall s between). With ping, the raw ping runs first."""
+    while time.time() < epoch + min(2.0, duration_s / 4):
+        time.sleep(0.05)
+    if ping:
+        result["raw_ping"] = raw_ping(endpoint, logs)
+    cpu0 = {name: _proc_cpu_rss(p.pid) for name, p in group.procs.items()}
+    t0 = time.monotonic()
+    while time.time() < epoch + duration_s - 1.0:
+        time.sleep(0.2)
+    cpu1 = {name: _proc_cpu_rss(p.pid) for name, p in group.procs.items()}
+    return cpu0, cpu1, time.monotonic() - t0
 
 
 def run_swarm(n: int, control_hz: float, duration_s: float, work: Path,
               ping: bool = False, vehicles: str = "fleet", floors: bool = True) -> dict:
     """Router + n vehicles + n agents for duration_s (real time); per-process figures.
 
-    With floors, a bare sleep loop and an I/O-floor process (agent 2's Zenoh traffic,
-    no work) run beside the swarm, so they meet the same load.
+    The members are `swarm launch`'s (``swarm_plan``), logs and stats in work/logs. With
+    floors, a bare sleep loop and an I/O-floor process (agent 2's Zenoh traffic, no
+    work) run beside the swarm, so they meet the same load.
     """
-    from swarm.app.scenarios import scenario_to_toml
-
-    work.mkdir(parents=True, exist_ok=True)
-    sc = bench_scenario(n, control_hz)
-    scen = work / "scenario.toml"
-    scen.write_text(scenario_to_toml(sc))
-    group = ProcessGroup(work)
-    port = free_tcp_port()
-    endpoint = f"tcp/127.0.0.1:{port}"
-    base = free_udp_base(n)
-    net = ["--mode", "client", "--connect", endpoint]
+    plan = swarm_plan(n, control_hz, duration_s, work, vehicles)
+    group = ProcessGroup(plan.logs)
     result: dict = {"agents": n, "control_hz": control_hz}
     # Each process's start (imports, session) costs about 1.5 CPU s; they start at once.
     startup_s = 4.0 + 1.5 * (n + 2) / (os.cpu_count() or 1)
     try:
-        router = group.start("router", [*SWARM_COMMAND, "router", "--insecure",
-                                        "--listen", endpoint])
-        wait_for_router(endpoint, 15.0, router, work / "router.log")
+        start_members(group, [plan.router()])
+        wait_for_router(plan.endpoint, 15.0, group.procs["router"], plan.logs / "router.log")
         epoch = time.time() + startup_s
-        clock = ["--epoch", repr(epoch), "--time-scale", "1.0"]
-        if vehicles == "fleet":  # as `swarm launch` does: a fleet per FLEET_SIZE vehicles
-            for name, ids in fleet_processes(n):
-                group.start(name, [*SWARM_COMMAND, "vehicle", "--id", ids, "--scenario",
-                                   str(scen), "--port-base", str(base), *clock])
-        else:
-            for i in range(1, n + 1):
-                group.start(f"vehicle{i}", [*SWARM_COMMAND, "vehicle", "--id", str(i),
-                                            "--scenario", str(scen), "--port-base", str(base),
-                                            *clock])
-        for i in range(1, n + 1):
-            group.start(f"agent{i}", [*SWARM_COMMAND, "agent", "--id", str(i), "--scenario",
-                                      str(scen), "--port-base", str(base), *net, *clock,
-                                      "--duration", repr(duration_s),
-                                      "--stats-file", str(work / f"agent{i}.json")])
+        start_members(group, [*plan.vehicle_members(epoch), *plan.agent_members(epoch)])
         if floors:
-            hz = repr(control_hz)
-            group.start("floor_loop", ["-m", "swarm.bench.system", "--bare-loop", hz,
-                                       repr(epoch), repr(duration_s),
-                                       str(work / "floor_loop.json")])
-            heard = [j + 1 for j in np.flatnonzero(np.array(sc.graph.adjacency)[1])] \
-                if n > 1 else []
-            group.start("floor_rx", ["-m", "swarm.bench.system", "--cold-listener",
-                                     repr(epoch), repr(duration_s), str(work / "floor_rx.json"),
-                                     endpoint])
-            group.start("floor_io", ["-m", "swarm.bench.system", "--io-floor", hz,
-                                     repr(epoch), repr(duration_s), str(work / "floor_io.json"),
-                                     endpoint, ",".join(map(str, heard))])
-            group.start("floor_logic", ["-m", "swarm.bench.system", "--logic-floor", hz,
-                                        repr(epoch), repr(duration_s),
-                                        str(work / "floor_logic.json")])
-        # CPU is measured in the steady state: from 2 s after t = 0 (start-up, imports and
-        # arming are not the per-tick cost) to 1 s before the end.
-        while time.time() < epoch + min(2.0, duration_s / 4):
-            time.sleep(0.05)
-        if ping:
-            result["raw_ping"] = raw_ping(endpoint, work)
-        cpu0 = {name: _proc_cpu_rss(p.pid) for name, p in group.procs.items()}
-        t0 = time.monotonic()
+            start_members(group, floor_members(plan.scenario, control_hz, epoch, duration_s,
+                                               plan.logs, plan.endpoint))
+        cpu0, cpu1, wall = _steady_cpu(group, epoch, duration_s, ping, plan.endpoint,
+                                       plan.logs, result)
         deadline = epoch + duration_s + 20.0
-        while time.time() < epoch + duration_s - 1.0:
-            time.sleep(0.2)
-        cpu1 = {name: _proc_cpu_rss(p.pid) for name, p in group.procs.items()}
-        wall = time.monotonic() - t0
-        for name in [f"agent{i}" for i in range(1, n + 1)] + (
-                ["floor_loop", "floor_io", "floor_rx", "floor_logic"] if floors else []):
+        for name in [m.name for m in plan.agent_members(epoch)] + (
+                [name for name, _ in FLOORS] if floors else []):
             try:  # a late agent is stopped by stop_all; its stats are still written
                 group.procs[name].wait(timeout=max(1.0, deadline - time.time()))
             except subprocess.TimeoutExpired:
@@ -156,15 +167,9 @@ def run_swarm(n: int, control_hz: float, duration_s: float, work: Path,
                       file=sys.stderr)
     finally:
         group.stop_all()
-    stats = []
-    for i in range(1, n + 1):
-        f = work / f"agent{i}.json"
-        if f.exists():
-            stats.append(json.loads(f.read_text()))
+    stats = [s for s in agent_loop_stats(plan.logs, n).values() if s]
     if len(stats) < n:
-        raise RuntimeError(f"only {len(stats)} of {n} agents wrote stats (see {work})")
-    # An agent that flew less than half the run started late: its rate says nothing.
-    flown = [s for s in stats if s["ticks"] >= 0.5 * duration_s * control_hz]
+        raise RuntimeError(f"only {len(stats)} of {n} agents wrote stats (see {plan.logs})")
 
     def cpu_of(prefix):
         """(CPU fraction of one core summed over the processes of a kind, mean RSS MB)."""
@@ -172,11 +177,28 @@ def run_swarm(n: int, control_hz: float, duration_s: float, work: Path,
         rss = [cpu1[k][1] for k in cpu1 if k.startswith(prefix)]
         return float(np.nansum(vals)), float(np.nanmean(rss)) if rss else float("nan")
 
+    result.update(swarm_figures(stats, duration_s, control_hz, n, cpu_of))
+    result["vehicles"] = vehicles
+    result["exit_codes_ok"] = all(c == 0 for c in group.exit_codes.values())
+    if floors:
+        for name, _ in FLOORS:
+            f = plan.logs / f"{name}.json"
+            result[name] = json.loads(f.read_text()) if f.exists() else None
+            if result[name] is not None:
+                result[name]["cpu_fraction_steady"] = cpu_of(name)[0]
+    return result
+
+
+def swarm_figures(stats: list[dict], duration_s: float, control_hz: float, n: int,
+                  cpu_of) -> dict:
+    """A run's figures from its agents' stats files and cpu_of(prefix) -> (CPU fraction
+    of a core summed over the processes named prefix..., their mean RSS MB)."""
+    # An agent that flew less than half the run started late: its rate says nothing.
+    flown = [s for s in stats if s["ticks"] >= 0.5 * duration_s * control_hz]
     lat = [s for s in stats if s["neighbour_latency_ms_p50"] is not None]
     put = [s for s in stats if s.get("put_latency_ms_p50") is not None]
     agent_cpu, vehicle_cpu = cpu_of("agent")[0] / n, cpu_of("vehicle")[0] / n
-    result.update({
-        "vehicles": vehicles,
+    return {
         "agents_flown": len(flown),
         "achieved_hz_mean": float(np.mean([s["achieved_hz_wall"] for s in flown]))
         if flown else 0.0,
@@ -200,15 +222,7 @@ def run_swarm(n: int, control_hz: float, duration_s: float, work: Path,
         "vehicle_rss_mb": cpu_of("vehicle")[1],
         "node_cpu_fraction": agent_cpu + vehicle_cpu,
         "router_cpu_fraction": cpu_of("router")[0],
-        "exit_codes_ok": all(c == 0 for c in group.exit_codes.values()),
-    })
-    if floors:
-        for name in ("floor_loop", "floor_io", "floor_rx", "floor_logic"):
-            f = work / f"{name}.json"
-            result[name] = json.loads(f.read_text()) if f.exists() else None
-            if result[name] is not None:
-                result[name]["cpu_fraction_steady"] = cpu_of(name)[0]
-    return result
+    }
 
 
 def kept_at_rate(row: dict) -> bool:
@@ -599,5 +613,6 @@ if __name__ == "__main__":
     sys.exit(main())
 
 
-__all__ = ["agent_floor_fraction", "bench_scenario", "kept_at_rate", "main",
-           "print_system_bench", "raw_ping", "run_swarm", "tick_logic"]
+__all__ = ["FLOORS", "agent_floor_fraction", "bench_scenario", "floor_members", "kept_at_rate",
+           "main", "print_system_bench", "raw_ping", "run_swarm", "swarm_figures",
+           "swarm_plan", "tick_logic"]

@@ -121,7 +121,7 @@ def test_an_unknown_scenario_exits_2_before_anything_runs(tmp_path, capsys):
 
 
 def test_child_processes_are_read_from_proc_with_their_command_and_cpu():
-    from swarm.bench.procfs import child_processes
+    from swarm.app.procfs import child_processes
 
     child = subprocess.Popen([sys.executable, "-c", "import time; sum(range(10**6)); "
                               "time.sleep(30)", "swarm-agent-probe"])

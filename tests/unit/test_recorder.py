@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from swarm.app.launcher import Recorder, resample
+from swarm.app.recording import Recorder
+from swarm.app.rundir import resample
 from swarm.net.messages import AgentState
 
 

@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from swarm.app.launcher import Recorder
 from swarm.app.recording import (
     CHANNELS,
     TOPIC_AGENTS,
@@ -16,6 +15,7 @@ from swarm.app.recording import (
     TOPIC_PLUME,
     TOPIC_STATE,
     McapSink,
+    Recorder,
     SwarmRecorder,
     decode_point_cloud,
     point_cloud,
