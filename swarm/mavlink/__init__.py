@@ -5,6 +5,6 @@
 and the replay-protection state kept across restarts), ``link`` (the agent's
 ``VehicleLink`` interface and ``MavlinkVehicleLink`` over UDP), ``fake``
 (``InMemoryVehicleLink``: the same link code on an in-process vehicle),
-``vehicle`` (the PX4-like state machine and physics that the vehicle process,
-``agents/vehicle.py``, puts on a socket).
+``vehicle`` (the PX4-like state machine and physics), ``fleet`` (the real-time loop
+that puts a process's vehicles on their UDP ports, for ``agents/vehicle.py``).
 """

@@ -1,8 +1,9 @@
 """The simulated PX4-like quadrotor: its state machine, physics and MAVLink codec (no sockets).
 
 It speaks the subset of PX4's MAVLink interface an offboard program or a ground
-station needs (DESIGN.md section 5), at a fixed altitude, with the paper's 2-D
-dynamics (`swarm.core.dynamics.step`) integrated on the launch's shared sim clock.
+station needs (docs/architecture.md, "MAVLink facts the code relies on"), at a fixed
+altitude, with the paper's 2-D dynamics (`swarm.core.dynamics.step`) integrated on
+the launch's shared sim clock.
 
 Layers, from pure to I/O::
 
@@ -12,9 +13,9 @@ Layers, from pure to I/O::
     VehicleEndpoint                   bytes in / bytes out around a VehicleModel:
                                       MAVLink 2 codec, signing, malformed-packet counts
 
-The UDP loop and the CLI around them are the vehicle process, ``agents/vehicle.py``
-(``swarm vehicle``); ``swarm.mavlink.fake.InMemoryVehicleLink`` runs the same
-endpoint in-process for tests.
+The UDP loop is ``swarm.mavlink.fleet``; the CLI around it is the vehicle process,
+``agents/vehicle.py`` (``swarm vehicle``). ``swarm.mavlink.fake.InMemoryVehicleLink``
+runs the same endpoint in-process for tests.
 
 Ports follow PX4 SITL's offboard-API convention: instance i (default agent id - 1)
 listens on udp 14580 + i and sends to 14540 + i, where the offboard program
@@ -114,12 +115,12 @@ STREAM_IDS = {
 }
 HEARTBEAT_PERIOD_S = 1.0
 _EARTH_RADIUS_M = 6_378_137.0
-_PEER_TIMEOUT_S = 10.0  # wall seconds a ground station stays served after its last message
+PEER_TIMEOUT_S = 10.0  # wall seconds a ground station stays served after its last message
 STREAM_SPREAD_S = 0.1
 """Vehicles' telemetry offsets spread over this much (s); see VehicleModel._spread."""
 _MAX_INTERVAL_US = 2**31 - 1  # MESSAGE_INTERVAL.interval_us is an int32
 _MAX_LOSS_TIMEOUT_S = 60.0  # PX4's upper bound on COM_OF_LOSS_T
-_MAX_PEERS = 8  # bound on reply destinations, so spoofed sources cannot amplify traffic
+MAX_PEERS = 8  # bound on reply destinations, so spoofed sources cannot amplify traffic
 _MIN_INTERVAL_S = 0.02  # SET_MESSAGE_INTERVAL floor: no stream faster than 50 Hz
 _ABSURD_VELOCITY = 1000.0  # m/s: a setpoint beyond this is an error, not a fast request
 _MAX_YAW_RATE = math.radians(400.0)  # rad/s: yaw-rate setpoints are clamped to this
@@ -1045,6 +1046,8 @@ __all__ = [
     "CAPABILITIES",
     "FLIGHT_SW_VERSION",
     "HEARTBEAT_PERIOD_S",
+    "MAX_PEERS",
+    "PEER_TIMEOUT_S",
     "STREAM_IDS",
     "Inbound",
     "StreamRates",

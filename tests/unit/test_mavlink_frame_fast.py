@@ -158,7 +158,7 @@ def test_frames_with_unknown_incompat_flags_are_refused_as_the_stream_parser_ref
 
 
 def test_a_steps_frames_leave_in_as_few_datagrams_as_fit_and_decode_in_order():
-    from agents.vehicle import pack_datagrams
+    from swarm.mavlink.fleet import pack_datagrams
 
     frames = SIGNED * 30  # 150 frames of 20-66 bytes
     datagrams = pack_datagrams(frames, limit=1200)

@@ -242,7 +242,7 @@ def test_frames_sent_from_several_threads_leave_in_signing_order(monkeypatch):
 
 
 def test_the_fleets_state_writer_lands_the_newest_state_and_reports_a_failed_write(tmp_path):
-    from agents.vehicle import StateWriter
+    from swarm.mavlink.fleet import StateWriter
 
     writer = StateWriter()
     path = tmp_path / "v1.signing.json"
