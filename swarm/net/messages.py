@@ -25,6 +25,8 @@ from __future__ import annotations
 import json
 import math
 import re
+import types
+import typing
 from typing import Annotated, Any, ClassVar, Literal, TypeVar
 
 import pydantic_core
@@ -246,7 +248,6 @@ def encode(msg: Message) -> bytes:
 
 
 
-_STATE_MODES = ("idle", "surge", "cast", "search", "hold")
 
 
 def _state_float(name: str, value: Any, minimum: float | None = None) -> float:
@@ -275,10 +276,27 @@ def _state_id(name: str, value: Any, minimum: int) -> int:
     return value
 
 
-#: AgentState's fields by kind, for encode_state's checks.
-_STATE_PAIRS = ("position", "velocity", "reference", "tracking_error", "jacobi_term", "eps", "s")
-_STATE_OPTIONAL_PAIRS = ("best_position", "neighbourhood_best_position", "sampled_at")
-_STATE_NON_NEGATIVE = ("best_value", "neighbourhood_best_value", "concentration")
+def _is_vec2(annotation: Any) -> bool:
+    return annotation == list[float] or (
+        typing.get_origin(annotation) is typing.Annotated
+        and typing.get_args(annotation)[0] == list[float])
+
+
+def _state_rules() -> tuple[tuple[str, ...], tuple[str, ...], tuple[str, ...], tuple[str, ...]]:
+    """encode_state's checks read from the AgentState model itself, its one declaration:
+    (the [north, east] fields, the optional ones, the floats >= 0, the modes)."""
+    fields = AgentState.model_fields
+    pairs = tuple(n for n, f in fields.items() if _is_vec2(f.annotation))
+    optional = tuple(n for n, f in fields.items() if typing.get_origin(f.annotation) in
+                     (typing.Union, types.UnionType)
+                     and any(_is_vec2(a) for a in typing.get_args(f.annotation)))
+    non_negative = tuple(n for n, f in fields.items() if f.annotation is float and any(
+        getattr(m, "ge", None) == 0.0 for m in f.metadata))
+    modes = typing.get_args(fields["mode"].annotation)
+    return pairs, optional, non_negative, modes
+
+
+_STATE_PAIRS, _STATE_OPTIONAL_PAIRS, _STATE_NON_NEGATIVE, _STATE_MODES = _state_rules()
 
 
 def encode_state(

@@ -126,3 +126,21 @@ def test_a_nan_or_an_infinity_is_named():
     with pytest.raises(MessageError, match="jacobi_term") as err:
         encode_state(**fields)
     assert drop_reason(err.value) == "non_finite"
+
+
+def test_encode_states_rules_are_read_from_the_model_and_cover_each_of_its_fields():
+    """The model is the one declaration: encode_state's tables come from its fields, and
+    every field falls under a check (a field added to AgentState that no rule reads
+    would be written unchecked)."""
+    from swarm.net import messages
+
+    assert messages._STATE_PAIRS == VECTORS
+    assert messages._STATE_OPTIONAL_PAIRS == OPTIONAL_VECTORS
+    assert messages._STATE_NON_NEGATIVE == FLOATS[1:]
+    assert set(messages._STATE_MODES) == {"idle", "surge", "cast", "search", "hold"}
+    checked_apart = {"schema_version", "sender", "seq", "stamp", "agent_id",
+                     "last_detection_time", "mode", "detected"}
+    by_rule = (set(messages._STATE_PAIRS) | set(messages._STATE_OPTIONAL_PAIRS)
+               | set(messages._STATE_NON_NEGATIVE) | checked_apart)
+    assert by_rule == set(AgentState.model_fields)
+    assert list(FIELDS) == [n for n in AgentState.model_fields if n != "schema_version"]
