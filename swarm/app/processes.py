@@ -241,14 +241,16 @@ class Supervisor:
     policy "on-failure": a member that exits early is started again after a back-off
     of backoff_s * 2**k wall s (k = restarts so far, at most max_backoff_s), up to
     max_restarts times; "no": it stays dead. Never raises. Each death and restart is
-    told on logger (default: this module's).
+    told on logger (default: this module's); clock: the wall clock of the back-off, s.
     """
 
     def __init__(self, group: ProcessGroup, policy: str = "on-failure",
                  backoff_s: float = 1.0, max_backoff_s: float = 8.0,
-                 max_restarts: int = 5, logger: logging.Logger | None = None) -> None:
+                 max_restarts: int = 5, logger: logging.Logger | None = None,
+                 clock: Callable[[], float] = time.monotonic) -> None:
         self.group, self.policy = group, policy
         self.log = logger or log
+        self.clock = clock
         self.backoff_s, self.max_backoff_s, self.max_restarts = (
             backoff_s, max_backoff_s, max_restarts)
         self.deaths: list[dict] = []
@@ -257,7 +259,7 @@ class Supervisor:
 
     def check(self, sim_t: float) -> None:
         """Record new deaths and start what is due (call every loop)."""
-        now = time.monotonic()
+        now = self.clock()
         for name, proc in list(self.group.procs.items()):
             code = proc.poll()
             if code is None or name in self._due or self._recorded(name, proc):
