@@ -13,11 +13,13 @@ import numpy as np
 from pydantic import (
     Field,
     ValidationError,
+    field_validator,
     model_validator,
 )
 
 from swarm.core.configbase import NONE_WORD, FrozenConfig
 from swarm.core.errors import ConfigError
+from swarm.core.geodesy import check_geodetic
 from swarm.core.graph import Graph
 from swarm.core.methods import MethodConfig
 
@@ -191,6 +193,39 @@ class RatesConfig(FrozenConfig):
     record_hz: float = Field(20.0, gt=0.0)
 
 
+#: The swarm frame's default geodetic anchor, lat deg, lon deg, m AMSL: CSIR-CSIO,
+#: Chandigarh, where the paper's authors work, at ground level.
+DEFAULT_WORLD_ORIGIN = (30.7415, 76.7840, 350.0)
+
+
+class WorldConfig(FrozenConfig):
+    """[world]: where the swarm's frame is on Earth. Vehicles boot with local frames of
+    their own; the agents carry positions and commands between the two (swarm.core.geodesy)."""
+
+    origin: tuple[float, float, float] = Field(
+        DEFAULT_WORLD_ORIGIN, description="lat deg, lon deg, alt m AMSL of the swarm frame's "
+        "(0, 0, 0): north, east and down are measured from here")
+
+    @field_validator("origin")
+    @classmethod
+    def _on_earth(cls, origin: tuple[float, float, float]) -> tuple[float, float, float]:
+        return tuple(check_geodetic(origin, "world.origin"))
+
+
+class VehicleFlightConfig(FrozenConfig):
+    """[vehicle]: the flight around the mission: take-off altitude and vertical separation."""
+
+    altitude_m: float = Field(5.0, gt=0.0, le=500.0, description="take-off and flight "
+                              "altitude above each vehicle's home, m")
+    altitude_step_m: float = Field(0.0, ge=0.0, le=100.0, description="agent i flies at "
+                                   "altitude_m + (i - 1) * altitude_step_m, m (vertical "
+                                   "separation; 0: all at altitude_m)")
+
+    def altitude_of(self, agent_id: int) -> float:
+        """Agent agent_id's (1-based) flight altitude above its home, m."""
+        return self.altitude_m + (agent_id - 1) * self.altitude_step_m
+
+
 class Scenario(FrozenConfig):
     """A whole run: graph, gains, dynamics, environment, starts, rates, duration."""
 
@@ -216,6 +251,8 @@ class Scenario(FrozenConfig):
     theta: float = Field(1e-3, gt=0.0, description="m, consensus accuracy (paper)")
     method: MethodConfig = MethodConfig()
     dropout: DropoutConfig = DropoutConfig()
+    world: WorldConfig = WorldConfig()
+    vehicle: VehicleFlightConfig = VehicleFlightConfig()
 
     @property
     def n_agents(self) -> int:
@@ -360,7 +397,10 @@ __all__ = [
     "RatesConfig",
     "Scenario",
     "SensorConfig",
+    "VehicleFlightConfig",
     "WindConfig",
+    "WorldConfig",
+    "DEFAULT_WORLD_ORIGIN",
     "chirp_samples_per_period",
     "evaluation_target",
     "format_validation_error",
