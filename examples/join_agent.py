@@ -9,8 +9,8 @@ and ``agent_command``, the `swarm agent` command line with N for the id.
 
 This script reads that file, starts the absent agent with that command (its own
 process, its own certificate ``agent-N`` and its vehicle's signing key), watches
-the agent's states as the read-only ``viewer`` for --seconds, then stops it with
-SIGINT (the agent holds, disarms and exits 0). Under a ranked graph policy
+the agent's states as the read-only ``viewer`` for --seconds from the first one
+heard, then stops it with SIGINT (the agent holds, disarms and exits 0). Under a ranked graph policy
 (``plume-switching``) the agents above it re-form their graph rows to hear it;
 under a fixed graph it flies the row the scenario gives it.
 
@@ -49,7 +49,8 @@ def main() -> int:
     p.add_argument("run", type=Path, help="the launch's run directory (--out)")
     p.add_argument("--id", type=int, default=None, help="the agent to join (default: the "
                    "first absent one)")
-    p.add_argument("--seconds", type=float, default=30.0, help="how long it flies, wall s")
+    p.add_argument("--seconds", type=float, default=30.0,
+                   help="how long to watch it fly after its first state, wall s")
     args = p.parse_args()
 
     deadline = time.monotonic() + 60.0  # the launch writes launch.json once it starts
@@ -76,11 +77,14 @@ def main() -> int:
         states = tr.subscribe(tr.keys.state(agent_id), AgentState, maxlen=100_000)
         agent = subprocess.Popen(join_command(info, agent_id), start_new_session=True)
         try:
-            end = time.monotonic() + args.seconds
-            while (left := end - time.monotonic()) > 0 and agent.poll() is None:
-                time.sleep(min(1.0, left))
+            start_by = time.monotonic() + 60.0  # its start-up: session, vehicle, arming
+            end = None
+            while agent.poll() is None and time.monotonic() < (end or start_by):
+                time.sleep(1.0)
                 got = states.drain()
                 heard += len(got)
+                if got and end is None:  # it flies: watch it for --seconds from here
+                    end = time.monotonic() + args.seconds
                 if got:
                     s = got[-1]
                     print(f"  agent {agent_id}  t {s.stamp:7.2f} s  north {s.position[0]:8.2f}"
