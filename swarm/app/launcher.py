@@ -6,6 +6,12 @@ progress, stops everything at the end or on Ctrl-C (agents first, so they hold
 and disarm), leaves no process behind, and writes the same run directory as
 `swarm simulate` from the states the agents published.
 
+A launch is a plan and four steps (``run_launch``): ``prepare_launch`` decides what
+runs (a ``LaunchPlan``: the ports, the credentials and each member's command line,
+built by the pure ``plan_launch``; `swarm bench system` starts its swarm from one
+too), ``start_swarm`` starts the members, ``fly`` supervises them to the end,
+``land`` ends the recording and stops the agents, ``finish`` writes the run.
+
 Trust: unless ``insecure``, each launch makes fresh credentials in
 ``RUN/credentials/`` (``swarm.app.credentials``: a CA, a certificate per process,
 the router's ACL from the scenario's graph, a MAVLink signing key per vehicle;

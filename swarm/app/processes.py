@@ -5,7 +5,8 @@ in their own sessions, one log file each, and stops them by SIGINT (agents
 first, so they hold and disarm), killing what does not stop. Readiness is
 read from the network, not from log lines: ``wait_for_router`` opens a client
 session until the router accepts it, ``wait_for_members`` waits for the
-liveliness tokens the processes declare.
+liveliness tokens the processes declare. ``Supervisor`` watches a group while it
+runs: it records each member that exits and starts it again after a back-off.
 
 A child must not outlive its launcher: on Linux each asks the kernel for SIGTERM
 when its parent dies (``prctl(PR_SET_PDEATHSIG)``, set between fork and exec),
