@@ -29,6 +29,9 @@ VEHICLE_PORT_OFFSET = 40  # ... and the vehicle itself at 14580 + i
 TYPE_MASK_VELOCITY = 3527  # ignore position, acceleration, yaw, yaw rate
 TYPE_MASK_VELOCITY_YAW = 2503  # ... but use yaw
 TYPE_MASK_VELOCITY_YAW_RATE = 1479  # ... but use yaw rate
+#: Velocity north and east with a position down (an altitude held while flying by velocity):
+#: ignore x, y, vz, accelerations, yaw and yaw rate. PX4 flies each axis by what it is given.
+TYPE_MASK_VELOCITY_XY_POSITION_Z = 3555
 
 
 # --------------------------------------------------------------------------- PX4 modes
@@ -84,6 +87,11 @@ PX4_AUTO_LOITER = Px4Mode(
     mavutil.PX4_CUSTOM_MAIN_MODE_AUTO, mavutil.PX4_CUSTOM_SUB_MODE_AUTO_LOITER
 )
 PX4_OFFBOARD = Px4Mode(mavutil.PX4_CUSTOM_MAIN_MODE_OFFBOARD)
+PX4_AUTO_TAKEOFF = Px4Mode(
+    mavutil.PX4_CUSTOM_MAIN_MODE_AUTO, mavutil.PX4_CUSTOM_SUB_MODE_AUTO_TAKEOFF
+)
+PX4_AUTO_LAND = Px4Mode(mavutil.PX4_CUSTOM_MAIN_MODE_AUTO, mavutil.PX4_CUSTOM_SUB_MODE_AUTO_LAND)
+PX4_AUTO_RTL = Px4Mode(mavutil.PX4_CUSTOM_MAIN_MODE_AUTO, mavutil.PX4_CUSTOM_SUB_MODE_AUTO_RTL)
 
 
 # --------------------------------------------------------------------------- addresses
@@ -126,11 +134,15 @@ def parse_udp_address(text: str | tuple[str, int]) -> tuple[str, int]:
 
 __all__ = [
     "DEFAULT_PORT_BASE",
+    "PX4_AUTO_LAND",
     "PX4_AUTO_LOITER",
+    "PX4_AUTO_RTL",
+    "PX4_AUTO_TAKEOFF",
     "PX4_OFFBOARD",
     "PX4_POSCTL",
     "TYPE_MASK_VELOCITY",
     "TYPE_MASK_VELOCITY_YAW",
+    "TYPE_MASK_VELOCITY_XY_POSITION_Z",
     "TYPE_MASK_VELOCITY_YAW_RATE",
     "VEHICLE_PORT_OFFSET",
     "Px4Mode",
