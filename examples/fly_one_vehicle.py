@@ -25,6 +25,7 @@ import subprocess
 import sys
 import time
 
+from swarm.core.errors import LinkError
 from swarm.mavlink.link import MavlinkVehicleLink
 
 
@@ -83,4 +84,7 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    try:
+        main()
+    except LinkError as err:  # no router, no heartbeat: one line, not a traceback
+        sys.exit(f"fly_one_vehicle: {err}")

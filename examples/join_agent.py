@@ -29,6 +29,7 @@ import time
 from pathlib import Path
 
 from swarm.app.credentials import vehicle_key_file
+from swarm.core.errors import LinkError
 from swarm.net.messages import AgentState
 from swarm.net.netconfig import NetworkConfig
 from swarm.net.zenoh_transport import ZenohTransport
@@ -98,4 +99,7 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    try:
+        sys.exit(main())
+    except LinkError as err:  # no router, no heartbeat: one line, not a traceback
+        sys.exit(f"join_agent: {err}")

@@ -21,9 +21,11 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 import time
 from pathlib import Path
 
+from swarm.core.errors import LinkError
 from swarm.net.messages import AgentState
 from swarm.net.netconfig import NetworkConfig
 from swarm.net.zenoh_transport import ZenohTransport
@@ -74,4 +76,7 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    try:
+        main()
+    except LinkError as err:  # no router, no heartbeat: one line, not a traceback
+        sys.exit(f"watch_swarm: {err}")
