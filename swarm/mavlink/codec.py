@@ -197,14 +197,15 @@ def pack_payload(mav: Any, msg_id: int, crc_extra: int, payload: bytes) -> bytes
 
 def pack_velocity_setpoint(mav: Any, time_boot_ms: int, target_system: int,
                            target_component: int, coordinate_frame: int, type_mask: int,
-                           vx: float, vy: float, yaw: float) -> bytes:
+                           vx: float, vy: float, yaw: float, z: float = 0.0) -> bytes:
     """One SET_POSITION_TARGET_LOCAL_NED frame from codec mav, as ``mav.send`` packs it
-    (see `pack_payload`). Only velocity, yaw and the mask are carried (x, y, z, vz,
-    accelerations and yaw rate are 0): an agent sends this 20-50 times a second, and
-    building pymavlink's message object to pack it once cost most of that.
+    (see `pack_payload`). Only velocity, yaw, z (m down, for a mask that flies a held
+    altitude) and the mask are carried (x, y, vz, accelerations and yaw rate are 0): an
+    agent sends this 20-50 times a second, and building pymavlink's message object to
+    pack it once cost most of that.
     """
     return pack_payload(mav, _SETPOINT_ID, _SETPOINT_CRC_EXTRA, _SETPOINT_PAYLOAD.pack(
-        time_boot_ms, 0.0, 0.0, 0.0, vx, vy, 0.0, 0.0, 0.0, 0.0, yaw, 0.0, type_mask,
+        time_boot_ms, 0.0, 0.0, z, vx, vy, 0.0, 0.0, 0.0, 0.0, yaw, 0.0, type_mask,
         target_system, target_component, coordinate_frame))
 
 
