@@ -46,3 +46,30 @@ def test_the_agent_floor_adds_the_logic_beyond_the_sleep_to_the_io_floor():
     assert system.agent_floor_fraction(row) == pytest.approx(0.0166 + 0.031 - 0.0044)
     row["floor_logic"] = None  # its process wrote nothing
     assert system.agent_floor_fraction(row) is None
+
+
+def test_each_floor_process_gets_the_arguments_its_flag_takes(tmp_path):
+    sc = system.bench_scenario(4, 50.0)
+    floors = system.floor_members(sc, 50.0, 1.8e9, 15.0, tmp_path, "tcp/127.0.0.1:7447")
+    assert [m.name for m in floors] == [name for name, _ in system.FLOORS]
+    seen = {}
+
+    def take(flag):
+        def run(*args, **_kw):
+            seen[flag] = args
+            return 0
+        return run
+
+    for member in floors:
+        assert member.args[:2] == ("-m", "swarm.bench.system") and member.nice == 0
+        flag = member.args[2]
+        target = {"--bare-loop": "_bare_loop", "--cold-listener": "_cold_listener",
+                  "--io-floor": "_io_floor", "--logic-floor": "_logic_floor"}[flag]
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(system, target, take(flag))
+            assert system.main(list(member.args[2:])) == 0
+        assert str(tmp_path / f"{member.name}.json") in seen[flag]
+    assert seen["--bare-loop"] == (50.0, 1.8e9, 15.0, str(tmp_path / "floor_loop.json"))
+    heard = [j + 1 for j in range(4) if sc.graph.adjacency[1][j] > 0]
+    assert seen["--io-floor"][-2:] == ("tcp/127.0.0.1:7447", ",".join(map(str, heard)))
+    assert seen["--cold-listener"][-1] == "tcp/127.0.0.1:7447"
