@@ -80,7 +80,7 @@ def main() -> None:
     finally:
         if vehicle is not None:
             vehicle.send_signal(signal.SIGINT)  # the vehicle exits 0 on SIGINT
-            vehicle.wait(timeout=10)
+            print(f"vehicle exited {vehicle.wait(timeout=10)}", flush=True)
 
 
 if __name__ == "__main__":

@@ -70,6 +70,8 @@ def test_fly_one_vehicle_moves_it_as_commanded(tmp_path, who_starts):
                           "--vn", "2", "--ve", "-1", *extra)
         if who_starts == "user":
             assert procs.interrupt("vehicle") == 0, procs.log("vehicle")
+        else:  # the example stopped its vehicle with SIGINT
+            assert "vehicle exited 0" in out, out
     finally:
         procs.cleanup()
     assert "mode OFFBOARD" in out and "holding, mode AUTO.LOITER" in out, out
