@@ -47,12 +47,17 @@ from typing import Any, NamedTuple, Protocol, runtime_checkable
 from pymavlink.dialects.v20 import common as mavlink
 
 from swarm.core.errors import ConfigError, LinkError
+from swarm.core.geodesy import Geodetic
 from swarm.mavlink.codec import decode_datagram, new_codec, pack_velocity_setpoint
 from swarm.mavlink.px4 import (
     DEFAULT_PORT_BASE,
+    PX4_AUTO_LAND,
     PX4_AUTO_LOITER,
+    PX4_AUTO_RTL,
+    PX4_AUTO_TAKEOFF,
     PX4_OFFBOARD,
     TYPE_MASK_VELOCITY,
+    TYPE_MASK_VELOCITY_XY_POSITION_Z,
     TYPE_MASK_VELOCITY_YAW,
     Px4Mode,
     parse_udp_address,
@@ -64,7 +69,14 @@ STOP_POLL_S = 0.25  # s: how often a wait told it may be stopped looks at its st
 #: GLOBAL_POSITION_INT, SYS_STATUS, ...) are passed over undecoded.
 _USED_MESSAGES = frozenset({
     mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
-    mavlink.MAVLINK_MSG_ID_COMMAND_ACK, mavlink.MAVLINK_MSG_ID_STATUSTEXT})
+    mavlink.MAVLINK_MSG_ID_COMMAND_ACK, mavlink.MAVLINK_MSG_ID_STATUSTEXT,
+    mavlink.MAVLINK_MSG_ID_SYS_STATUS, mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
+    mavlink.MAVLINK_MSG_ID_HOME_POSITION})
+#: MAV_LANDED_STATE names, for messages.
+LANDED_STATE_NAMES = {
+    mavlink.MAV_LANDED_STATE_UNDEFINED: "undefined", mavlink.MAV_LANDED_STATE_ON_GROUND:
+    "on the ground", mavlink.MAV_LANDED_STATE_IN_AIR: "in the air",
+    mavlink.MAV_LANDED_STATE_TAKEOFF: "taking off", mavlink.MAV_LANDED_STATE_LANDING: "landing"}
 
 # --------------------------------------------------------------------------- snapshots
 
@@ -119,6 +131,24 @@ class LocalPosition:
 
 
 @dataclass(frozen=True)
+class HomePosition:
+    """The vehicle's HOME_POSITION: where it will return to and land, geodetic (deg, deg,
+    m AMSL) and in its own local frame (m NED); stamp is the link's clock at receipt, s."""
+
+    lat: float
+    lon: float
+    alt: float
+    north: float
+    east: float
+    down: float
+    stamp: float
+
+    @property
+    def geodetic(self) -> Geodetic:
+        return Geodetic(self.lat, self.lon, self.alt)
+
+
+@dataclass(frozen=True)
 class CommandAck:
     command: int
     result: int
@@ -157,12 +187,26 @@ class VehicleLink(Protocol):
                        stop: threading.Event | None = None) -> Heartbeat | None: ...
     def arm(self) -> None: ...
     def disarm(self, force: bool = False) -> None: ...
-    def set_offboard(self, prestream_s: float = 1.0) -> None: ...
+    def set_offboard(self, prestream_s: float = 1.0, down: float | None = None) -> None: ...
     def hold(self) -> None: ...
-    def send_velocity(self, vn: float, ve: float, yaw: float | None = None) -> None: ...
+    def takeoff(self, altitude_amsl: float) -> None: ...
+    def land(self) -> None: ...
+    def return_to_launch(self) -> None: ...
+    def request_message(self, message_id: int) -> None: ...
+    def wait_until(self, predicate: Callable[[], bool], timeout: float) -> bool: ...
+    def send_velocity(self, vn: float, ve: float, yaw: float | None = None,
+                      down: float | None = None) -> None: ...
     def latest_position(self) -> PositionFix | None: ...
+    def latest_local_position(self) -> LocalPosition | None: ...
+    def status_texts(self) -> list[tuple[float, int, str]]: ...
     def latest_heartbeat(self) -> Heartbeat | None: ...
     def silence_s(self) -> float: ...
+    @property
+    def ready(self) -> bool | None: ...
+    @property
+    def landed_state(self) -> int | None: ...
+    @property
+    def home(self) -> HomePosition | None: ...
     def pump(self) -> None: ...
     @property
     def mode(self) -> str | None: ...
@@ -211,6 +255,9 @@ class _LinkBase(ABC):
         self._acks: dict[int, CommandAck] = {}
         self._ack_counts: Counter[int] = Counter()
         self._texts: deque[tuple[float, int, str]] = deque(maxlen=64)
+        self._ready: bool | None = None  # SYS_STATUS's pre-arm check passed; None: unheard
+        self._landed_state: int | None = None  # EXTENDED_SYS_STATE.landed_state
+        self._home: HomePosition | None = None
         self.counters: Counter[str] = Counter()
         self.command_timeout_s = command_timeout_s
         self.command_retries = command_retries
@@ -302,6 +349,18 @@ class _LinkBase(ABC):
                 return
             self._acks[msg.command] = CommandAck(msg.command, msg.result, now, self._heartbeats)
             self._ack_counts[msg.command] += 1
+        elif kind == "SYS_STATUS":
+            self._ready = bool(msg.onboard_control_sensors_health
+                               & mavlink.MAV_SYS_STATUS_PREARM_CHECK)
+        elif kind == "EXTENDED_SYS_STATE":
+            self._landed_state = int(msg.landed_state)
+        elif kind == "HOME_POSITION":
+            values = (msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3,
+                      msg.x, msg.y, msg.z)
+            if all(math.isfinite(v) for v in values):
+                self._home = HomePosition(*values, now)
+            else:
+                self.counters["home_nonfinite"] += 1
         elif kind == "STATUSTEXT":
             text = msg.text
             if isinstance(text, bytes):
@@ -319,18 +378,26 @@ class _LinkBase(ABC):
     def _time_boot_ms(self) -> int:
         return int(max(self._clock() - self._boot, 0.0) * 1000.0) % (1 << 32)
 
-    def send_velocity(self, vn: float, ve: float, yaw: float | None = None) -> None:
-        """One velocity setpoint, m/s north and east (yaw rad, optional); z is not flown."""
-        values = (vn, ve) if yaw is None else (vn, ve, yaw)
+    def send_velocity(self, vn: float, ve: float, yaw: float | None = None,
+                      down: float | None = None) -> None:
+        """One velocity setpoint, m/s north and east (yaw rad, optional). down: a local z
+        to hold, m NED (the altitude flown while the velocity is), as PX4 flies each axis
+        by what it is given; None: vertical velocity 0, no altitude held."""
+        values = (vn, ve) + (() if yaw is None else (yaw,)) + (() if down is None else (down,))
         if not all(isinstance(v, int | float) and math.isfinite(v) for v in values):
-            raise ValueError(f"send_velocity: vn={vn!r} ve={ve!r} yaw={yaw!r} must be finite")
-        mask = TYPE_MASK_VELOCITY if yaw is None else TYPE_MASK_VELOCITY_YAW
+            raise ValueError(f"send_velocity: vn={vn!r} ve={ve!r} yaw={yaw!r} down={down!r} "
+                             "must be finite")
+        if down is None:
+            mask = TYPE_MASK_VELOCITY if yaw is None else TYPE_MASK_VELOCITY_YAW
+        else:
+            mask = TYPE_MASK_VELOCITY_XY_POSITION_Z & ~(
+                0 if yaw is None else mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE)
         # Packed as pymavlink would, without its message object: the control loop's path.
         with self._tx_lock:
             self._transmit(pack_velocity_setpoint(
                 self._tx, self._time_boot_ms(), self.agent_id, mavlink.MAV_COMP_ID_AUTOPILOT1,
                 mavlink.MAV_FRAME_LOCAL_NED, mask, float(vn), float(ve),
-                0.0 if yaw is None else float(yaw)))
+                0.0 if yaw is None else float(yaw), 0.0 if down is None else float(down)))
 
     def _command(
         self,
@@ -464,16 +531,17 @@ class _LinkBase(ABC):
             what, ack, lambda hb: hb.px4_mode == mode, f"mode {mode.name}", keepalive
         )
 
-    def set_offboard(self, prestream_s: float = 1.0) -> None:
+    def set_offboard(self, prestream_s: float = 1.0, down: float | None = None) -> None:
         """Enter OFFBOARD as PX4 requires: stream zero-velocity setpoints for prestream_s
         (PX4 wants a live > 2 Hz stream; recent PX4 wants about 1 s of it), then
         MAV_CMD_DO_SET_MODE, checking the ACK and the next heartbeats' mode. Streaming
-        continues throughout; afterwards the caller must keep sending setpoints."""
+        continues throughout (holding local z = down, m NED, if given); afterwards the
+        caller must keep sending setpoints."""
         if not (math.isfinite(prestream_s) and prestream_s >= 0.0):
             raise ValueError(f"set_offboard: prestream_s must be >= 0, got {prestream_s!r}")
 
         def keepalive() -> None:
-            self.send_velocity(0.0, 0.0)
+            self.send_velocity(0.0, 0.0, down=down)
 
         keepalive()
         if prestream_s > 0.0:
@@ -483,6 +551,68 @@ class _LinkBase(ABC):
     def hold(self) -> None:
         """Switch to AUTO.LOITER (hold position); check the ACK and the heartbeat."""
         self._set_mode("hold", PX4_AUTO_LOITER)
+
+    def takeoff(self, altitude_amsl: float) -> None:
+        """MAV_CMD_NAV_TAKEOFF to altitude_amsl, m above mean sea level (PX4's param7;
+        latitude, longitude and yaw NaN: here, as it is). PX4 climbs in AUTO.TAKEOFF and
+        then holds there (AUTO.LOITER). Checks the ACK and that a heartbeat reports one of
+        the two; the climb itself is the caller's to watch."""
+        if not math.isfinite(altitude_amsl):
+            raise ValueError(f"takeoff: altitude_amsl must be finite, got {altitude_amsl!r}")
+        nan = math.nan
+        ack = self._command("takeoff", mavlink.MAV_CMD_NAV_TAKEOFF,
+                            (nan, 0.0, 0.0, nan, nan, nan, float(altitude_amsl)))
+        self._accepted("takeoff", ack)
+        self._confirm_heartbeat("takeoff", ack, lambda hb: hb.px4_mode in (
+            PX4_AUTO_TAKEOFF, PX4_AUTO_LOITER), "mode AUTO.TAKEOFF")
+
+    def land(self) -> None:
+        """MAV_CMD_NAV_LAND here (AUTO.LAND); checks the ACK and the heartbeat's mode."""
+        nan = math.nan
+        ack = self._command("land", mavlink.MAV_CMD_NAV_LAND,
+                            (0.0, 0.0, 0.0, nan, nan, nan, nan))
+        self._accepted("land", ack)
+        self._confirm_heartbeat("land", ack, lambda hb: hb.px4_mode == PX4_AUTO_LAND
+                                or not hb.armed, "mode AUTO.LAND")
+
+    def return_to_launch(self) -> None:
+        """MAV_CMD_NAV_RETURN_TO_LAUNCH (AUTO.RTL: home, then land there); checks the ACK
+        and the heartbeat's mode."""
+        ack = self._command("return to launch", mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH, ())
+        self._accepted("return to launch", ack)
+        self._confirm_heartbeat("return to launch", ack, lambda hb: hb.px4_mode in (
+            PX4_AUTO_RTL, PX4_AUTO_LAND) or not hb.armed, "mode AUTO.RTL")
+
+    def request_message(self, message_id: int) -> None:
+        """MAV_CMD_REQUEST_MESSAGE for one message (e.g. HOME_POSITION), not waited for:
+        the message itself is the answer."""
+        self._send(mavlink.MAVLink_command_long_message(
+            self.agent_id, mavlink.MAV_COMP_ID_AUTOPILOT1, mavlink.MAV_CMD_REQUEST_MESSAGE,
+            0, float(message_id), 0, 0, 0, 0, 0, 0))
+
+    def wait_until(self, predicate: Callable[[], bool], timeout: float) -> bool:
+        """Wait up to timeout (the link's waiting time: wall s over UDP, sim s in memory)
+        for predicate() (called with the link's state lock held); True if it came true."""
+        return self._wait_until(predicate, timeout)
+
+    @property
+    def ready(self) -> bool | None:
+        """Whether the vehicle's last SYS_STATUS had the pre-arm check passed (PX4's
+        "Ready for takeoff!"); None before the first SYS_STATUS."""
+        with self._cond:
+            return self._ready
+
+    @property
+    def landed_state(self) -> int | None:
+        """EXTENDED_SYS_STATE.landed_state (MAV_LANDED_STATE_*), None before the first."""
+        with self._cond:
+            return self._landed_state
+
+    @property
+    def home(self) -> HomePosition | None:
+        """The vehicle's last HOME_POSITION, None before the first."""
+        with self._cond:
+            return self._home
 
     def pump(self) -> None:
         """Take in what the vehicle has sent so far, in the caller's thread (a control loop
@@ -810,8 +940,10 @@ def _resolve(host: str) -> str:
 
 
 __all__ = [
+    "LANDED_STATE_NAMES",
     "CommandAck",
     "Heartbeat",
+    "HomePosition",
     "LocalPosition",
     "MavlinkVehicleLink",
     "PositionFix",
