@@ -1,8 +1,9 @@
 """Child processes of a launch or a benchmark, and waiting until they are ready.
 
-``ProcessGroup`` starts children with subprocess (never fork: DESIGN section 6)
-in their own sessions, one log file each, and stops them by SIGINT (agents
-first, so they hold and disarm), killing what does not stop. Readiness is
+``ProcessGroup`` starts children with subprocess (never fork: docs/architecture.md,
+"Zenoh facts the code relies on") in their own sessions, one log file each, and
+stops them by SIGINT (agents first, so they hold and disarm), killing what does
+not stop. Readiness is
 read from the network, not from log lines: ``wait_for_router`` opens a client
 session until the router accepts it, ``wait_for_members`` waits for the
 liveliness tokens the processes declare. ``Supervisor`` watches a group while it

@@ -14,10 +14,11 @@ the one held is ``swarm.net.admission.Admission``'s rule (``out_of_order``,
 liveliness token is re-declared (a restart) is forgotten, so its seq may start
 again from 0.
 
-Zenoh facts respected here (DESIGN section 6): callbacks run on zenoh's threads,
-so they only decode, validate and store, and never raise; subscribers are
-undeclared before the session closes; multicast scouting is off unless asked;
-a put right after a remote subscribe can be lost (``wait_for_subscribers``).
+Zenoh facts respected here (docs/architecture.md, "Zenoh facts the code relies on"):
+callbacks run on zenoh's threads, so they only decode, validate and store, and
+never raise; subscribers are undeclared before the session closes; multicast
+scouting is off unless asked; a put right after a remote subscribe can be lost
+(``wait_for_subscribers``).
 """
 
 from __future__ import annotations

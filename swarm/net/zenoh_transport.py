@@ -1,10 +1,11 @@
 """The Zenoh transport: ``Transport`` on a real Zenoh session (a shell module).
 
 This module and ``swarm.net.router`` are the only ones that import zenoh.
-Zenoh facts respected here (DESIGN section 6): callbacks run on threads zenoh starts,
-so they only decode, validate and store, and never raise; subscribers are
-undeclared before the session closes; multicast scouting is off unless asked;
-a put right after a remote subscribe can be lost (``wait_for_subscribers``).
+Zenoh facts respected here (docs/architecture.md, "Zenoh facts the code relies on"):
+callbacks run on threads zenoh starts, so they only decode, validate and store,
+and never raise; subscribers are undeclared before the session closes; multicast
+scouting is off unless asked; a put right after a remote subscribe can be lost
+(``wait_for_subscribers``).
 """
 
 from __future__ import annotations

@@ -17,7 +17,8 @@ def test_paper_consensus_from_far_away_starts(consensus):
     start = np.linalg.norm(consensus.positions[0] - consensus.source, axis=1)
     assert start.min() > 40.0  # far away
     s = summary_of(consensus)
-    # The chirp disturbance is attenuated, not rejected (DESIGN 3): steady error ~1 mm.
+    # The chirp disturbance is attenuated, not rejected (docs/architecture.md, "The paper's
+    # numbers the code relies on"): steady error ~1 mm.
     assert s["final_tracking_error_m"] < 2e-3
     assert s["steady_tracking_error_max_m"] < 3e-3
     assert s["time_to_within_s"]["0.01"] is not None and s["time_to_within_s"]["0.01"] < 25.0
