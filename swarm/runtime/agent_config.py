@@ -90,6 +90,11 @@ class AgentConfig(FrozenConfig):
         "and withdraws its liveliness until it returns; lost at exit = exit 1 (default: 1 s "
         "sim but never under 3 wall s, MAVSDK's timeout, since a busy host delays "
         "telemetry; a value given is used as it is)", json_schema_extra={"metavar": "S"})
+    on_end: Literal["land", "rtl", "hold"] = Field(
+        "land", description="at the mission's end (its duration, or a signal): land where "
+        "the vehicle is, return to launch and land there, or hold in the air (armed); with "
+        "land and rtl the agent waits for the autopilot's disarm",
+        json_schema_extra={"env": "ON_END"})
     network: NetworkConfig = NetworkConfig()
 
     def loop_options(self) -> AgentLoopOptions:
@@ -100,7 +105,7 @@ class AgentConfig(FrozenConfig):
             reclaim_offboard_s=self.reclaim_offboard_s, spread_ticks=self.spread_ticks,
             heartbeat_timeout_s=self.heartbeat_timeout_s,
             vehicle_timeout_s=self.vehicle_timeout_s,
-            measure_latency=self.stats_file is not None)
+            measure_latency=self.stats_file is not None, on_end=self.on_end)
 
 
 __all__ = ["AgentConfig"]

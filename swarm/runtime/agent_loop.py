@@ -35,9 +35,11 @@ import numpy as np
 
 from swarm.core.config import Scenario
 from swarm.core.errors import LinkError, SwarmError
+from swarm.core.geodesy import Geodetic
 from swarm.core.membership import SilentMembers
 from swarm.core.schedule import STALL_WALL_S, next_tick, tick_phase
 from swarm.runtime import agent_logic
+from swarm.runtime.flight import Flight, FlightOptions, OnEnd
 from swarm.runtime.loopstats import BoundedStats
 
 #: The default vehicle-loss timeout is never shorter than this, wall s (MAVSDK's 3 s):
@@ -83,6 +85,10 @@ class AgentLoopOptions:
     heartbeat_timeout_s: float = 15.0  # wait this long for the vehicle, wall s
     vehicle_timeout_s: float | None = None  # silence = lost, sim s; None: the default
     measure_latency: bool = False  # record neighbour-state latencies (for the stats)
+    on_end: OnEnd = "land"  # at the mission's end: land, return to launch, or hold
+    ready_timeout_s: float = 60.0  # the vehicle's boot to ready to arm, wall s
+    climb_timeout_s: float = 60.0  # take-off command to the altitude, wall s
+    landing_timeout_s: float = 120.0  # land / RTL command to the disarm, wall s
 
     def vehicle_loss_after_s(self, time_scale: float) -> float:
         """Sim s of vehicle silence that mean a lost vehicle: the option as given, else
@@ -221,24 +227,33 @@ class AgentLoop:
         self.vehicle_lost = False
         self.armed_by_loop = False
         self.listening_since = self.t_last_tick = clock.now()
+        self.flight = Flight(vehicle, Geodetic(*scenario.world.origin), FlightOptions(
+            altitude_m=scenario.vehicle.altitude_of(agent_id), on_end=options.on_end,
+            ready_timeout_s=options.ready_timeout_s, climb_timeout_s=options.climb_timeout_s,
+            landing_timeout_s=options.landing_timeout_s), agent_id)
+        self.flight_failed: str | None = None  # the flight step that failed at the end
+        self._stop: StopFlag | None = None
 
     # -- the whole flight ------------------------------------------------------------
 
     def run(self, stop: StopFlag) -> bool:
-        """Start up, fly until stopped or the duration ends, finish.
+        """Start up, take off, fly until stopped or the duration ends, come down.
 
-        Returns True when the flight ended with the vehicle heard (or was stopped
-        before the vehicle was armed); False when the vehicle was lost at exit.
-        Raises LinkError when the vehicle never answers."""
+        Returns True when the flight ended as it should (landed and disarmed, or held as
+        asked; or stopped before the vehicle was armed); False when the vehicle was lost at
+        exit or its landing failed. Raises LinkError when the vehicle never answers, and
+        FlightError naming the step when arming, the take-off or OFFBOARD is refused."""
+        self._stop = stop
         if not self.start_up(stop):
             return True
-        self.arm_and_take_offboard(stop)
-        self.wait_for_epoch(stop)
         try:
+            if not self.arm_and_take_offboard(stop):
+                return True
+            self.wait_for_epoch(stop)
             self.fly(stop)
         finally:
             self.finish()
-        return not self.vehicle_lost
+        return not self.vehicle_lost and self.flight_failed is None
 
     # -- start-up --------------------------------------------------------------------
 
@@ -255,7 +270,7 @@ class AgentLoop:
             self.transport.subscribe_sensor(aid)
         log.info("agent %d: in-neighbours %s (states heard: %s); waiting for vehicle heartbeat",
                  aid, list(self.context.neighbour_ids), sorted(self.subscribed))
-        if not self.await_vehicle(stop):
+        if not self.await_vehicle(stop) or not self.flight.prepare(stop):
             log.info("agent %d: stopped before the vehicle answered; it was never armed", aid)
             return False
         # Everything slow comes before OFFBOARD: from then on the vehicle fails safe after
@@ -295,22 +310,28 @@ class AgentLoop:
                                            position, {})
         agent_logic.state_payload(self.sc, self.agent_id, warm, 0, 0.0, position)
 
-    def arm_and_take_offboard(self, stop: StopFlag) -> None:
-        """Arm, then enter OFFBOARD unless told to stop meanwhile (the finish holds)."""
-        self.vehicle.arm()
+    def arm_and_take_offboard(self, stop: StopFlag) -> bool:
+        """Arm, take off to the agent's altitude, then enter OFFBOARD holding it, unless
+        told to stop meanwhile (False; the finish brings the vehicle down)."""
+        if not self.flight.take_off(stop):
+            log.info("agent %d: stopped before arming; the vehicle was never armed",
+                     self.agent_id)
+            return False
         self.armed_by_loop = True
         if stop.is_set():
-            log.info("agent %d: stopped while arming", self.agent_id)
-            return
-        self.vehicle.set_offboard()
-        log.info("agent %d: armed, OFFBOARD", self.agent_id)
+            log.info("agent %d: stopped while taking off", self.agent_id)
+            return False
+        self.flight.enter_offboard()
+        log.info("agent %d: armed, OFFBOARD at %.1f m", self.agent_id,
+                 self.flight.options.altitude_m)
+        return True
 
     def wait_for_epoch(self, stop: StopFlag) -> None:
         """Hold still until the launch's t = 0, then schedule the first tick."""
         clock = self.clock
         self.t_next = next_tick(max(clock.now(), 0.0), self.period, self.phase)
         while clock.now() < 0 and not stop.is_set():
-            self.vehicle.send_velocity(0.0, 0.0)
+            self.flight.setpoint(0.0, 0.0)
             clock.sleep_until(min(0.0, clock.now() + 0.1 * clock.time_scale))
         self.t_sense = clock.now()
         self.listening_since = self.t_last_tick = clock.now()
@@ -346,7 +367,7 @@ class AgentLoop:
             self.reform_graph(t, neighbours)
         fix = self.vehicle.latest_position()
         self.stats.position_age.add(t - fix.stamp)
-        position = np.array([fix.north, fix.east])
+        position = np.array(self.flight.to_swarm(fix.north, fix.east))
         self.note_heard(neighbours)
         if self.plume_mode and t >= self.t_sense:
             self.sense(t, position, neighbours)
@@ -382,11 +403,16 @@ class AgentLoop:
         agent reclaims OFFBOARD."""
         log.info("agent %d: vehicle is back", self.agent_id)
         if self.options.reclaim_offboard and not self.vehicle.armed:
+            # A vehicle that restarted is on the ground: the whole take-off again.
             try:
-                self.vehicle.arm()
-                log.info("agent %d: vehicle re-armed", self.agent_id)
+                self.flight.took_off = False
+                if self.flight.prepare(self._stop) and self.flight.take_off(self._stop):
+                    self.flight.enter_offboard()
+                    log.info("agent %d: vehicle re-armed, taken off and in OFFBOARD",
+                             self.agent_id)
             except SwarmError as err:
-                log.warning("agent %d: could not re-arm the vehicle: %s", self.agent_id, err)
+                log.warning("agent %d: could not take the vehicle up again: %s",
+                            self.agent_id, err)
 
     def reform_graph(self, t: float, neighbours: dict) -> None:
         """Ranked graphs: leave out members silent too long, re-form the row from who is
@@ -463,7 +489,7 @@ class AgentLoop:
             return False
         self.t_reclaim = t
         try:
-            self.vehicle.set_offboard(prestream_s=0.3)
+            self.flight.enter_offboard(prestream_s=0.3)
             log.info("agent %d: back in OFFBOARD", self.agent_id)
             self.left_offboard = False
         except SwarmError as err:
@@ -481,7 +507,7 @@ class AgentLoop:
             agent_logic.state_payload(self.sc, self.agent_id, self.memory, self.seq, t,
                                       position))
         self.stats.publish_lag.add(self.clock.now() - t)
-        self.vehicle.send_velocity(float(out.u[0, 0]), float(out.u[0, 1]))
+        self.flight.setpoint(float(out.u[0, 0]), float(out.u[0, 1]))
         self.seq += 1
         self.stats.ticks_flown += 1
 
@@ -501,22 +527,24 @@ class AgentLoop:
     # -- the finish ------------------------------------------------------------------
 
     def finish(self) -> None:
-        """Hold and disarm the vehicle (not a lost one: each command would only time out)."""
+        """Bring the vehicle down as options.on_end says (not a lost one: each command
+        would only time out); a failed step is logged and kept in flight_failed."""
         aid = self.agent_id
         silent_for = min(self.vehicle.silence_s(), self.clock.now() - self.listening_since)
         self.vehicle_lost = self.vehicle_lost or silent_for > self.loss_after_s
         log.info("agent %d: stopping (%s); %d overruns; drops %s; vehicle link %s", aid,
-                 "vehicle lost: not commanding it" if self.vehicle_lost else "hold, disarm",
+                 "vehicle lost: not commanding it" if self.vehicle_lost
+                 else f"on end: {self.options.on_end}",
                  self.stats.overruns, self.transport.dropped, self.link_counters())
         if self.vehicle_lost:
             log.error("agent %d: vehicle lost at exit (silent for > %.1f s)", aid,
                       self.loss_after_s)
             return
-        for action in (self.vehicle.hold, lambda: self.vehicle.disarm(force=True)):
-            try:
-                action()
-            except SwarmError as err:
-                log.warning("agent %d: %s", aid, err)
+        try:
+            self.flight.end()
+        except SwarmError as err:
+            self.flight_failed = str(err)
+            log.error("agent %d: %s", aid, err)
 
     def link_counters(self) -> dict[str, int]:
         """The vehicle link's counters (frames not used, rejected, ...), copied while its
@@ -530,19 +558,24 @@ class AgentLoop:
 
     def stats_report(self) -> dict[str, Any]:
         """The loop's stats with the transport's latencies (see AgentLoopStats.report)."""
-        return self.stats.report(self.sc.rates.control_hz, self.clock.time_scale,
-                                 list(self.transport.state_latencies),
-                                 list(self.transport.put_latencies))
+        report = self.stats.report(self.sc.rates.control_hz, self.clock.time_scale,
+                                   list(self.transport.state_latencies),
+                                   list(self.transport.put_latencies))
+        report.update({"on_end": self.options.on_end,
+                       "landed_and_disarmed": self.flight.landed_and_disarmed,
+                       "flight_failed": self.flight_failed})
+        return report
 
     # -- helpers ---------------------------------------------------------------------
 
     def _position(self) -> np.ndarray:
+        """The vehicle's latest position in the swarm frame, (2,) m."""
         fix = self.vehicle.latest_position()
-        return np.array([fix.north, fix.east])
+        return np.array(self.flight.to_swarm(fix.north, fix.east))
 
     def _hold_still(self) -> None:
         try:
-            self.vehicle.send_velocity(0.0, 0.0)
+            self.flight.setpoint(0.0, 0.0)
         except SwarmError:
             pass  # the link is what failed; its loss is already reported
 
