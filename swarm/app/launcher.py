@@ -76,6 +76,12 @@ log = logging.getLogger("swarm.launch")
 STARTUP_DELAY_S = 6.0  # wall s between starting processes and sim t = 0 (4 agents)
 STARTUP_CPU_S = 1.5  # CPU s one more agent costs to start (imports, session), with a margin
 STARTUP_GRACE_S = 10.0  # wall s after t = 0 to wait for every member's liveliness token
+#: Sim s from a vehicle's boot to its altitude, beyond the highest altitude's climb at
+#: PX4's take-off speed (MPC_TKO_SPEED 1.5 m/s): ready to arm (PX4 SITL ~5 s), the
+#: arming and take-off commands, the motors' spool-up (~3.5 s on PX4) and a margin. The
+#: agents take off before the launch's t = 0, so the mission starts on station.
+TAKEOFF_OVERHEAD_S = 12.0
+TAKEOFF_SPEED_M_S = 1.5
 #: How a child process runs a `swarm` command: the same interpreter, this package.
 SWARM_COMMAND = ("-m", "swarm")
 FOXGLOVE_DEFAULT = "127.0.0.1:8765"  # the Foxglove app's default WebSocket address
@@ -248,6 +254,12 @@ def startup_delay_s(n_agents: int, cpus: int) -> float:
     return STARTUP_DELAY_S + STARTUP_CPU_S * max(0, n_agents - 4) / max(1, cpus)
 
 
+def takeoff_allowance_s(sc: Scenario) -> float:
+    """Sim s the vehicles of sc take from boot to their altitudes (TAKEOFF_OVERHEAD_S)."""
+    highest = max(sc.vehicle.altitude_of(i) for i in range(1, sc.n_agents + 1))
+    return TAKEOFF_OVERHEAD_S + highest / TAKEOFF_SPEED_M_S
+
+
 def plan_launch(opts: LaunchOptions, sc: Scenario, out_dir: Path, *, router_port: int,
                 port_base: int, credentials: Path | None, cpus: int = 1,
                 agent_duration_s: float | None = None) -> LaunchPlan:
@@ -263,7 +275,9 @@ def plan_launch(opts: LaunchOptions, sc: Scenario, out_dir: Path, *, router_port
         present=tuple(i for i in range(1, sc.n_agents + 1) if i not in away),
         absent=tuple(sorted(away)),
         agent_nice=agent_niceness(sc.n_agents) if opts.agent_nice is None else opts.agent_nice,
-        startup_delay_s=startup_delay_s(sc.n_agents, cpus), agent_duration_s=agent_duration_s)
+        startup_delay_s=(startup_delay_s(sc.n_agents, cpus)
+                         + takeoff_allowance_s(sc) / opts.time_scale),
+        agent_duration_s=agent_duration_s)
 
 
 def prepare_launch(opts: LaunchOptions, out_dir: Path) -> LaunchPlan:
@@ -699,6 +713,7 @@ __all__ = [
     "STARTUP_CPU_S",
     "STARTUP_DELAY_S",
     "STARTUP_GRACE_S",
+    "TAKEOFF_OVERHEAD_S",
     "SWARM_COMMAND",
     "Flight",
     "LaunchOptions",

@@ -64,6 +64,10 @@ def free_udp_base(count: int) -> int:
 
 
 _PR_SET_PDEATHSIG = 1  # linux/prctl.h
+#: Wall s an agent is given to land its vehicle after SIGINT before it is killed: the
+#: agent's own landing wait is shorter (swarm.runtime.agent_loop), a descent from 5 m
+#: and PX4's disarm take about 15 s.
+AGENT_STOP_TIMEOUT_S = 100.0
 
 
 #: The kernel takes one autogroup write per 100 ms from a process without CAP_SYS_ADMIN
@@ -229,11 +233,13 @@ class ProcessGroup:
             self.exit_codes[n] = p.returncode
 
     def stop_all(self) -> None:
-        # Agents first (they hold and disarm their vehicles), then the rest.
+        # Agents first (they land their vehicles and wait for the disarm: tens of seconds
+        # from a few metres up), then the rest.
         agents = [n for n in self.procs if n.startswith("agent")]
-        vehicles = [n for n in self.procs if n.startswith("vehicle")]
+        vehicles = [n for n in self.procs if n.startswith(("vehicle", "px4"))]
         others = [n for n in self.procs if n not in agents + vehicles and n != "router"]
-        for names in (agents, vehicles, others, ["router"]):
+        self.stop(agents, timeout_s=AGENT_STOP_TIMEOUT_S)
+        for names in (vehicles, others, ["router"]):
             self.stop(names)
 
 

@@ -88,7 +88,7 @@ class AgentLoopOptions:
     on_end: OnEnd = "land"  # at the mission's end: land, return to launch, or hold
     ready_timeout_s: float = 60.0  # the vehicle's boot to ready to arm, wall s
     climb_timeout_s: float = 60.0  # take-off command to the altitude, wall s
-    landing_timeout_s: float = 120.0  # land / RTL command to the disarm, wall s
+    landing_timeout_s: float = 90.0  # land / RTL command to the disarm, wall s
 
     def vehicle_loss_after_s(self, time_scale: float) -> float:
         """Sim s of vehicle silence that mean a lost vehicle: the option as given, else

@@ -58,7 +58,7 @@ class FlightOptions:
     on_end: OnEnd = "land"
     ready_timeout_s: float = 60.0  # boot to ready to arm: PX4 SITL takes about 5 s
     climb_timeout_s: float = 60.0  # take-off command to the altitude: PX4 SITL ~11 s for 5 m
-    landing_timeout_s: float = 120.0  # land / RTL command to the autopilot's own disarm
+    landing_timeout_s: float = 90.0  # land / RTL command to the autopilot's own disarm
     altitude_tolerance_m: float = 0.5  # the climb is done this close to the altitude
 
 
