@@ -431,6 +431,12 @@ def summary_extras(plan: LaunchPlan, flight: Flight, exit_codes: dict, loops: di
         "agent_overruns_after_end": sum(int(s.get("overruns_after_end") or 0)
                                         for s in loops.values()),
         "agent_jitter_ms_p99": {str(i): s.get("jitter_ms_p99") for i, s in loops.items()},
+        # How each agent's flight ended: landed and disarmed, held, or failed (its text).
+        "vehicles_landed_and_disarmed": {str(i): s.get("landed_and_disarmed")
+                                         for i, s in loops.items()},
+        "flights_failed": {str(i): s["flight_failed"] for i, s in loops.items()
+                           if s.get("flight_failed")},
+        "on_end": next((s["on_end"] for s in loops.values() if s.get("on_end")), None),
         "secure": plan.credentials is not None, "restart_policy": restart,
         "deaths": public_deaths(deaths),
         "dead_at_end": flight.dead_at_end,

@@ -25,6 +25,20 @@ def _settled(summary: dict) -> str:
     return "no: not all agents within the radius at the end"
 
 
+def _landed(summary: dict) -> str:
+    """How the vehicles ended: every one landed and disarmed, or which did not."""
+    landed = summary["vehicles_landed_and_disarmed"]
+    if summary.get("on_end") == "hold":
+        return "holding in the air (--on-end hold)"
+    not_down = sorted((int(i) for i, ok in landed.items() if not ok))
+    failed = summary.get("flights_failed") or {}
+    if not not_down:
+        return f"every vehicle ({len(landed)}) landed and disarmed"
+    why = "; ".join(f"{i}: {failed[str(i)]}" for i in not_down if str(i) in failed)
+    return (f"not landed and disarmed: {not_down} of {len(landed)}"
+            + (f" ({why})" if why else ""))
+
+
 def summary_lines(summary: dict, out: Path, figures: bool) -> list[str]:
     """Lines for a run directory's summary (swarm.app.rundir.summary_of's keys)."""
     wrote = "summary.json, timeseries.npz/.csv" + (", figures" if figures else "")
@@ -45,6 +59,8 @@ def summary_lines(summary: dict, out: Path, figures: bool) -> list[str]:
         f"  time_to_locate_s                {_time(summary['time_to_locate_s'])} "
         f"(all within {radius:g} m from then to the end)",
         f"  settled                         {_settled(summary)}",
+        *([f"  vehicles at the end             {_landed(summary)}"]
+          if "vehicles_landed_and_disarmed" in summary else []),
         *(["  failed agents                   " + ", ".join(
             f"{i} at {t:.1f} s" for i, t in summary["failed_at_s"].items())
             + f" (figures above: survivors {summary['survivors']})"]
