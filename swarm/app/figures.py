@@ -102,7 +102,8 @@ def _per_agent(result: RunResult, series: np.ndarray, ylabel: str, title: str, p
 
 
 def write_all(result: RunResult, out_dir: Path) -> list[Path]:
-    """Write the five figures; returns their paths."""
+    """Write the five figures (six with the altitude of a run flown by vehicles); returns
+    their paths."""
     out_dir = Path(out_dir)
     tracking = np.linalg.norm(result.positions - result.references - result.offsets[None], axis=-1)
     paths = {
@@ -113,6 +114,9 @@ def write_all(result: RunResult, out_dir: Path) -> list[Path]:
         "sliding_surface.png": (result.s, "s_i", "Sliding manifolds", False),
         "topological_error.png": (result.eps, "eps_i (m)", "Topological errors", False),
     }
+    if result.altitude is not None:
+        paths["altitude.png"] = (result.altitude, "altitude (m)",
+                                 "Altitude above each vehicle's home", False)
     written = []
     for name, spec in paths.items():
         p = out_dir / name

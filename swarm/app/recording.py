@@ -284,13 +284,13 @@ MODE_CODES = {"idle": 0, "surge": 1, "cast": 2, "search": 3, "hold": 0}
 
 #: Columns of a recorded state row (Recorder.rows): sim s, m, m, m, m, m/s, -, code.
 ROW_FIELDS = ("stamp", "x_n", "x_e", "ref_n", "ref_e", "eps_n", "eps_e", "s_n", "s_e",
-              "u_n", "u_e", "concentration", "mode")
+              "u_n", "u_e", "concentration", "mode", "altitude")
 
 
 def state_row(msg: AgentState) -> tuple[float, ...]:
     """One AgentState as a row of ROW_FIELDS (about 10x smaller than the message)."""
     return (msg.stamp, *msg.position, *msg.reference, *msg.eps, *msg.s, *msg.velocity,
-            msg.concentration, float(MODE_CODES.get(msg.mode, 0)))
+            msg.concentration, float(MODE_CODES.get(msg.mode, 0)), msg.altitude)
 
 
 class Recorder:

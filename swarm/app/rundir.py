@@ -79,12 +79,13 @@ def summary_of(result: RunResult, extra: dict | None = None) -> dict:
 def resample(states: dict[int, np.ndarray], n: int, times: np.ndarray) -> dict:
     """Latest-before values of each agent on a time grid.
 
-    states: {agent id: (K, 13) rows of recording.ROW_FIELDS sorted by stamp}
+    states: {agent id: (K, 14) rows of recording.ROW_FIELDS sorted by stamp}
     (Recorder.arrays()); n agents; times (T,) sim s. Returns x, ref, eps, s, u
     (T, n, 2) (NaN for an agent never heard; before its first row, its first), conc
-    (T, n) and modes (T, n) int8."""
+    (T, n), alt (T, n) m above home (NaN never heard) and modes (T, n) int8."""
     out = {k: np.full((times.size, n, 2), np.nan) for k in ("x", "ref", "eps", "s", "u")}
     conc = np.zeros((times.size, n))
+    alt = np.full((times.size, n), np.nan)
     modes = np.zeros((times.size, n), dtype=np.int8)
     cols = {"x": 1, "ref": 3, "eps": 5, "s": 7, "u": 9}
     for aid, rows in states.items():
@@ -95,8 +96,9 @@ def resample(states: dict[int, np.ndarray], n: int, times: np.ndarray) -> dict:
         for k, c in cols.items():
             out[k][:, aid - 1] = picked[:, c:c + 2]
         conc[:, aid - 1] = picked[:, 11]
+        alt[:, aid - 1] = picked[:, 13]
         modes[:, aid - 1] = picked[:, 12].astype(np.int8)
-    return {**out, "conc": conc, "modes": modes}
+    return {**out, "conc": conc, "alt": alt, "modes": modes}
 
 
 def offsets_of(sc) -> np.ndarray:
@@ -123,7 +125,7 @@ def run_result(sc, states: dict[int, np.ndarray], truth: PlumeTruth | None) -> R
         scenario=sc, times=times, positions=rs["x"], references=rs["ref"], eps=rs["eps"],
         s=rs["s"], u=rs["u"], concentration=rs["conc"], modes=rs["modes"], source=source,
         offsets=offsets_of(sc), final_filaments=filaments,
-        wind_direction=float(np.deg2rad(sc.wind.direction_deg)),
+        wind_direction=float(np.deg2rad(sc.wind.direction_deg)), altitude=rs["alt"],
     )
 
 
@@ -136,6 +138,7 @@ def write_run(result: RunResult, out_dir: Path, figures: bool = True,
         out_dir / "timeseries.npz", t=result.times, x=result.positions, ref=result.references,
         eps=result.eps, s=result.s, u=result.u, concentration=result.concentration,
         mode=result.modes, source=result.source, offsets=result.offsets,
+        **({} if result.altitude is None else {"altitude": result.altitude}),
     )
     with open(out_dir / "timeseries.csv", "w", newline="") as fh:
         w = csv.writer(fh)

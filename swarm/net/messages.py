@@ -130,6 +130,8 @@ class AgentState(Message):
     detected: bool = Field(False, description="`concentration` was a detection")
     eps: Vec2 = Field(default_factory=lambda: [0.0, 0.0], description="topological error")
     s: Vec2 = Field(default_factory=lambda: [0.0, 0.0], description="sliding surface")
+    altitude: float = Field(0.0, ge=0.0, description="m above the vehicle's home (0 on "
+                            "the ground)")
 
     @model_validator(mode="after")
     def _agent_is_sender(self) -> AgentState:
@@ -306,7 +308,7 @@ def encode_state(
     neighbourhood_best_position: Any = None, neighbourhood_best_value: float = 0.0,
     last_detection_time: float | None = None, mode: str = "idle",
     concentration: float = 0.0, sampled_at: Any = None, detected: bool = False,
-    eps: Any = (0.0, 0.0), s: Any = (0.0, 0.0),
+    eps: Any = (0.0, 0.0), s: Any = (0.0, 0.0), altitude: float = 0.0,
 ) -> bytes:
     """The wire bytes of ``AgentState(**fields)`` without building the model.
 
@@ -330,7 +332,7 @@ def encode_state(
         "neighbourhood_best_value": neighbourhood_best_value,
         "last_detection_time": last_detection_time, "mode": mode,
         "concentration": concentration, "sampled_at": sampled_at, "detected": detected,
-        "eps": eps, "s": s,
+        "eps": eps, "s": s, "altitude": altitude,
     }
     if type(detected) is not bool:
         raise _error(AgentState, "invalid", f"detected: expected a bool, got {detected!r}")

@@ -296,10 +296,11 @@ def _known(position: np.ndarray | None, value: np.ndarray | None) -> tuple[list 
 
 def state_fields(
     scenario: Scenario, agent_id: int, memory: AgentMemory, seq: int, t: float,
-    position: np.ndarray, mode_override: str | None = None,
+    position: np.ndarray, mode_override: str | None = None, altitude: float = 0.0,
 ) -> dict:
     """The fields of the AgentState this agent publishes after a control tick, as plain
-    Python values (``AgentState(**fields)``, or ``messages.encode_state(**fields)``)."""
+    Python values (``AgentState(**fields)``, or ``messages.encode_state(**fields)``).
+    altitude: m above the vehicle's home (negative readings on the ground count as 0)."""
     out = memory.last_output
     zero = [0.0, 0.0]
     best, best_value = None, 0.0
@@ -330,6 +331,7 @@ def state_fields(
         sampled_at=sampled_at, detected=detected,
         eps=out.eps[0].tolist() if out is not None else zero,
         s=out.s[0].tolist() if out is not None else zero,
+        altitude=max(0.0, float(altitude)),
     )
 
 
@@ -344,12 +346,12 @@ def state_message(
 
 def state_payload(
     scenario: Scenario, agent_id: int, memory: AgentMemory, seq: int, t: float,
-    position: np.ndarray, mode_override: str | None = None,
+    position: np.ndarray, mode_override: str | None = None, altitude: float = 0.0,
 ) -> bytes:
     """The wire bytes of `state_message` (same checks), without building the model:
     what the agent process puts each tick."""
     return encode_state(**state_fields(scenario, agent_id, memory, seq, t, position,
-                                       mode_override))
+                                       mode_override, altitude))
 
 
 __all__ = [

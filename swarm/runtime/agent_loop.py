@@ -365,9 +365,10 @@ class AgentLoop:
         neighbours = self.transport.latest_states(t, self.options.staleness_s)
         if self.ranked:
             self.reform_graph(t, neighbours)
-        fix = self.vehicle.latest_position()
+        fix = self.vehicle.latest_local_position()
         self.stats.position_age.add(t - fix.stamp)
         position = np.array(self.flight.to_swarm(fix.north, fix.east))
+        altitude = self.flight.altitude_of(fix.down)
         self.note_heard(neighbours)
         if self.plume_mode and t >= self.t_sense:
             self.sense(t, position, neighbours)
@@ -375,7 +376,7 @@ class AgentLoop:
         if self.reclaim_offboard(t):
             self.t_next = self.clock.now()
             return
-        self.control(t, position, neighbours)
+        self.control(t, position, neighbours, altitude)
         self.schedule_next(t, stop)
 
     def check_vehicle(self, t: float) -> bool:
@@ -496,8 +497,10 @@ class AgentLoop:
             log.warning("agent %d: could not re-enter OFFBOARD: %s", self.agent_id, err)
         return True
 
-    def control(self, t: float, position: np.ndarray, neighbours: dict) -> None:
-        """The controller's step; the state published, then the setpoint sent."""
+    def control(self, t: float, position: np.ndarray, neighbours: dict,
+                altitude: float = 0.0) -> None:
+        """The controller's step; the state (with the altitude above home, m) published,
+        then the setpoint sent."""
         self.memory, out = agent_logic.control_step(self.sc, self.agent_id, self.memory, t,
                                                     position, neighbours)
         # The state first: its out-neighbours' next ticks wait on it, the vehicle's 200 Hz
@@ -505,7 +508,7 @@ class AgentLoop:
         self.transport.publish_state_payload(
             self.agent_id,
             agent_logic.state_payload(self.sc, self.agent_id, self.memory, self.seq, t,
-                                      position))
+                                      position, altitude=altitude))
         self.stats.publish_lag.add(self.clock.now() - t)
         self.flight.setpoint(float(out.u[0, 0]), float(out.u[0, 1]))
         self.seq += 1

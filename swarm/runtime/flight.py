@@ -191,6 +191,10 @@ class Flight:
         """A local position, m NED, in the swarm frame (as the vehicle's home places it)."""
         return self.frame.to_swarm(north, east)
 
+    def altitude_of(self, down: float) -> float:
+        """Height above home, m, of a local z (m NED)."""
+        return self.frame.home_down - down
+
     # -- after the mission -----------------------------------------------------------
 
     def end(self) -> None:

@@ -48,6 +48,9 @@ class RunResult:
     #: The plume's last state (filament centres in 3-D, ages, ...); None in fixed mode
     #: and for a run recorded over processes.
     final_plume: plume.PlumeState | None = None
+    #: (T, N) m above each vehicle's home, for a run flown by vehicles (over processes);
+    #: None for the batch simulator, whose vehicles fly the paper's plane.
+    altitude: np.ndarray | None = None
 
     @property
     def survivors(self) -> np.ndarray:

@@ -24,10 +24,11 @@ FIELDS = dict(sender=3, seq=7, stamp=12.5, agent_id=3, position=[1.0, -2.0],
               jacobi_term=[0.0, 0.25], best_position=[1.5, 2.5], best_value=0.7,
               neighbourhood_best_position=None, neighbourhood_best_value=0.0,
               last_detection_time=11.0, mode="surge", concentration=0.3,
-              sampled_at=[1.0, -2.0], detected=True, eps=[0.1, -0.1], s=[0.2, 0.0])
+              sampled_at=[1.0, -2.0], detected=True, eps=[0.1, -0.1], s=[0.2, 0.0],
+              altitude=5.0)
 VECTORS = ("position", "velocity", "reference", "tracking_error", "jacobi_term", "eps", "s")
 OPTIONAL_VECTORS = ("best_position", "neighbourhood_best_position", "sampled_at")
-FLOATS = ("stamp", "best_value", "neighbourhood_best_value", "concentration")
+FLOATS = ("stamp", "best_value", "neighbourhood_best_value", "concentration", "altitude")
 
 numbers = st.one_of(st.floats(), st.integers(min_value=-5, max_value=5),
                     st.sampled_from([0.0, -0.0, 1e-7, 1e300, -1e-300]))
