@@ -173,20 +173,22 @@ class ProcessGroup:
         self.log_dir = Path(log_dir)
         self.procs: dict[str, subprocess.Popen] = {}
         self.exit_codes: dict[str, int | None] = {}
-        self._commands: dict[str, tuple[list[str], dict | None, int]] = {}
+        self._commands: dict[str, tuple[list[str], dict | None, int, str | None]] = {}
         self._interrupted: dict[str, subprocess.Popen] = {}  # name -> the process signalled
 
     def start(self, name: str, args: list[str], env: dict | None = None,
-              append: bool = False, nice: int = 0) -> subprocess.Popen:
-        """Start `python args...` as `name`, its output in log_dir/name.log; nice: added
-        to the child's niceness (>= 0: a lower CPU priority than the launcher's)."""
+              append: bool = False, nice: int = 0, program: str | None = None
+              ) -> subprocess.Popen:
+        """Start `python args...` (or `program args...`: another executable, PX4 SITL's
+        say) as `name`, its output in log_dir/name.log; nice: added to the child's
+        niceness (>= 0: a lower CPU priority than the launcher's)."""
         if nice < 0:
             raise ConfigError(f"nice: must be >= 0, got {nice}")
-        self._commands[name] = (list(args), env, nice)
+        self._commands[name] = (list(args), env, nice, program)
         mode = "a" if append else "w"
         with open(self.log_dir / f"{name}.log", mode) as out:  # the child keeps its own copy
             proc = subprocess.Popen(
-                [sys.executable, *args], stdout=out, stderr=subprocess.STDOUT,
+                [program or sys.executable, *args], stdout=out, stderr=subprocess.STDOUT,
                 start_new_session=True, preexec_fn=_term_with_parent(os.getpid(), nice),
                 env={**os.environ, **(env or {}), "PYTHONUNBUFFERED": "1"},
             )
@@ -201,8 +203,8 @@ class ProcessGroup:
 
     def restart(self, name: str) -> subprocess.Popen:
         """Start name again with the command it was started with (its log appended)."""
-        args, env, nice = self._commands[name]
-        return self.start(name, args, env, append=True, nice=nice)
+        args, env, nice, program = self._commands[name]
+        return self.start(name, args, env, append=True, nice=nice, program=program)
 
     def alive(self) -> list[str]:
         return [n for n, p in self.procs.items() if p.poll() is None]
