@@ -1,9 +1,11 @@
 """One agent's real-time loop, as an object the agent process only wires.
 
 ``AgentLoop`` flies one agent: it starts up (declares itself alive, subscribes to
-the states it hears, waits for its vehicle, does every slow one-off step), arms
-its vehicle and enters OFFBOARD, then ticks at the scenario's control rate until
-stopped or the duration ends, and finishes (hold, disarm). Each tick:
+the states it hears, waits for its vehicle to be ready and places its local frame in
+the swarm's, does every slow one-off step), arms and takes off to the scenario's
+altitude and enters OFFBOARD holding it (``swarm.runtime.flight``), then ticks at the
+scenario's control rate until stopped or the duration ends, and finishes: land
+(default), return to launch or hold, and wait for the autopilot's disarm. Each tick:
 
 1. reads the telemetry queued while it slept (``vehicle.pump``);
 2. judges the vehicle lost or back (``check_vehicle``);
@@ -11,15 +13,17 @@ stopped or the duration ends, and finishes (hold, disarm). Each tick:
    and heard (``reform_graph``), notes neighbours heard and silent;
 4. at each sensing instant, steps the policy on the latest sensor reading (``sense``);
 5. re-enters OFFBOARD if the vehicle left it (``reclaim_offboard``);
-6. runs the controller, publishes its state, sends the velocity setpoint (``control``);
+6. runs the controller, publishes its state, sends the velocity setpoint at the held
+   altitude (``control``);
 7. schedules the next tick and counts an overrun (``schedule_next``).
 
-Its edges come in through the constructor (STYLE: dependencies in constructors): a
-``Transport`` (Zenoh, or ``InMemoryTransport`` in tests), a vehicle link
-(``MavlinkVehicleLink``, or ``InMemoryVehicleLink``), a clock with ``now`` /
-``wall_seconds`` / ``sleep_until`` (``SimClock``, or a fake one that advances an
-in-memory vehicle when slept on) and a seeded rng. All times are sim seconds unless
-a name says wall.
+Positions are in the swarm frame (the vehicle's local position plus its home's place
+in the swarm frame); velocities are the same in both. Its edges come in through the
+constructor (dependencies in constructors): a ``Transport`` (Zenoh, or
+``InMemoryTransport`` in tests), a vehicle link (``MavlinkVehicleLink``, or
+``InMemoryVehicleLink``), a clock with ``now`` / ``wall_seconds`` / ``sleep_until``
+(``SimClock``, or a fake one that advances an in-memory vehicle when slept on) and a
+seeded rng. All times are sim seconds unless a name says wall.
 """
 
 from __future__ import annotations
