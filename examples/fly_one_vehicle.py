@@ -1,9 +1,11 @@
-"""Fly one simulated PX4-like vehicle over MAVLink with the project's vehicle link.
+"""Fly one PX4-like vehicle through a whole flight with the project's vehicle link.
 
-Waits for the vehicle's heartbeat, arms, enters OFFBOARD (streaming setpoints
-first, as PX4 requires), flies a velocity leg while printing its position,
-holds (AUTO.LOITER) and disarms. The link, ``swarm.mavlink.link.MavlinkVehicleLink``,
-is the one every agent process flies with; it would fly PX4 SITL the same way.
+Waits until the vehicle is ready to arm (SYS_STATUS's pre-arm check) and has a home,
+arms (from AUTO.LOITER, a mode PX4 arms in without a pilot), takes off to --altitude
+(MAV_CMD_NAV_TAKEOFF), enters OFFBOARD (streaming setpoints first, as PX4 requires),
+flies a velocity leg at that altitude while printing its position, then lands and waits
+for the autopilot's own disarm. The link, ``swarm.mavlink.link.MavlinkVehicleLink``, is
+the one every agent process flies with; it flies PX4 SITL the same way.
 
 Run a vehicle yourself and fly it (PX4 SITL ports: it listens on 14580, this
 script on 14540); ``--drift zero --disturbance zero`` turns off the paper's
@@ -29,30 +31,41 @@ from swarm.core.errors import LinkError
 from swarm.mavlink.link import MavlinkVehicleLink
 
 
-def fly(link: MavlinkVehicleLink, vn: float, ve: float, seconds: float) -> None:
+def fly(link: MavlinkVehicleLink, vn: float, ve: float, seconds: float,
+        altitude: float) -> None:
     hb = link.wait_heartbeat(timeout=15.0)
     print(f"heartbeat from vehicle {hb.system}: mode {hb.mode}, armed {hb.armed}", flush=True)
-    while link.latest_position() is None:  # telemetry follows the first heartbeat
-        link.wait_heartbeat(timeout=5.0)
-    start = link.latest_position()
+    if not link.wait_until(lambda: link.ready and link.home is not None, 30.0):
+        raise LinkError(f"vehicle not ready to arm within 30 s (ready {link.ready})")
+    home = link.home
+    print(f"ready; home {home.lat:.6f}, {home.lon:.6f}, {home.alt:.1f} m AMSL", flush=True)
+    if link.mode != "AUTO.LOITER":
+        link.hold()  # PX4 arms in its AUTO modes without a pilot's sticks
     link.arm()
-    link.set_offboard()  # streams zero-velocity setpoints for 1 s, then switches
-    print(f"armed, mode {link.mode}; flying vn {vn} m/s, ve {ve} m/s for {seconds} s",
-          flush=True)
+    link.takeoff(home.alt + altitude)  # AUTO.TAKEOFF, then it holds there (AUTO.LOITER)
+    hold_down = home.down - altitude  # the altitude as a local z, m NED
+    climbed = link.wait_until(lambda: link.mode == "AUTO.LOITER" and abs(
+        link.latest_local_position().down - hold_down) < 0.5, 60.0)
+    start = link.latest_local_position()
+    print(f"took off: {home.down - start.down:.1f} m up, mode {link.mode}"
+          + ("" if climbed else " (not at the altitude yet)"), flush=True)
+    link.set_offboard(down=hold_down)  # 1 s of setpoints, then OFFBOARD
+    print(f"mode {link.mode}; flying vn {vn} m/s, ve {ve} m/s for {seconds} s", flush=True)
     t0 = next_print = time.monotonic()
     while (now := time.monotonic()) - t0 < seconds:
-        link.send_velocity(vn, ve)  # PX4 needs > 2 Hz; the link's default rate is 20 Hz
+        link.send_velocity(vn, ve, down=hold_down)  # > 2 Hz; the link's default is 20 Hz
         if now >= next_print:
-            pos = link.latest_position()
-            print(f"  t {now - t0:4.1f} s  north {pos.north:7.2f} m  east {pos.east:7.2f} m",
-                  flush=True)
+            pos = link.latest_local_position()
+            print(f"  t {now - t0:4.1f} s  north {pos.north:7.2f} m  east {pos.east:7.2f} m"
+                  f"  altitude {home.down - pos.down:5.2f} m", flush=True)
             next_print += 0.5
         time.sleep(link.setpoint_period_s)
-    link.hold()  # AUTO.LOITER: the vehicle holds where it is, no setpoints needed
-    end = link.latest_position()
-    print(f"holding, mode {link.mode}", flush=True)
-    link.disarm()
-    print(f"disarmed; moved {end.north - start.north:.2f} m north, "
+    end = link.latest_local_position()
+    link.land()  # AUTO.LAND; PX4 disarms by itself once landed (COM_DISARM_LAND)
+    print(f"landing, mode {link.mode}", flush=True)
+    if not link.wait_until(lambda: not link.armed, 90.0):
+        raise LinkError("vehicle still armed 90 s after the land command")
+    print(f"landed and disarmed; the leg moved {end.north - start.north:.2f} m north, "
           f"{end.east - start.east:.2f} m east", flush=True)
 
 
@@ -66,6 +79,7 @@ def main() -> None:
     p.add_argument("--seconds", type=float, default=5.0, help="length of the leg, s")
     p.add_argument("--vn", type=float, default=2.0, help="velocity north, m/s")
     p.add_argument("--ve", type=float, default=1.0, help="velocity east, m/s")
+    p.add_argument("--altitude", type=float, default=5.0, help="take-off altitude, m")
     args = p.parse_args()
 
     vehicle = None
@@ -76,7 +90,7 @@ def main() -> None:
             start_new_session=True)
     try:
         with MavlinkVehicleLink(args.id, port_base=args.port_base) as link:
-            fly(link, args.vn, args.ve, args.seconds)
+            fly(link, args.vn, args.ve, args.seconds, args.altitude)
     finally:
         if vehicle is not None:
             vehicle.send_signal(signal.SIGINT)  # the vehicle exits 0 on SIGINT

@@ -74,13 +74,17 @@ def test_fly_one_vehicle_moves_it_as_commanded(tmp_path, who_starts):
             assert "vehicle exited 0" in out, out
     finally:
         procs.cleanup()
-    assert "mode OFFBOARD" in out and "holding, mode AUTO.LOITER" in out, out
-    assert len(re.findall(r"^\s+t\s+\S+ s\s+north", out, re.M)) >= 3, out
-    moved = re.search(r"moved (\S+) m north, (\S+) m east", out)
+    assert "mode OFFBOARD" in out and "landing, mode AUTO.LAND" in out, out
+    climbed = re.search(r"took off: (\S+) m up", out)
+    assert climbed and 4.5 <= float(climbed[1]) <= 5.5, out
+    # the leg flies at the take-off altitude (5 m by default), held by the setpoints
+    heights = [float(h) for h in re.findall(r"altitude\s+(\S+) m$", out, re.M)]
+    assert len(heights) >= 3 and all(4.5 <= h <= 5.5 for h in heights), out
+    moved = re.search(r"landed and disarmed; the leg moved (\S+) m north, (\S+) m east", out)
     assert moved, out
     north, east = float(moved[1]), float(moved[2])
-    # 2 s at (2, -1) m/s, give or take the setpoint loop's last period and the hold.
-    assert 3.5 < north < 5.0 and -2.5 < east < -1.75, out
+    # 2 s at (2, -1) m/s, give or take the setpoint loop's last period.
+    assert 3.0 < north < 5.0 and -2.5 < east < -1.4, out
 
 
 @pytest.fixture(scope="module")
