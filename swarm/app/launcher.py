@@ -45,9 +45,9 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
-from pydantic import Field, ValidationError
+from pydantic import Field, ValidationError, model_validator
 
-from swarm.app import shell
+from swarm.app import px4_sitl, shell
 from swarm.app.processes import (
     ProcessGroup,
     Supervisor,
@@ -57,6 +57,7 @@ from swarm.app.processes import (
     wait_for_members,
     wait_for_router,
 )
+from swarm.app.px4_sitl import Px4Instance, plan_instances
 from swarm.app.recording import (
     McapSink,
     Recorder,
@@ -82,6 +83,10 @@ STARTUP_GRACE_S = 10.0  # wall s after t = 0 to wait for every member's liveline
 #: agents take off before the launch's t = 0, so the mission starts on station.
 TAKEOFF_OVERHEAD_S = 12.0
 TAKEOFF_SPEED_M_S = 1.5
+#: Wall s more a PX4 SITL launch waits before t = 0: PX4 boots (first heartbeat ~1.5 s,
+#: ready to arm ~7 s with four instances starting on two cores) while the agents start,
+#: and its climb to 5 m took 10 s from the arm, beside OFFBOARD's entry (~2 s).
+PX4_BOOT_S = 8.0
 #: How a child process runs a `swarm` command: the same interpreter, this package.
 SWARM_COMMAND = ("-m", "swarm")
 FOXGLOVE_DEFAULT = "127.0.0.1:8765"  # the Foxglove app's default WebSocket address
@@ -136,11 +141,15 @@ def agent_niceness(n_agents: int) -> int:
 @dataclasses.dataclass(frozen=True)
 class Member:
     """One process of a launch: its name (its log is logs/NAME.log), its command line
-    after the interpreter (``python ARGS...``) and the niceness added to it."""
+    after the interpreter (``python ARGS...``; ``PROGRAM ARGS...`` when program names
+    another executable, a PX4 SITL binary), the niceness added to it, and the variables
+    it adds to the launch's environment."""
 
     name: str
     args: tuple[str, ...]
     nice: int = 0
+    program: str | None = None
+    env: tuple[tuple[str, str], ...] = ()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -154,7 +163,9 @@ class LaunchPlan:
     ``make_swarm_credentials`` (None: insecure); present / absent: agent ids started or
     not; agent_nice: niceness added to each agent; startup_delay_s: wall s from the
     router's readiness to sim t = 0; agent_duration_s: sim s after which each agent stops
-    by itself (None: when the launcher stops it).
+    by itself (None: when the launcher stops it); vehicles "px4": one PX4 SITL instance
+    per agent (``swarm.app.px4_sitl``) run from px4 (a runnable copy of a build), the
+    first on instance px4_first, instead of simulated vehicles.
     """
 
     scenario: Scenario
@@ -164,12 +175,22 @@ class LaunchPlan:
     port_base: int
     credentials: Path | None
     time_scale: float
-    vehicles: Literal["fleet", "each"]
+    vehicles: Literal["fleet", "each", "px4"]
     present: tuple[int, ...]
     absent: tuple[int, ...]
     agent_nice: int
     startup_delay_s: float
     agent_duration_s: float | None = None
+    px4: Path | None = None
+    px4_first: int = 0
+
+    @property
+    def px4_instances(self) -> list[Px4Instance]:
+        """The PX4 SITL instances of a px4 launch, every agent's (absent ones' too: their
+        vehicles wait on the ground), each working in RUN/px4/<instance>; [] otherwise."""
+        if self.vehicles != "px4":
+            return []
+        return plan_instances(self.scenario, self.px4_first, self.logs.parent / "px4")
 
     @property
     def endpoint(self) -> str:
@@ -180,10 +201,12 @@ class LaunchPlan:
         return [] if self.credentials is None else ["--credentials", str(self.credentials)]
 
     def _signing(self, vehicle: int | str) -> list[str]:
-        """--signing-key-file of vehicle id ("{id}": each fleet vehicle's own)."""
+        """--signing-key-file of vehicle id ("{id}": each fleet vehicle's own); none for
+        PX4 SITL, whose default configuration takes unsigned MAVLink (Zenoh's TLS and
+        ACL stay as configured)."""
         from swarm.app.credentials import vehicle_key_file
 
-        if self.credentials is None:
+        if self.credentials is None or self.vehicles == "px4":
             return []
         return ["--signing-key-file", str(vehicle_key_file(self.credentials, vehicle))]
 
@@ -206,7 +229,14 @@ class LaunchPlan:
 
     def vehicle_members(self, epoch: float) -> list[Member]:
         """Every vehicle, powered at its start, of every agent (absent ones' too): in fleets
-        of up to FLEET_SIZE, or each in a process of its own."""
+        of up to FLEET_SIZE, each in a process of its own, or PX4 SITL instances (the
+        epoch is theirs to ignore: PX4 flies in real time from its boot)."""
+        if self.vehicles == "px4":
+            if self.px4 is None:
+                raise ConfigError("vehicles px4: the plan has no PX4 SITL build (px4)")
+            program = str(self.px4 / "bin" / "px4")
+            return [Member(inst.name, inst.args(self.px4), program=program,
+                           env=tuple(inst.env().items())) for inst in self.px4_instances]
         common = ["--scenario", str(self.scenario_file), "--port-base", str(self.port_base)]
         if self.vehicles == "fleet":
             return [Member(name, (*SWARM_COMMAND, "vehicle", "--id", ids, *common,
@@ -219,9 +249,16 @@ class LaunchPlan:
     def agent(self, aid: int, epoch: float) -> Member:
         duration = ([] if self.agent_duration_s is None
                     else ["--duration", repr(self.agent_duration_s)])
+        # A PX4 instance's ports are its own (it listens on 14580 + N, sends to 14540 + N):
+        # the agent binds that address on this host only and talks to that port.
+        mavlink: list[str] = []
+        if self.vehicles == "px4":
+            inst = self.px4_instances[aid - 1]
+            mavlink = ["--mavlink-listen", f"127.0.0.1:{inst.offboard_port}",
+                       "--vehicle", f"127.0.0.1:{inst.vehicle_port}"]
         return Member(f"agent{aid}", (
             *SWARM_COMMAND, "agent", "--id", str(aid), "--scenario", str(self.scenario_file),
-            "--port-base", str(self.port_base),
+            "--port-base", str(self.port_base), *mavlink,
             "--stats-file", str(self.logs / f"agent{aid}.json"), *self._signing(aid),
             *self._network(), *self._clock(epoch), *duration), self.agent_nice)
 
@@ -238,12 +275,13 @@ class LaunchPlan:
         return {
             "endpoint": self.endpoint, "epoch": epoch, "time_scale": self.time_scale,
             "port_base": self.port_base, "scenario": scenario, "credentials": cred,
-            "absent": list(self.absent),
+            "absent": list(self.absent), "vehicles": self.vehicles,
             "agent_command": [
                 "swarm", "agent", "--id", "N", "--scenario", scenario, "--port-base",
                 str(self.port_base), "--mode", "client", "--connect", self.endpoint,
-                *(["--credentials", cred, "--signing-key-file",
-                   str(vehicle_key_file(cred, "N"))] if cred else []),
+                *(["--credentials", cred] if cred else []),
+                *(["--signing-key-file", str(vehicle_key_file(cred, "N"))]
+                  if cred and self.vehicles != "px4" else []),
                 "--epoch", repr(epoch), "--time-scale", repr(self.time_scale)],
         }
 
@@ -262,12 +300,24 @@ def takeoff_allowance_s(sc: Scenario) -> float:
 
 def plan_launch(opts: LaunchOptions, sc: Scenario, out_dir: Path, *, router_port: int,
                 port_base: int, credentials: Path | None, cpus: int = 1,
-                agent_duration_s: float | None = None) -> LaunchPlan:
+                agent_duration_s: float | None = None, px4: Path | None = None
+                ) -> LaunchPlan:
     """The plan of a launch of sc (the scenario opts names, as loaded) into out_dir, on
     ports and credentials already chosen (``prepare_launch`` chooses them). Pure: it
-    starts, opens and writes nothing. ConfigError names a bad --absent."""
+    starts, opens and writes nothing. ConfigError names a bad --absent.
+
+    px4: the runnable PX4 SITL build of a `--vehicles px4` launch (``px4_sitl.
+    runnable_copy``); its port base is PX4's own, 14540 + opts.px4_instance, whatever
+    port_base says, and its start-up delay has room for PX4's boot besides the take-off."""
     away = absent_ids(opts.absent, sc.n_agents)
     out_dir = Path(out_dir)
+    extra = {}
+    if opts.vehicles == "px4":
+        if px4 is None:
+            raise ConfigError("--vehicles px4: no PX4 SITL build (--px4 DIR or PX4_SITL_DIR)")
+        plan_instances(sc, opts.px4_instance, out_dir)  # instances beyond PX4's ports: refused
+        port_base = px4_sitl.OFFBOARD_PORT + opts.px4_instance
+        extra = {"px4": Path(px4), "px4_first": opts.px4_instance}
     return LaunchPlan(
         scenario=sc, scenario_file=(out_dir / "scenario.toml").resolve(),
         logs=out_dir / "logs", router_port=router_port, port_base=port_base,
@@ -276,14 +326,16 @@ def plan_launch(opts: LaunchOptions, sc: Scenario, out_dir: Path, *, router_port
         absent=tuple(sorted(away)),
         agent_nice=agent_niceness(sc.n_agents) if opts.agent_nice is None else opts.agent_nice,
         startup_delay_s=(startup_delay_s(sc.n_agents, cpus)
-                         + takeoff_allowance_s(sc) / opts.time_scale),
-        agent_duration_s=agent_duration_s)
+                         + takeoff_allowance_s(sc) / opts.time_scale
+                         + (PX4_BOOT_S if opts.vehicles == "px4" else 0.0)),
+        agent_duration_s=agent_duration_s, **extra)
 
 
 def prepare_launch(opts: LaunchOptions, out_dir: Path) -> LaunchPlan:
     """Load and check the scenario (before anything starts), choose free ports, make
     the credentials (unless insecure) and write the scenario every member reads, then
-    plan the launch."""
+    plan the launch. With PX4 SITL vehicles: find the build (--px4, PX4_SITL_DIR), make
+    its runnable copy and check that no PX4 of the instances' numbers runs already."""
     from swarm.app.credentials import make_swarm_credentials
     from swarm.app.scenarios import load_scenario, scenario_to_toml
     from swarm.runtime.agent_logic import require_flyable
@@ -291,6 +343,13 @@ def prepare_launch(opts: LaunchOptions, out_dir: Path) -> LaunchPlan:
     sc = load_scenario(opts.scenario, agents=opts.agents, duration_s=opts.duration_s)
     require_flyable(sc)
     absent_ids(opts.absent, sc.n_agents)  # a bad --absent before a file is written
+    px4 = None
+    if opts.vehicles == "px4":
+        px4 = px4_sitl.runnable_copy(px4_sitl.find_build(opts.px4))
+        px4_sitl.require_free(plan_instances(sc, opts.px4_instance, Path(out_dir) / "px4"))
+        log.info("PX4 SITL vehicles (%s, instances %d-%d): MAVLink unsigned, as PX4 SITL's "
+                 "default configuration takes it; Zenoh's TLS and ACL as configured", px4,
+                 opts.px4_instance, opts.px4_instance + sc.n_agents - 1)
     out_dir = Path(out_dir)
     (out_dir / "logs").mkdir(parents=True, exist_ok=True)
     if opts.insecure:
@@ -299,9 +358,11 @@ def prepare_launch(opts: LaunchOptions, out_dir: Path) -> LaunchPlan:
         cred = None
     else:
         cred = make_swarm_credentials(sc, out_dir / "credentials")
+    port_base = (px4_sitl.OFFBOARD_PORT + opts.px4_instance if px4 is not None
+                 else opts.port_base or free_udp_base(sc.n_agents))
     plan = plan_launch(opts, sc, out_dir, router_port=opts.router_port or free_tcp_port(),
-                       port_base=opts.port_base or free_udp_base(sc.n_agents),
-                       credentials=cred, cpus=os.cpu_count() or 1)
+                       port_base=port_base, credentials=cred, cpus=os.cpu_count() or 1,
+                       px4=px4)
     # Every member reads the scenario the launcher loaded (resized, durations
     # overridden), so they cannot disagree with it.
     plan.scenario_file.write_text(scenario_to_toml(sc))
@@ -313,12 +374,14 @@ def prepare_launch(opts: LaunchOptions, out_dir: Path) -> LaunchPlan:
 
 def start_members(group: ProcessGroup, members: list[Member | None], env: dict | None = None,
                   stop: threading.Event | None = None) -> None:
-    """Start each member (None: none to start) in group, in order; a set stop ends the
-    start-up before the next one (64 agents take seconds to start)."""
+    """Start each member (None: none to start) in group, in order, with env and its own
+    variables; a set stop ends the start-up before the next one (64 agents take seconds
+    to start)."""
     for member in members:
         if member is not None:
             stop_check(stop, "starting the swarm")
-            group.start(member.name, list(member.args), env, nice=member.nice)
+            group.start(member.name, list(member.args), {**(env or {}), **dict(member.env)},
+                        nice=member.nice, program=member.program)
 
 
 def start_swarm(plan: LaunchPlan, group: ProcessGroup, wire, stop: threading.Event,
@@ -336,6 +399,7 @@ def start_swarm(plan: LaunchPlan, group: ProcessGroup, wire, stop: threading.Eve
     wire.event("start", -plan.startup_delay_s * plan.time_scale,
                scenario_toml=scenario_to_toml(plan.scenario), epoch=epoch,
                time_scale=plan.time_scale, secure=plan.credentials is not None)
+    px4_sitl.fresh_workdirs(plan.px4_instances)  # PX4 keeps its parameters there
     start_members(group, [plan.plume_server(epoch), *plan.vehicle_members(epoch)], env, stop)
     (plan.logs.parent / "launch.json").write_text(
         json.dumps(plan.join_info(epoch), indent=1) + "\n")
@@ -503,7 +567,8 @@ def run_launch(opts: LaunchOptions, out_dir: Path, *, stop_event: threading.Even
                                  stop=stop)
             except SwarmError as err:
                 log.warning("%s; going on", err)
-            print(f"launching {sc.name}: {sc.n_agents} agents + vehicles"
+            vehicles = "PX4 SITL instances" if plan.vehicles == "px4" else "vehicles"
+            print(f"launching {sc.name}: {sc.n_agents} agents + {vehicles}"
                   f"{' + plume server' if sc.mode == 'plume' else ''} + router at "
                   f"{plan.endpoint}; time scale {plan.time_scale:g}; logs in {plan.logs}/",
                   flush=True)
@@ -613,7 +678,8 @@ class LaunchOptions(FrozenConfig):
     out: Path | None = Field(None, description="run directory (default: runs/NAME-launch)",
                              json_schema_extra={"metavar": "DIR"})
     time_scale: float = Field(2.0, gt=0.0, le=1000.0, description="sim seconds per wall "
-                              "second for the simulated vehicles (1.0 is real time)",
+                              "second for the simulated vehicles (1.0 is real time; the "
+                              "default with --vehicles px4, which needs it)",
                               json_schema_extra={"metavar": "X"})
     duration_s: float | None = Field(None, gt=0.0, description="override the scenario's "
                                      "duration, sim s")
@@ -630,10 +696,18 @@ class LaunchOptions(FrozenConfig):
     agents: int | None = Field(None, ge=1, le=255, description="resize the swarm to N agents: "
                                "a random spanning-tree graph from the scenario's seed, starts "
                                "on a disc about the scenario's", json_schema_extra={"metavar": "N"})
-    vehicles: Literal["fleet", "each"] = Field(
+    vehicles: Literal["fleet", "each", "px4"] = Field(
         "fleet", description=f"simulate the vehicles in fleet processes of up to "
-        f"{FLEET_SIZE} (one MAVLink endpoint per vehicle, as today's PX4 SITL instances: "
-        "agents and MAVSDK see no difference), or each in a process of its own")
+        f"{FLEET_SIZE} (one MAVLink endpoint per vehicle, as PX4 SITL instances: "
+        "agents and MAVSDK see no difference), each in a process of its own, or fly real "
+        "PX4 SITL instances (SIH, one per agent, at time scale 1; see --px4)")
+    px4: str | None = Field(
+        None, description="the PX4 SITL build of --vehicles px4, a directory holding bin/px4 "
+        f"and etc/ (default: ${px4_sitl.ENV_VAR})", json_schema_extra={"metavar": "DIR"})
+    px4_instance: int = Field(
+        0, ge=0, lt=px4_sitl.MAX_INSTANCES, description="--vehicles px4: agent k flies PX4 "
+        "instance N = this + k - 1 (ports 14580 + N and 14540 + N); another number keeps "
+        "clear of PX4 instances already running", json_schema_extra={"metavar": "N"})
     agent_nice: int | None = Field(
         None, ge=0, le=19, description="niceness added to each agent process (default: "
         f"{AGENT_NICE} above {NICE_ABOVE_AGENTS} agents, else 0), so that the router, plume "
@@ -647,6 +721,29 @@ class LaunchOptions(FrozenConfig):
         None, pattern=r"^[^\s:]+:[0-9]{1,5}$",
         description="serve the recording's channels live to the Foxglove app over the "
         f"Foxglove WebSocket protocol on HOST:PORT (the flag alone: {FOXGLOVE_DEFAULT})")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _px4_real_time(cls, data):
+        # PX4 SITL flies in real time: time scale 1 unless one was asked for.
+        if isinstance(data, dict) and data.get("vehicles") == "px4":
+            data = {"time_scale": 1.0, **data}
+        return data
+
+    @model_validator(mode="after")
+    def _px4_options(self) -> LaunchOptions:
+        if self.vehicles == "px4":
+            if self.time_scale != 1.0:
+                raise ValueError(
+                    f"time_scale: --vehicles px4 flies PX4 SITL in real time, so the time "
+                    f"scale must be 1 (got {self.time_scale:g}); PX4's PX4_SIM_SPEED_FACTOR "
+                    "could run it faster, not supported yet")
+            if self.port_base is not None:
+                raise ValueError("port_base: PX4 SITL's ports are its own (14540 + N, "
+                                 "14580 + N); choose the instances N with --px4-instance")
+        elif self.px4 is not None or self.px4_instance != 0:
+            raise ValueError("px4: --px4 and --px4-instance are for --vehicles px4 only")
+        return self
 
 
 def build_parser(prog: str = "swarm launch") -> tuple[argparse.ArgumentParser, list]:
@@ -716,6 +813,7 @@ __all__ = [
     "FLEET_SIZE",
     "FOXGLOVE_DEFAULT",
     "NICE_ABOVE_AGENTS",
+    "PX4_BOOT_S",
     "STARTUP_CPU_S",
     "STARTUP_DELAY_S",
     "STARTUP_GRACE_S",
@@ -749,6 +847,7 @@ __all__ = [
     "start_swarm",
     "startup_delay_s",
     "summary_extras",
+    "takeoff_allowance_s",
 ]
 
 
