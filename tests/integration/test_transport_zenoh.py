@@ -367,9 +367,8 @@ def test_a_batched_subscription_delivers_all_in_order_a_few_at_a_time(client_con
             if msg.seq == 7:
                 raise RuntimeError("a recorder's bad moment")
 
+        _heard_by(a, b)
         b.subscribe(b.keys.all_states(), AgentState, on_state, batch_s=0.1)
-        assert a.wait_for_subscribers(a.keys.state(2), DEADLINE_S)
-        time.sleep(0.3)  # a put right after a remote subscribe can be lost (DESIGN 6)
         started = time.monotonic()
         for seq in range(40):
             a.publish_state(make_state(2, seq))
@@ -383,29 +382,48 @@ def test_a_batched_subscription_delivers_all_in_order_a_few_at_a_time(client_con
     assert not any(t.name == "zenoh-drain" for t in threading.enumerate())
 
 
-def _put_until_seen(a: ZenohTransport, b: ZenohTransport, n: int) -> None:
-    """Put states 0..n-1 of agent 2 once b's plain (callback) subscriber is live, and
-    return once it has seen all n: they have reached b's rings too."""
+def _heard_by(a: ZenohTransport, b: ZenohTransport) -> list[int]:
+    """A plain (callback) subscriber of b to agent 2's states, once a's puts reach it.
+
+    A put right after a remote subscribe can be lost, even once a's publisher sees a
+    matching subscriber: a puts warm-up states (seq 10_000 on) until b has heard the
+    last one it put. Then b's session receives agent 2's states, and every subscription
+    b declares afterwards (a ring too) gets all a puts from then on and none of the
+    warm-up ones (a's puts arrive in order). Returns the list the subscriber appends
+    each seq it hears to.
+    """
     seen: list[int] = []
     b.subscribe(b.keys.state(2), AgentState, lambda m: seen.append(m.seq))
     assert a.wait_for_subscribers(a.keys.state(2), DEADLINE_S)
-    time.sleep(0.3)  # a put right after a remote subscribe can be lost (DESIGN 6)
+    deadline = time.monotonic() + DEADLINE_S
+    for seq in itertools.count(10_000):
+        a.publish_state(make_state(2, seq))
+        if wait_until(lambda s=seq: bool(seen) and seen[-1] == s, 0.1):
+            return seen
+        assert time.monotonic() < deadline, f"b heard {seen} of a's warm-up states"
+    raise AssertionError("unreachable")
+
+
+def _put_until_seen(a: ZenohTransport, seen: list[int], n: int) -> None:
+    """Put states 0..n-1 of agent 2 and return once the subscriber of _heard_by (seen)
+    has heard all n: they have reached b's rings too."""
     for seq in range(n):
         a.publish_state(make_state(2, seq))
-    assert wait_until(lambda: len(seen) == n, DEADLINE_S), f"{len(seen)} of {n}"
+    assert wait_until(lambda: seen[-n:] == list(range(n)), DEADLINE_S), f"heard {seen}"
 
 
 def test_closing_a_batched_subscription_delivers_what_its_ring_holds(client_config):
     """States that reached the ring but not yet the drain (its period is 60 s here) are
     delivered when the subscription closes, and when the transport closes: not lost."""
     with ZenohTransport(client_config) as a, ZenohTransport(client_config) as b:
+        seen = _heard_by(a, b)
         got: list[int] = []
         sub = b.subscribe(b.keys.all_states(), AgentState, lambda m: got.append(m.seq),
                           batch_s=60.0)
         at_close: list[int] = []
         b.subscribe(b.keys.all_states(), AgentState, lambda m: at_close.append(m.seq),
                     batch_s=60.0)
-        _put_until_seen(a, b, 5)
+        _put_until_seen(a, seen, 5)
         assert got == [] and at_close == []  # the drain will not run for a minute
         sub.close()
         assert got == list(range(5))
@@ -418,11 +436,12 @@ def test_a_shorter_batch_period_takes_effect_at_once(client_config):
     """A batch_s=0.05 subscription declared after a batch_s=30 one gets its states
     within a second, not after the first one's 30 s period."""
     with ZenohTransport(client_config) as a, ZenohTransport(client_config) as b:
+        seen = _heard_by(a, b)
         slow: list[int] = []
         fast: list[int] = []
         b.subscribe(b.keys.all_states(), AgentState, lambda m: slow.append(m.seq), batch_s=30.0)
         b.subscribe(b.keys.all_states(), AgentState, lambda m: fast.append(m.seq), batch_s=0.05)
-        _put_until_seen(a, b, 3)
+        _put_until_seen(a, seen, 3)
         assert wait_until(lambda: fast == [0, 1, 2], 1.0), fast
 
 
@@ -437,8 +456,9 @@ def test_a_batched_subscription_closed_by_its_own_callback_stops_quietly(client_
             got.append(msg.seq)
             holder["sub"].close()
 
+        seen = _heard_by(a, b)
         holder["sub"] = b.subscribe(b.keys.all_states(), AgentState, on_state, batch_s=0.05)
-        _put_until_seen(a, b, 5)
+        _put_until_seen(a, seen, 5)
         time.sleep(0.3)  # several drain periods
         assert got == [0]
         assert b.dropped == {}
@@ -465,6 +485,7 @@ print("open", flush=True)
 """
 
 
+@pytest.mark.system
 def test_a_script_that_never_closes_its_transport_still_exits(client_config):
     """A transport left open (callback subscribers, whose zenoh threads Python would
     wait for, and a batched one) is closed at exit: the script ends at once, rc 0. Before,

@@ -13,14 +13,14 @@ import os
 import socket
 import subprocess
 import sys
-import time
 
 import pytest
 
 from swarm.net.router import READY_PREFIX
 from swarm.net.zenoh_transport import LEAN_RUNTIME, prefer_lean_runtime
 
-pytestmark = pytest.mark.integration
+# Every test but one starts python processes that open zenoh sessions.
+pytestmark = [pytest.mark.integration, pytest.mark.system]
 
 _THREADS = r"""
 import json, os, socket, time
@@ -92,7 +92,7 @@ def test_prefer_lean_runtime_keeps_a_value_already_set(monkeypatch):
 
 
 _BURST = r"""
-import sys, time
+import sys, threading, time
 import zenoh
 from swarm.net.netconfig import NetworkConfig
 from swarm.net.zenoh_transport import open_session, to_zenoh_config
@@ -100,27 +100,53 @@ from swarm.net.zenoh_transport import open_session, to_zenoh_config
 role, endpoint, n, bursts = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4])
 session = open_session(to_zenoh_config(NetworkConfig(mode="client", connect=[endpoint])),
                        "burst test")
-if role == "sub":
-    got = [0]
-    sub = session.declare_subscriber("burst/**", lambda s: got.__setitem__(0, got[0] + 1))
-    print("ready", flush=True)
+
+
+def until_answered(key):
+    # Put on key ("ping", or "done" after the bursts) until the subscriber answers (a put
+    # right after a remote subscribe can be lost). Once it has, it has also received all
+    # that this session put before (one link, in order).
+    answered = threading.Event()
+    listener = session.declare_subscriber(f"{key}-answer", lambda s: answered.set())
     deadline = time.monotonic() + 30.0
-    while got[0] < n * bursts and time.monotonic() < deadline:
-        time.sleep(0.05)
-    time.sleep(0.5)  # anything beyond the count would show too
-    print(got[0], flush=True)
-else:
-    # As our transport puts: express, dropped rather than blocked under congestion.
-    pubs = [session.declare_publisher(f"burst/{i}/sensor", express=True,
-                                      congestion_control=zenoh.CongestionControl.DROP)
-            for i in range(n)]
-    time.sleep(1.0)
-    for _ in range(bursts):
-        for pub in pubs:
-            pub.put(b"x" * 200)
-        time.sleep(0.25)
-    time.sleep(0.5)
-session.close()
+    while not answered.wait(0.1):
+        if time.monotonic() > deadline:
+            sys.exit(f"the subscriber never answered {key!r}")
+        session.put(key, b"")
+    listener.undeclare()
+
+
+try:
+    if role == "sub":
+        got = [0]
+        done = threading.Event()
+        sub = session.declare_subscriber("burst/**", lambda s: got.__setitem__(0, got[0] + 1))
+        ping = session.declare_subscriber("ping", lambda s: session.put("ping-answer", b""))
+        last = session.declare_subscriber(
+            "done", lambda s: (done.set(), session.put("done-answer", b"")))
+        print("ready", flush=True)
+        if not done.wait(60.0):
+            sys.exit("the publisher never said it was done")
+        print(got[0], flush=True)
+        sys.stdin.read()  # answer each "done" until the test closes stdin: the pub has ended
+    else:
+        # As our transport puts: express, dropped rather than blocked under congestion.
+        pubs = [session.declare_publisher(f"burst/{i}/sensor", express=True,
+                                          congestion_control=zenoh.CongestionControl.DROP)
+                for i in range(n)]
+        deadline = time.monotonic() + 30.0
+        while not all(pub.matching_status.matching for pub in pubs):
+            if time.monotonic() > deadline:
+                sys.exit("the publishers never matched the subscriber")
+            time.sleep(0.01)
+        until_answered("ping")
+        for _ in range(bursts):
+            for pub in pubs:
+                pub.put(b"x" * 200)
+            time.sleep(0.25)
+        until_answered("done")  # the bursts have arrived, or were dropped
+finally:
+    session.close()
 """
 
 
@@ -139,6 +165,7 @@ def test_a_burst_of_express_messages_crosses_a_router_whole():
                                "--listen", endpoint], stdout=subprocess.PIPE,
                               stderr=subprocess.DEVNULL, text=True, env=env,
                               start_new_session=True)
+    sub = None
     try:
         assert router.stdout is not None
         for line in router.stdout:  # it says when it listens
@@ -147,15 +174,18 @@ def test_a_burst_of_express_messages_crosses_a_router_whole():
         else:
             pytest.fail("the router exited before it listened")
         sub = subprocess.Popen([sys.executable, "-c", _BURST, "sub", endpoint, "64", "10"],
-                               stdout=subprocess.PIPE, text=True, env=env)
+                               stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+                               env=env)
         assert sub.stdout is not None
         assert sub.stdout.readline().strip() == "ready"
-        time.sleep(0.5)  # the subscription reaches the router
         subprocess.run([sys.executable, "-c", _BURST, "pub", endpoint, "64", "10"], env=env,
                        timeout=60, check=True)
         received = int(sub.communicate(timeout=60)[0].strip().splitlines()[-1])
         assert received >= 480, f"only {received} of 640 express messages arrived"
     finally:
+        if sub is not None and sub.poll() is None:  # the pub failed: it waits on stdin
+            sub.kill()
+            sub.communicate(timeout=10)
         router.kill()
         router.wait(10)
         if router.stdout is not None:

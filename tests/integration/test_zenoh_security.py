@@ -122,16 +122,27 @@ def test_an_agent_cannot_write_anothers_state_nor_read_a_non_neighbour(secure_ro
         recorder.subscribe(recorder.keys.all_states(), AgentState,
                            lambda m: seen.append((m.agent_id, m.position[0])), maxlen=1)
         a1.subscribe_states([3, 2])  # 3 is its in-neighbour, 2 is not
-        time.sleep(1.0)  # declarations reach the router
-        for k in range(20):
-            a3.publish_state(_state(3, k + 1, 0.1 * k, (3.0, 0.0)))
-            a2.publish_state(_state(2, k + 1, 0.1 * k, (2.0, 0.0)))
+
+        def genuine_heard() -> bool:
+            got = a1.latest_states(now=10.0, staleness_s=100.0)
+            return (3, 3.0) in seen and (2, 2.0) in seen and 3 in got
+
+        # Rounds until the genuine states have reached the recorder and agent 1 (a put
+        # right after a remote subscribe can be lost), at least 20 of them.
+        deadline = time.monotonic() + 10.0
+        for k in range(1000):
+            a3.publish_state(_state(3, k + 1, 0.01 * k, (3.0, 0.0)))
+            a2.publish_state(_state(2, k + 1, 0.01 * k, (2.0, 0.0)))
             # Agent 2 forges agent 3's state (matching sender id): the router denies it.
-            a2._raw_put(a2.keys.state(3), _encode(_state(3, 10**12, 0.1 * k, (-99.0, 0.0))))
+            a2._raw_put(a2.keys.state(3), _encode(_state(3, 10**12, 0.01 * k, (-99.0, 0.0))))
+            if k >= 20 and genuine_heard():
+                break
+            assert time.monotonic() < deadline, f"the recorder heard {set(seen)}"
             time.sleep(0.02)
-        assert wait_until(lambda: any(i == 3 for i, _ in seen), 5.0), "no real state arrived"
-        time.sleep(0.5)
-        assert (3, 3.0) in seen and (2, 2.0) in seen
+        # A last genuine state of agent 2, put after every forgery on the same session:
+        # once the recorder has it, any forgery the router let through has arrived too.
+        a2.publish_state(_state(2, 5000, 0.01 * k, (2.5, 0.0)))
+        assert wait_until(lambda: (2, 2.5) in seen, 5.0), "agent 2's last state never arrived"
         assert not any(x == -99.0 for _, x in seen), "the forged state reached the recorder"
         heard = a1.latest_states(now=10.0, staleness_s=100.0)
         assert set(heard) == {3} and heard[3].position[0] == 3.0, heard
