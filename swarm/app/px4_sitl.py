@@ -130,7 +130,7 @@ def patch_offboard_ports(rc_text: str, name: str = str(MAVLINK_RC)) -> str:
     14549 replaced by a comment, so that instance i sends to 14540 + i. Text without that
     port is returned as it is; ConfigError (naming the file) if it names 14549 in a line
     this does not recognise."""
-    if "14549" not in rc_text:
+    if "14549" not in rc_text.replace(_PATCH_COMMENT, ""):  # none, or patched already
         return rc_text
     patched, count = _SHARED_PORT_LINE.subn(_PATCH_COMMENT, rc_text)
     if count == 0 or "14549" in patched.replace(_PATCH_COMMENT, ""):
