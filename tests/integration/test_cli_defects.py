@@ -76,3 +76,12 @@ def test_a_reader_that_goes_away_ends_the_command_quietly_as_sigpipe_would():
         os.close(write_end)
     assert "Traceback" not in run.stderr and "BrokenPipeError" not in run.stderr, run.stderr
     assert run.returncode == 141, (run.returncode, run.stderr)
+
+
+def test_version_is_the_installed_distributions():
+    import swarm as package
+
+    run = swarm("--version", timeout=60.0)
+    assert run.returncode == 0
+    assert run.stdout.strip() == f"swarm {package.__version__}"
+    assert package.__version__ != "0+unknown"

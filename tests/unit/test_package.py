@@ -2,29 +2,27 @@
 
 import importlib
 import pkgutil
-import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import grimp
 import pytest
 
-import swarm
 from swarm.cli import PROCESS_COMMANDS, build_parser, process_command
 
 ROOT = Path(__file__).resolve().parents[2]
 PACKAGES = ("swarm", "agents", "plume_server")
 
 
-def test_import_linter_contracts_hold():
+def test_import_linter_contracts_hold(capsys):
     # The layers (pyproject.toml [tool.importlinter]): core pure, no upward import,
-    # the library independent of agents/ and plume_server/.
-    exe = shutil.which("lint-imports")
-    assert exe is not None, "import-linter is a test dependency (pip install -e '.[test]')"
-    run = subprocess.run([exe, "--no-cache"], cwd=ROOT, capture_output=True, text=True)
-    assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-2000:]
-    assert "0 broken" in run.stdout
+    # the library independent of agents/ and plume_server/. In this process, as
+    # `lint-imports --no-cache` would check them (a unit test starts no process).
+    from importlinter.cli import lint_imports
+
+    code = lint_imports(config_filename=str(ROOT / "pyproject.toml"), no_cache=True)
+    out = capsys.readouterr().out
+    assert code == 0, out[-3000:]
+    assert "0 broken" in out
 
 
 def _cycle(graph) -> list[str] | None:
@@ -104,11 +102,3 @@ def test_every_subcommand_is_listed_and_each_process_command_is_installed():
     for name in PROCESS_COMMANDS:
         assert callable(process_command(name)), f"no entry point for `swarm {name}`"
     assert process_command("no-such-command") is None
-
-
-def test_version_is_the_installed_distributions():
-    run = subprocess.run([sys.executable, "-m", "swarm", "--version"], capture_output=True,
-                         text=True, timeout=60)
-    assert run.returncode == 0
-    assert run.stdout.strip() == f"swarm {swarm.__version__}"
-    assert swarm.__version__ != "0+unknown"
