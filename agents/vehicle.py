@@ -63,9 +63,11 @@ def build_parser() -> tuple[argparse.ArgumentParser, list[shell.OptionSpec]]:
     p = shell.OneLineParser(
         prog="swarm vehicle",
         description=(
-            "Simulated PX4-like quadrotor: a MAVLink 2 UDP endpoint flown by "
-            "SET_POSITION_TARGET_LOCAL_NED velocity setpoints in OFFBOARD mode, at a fixed "
-            "altitude, with the paper's 2-D dynamics. System id = --id, component 1. "
+            "Simulated PX4-like quadrotor: a MAVLink 2 UDP endpoint that boots on the ground "
+            "at --start, is ready to arm after --ready-after, takes off, lands and returns "
+            "to launch on PX4's commands and flies SET_POSITION_TARGET_LOCAL_NED setpoints "
+            "in OFFBOARD mode, with the paper's 2-D dynamics on the horizontal plane. "
+            "System id = --id, component 1. "
             "Ports follow PX4 SITL: instance i listens on PORT_BASE+40+i and sends to "
             "PORT_BASE+i (14580+i / 14540+i); it also answers any peer that sends it valid "
             "MAVLink. Times are sim seconds on the shared clock. SIGINT/SIGTERM stop it "

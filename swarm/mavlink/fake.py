@@ -24,7 +24,9 @@ class InMemoryVehicleLink(_LinkBase):
     The vehicle is ``swarm.mavlink.vehicle.VehicleEndpoint``: the UDP
     vehicle's state machine and dynamics, fed the very bytes the link packs. Sim
     time starts at t0 and advances only through step(dt) / advance_to(t) or while a
-    call waits (a wait of 1 s is 1 s of sim time). `vehicle_model` exposes the
+    call waits (a wait of 1 s is 1 s of sim time). The vehicle boots on the ground at
+    `start` (world frame), ready to arm after ready_after_s (default 0 here, so a test
+    need not wait out PX4's estimator; pass 4.0 for the real vehicle's). `vehicle_model` exposes the
     simulated truth for assertions. Not thread-safe beyond the base's locking:
     drive it from one thread.
     """
@@ -36,7 +38,8 @@ class InMemoryVehicleLink(_LinkBase):
         start: tuple[float, float] = (0.0, 0.0),
         dynamics: Any = None,
         t0: float = 0.0,
-        altitude_m: float = 10.0,
+        ready_after_s: float = 0.0,
+        origin: tuple[float, float, float] | None = None,
         offboard_loss_timeout_s: float = 1.0,
         physics_hz: float = 200.0,
         position_hz: float = 50.0,
@@ -62,7 +65,7 @@ class InMemoryVehicleLink(_LinkBase):
         self._vehicle_options: dict[str, Any] = {
             "agent_id": self.agent_id,
             "start": tuple(start),
-            "altitude_m": altitude_m,
+            "ready_after_s": ready_after_s,
             "offboard_loss_timeout_s": offboard_loss_timeout_s,
             "physics_hz": physics_hz,
             "hold_gain": hold_gain,
@@ -71,6 +74,8 @@ class InMemoryVehicleLink(_LinkBase):
         }
         if dynamics is not None:
             self._vehicle_options["dynamics"] = dynamics
+        if origin is not None:
+            self._vehicle_options["origin"] = tuple(origin)
         self._endpoint: Any = None
 
     def open(self) -> InMemoryVehicleLink:

@@ -2,7 +2,16 @@
 
 A `FleetPhysics` holds one row per vehicle: position, actuated and ground
 velocity, and the few fields of the PX4 state machine the physics reads at
-each step (armed, offboard, setpoint, hold point, envelope). Each step is a
+each step (armed, offboard, setpoint, hold point, envelope).
+
+Horizontal positions are in the swarm's world frame (the paper's 2-D dynamics,
+drift and disturbance are evaluated there); the vertical axis is NED down, the
+ground at z = 0 (never below), flown as PX4's position controller does: a
+P-loop on an altitude target (MPC_Z_P = 1) or a vertical velocity setpoint,
+clamped to the row's climb / descent limits (the climb limit ramped over
+MPC_TKO_RAMP_T after leaving the ground), tracked with a first-order lag and
+PX4's vertical acceleration limits. On the ground the horizontal dynamics do
+not run: the vehicle sits where it landed until it is airborne. Each step is a
 handful of numpy operations over all rows, so a process with 64 vehicles pays
 about what a process with one pays (profiled: a lone vehicle spent 84 % of its
 CPU in per-step scalar numpy and two Fresnel calls). The time-only terms of the
@@ -29,6 +38,8 @@ from swarm.core.errors import ConfigError
 log = logging.getLogger("swarm.vehicle")
 
 MAX_CATCHUP_S = 5.0  # sim seconds of physics replayed after a stall, at most
+Z_P = 1.0  # PX4 MPC_Z_P, 1/s: vertical velocity per metre of altitude error
+TAU_Z_S = 0.5  # s: how fast the vertical velocity follows its command (PX4 SIH, measured)
 
 
 class PhysicsOwner(Protocol):
@@ -51,12 +62,24 @@ class FleetPhysics:
     Arrays (N rows): x, v, ground_v (N, 2) m and m/s NED north/east; armed,
     offboard (N,) bool; setpoint, hold (N, 2); hold_gain 1/s, max_xy_velocity
     m/s, max_accel m/s^2 (inf = none), loss_timeout s, last_setpoint_t s (N,);
-    yaw, yaw_rate, yaw_setpoint (NaN = none), yaw_rate_setpoint (N,) rad, rad/s.
+    yaw, yaw_rate, yaw_setpoint (NaN = none), yaw_rate_setpoint (N,) rad, rad/s;
+    pos_target (N, 2) m, NaN = that row flies its velocity setpoint; hold_speed m/s, the
+    hold law's speed limit.
+    Vertical (N,), NED down, m and m/s: z (0 = the ground, never > 0), vz; z_target
+    (NaN = fly vz_setpoint); up_limit, dn_limit m/s (climb and descent speed limits,
+    positive); acc_up, acc_dn m/s^2; ramp_s s (MPC_TKO_RAMP_T), ramp_elapsed s (time
+    since the climb from the ground began); land_alt1 / land_alt2 m (inf: not landing)
+    and land_fast m/s: a landing descends at land_fast above land_alt1, at vz_setpoint
+    below land_alt2, linear between; touchdown_t s, when the row last reached the
+    ground (NaN while airborne).
     """
 
     _FLOAT_ROWS = ("hold_gain", "max_xy_velocity", "max_accel", "loss_timeout",
-                   "last_setpoint_t", "yaw", "yaw_rate", "yaw_setpoint", "yaw_rate_setpoint")
-    _PAIR_ROWS = ("x", "v", "ground_v", "setpoint", "hold")
+                   "last_setpoint_t", "yaw", "yaw_rate", "yaw_setpoint", "yaw_rate_setpoint",
+                   "hold_speed", "z", "vz", "z_target", "vz_setpoint", "up_limit",
+                   "dn_limit", "acc_up", "acc_dn", "ramp_s", "ramp_elapsed", "land_alt1",
+                   "land_alt2", "land_fast", "touchdown_t")
+    _PAIR_ROWS = ("x", "v", "ground_v", "setpoint", "hold", "pos_target")
 
     def __init__(self, dynamics_config: DynamicsConfig, physics_hz: float, t0: float) -> None:
         # Acceleration limits are per row (max_accel): the shared dynamics carries none.
@@ -113,6 +136,14 @@ class FleetPhysics:
         self.loss_timeout[row] = loss_timeout
         self.last_setpoint_t[row] = -np.inf
         self.yaw_setpoint[row] = np.nan
+        self.pos_target[row] = np.nan
+        self.hold_speed[row] = max_xy_velocity
+        self.z_target[row] = np.nan
+        self.up_limit[row], self.dn_limit[row] = 3.0, 1.5  # PX4 MPC_Z_VEL_MAX_UP / _DN
+        self.acc_up[row], self.acc_dn[row] = 4.0, 3.0  # PX4 MPC_ACC_UP_MAX / _DOWN_MAX
+        self.ramp_s[row] = 3.0  # PX4 MPC_TKO_RAMP_T
+        self.land_alt1[row] = self.land_alt2[row] = np.inf
+        self.touchdown_t[row] = self.t0  # boots on the ground
         return row
 
     def advance(self, now: float) -> None:
@@ -158,16 +189,16 @@ class FleetPhysics:
         self.last_setpoint_t += sim_s
 
     def _idle_steps(self, pending: int) -> None:
-        """Nobody armed: time passes, nothing moves (offboard loss is still PX4's rule)."""
-        for _ in range(pending):
-            self._apply_offboard_loss(self.t)
-            self.steps += 1
+        """Nobody armed: time passes, nothing moves (a disarmed PX4 in OFFBOARD without
+        setpoints stays in OFFBOARD: its offboard-loss failsafe needs it armed)."""
+        self.steps += pending
         self.v[:] = 0.0
         self.ground_v[:] = 0.0
+        self.vz[:] = 0.0
 
     def _apply_offboard_loss(self, ts: float) -> None:
-        """PX4's COM_OF_LOSS_T at sim time ts: rows in OFFBOARD whose setpoints stopped."""
-        lost = self.offboard & (ts - self.last_setpoint_t > self.loss_timeout)
+        """PX4's COM_OF_LOSS_T at sim time ts: armed rows in OFFBOARD whose setpoints stopped."""
+        lost = self.offboard & self.armed & (ts - self.last_setpoint_t > self.loss_timeout)
         for row in np.flatnonzero(lost):
             self.owners[row]._offboard_lost(ts)
 
@@ -178,22 +209,63 @@ class FleetPhysics:
         self._all_armed = np.count_nonzero(self.armed) == n
         self._all_offboard = np.count_nonzero(self.offboard) == n
         self._accel_limited = bool(np.count_nonzero(np.isfinite(self.max_accel)))
-        if np.count_nonzero(self.offboard):
+        self._any_pos_target = bool(np.count_nonzero(~np.isnan(self.pos_target)))
+        flying = self.offboard & self.armed
+        if np.count_nonzero(flying):
             self._next_loss = float(np.min(np.where(
-                self.offboard, self.last_setpoint_t + self.loss_timeout, np.inf)))
+                flying, self.last_setpoint_t + self.loss_timeout, np.inf)))
         else:
             self._next_loss = math.inf
 
     def _commands(self) -> np.ndarray:
-        """(N, 2) velocity each row flies: its setpoint in OFFBOARD, else the hold law."""
-        if self._all_offboard:
+        """(N, 2) velocity each row flies: in OFFBOARD its velocity setpoint plus, on an
+        axis given a position, the P-law toward it (PX4 offboard: per axis, a position
+        where given, else a velocity); else the hold law toward the hold point."""
+        if self._all_offboard and not self._any_pos_target:
             return self.setpoint
-        hold_u = self.hold_gain[:, None] * (self.hold - self.x)
-        speed = np.hypot(hold_u[:, 0], hold_u[:, 1])
-        scale = np.minimum(1.0, self.max_xy_velocity / np.maximum(speed, 1e-300))
-        return np.where(self.offboard[:, None], self.setpoint, hold_u * scale[:, None])
+        offboard_u = self.setpoint
+        if self._any_pos_target:
+            to_target = self.hold_gain[:, None] * (self.pos_target - self.x)
+            offboard_u = self.setpoint + np.where(np.isnan(to_target), 0.0, to_target)
+            offboard_u = _limit(offboard_u, self.max_xy_velocity)
+        if self._all_offboard:
+            return offboard_u
+        hold_u = _limit(self.hold_gain[:, None] * (self.hold - self.x), self.hold_speed)
+        return np.where(self.offboard[:, None], offboard_u, hold_u)
+
+    def _vertical(self, ts: float) -> None:
+        """One step of the vertical axis of every armed row (see the class docstring)."""
+        dt, z = self.dt, self.z
+        vz_sp = self.vz_setpoint
+        landing = np.isfinite(self.land_alt2)
+        if np.count_nonzero(landing):
+            alt = -z
+            span = np.maximum(self.land_alt1 - self.land_alt2, 1e-9)
+            frac = np.clip((alt - self.land_alt2) / span, 0.0, 1.0)
+            vz_sp = np.where(landing, vz_sp + (self.land_fast - vz_sp) * frac, vz_sp)
+        target = self.z_target
+        command = np.where(np.isnan(target), vz_sp, Z_P * (target - z))
+        ramp = np.minimum(1.0, (self.ramp_elapsed + dt) / np.maximum(self.ramp_s, dt))
+        command = np.clip(command, -self.up_limit * ramp, self.dn_limit)
+        change = np.clip((command - self.vz) * (dt / TAU_Z_S), -self.acc_up * dt,
+                         self.acc_dn * dt)
+        vz_next = self.vz + change
+        z_next = z + vz_next * dt
+        on_ground = z_next >= 0.0
+        z_next = np.where(on_ground, 0.0, z_next)
+        vz_next = np.where(on_ground & (vz_next > 0.0), 0.0, vz_next)
+        armed = self.armed
+        arrived = on_ground & ((z < 0.0) | np.isnan(self.touchdown_t))
+        self.touchdown_t[:] = np.where(on_ground, np.where(arrived, ts + dt, self.touchdown_t),
+                                       np.nan)
+        self.ramp_elapsed[:] = np.where(armed & ~(on_ground & (command >= 0.0)),
+                                        self.ramp_elapsed + dt, 0.0)
+        self.z[:] = np.where(armed, z_next, z)
+        self.vz[:] = np.where(armed, vz_next, 0.0)
 
     def _step(self, ts: float, time_increment: float) -> None:
+        airborne = self.z < 0.0  # the horizontal dynamics run only off the ground
+        self._vertical(ts)
         x_next, v_next = dynamics.step(
             self.dynamics, self.x, self.v, self._commands(), ts, self.dt,
             max_accel=self.max_accel[:, None] if self._accel_limited else None,
@@ -206,12 +278,13 @@ class FleetPhysics:
                 self.owners[row].counters["physics_nonfinite"] += 1
             x_next[~finite] = self.x[~finite]
             v_next[~finite] = 0.0
-        if self._all_armed:
+        moving_rows = self.armed & airborne
+        if np.count_nonzero(moving_rows) == len(self.owners):
             self.ground_v[:] = (x_next - self.x) / self.dt
             self.v[:] = v_next
             self.x[:] = x_next
             return
-        moving = self.armed[:, None]
+        moving = moving_rows[:, None]
         self.ground_v[:] = np.where(moving, (x_next - self.x) / self.dt, 0.0)
         self.v[:] = np.where(moving, v_next, 0.0)
         self.x[:] = np.where(moving, x_next, self.x)
@@ -230,6 +303,12 @@ class FleetPhysics:
         flying_offboard = self.offboard & self.armed
         rate = np.where(flying_offboard, np.where(has_setpoint, 0.0, self.yaw_rate_setpoint), 0.0)
         self.yaw_rate[:] = np.where(armed_any, rate, self.yaw_rate)
+
+
+def _limit(u: np.ndarray, speed: np.ndarray) -> np.ndarray:
+    """(N, 2) velocities scaled down to norm speed (N,) each, keeping their direction."""
+    norm = np.hypot(u[:, 0], u[:, 1])
+    return u * np.minimum(1.0, speed / np.maximum(norm, 1e-300))[:, None]
 
 
 class Row:
@@ -264,4 +343,4 @@ class Row:
             values[model._row] = value
 
 
-__all__ = ["MAX_CATCHUP_S", "FleetPhysics", "PhysicsOwner", "Row", "wrap_pi"]
+__all__ = ["MAX_CATCHUP_S", "TAU_Z_S", "Z_P", "FleetPhysics", "PhysicsOwner", "Row", "wrap_pi"]

@@ -23,18 +23,48 @@ listens on udp 14580 + i and sends to 14540 + i, where the offboard program
 also answers whoever sends it valid MAVLink, so a ground station that connects
 to the listen port is served too.
 
-Behaviour that mirrors PX4 (and where it is simpler):
-- boots in POSCTL, disarmed; arming is always accepted (there are no pre-arm
-  checks) and the vehicle is "in the air" at the fixed altitude as soon as armed;
+Behaviour that mirrors PX4 (measured against PX4 SITL with its SIH simulator;
+docs/architecture.md, "MAVLink facts the code relies on"), and where it is simpler:
+- boots landed at ground level, disarmed, in AUTO.LOITER: EXTENDED_SYS_STATE
+  ON_GROUND, LOCAL_POSITION_NED (0, 0, 0) (its local frame starts where it boots,
+  `start` in the swarm's world frame), GLOBAL_POSITION_INT relative_alt 0;
+- ready `ready_after_s` after boot: before it SYS_STATUS health lacks
+  MAV_SYS_STATUS_PREARM_CHECK and an arm is TEMPORARILY_REJECTED with PX4's
+  "Arming denied: Resolve system health failures first"; so is an arm in a mode that
+  needs RC (POSCTL, ALTCTL, STABILIZED, MANUAL) or in OFFBOARD without a setpoint
+  stream; HOME_POSITION (the boot point) at readiness, every 2 s and on request;
+- flies 3-D: the paper's 2-D dynamics, drift and disturbance on the horizontal plane at
+  the vehicle's world position; the vertical axis with PX4's limits (MPC_Z_VEL_MAX_UP /
+  _DN, MPC_ACC_UP_MAX / _DOWN_MAX, the take-off ramp MPC_TKO_RAMP_T), the ground at
+  z = 0; on the ground the horizontal dynamics do not run;
+- OFFBOARD setpoints by type_mask as PX4's offboard flies them: per axis a position
+  where given (MAV_FRAME_LOCAL_NED, the vehicle's local frame), else a velocity; e.g.
+  3527 velocity, 3555 velocity north/east with an altitude, 3576 position;
+- MAV_CMD_NAV_TAKEOFF (AUTO.TAKEOFF: up at MPC_TKO_SPEED to param7 AMSL, or NaN:
+  MIS_TAKEOFF_ALT above home, then AUTO.LOITER there), MAV_CMD_NAV_LAND (AUTO.LAND:
+  MPC_Z_V_AUTO_DN above MPC_LAND_ALT1 slowing to MPC_LAND_SPEED below MPC_LAND_ALT2),
+  MAV_CMD_NAV_RETURN_TO_LAUNCH (AUTO.RTL: within RTL_MIN_DIST of home it lands there at
+  once; else it climbs to RTL_RETURN_ALT, flies home at MPC_XY_CRUISE, then lands);
+  DO_SET_MODE to those modes too; take-off and landing detection (STATUSTEXT as PX4);
+- auto-disarm COM_DISARM_LAND after landing ("Disarmed by landing") and
+  COM_DISARM_PRFLT after arming without taking off ("Disarmed by auto preflight
+  disarming"); a disarm in the air is denied unless forced;
 - OFFBOARD is refused (TEMPORARILY_REJECTED) unless a valid setpoint arrived in
   the last 0.5 s (a > 2 Hz stream); it can be entered armed or disarmed;
-- in OFFBOARD, COM_OF_LOSS_T (default 1 s) without a setpoint switches to
-  AUTO.LOITER, with a heartbeat and a STATUSTEXT at once;
-- hold modes (POSCTL, AUTO.LOITER) command v = hold_gain * (hold point - x),
-  i.e. zero velocity at the hold point; hold_gain 0 is a literal zero command,
-  under which the paper's drift and disturbance would carry the vehicle away;
-- disarmed, the vehicle sits still (physics does not run);
-- only horizontal velocity is flown; vz, positions and accelerations are ignored.
+- armed in OFFBOARD, COM_OF_LOSS_T (default 1 s) without a setpoint is PX4's failsafe
+  "Failsafe activated" and the COM_OBL_RC_ACT action: 0 (PX4's default, Position mode,
+  which without RC falls back to Return) or 3 AUTO.RTL, 4 AUTO.LAND, 5 AUTO.LOITER
+  (hold); after a failsafe's landing and disarm the mode returns to the one chosen
+  before it, as PX4's does;
+- hold modes (AUTO.LOITER, the RC modes in the air) command v = hold_gain * (hold
+  point - x), i.e. zero velocity at the hold point, and hold their altitude; hold_gain 0
+  is a literal zero command, under which the paper's drift and disturbance would carry
+  the vehicle away;
+- parameters (PARAM_REQUEST_READ / _LIST, PARAM_SET -> PARAM_VALUE) under PX4's names
+  and types (`PARAMETERS`); disarmed, the vehicle sits still.
+Simpler than PX4: no estimator noise (positions are the truth), landing detection is
+a fixed time on the ground (LAND_DETECT_S), and the RC modes are held, not failsafed,
+in the air.
 """
 
 from __future__ import annotations
@@ -42,6 +72,7 @@ from __future__ import annotations
 import logging
 import math
 import re
+import struct
 from collections import Counter
 from struct import error as struct_error
 from typing import Any, NamedTuple
@@ -50,7 +81,8 @@ import numpy as np
 from pydantic import Field, field_validator, model_validator
 from pymavlink.dialects.v20 import common as mavlink
 
-from swarm.core.config import DynamicsConfig, FrozenConfig
+from swarm.core import geodesy
+from swarm.core.config import DEFAULT_WORLD_ORIGIN, DynamicsConfig, FrozenConfig
 from swarm.core.schedule import tick_phase
 from swarm.mavlink.codec import (
     decode_datagram,
@@ -63,7 +95,10 @@ from swarm.mavlink.keys import SigningState, default_state_path
 from swarm.mavlink.physics import FleetPhysics, Row
 from swarm.mavlink.px4 import (
     DEFAULT_PORT_BASE,
+    PX4_AUTO_LAND,
     PX4_AUTO_LOITER,
+    PX4_AUTO_RTL,
+    PX4_AUTO_TAKEOFF,
     PX4_OFFBOARD,
     PX4_POSCTL,
     Px4Mode,
@@ -92,13 +127,27 @@ _YAW_RATE_IGNORE = mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
 _WORLD_FRAMES = {mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_OFFSET_NED}
 _BODY_FRAMES = {mavlink.MAV_FRAME_BODY_NED, mavlink.MAV_FRAME_BODY_OFFSET_NED}
 
-_SUPPORTED_MODES = (PX4_POSCTL, PX4_AUTO_LOITER, PX4_OFFBOARD)
-_HOLD_MODES = (PX4_POSCTL, PX4_AUTO_LOITER)
+PX4_ALTCTL = Px4Mode(2)
+PX4_MANUAL = Px4Mode(1)
+PX4_STABILIZED = Px4Mode(7)
+#: Modes that need RC or MANUAL_CONTROL: PX4 selects them disarmed but refuses to arm.
+RC_MODES = (PX4_POSCTL, PX4_ALTCTL, PX4_MANUAL, PX4_STABILIZED)
+_SUPPORTED_MODES = (*RC_MODES, PX4_AUTO_LOITER, PX4_OFFBOARD, PX4_AUTO_TAKEOFF,
+                    PX4_AUTO_LAND, PX4_AUTO_RTL)
+_HOLD_MODES = (*RC_MODES, PX4_AUTO_LOITER)
+
+# PX4's words (its STATUSTEXTs, without the TAB PX4 ends them with).
+ARM_DENIED_TEXT = "Arming denied: Resolve system health failures first"
+NOT_READY_TEXT = "Preflight Fail: heading estimate not stable"
+
+TAKEOFF_DETECT_M = 0.3  # m above the ground at which PX4 reported "Takeoff detected"
+LAND_DETECT_S = 1.5  # s on the ground before "Landing detected" (PX4's land detector)
+ALT_ACCEPT_M = 0.8  # PX4 NAV_MC_ALT_RAD: a take-off or climb is done this close, m
 
 # Capabilities the simulated vehicle really has (MAV_PROTOCOL_CAPABILITY in standard.xml).
 CAPABILITIES = (
     mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-    | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+    | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
     | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
     | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
 )
@@ -112,20 +161,20 @@ STREAM_IDS = {
     "sys_status_hz": mavlink.MAVLINK_MSG_ID_SYS_STATUS,
     "extended_sys_state_hz": mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
     "global_position_hz": mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+    "home_position_hz": mavlink.MAVLINK_MSG_ID_HOME_POSITION,
 }
 HEARTBEAT_PERIOD_S = 1.0
-_EARTH_RADIUS_M = 6_378_137.0
 PEER_TIMEOUT_S = 10.0  # wall seconds a ground station stays served after its last message
 STREAM_SPREAD_S = 0.1
 """Vehicles' telemetry offsets spread over this much (s); see VehicleModel._spread."""
 _MAX_INTERVAL_US = 2**31 - 1  # MESSAGE_INTERVAL.interval_us is an int32
-_MAX_LOSS_TIMEOUT_S = 60.0  # PX4's upper bound on COM_OF_LOSS_T
 MAX_PEERS = 8  # bound on reply destinations, so spoofed sources cannot amplify traffic
 _MIN_INTERVAL_S = 0.02  # SET_MESSAGE_INTERVAL floor: no stream faster than 50 Hz
 _ABSURD_VELOCITY = 1000.0  # m/s: a setpoint beyond this is an error, not a fast request
 _MAX_YAW_RATE = math.radians(400.0)  # rad/s: yaw-rate setpoints are clamped to this
 _FLOAT32_MAX = 3.4028234663852886e38
-_MAX_ENVELOPE = 100.0  # upper bound on MPC_XY_VEL_MAX and MPC_ACC_HOR, SI units
+_ABSURD_DISTANCE = 1e6  # m: a position setpoint beyond this is an error
+_MAX_ALTITUDE = 500.0  # m above home a take-off may ask for
 
 
 # --------------------------------------------------------------------------- pure helpers
@@ -143,12 +192,34 @@ def velocity_setpoint_accepted(type_mask: int) -> bool:
     ) == 0
 
 
+def setpoint_axes(type_mask: int) -> tuple[bool, bool, bool, bool] | None:
+    """What a SET_POSITION_TARGET type_mask gives, as PX4's offboard reads it:
+    (position xy, velocity xy, position z, velocity z), or None if it gives the
+    horizontal axes neither a position (x and y) nor a velocity (vx and vy).
+
+    Per axis a position where given, else a velocity (both: the velocity is a feed
+    forward); neither z nor vz: vz = 0. 3527 gives velocities, 3555 velocity xy and
+    position z, 3576 positions; the yaw, yaw-rate and acceleration bits may be either way.
+    """
+    m = mavlink
+    pos_xy = not type_mask & (m.POSITION_TARGET_TYPEMASK_X_IGNORE
+                              | m.POSITION_TARGET_TYPEMASK_Y_IGNORE)
+    vel_xy = not type_mask & _VELOCITY_XY_IGNORE
+    if not (pos_xy or vel_xy):
+        return None
+    pos_z = not type_mask & m.POSITION_TARGET_TYPEMASK_Z_IGNORE
+    vel_z = not type_mask & m.POSITION_TARGET_TYPEMASK_VZ_IGNORE
+    return pos_xy, vel_xy, pos_z, vel_z
+
+
 def base_mode_flags(mode: Px4Mode, armed: bool) -> int:
-    """HEARTBEAT.base_mode as PX4 reports it: custom-mode flag always, SAFETY_ARMED when armed."""
+    """HEARTBEAT.base_mode as PX4 reports it: CUSTOM_MODE and STABILIZE always, MANUAL_INPUT
+    in the RC modes, AUTO and GUIDED in the AUTO modes (not in OFFBOARD), SAFETY_ARMED
+    when armed (measured: POSCTL 81, AUTO.LOITER 29, OFFBOARD 17; armed + 128)."""
     flags = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
-    if mode.main == PX4_POSCTL.main:
+    if mode in RC_MODES:
         flags |= mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
-    else:
+    elif mode.main == PX4_AUTO_LOITER.main:
         flags |= mavlink.MAV_MODE_FLAG_AUTO_ENABLED | mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
     if armed:
         flags |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
@@ -196,6 +267,68 @@ def _text(s: str, size: int) -> bytes:
     return s.encode("ascii", "replace")[:size]
 
 
+# --------------------------------------------------------------------------- parameters
+
+
+#: COM_OBL_RC_ACT values the vehicle flies, and the mode each switches to.
+OFFBOARD_LOSS_ACTIONS = {0: PX4_AUTO_RTL, 3: PX4_AUTO_RTL, 4: PX4_AUTO_LAND, 5: PX4_AUTO_LOITER}
+
+
+class Param(NamedTuple):
+    """One PX4 parameter the vehicle has: its PX4 name, default (PX4's, measured), the
+    range PARAM_SET may set (inclusive), and whether it is an INT32 (else REAL32)."""
+
+    name: str
+    default: float
+    lo: float
+    hi: float
+    integer: bool = False
+
+
+#: The parameters, in PARAM_VALUE index order; defaults are PX4 SITL's, SI units.
+PARAMETERS = (
+    Param("COM_OF_LOSS_T", 1.0, 1e-3, 60.0),  # s of OFFBOARD silence before the failsafe
+    Param("MPC_XY_VEL_MAX", 12.0, 1e-3, 100.0),  # m/s, horizontal speed limit
+    Param("MPC_ACC_HOR", 0.0, 1e-3, 100.0),  # m/s^2, horizontal; 0 here = none (the paper's)
+    Param("COM_OBL_RC_ACT", 0, 0, 5, True),  # offboard-loss action (OFFBOARD_LOSS_ACTIONS)
+    Param("MPC_Z_VEL_MAX_UP", 3.0, 0.1, 20.0),  # m/s, climb limit
+    Param("MPC_Z_VEL_MAX_DN", 1.5, 0.1, 20.0),  # m/s, descent limit
+    Param("MPC_Z_V_AUTO_UP", 3.0, 0.1, 20.0),  # m/s, climb of the AUTO modes (RTL)
+    Param("MPC_Z_V_AUTO_DN", 1.5, 0.1, 20.0),  # m/s, descent of the AUTO modes, landing high
+    Param("MPC_ACC_UP_MAX", 4.0, 0.1, 50.0),  # m/s^2
+    Param("MPC_ACC_DOWN_MAX", 3.0, 0.1, 50.0),  # m/s^2
+    Param("MPC_TKO_SPEED", 1.5, 0.1, 20.0),  # m/s, take-off climb
+    Param("MPC_TKO_RAMP_T", 3.0, 0.0, 10.0),  # s, climb limit ramp after leaving the ground
+    Param("MPC_LAND_SPEED", 0.7, 0.1, 10.0),  # m/s, landing descent below MPC_LAND_ALT2
+    Param("MPC_LAND_ALT1", 10.0, 0.0, 500.0),  # m, above it a landing descends at _Z_V_AUTO_DN
+    Param("MPC_LAND_ALT2", 5.0, 0.0, 500.0),  # m, below it at MPC_LAND_SPEED
+    Param("MPC_XY_CRUISE", 5.0, 0.1, 100.0),  # m/s, horizontal speed of the AUTO modes
+    Param("MIS_TAKEOFF_ALT", 2.5, 0.0, 500.0),  # m above home, take-off without param7
+    Param("RTL_RETURN_ALT", 30.0, 0.0, 500.0),  # m above home, RTL's return altitude
+    Param("RTL_DESCEND_ALT", 10.0, 0.0, 500.0),  # m, PX4's loiter altitude (read only here)
+    Param("RTL_MIN_DIST", 10.0, 0.0, 1000.0),  # m: nearer home, RTL lands at once
+    Param("COM_DISARM_LAND", 2.0, -1.0, 20.0),  # s after landing to disarm; <= 0 never
+    Param("COM_DISARM_PRFLT", 10.0, -1.0, 1000.0),  # s armed without take-off; <= 0 never
+    Param("NAV_ACC_RAD", 2.0, 0.05, 200.0),  # m, horizontal acceptance (RTL arrives home)
+)
+_PARAM_INDEX = {p.name: i for i, p in enumerate(PARAMETERS)}
+
+
+def param_wire_value(param: Param, value: float) -> float:
+    """PARAM_VALUE.param_value as PX4 sends it: REAL32 as is, INT32 bytewise (the
+    int's four bytes read as a float, MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE)."""
+    if not param.integer:
+        return _f32(value)
+    return struct.unpack("<f", struct.pack("<i", int(value)))[0]
+
+
+def param_from_wire(param: Param, raw: float) -> float:
+    """The value a PARAM_SET carries, decoded as param_wire_value encodes it."""
+    if not param.integer:
+        return float(raw)
+    return float(struct.unpack("<i", struct.pack("<f", raw))[0])
+
+
 # --------------------------------------------------------------------------- configuration
 
 
@@ -220,6 +353,8 @@ class StreamRates(_Frozen):
     sys_status_hz: float = Field(1.0, ge=0.0, le=1000.0, description="SYS_STATUS")
     extended_sys_state_hz: float = Field(1.0, ge=0.0, le=1000.0, description="EXTENDED_SYS_STATE")
     global_position_hz: float = Field(5.0, ge=0.0, le=1000.0, description="GLOBAL_POSITION_INT")
+    home_position_hz: float = Field(0.5, ge=0.0, le=1000.0, description="HOME_POSITION "
+                                    "(PX4 sends it every 2 s)")
 
 
 class VehicleConfig(_Frozen):
@@ -245,11 +380,18 @@ class VehicleConfig(_Frozen):
         description="HOST:PORT of a ground station that also gets telemetry, as PX4 SITL "
         "sends to QGroundControl's 14550; None = none",
     )
-    start: tuple[float, float] = Field((0.0, 0.0), description="initial (north, east), m",
+    start: tuple[float, float] = Field((0.0, 0.0), description="where the vehicle boots, "
+                                       "(north, east) m in the swarm's world frame; its "
+                                       "local frame and home start there",
                                        json_schema_extra={"metavars": ["N", "E"]})
-    altitude_m: float = Field(
-        10.0, description="fixed altitude above the origin, m (z = -altitude)"
-    )
+    ready_after_s: float = Field(
+        4.0, ge=0.0, le=3600.0, description="sim s from boot until the vehicle is ready to "
+        "arm (PX4 SITL took 3.5-5 s: its estimator settles first)",
+        json_schema_extra={"flag": "--ready-after", "metavar": "S"})
+    offboard_loss_action: int = Field(
+        0, description="PX4 COM_OBL_RC_ACT, what an armed vehicle does COM_OF_LOSS_T after "
+        "its OFFBOARD setpoints stop: 0 PX4's default (without RC: return), 3 return, "
+        "4 land, 5 hold", json_schema_extra={"metavar": "ACT"})
     dynamics: DynamicsConfig = DynamicsConfig()
     physics_hz: float = Field(200.0, gt=0.0, le=100_000.0, description="physics rate, sim Hz")
     epoch: float | None = Field(
@@ -265,9 +407,10 @@ class VehicleConfig(_Frozen):
     hold_gain: float = Field(1.0, ge=0.0, description="1/s, position hold in POSCTL / AUTO.LOITER")
     rates: StreamRates = StreamRates()
     origin: tuple[float, float, float] = Field(
-        (47.397742, 8.545594, 488.0), description="lat deg, lon deg, alt m AMSL of local "
-        "(0, 0, 0), for GLOBAL_POSITION_INT", json_schema_extra={"metavars": ["LAT", "LON", "ALT"]}
-    )
+        DEFAULT_WORLD_ORIGIN, description="lat deg, lon deg, alt m AMSL of the swarm's world "
+        "frame's (0, 0, 0), the ground's altitude (the scenario's [world] origin); "
+        "GLOBAL_POSITION_INT and HOME_POSITION are computed from it",
+        json_schema_extra={"metavars": ["LAT", "LON", "ALT"]})
     signing_key: str | None = Field(
         None, repr=False, description="MAVLink 2 signing key, 64 hex (never a command-line "
         "option: the shell reads it from --signing-key-file or MAVLINK_SIGNING_KEY)")
@@ -298,6 +441,19 @@ class VehicleConfig(_Frozen):
     @classmethod
     def _target_ok(cls, v: str | None) -> str | None:
         return _check_address(v, allow_port_zero=False)
+
+    @field_validator("origin")
+    @classmethod
+    def _origin_ok(cls, v: tuple[float, float, float]) -> tuple[float, float, float]:
+        return tuple(geodesy.check_geodetic(v, "origin"))  # type: ignore[return-value]
+
+    @field_validator("offboard_loss_action")
+    @classmethod
+    def _loss_action_ok(cls, v: int) -> int:
+        if v not in OFFBOARD_LOSS_ACTIONS:
+            raise ValueError(f"must be one of {sorted(OFFBOARD_LOSS_ACTIONS)} (PX4 "
+                             f"COM_OBL_RC_ACT: 0 default, 3 return, 4 land, 5 hold), got {v}")
+        return v
 
     @field_validator("signing_key")
     @classmethod
@@ -350,8 +506,12 @@ class VehicleModel:
     `now` is sim seconds on the launch's clock; it never goes backwards here
     (an earlier `now` is treated as the current time).
 
-    State (read freely): position (1, 2) m, velocity (1, 2) m/s, armed, mode,
-    counters (setpoints accepted / dropped by reason, commands, ...).
+    State (read freely): position (1, 2) m in the world frame, velocity (1, 2) m/s,
+    z m (NED down, local = world: 0 on the ground), vz m/s, armed, mode, landed,
+    landed_state, params (PX4 name -> value), counters (setpoints accepted / dropped by
+    reason, commands, ...). Flight events (take-off and landing detection, the
+    auto-disarms, a take-off's or a return's next phase) are evaluated after each
+    advance, so at the granularity of the calls (a fleet ticks at its telemetry rate).
 
     The physics state lives in a row of a `FleetPhysics` (see swarm.mavlink.physics):
     pass `physics` to simulate several vehicles in one process, stepped together
@@ -359,18 +519,25 @@ class VehicleModel:
     """
 
     # The fields the physics reads or writes at each step, stored in the fleet's row.
-    position = Row("x", "pair")
+    position = Row("x", "pair")  # world frame (north, east), m
     velocity = Row("v", "pair")  # actuated velocity (dynamics state)
     ground_velocity = Row("ground_v", "pair")  # d position / dt over the last step, m/s
     armed = Row("armed", "bool")
     velocity_setpoint = Row("setpoint", "pair")
+    position_target = Row("pos_target", "pair")  # world frame, NaN = fly the velocity
     hold_point = Row("hold", "pair")
+    hold_speed = Row("hold_speed")
     last_setpoint_t = Row("last_setpoint_t")
     offboard_loss_timeout_s = Row("loss_timeout")  # settable: COM_OF_LOSS_T
     max_xy_velocity = Row("max_xy_velocity")  # settable: MPC_XY_VEL_MAX, m/s
     yaw = Row("yaw")
     yaw_rate = Row("yaw_rate")
     _yaw_rate_setpoint = Row("yaw_rate_setpoint")
+    z = Row("z")
+    vz = Row("vz")
+    z_target = Row("z_target")
+    vz_setpoint = Row("vz_setpoint")
+    touchdown_t = Row("touchdown_t")
 
     def __init__(self, config: VehicleConfig, t0: float,
                  physics: FleetPhysics | None = None) -> None:
@@ -386,9 +553,29 @@ class VehicleModel:
             max_xy_velocity=config.max_xy_velocity,
             loss_timeout=config.offboard_loss_timeout_s)
         self.dt = physics.dt
-        self._mode: Px4Mode = PX4_POSCTL
+        self.boot_t = float(t0)
+        self.home = np.array(config.start, dtype=float)  # world frame, m: the boot point
+        self.params: dict[str, float] = {p.name: float(p.default) for p in PARAMETERS}
+        self.params["COM_OF_LOSS_T"] = config.offboard_loss_timeout_s
+        self.params["MPC_XY_VEL_MAX"] = config.max_xy_velocity
+        self.params["COM_OBL_RC_ACT"] = float(config.offboard_loss_action)
+        self._mode: Px4Mode = PX4_AUTO_LOITER
+        self._chosen_mode: Px4Mode = PX4_AUTO_LOITER  # the last one a command chose
+        self._failsafe = False
+        self.landed = True
+        self._landed_t = self.boot_t
+        self._armed_t = -math.inf
+        self._took_off = False  # since the last arming
+        self._ready = config.ready_after_s <= 0.0  # ready at boot: no event to send
+        self._takeoff_z = -self.params["MIS_TAKEOFF_ALT"]
+        self._hold_z: float | None = None  # the altitude a hold mode holds (None: ground)
+        self._rtl_phase = ""  # "climb", "return" or "land" in AUTO.RTL
+        self._rtl_z = 0.0
+        # The last OFFBOARD setpoint: (vn, ve, world north, east target or NaN, z or NaN, vz).
+        self._offboard_sp = (0.0, 0.0, math.nan, math.nan, math.nan, 0.0)
         self.max_xy_accel = config.max_xy_accel  # settable: MPC_ACC_HOR, m/s^2, None = none
         self._outbox: list[Any] = []
+        self._text_id = 0  # STATUSTEXT.id of the last chunked text
         self.intervals: dict[int, float | None] = {}
         self._next_due: dict[int, float] = {}
         for field, msg_id in STREAM_IDS.items():
@@ -400,6 +587,7 @@ class VehicleModel:
         # fleet can pass over its vehicles between their messages; never later than the
         # truth (a due time moved earlier sets it back to -inf).
         self._next_emit = -math.inf
+        self._apply_flight()
 
     def _spread(self, period_s: float) -> float:
         """A stream's first due time, on the grid t0 + offset + k period_s: the offset
@@ -470,12 +658,14 @@ class VehicleModel:
     def tick(self, now: float) -> list[Any]:
         """Advance to `now`; return due heartbeats, telemetry and state-change messages."""
         self._advance(now)
+        self._update_flight()
         self._emit_due(now)
         return self._drain()
 
     def handle(self, msg: Any, now: float, source: tuple[int, int] = (255, 0)) -> list[Any]:
         """Process one decoded message from (system, component) `source` at sim time `now`."""
         self._advance(now)
+        self._update_flight()
         kind = msg.get_type()
         handler = _HANDLERS.get(kind)
         if handler is None:
@@ -498,26 +688,199 @@ class VehicleModel:
     def _advance(self, now: float) -> None:
         self._physics.advance(now)  # every vehicle of the fleet, once per instant
 
+    # -- readiness and the flight ------------------------------------------------------
+
+    def ready(self) -> bool:
+        """True once ready_after_s sim seconds have passed since boot (PX4's estimator)."""
+        return self.t >= self.boot_t + self.config.ready_after_s - 1e-9
+
+    def _arm_refusal(self) -> str | None:
+        """Why PX4 would refuse to arm now (its STATUSTEXT), or None."""
+        if not self.ready():
+            return NOT_READY_TEXT
+        if self.mode in RC_MODES:
+            return "mode needs RC or MANUAL_CONTROL"
+        if self.mode == PX4_OFFBOARD and not self._setpoints_fresh():
+            return "no offboard setpoint stream"
+        return None
+
+    def _setpoints_fresh(self) -> bool:
+        return self.t - self.last_setpoint_t <= self.config.setpoint_fresh_s
+
+    def prearm_ok(self) -> bool:
+        """SYS_STATUS's MAV_SYS_STATUS_PREARM_CHECK: the pre-arm checks pass (PX4 clears it
+        in a mode it cannot arm in, as well as before it is ready)."""
+        return self._arm_refusal() is None
+
+    @property
+    def landed_state(self) -> int:
+        """EXTENDED_SYS_STATE.landed_state, as PX4 reports it."""
+        if self.landed:
+            return mavlink.MAV_LANDED_STATE_ON_GROUND
+        if self.mode == PX4_AUTO_TAKEOFF:
+            return mavlink.MAV_LANDED_STATE_TAKEOFF
+        if self.mode == PX4_AUTO_LAND or (self.mode == PX4_AUTO_RTL and self._rtl_phase == "land"):
+            return mavlink.MAV_LANDED_STATE_LANDING
+        return mavlink.MAV_LANDED_STATE_IN_AIR
+
+    def local_position(self) -> tuple[float, float, float]:
+        """(x, y, z) in the vehicle's local NED frame (origin at its boot point), m."""
+        north, east = (self.position[0] - self.home).tolist()
+        return north, east, self.z
+
+    def _update_flight(self) -> None:
+        """Take-off and landing detection, the auto-disarms and the AUTO modes' phases."""
+        if not self._ready and self.ready():
+            self._ready = True
+            self._queue(mavlink.MAVLINK_MSG_ID_HOME_POSITION)
+            self._queue_heartbeat()  # system_status: STANDBY now
+        if not self.armed:
+            return
+        t, z = self.t, self.z
+        if self.landed and z < -TAKEOFF_DETECT_M:
+            self.landed = False
+            self._took_off = True
+            self._statustext(mavlink.MAV_SEVERITY_INFO, "Takeoff detected")
+        elif not self.landed and t - self.touchdown_t >= LAND_DETECT_S:
+            self.landed = True
+            self._landed_t = t
+            self._statustext(mavlink.MAV_SEVERITY_INFO, "Landing detected")
+        if self.landed:
+            land_s, preflight_s = self.params["COM_DISARM_LAND"], self.params["COM_DISARM_PRFLT"]
+            if self._took_off and land_s > 0.0 and t - self._landed_t >= land_s:
+                self._disarm("Disarmed by landing")
+            elif not self._took_off and preflight_s > 0.0 and t - self._armed_t >= preflight_s:
+                self._disarm("Disarmed by auto preflight disarming")
+            return
+        if self.mode == PX4_AUTO_TAKEOFF and abs(z - self._takeoff_z) <= ALT_ACCEPT_M:
+            self._hold_z = self._takeoff_z
+            self._switch(PX4_AUTO_LOITER, keep_hold_z=True)
+        elif self.mode == PX4_AUTO_RTL:
+            self._rtl_step()
+
+    def _rtl_start(self) -> None:
+        """PX4's RTL: near home (RTL_MIN_DIST) it lands there at once, at the altitude it
+        has; else it climbs to RTL_RETURN_ALT (or keeps a higher one) and flies home."""
+        home_alt = self.config.origin[2]
+        distance = float(np.hypot(*(self.position[0] - self.home)))
+        altitude = -self.z
+        if distance <= self.params["RTL_MIN_DIST"] or self.landed:
+            self._rtl_z = self.z
+            self._rtl_text(home_alt, altitude)
+            self._rtl_phase = "land"
+            self._statustext(mavlink.MAV_SEVERITY_INFO, "RTL: land at destination")
+            return
+        return_alt = max(self.params["RTL_RETURN_ALT"], altitude)
+        self._rtl_z = -return_alt
+        self._rtl_text(home_alt, return_alt)
+        self._rtl_phase = "climb" if altitude < return_alt - ALT_ACCEPT_M else "return"
+
+    def _rtl_text(self, home_alt: float, altitude: float) -> None:
+        self._statustext(mavlink.MAV_SEVERITY_INFO, f"RTL: start return at "
+                         f"{home_alt + altitude:.0f} m ({altitude:.0f} m above destination)")
+
+    def _rtl_step(self) -> None:
+        if self._rtl_phase == "climb" and abs(self.z - self._rtl_z) <= ALT_ACCEPT_M:
+            self._rtl_phase = "return"
+            self._apply_flight()
+        elif self._rtl_phase == "return" and float(np.hypot(
+                *(self.position[0] - self.home))) <= self.params["NAV_ACC_RAD"]:
+            self._rtl_phase = "land"
+            self._statustext(mavlink.MAV_SEVERITY_INFO, "RTL: land at destination")
+            self._apply_flight()
+
+    def _apply_flight(self) -> None:
+        """Write what the mode flies into the physics row: the horizontal hold point or
+        OFFBOARD setpoint, the altitude target or vertical velocity, and the limits."""
+        physics, row, p = self._physics, self._row, self.params
+        mode = self.mode
+        up, dn = p["MPC_Z_VEL_MAX_UP"], p["MPC_Z_VEL_MAX_DN"]
+        z_target, vz_sp = math.nan, 0.0
+        land = (math.inf, math.inf, 0.0)
+        hold_speed = min(p["MPC_XY_CRUISE"], p["MPC_XY_VEL_MAX"])
+        physics.pos_target[row] = np.nan
+        if mode == PX4_OFFBOARD:
+            vn, ve, pn, pe, z_target, vz_sp = self._offboard_sp
+            physics.setpoint[row] = (vn, ve)
+            physics.pos_target[row] = (pn, pe)
+        elif mode == PX4_AUTO_TAKEOFF:
+            z_target, up = self._takeoff_z, min(up, p["MPC_TKO_SPEED"])
+        elif mode == PX4_AUTO_LAND or (mode == PX4_AUTO_RTL and self._rtl_phase == "land"):
+            vz_sp = p["MPC_LAND_SPEED"]
+            dn = max(p["MPC_Z_V_AUTO_DN"], vz_sp)
+            land = (p["MPC_LAND_ALT1"], p["MPC_LAND_ALT2"], p["MPC_Z_V_AUTO_DN"])
+            if mode == PX4_AUTO_RTL:
+                self.hold_point = self.home
+        elif mode == PX4_AUTO_RTL:
+            z_target, up = self._rtl_z, p["MPC_Z_V_AUTO_UP"]
+            if self._rtl_phase == "return":
+                self.hold_point = self.home
+        elif self._hold_z is not None:  # a hold mode in the air
+            z_target = self._hold_z
+        physics.z_target[row], physics.vz_setpoint[row] = z_target, vz_sp
+        physics.up_limit[row], physics.dn_limit[row] = up, dn
+        physics.acc_up[row], physics.acc_dn[row] = p["MPC_ACC_UP_MAX"], p["MPC_ACC_DOWN_MAX"]
+        physics.ramp_s[row] = p["MPC_TKO_RAMP_T"]
+        physics.land_alt1[row], physics.land_alt2[row], physics.land_fast[row] = land
+        physics.hold_speed[row] = hold_speed
+        physics.max_xy_velocity[row] = p["MPC_XY_VEL_MAX"]
+        physics.loss_timeout[row] = p["COM_OF_LOSS_T"]
+
     # -- state changes ------------------------------------------------------------
 
-    def _set_mode(self, mode: Px4Mode, now: float) -> None:
+    def _switch(self, mode: Px4Mode, *, keep_hold_z: bool = False) -> None:
+        """Enter mode: a hold point (and altitude) where the vehicle is, the mode's flight."""
         changed = mode != self.mode
         self.mode = mode
-        if mode in _HOLD_MODES and changed:
-            self.hold_point = self.position.copy()
         if changed:
+            self.hold_point = self.position.copy()
+            if not keep_hold_z:
+                self._hold_z = None if self.landed else self.z
+            if mode == PX4_AUTO_RTL:
+                self._rtl_start()
             log.info("vehicle %d: mode %s", self.sysid, mode.name)
+        self._apply_flight()
         self._queue_heartbeat()
+
+    def _set_mode(self, mode: Px4Mode, now: float) -> None:
+        """A mode a command chose (not a failsafe's)."""
+        self._chosen_mode = mode
+        self._failsafe = False
+        self._switch(mode)
 
     def _offboard_lost(self, ts: float) -> None:
         self.counters["offboard_loss"] += 1
         self.velocity_setpoint = np.zeros((1, 2))
-        self._set_mode(PX4_AUTO_LOITER, ts)
-        text = "Offboard signal lost: switching to AUTO.LOITER"
-        log.warning(
-            "vehicle %d: %s (no setpoint for %.2f s)", self.sysid, text, ts - self.last_setpoint_t
-        )
-        self._statustext(mavlink.MAV_SEVERITY_WARNING, text)
+        action = OFFBOARD_LOSS_ACTIONS[int(self.params["COM_OBL_RC_ACT"])]
+        log.warning("vehicle %d: offboard signal lost (no setpoint for %.2f s): %s",
+                    self.sysid, ts - self.last_setpoint_t, action.name)
+        self._statustext(mavlink.MAV_SEVERITY_CRITICAL, "Failsafe activated")
+        self._failsafe = True
+        self._switch(action)
+
+    def _disarm(self, text: str | None) -> None:
+        self.armed = False
+        self.velocity[:] = 0.0
+        self.ground_velocity[:] = 0.0
+        self.vz = 0.0
+        if self.z < 0.0:  # forced in the air: it falls
+            self.z = 0.0
+            self.touchdown_t = self.t
+        self.landed = True
+        self._landed_t = self.t
+        if self._failsafe:  # PX4 goes back to the mode chosen before the failsafe
+            self._failsafe = False
+            self._switch(self._chosen_mode)
+        else:
+            self._hold_z = None
+            self._apply_flight()
+        self._queue_heartbeat()
+        log.info("vehicle %d: disarmed (%s)", self.sysid, text or "command")
+        if text:
+            self._statustext(mavlink.MAV_SEVERITY_INFO, text)
+
+    def _queue(self, msg_id: int) -> None:
+        self._outbox.append(self.telemetry(msg_id))
 
     def _queue_heartbeat(self) -> None:
         # Reported at once, so a mode or arming change is in the very next heartbeat.
@@ -525,7 +888,15 @@ class VehicleModel:
         self._next_heartbeat = self.t + HEARTBEAT_PERIOD_S
 
     def _statustext(self, severity: int, text: str) -> None:
-        self._outbox.append(mavlink.MAVLink_statustext_message(severity, _text(text, 50)))
+        """A STATUSTEXT; over 50 characters in chunks of one id, as PX4 sends them."""
+        data = _text(text, 50 * 8)
+        if len(data) <= 50:
+            self._outbox.append(mavlink.MAVLink_statustext_message(severity, data))
+            return
+        self._text_id = self._text_id % 65535 + 1
+        for seq, start in enumerate(range(0, len(data) + 1, 50)):
+            self._outbox.append(mavlink.MAVLink_statustext_message(
+                severity, data[start:start + 50], self._text_id, seq))
 
     def _ack(self, command: int, result: int, source: tuple[int, int]) -> None:
         self.counters[f"ack_{mavlink.enums['MAV_RESULT'][result].name.lower()}"] += 1
@@ -553,7 +924,10 @@ class VehicleModel:
         self._next_emit = next_emit
 
     def heartbeat(self) -> Any:
-        status = mavlink.MAV_STATE_ACTIVE if self.armed else mavlink.MAV_STATE_STANDBY
+        if self.armed:
+            status = mavlink.MAV_STATE_CRITICAL if self._failsafe else mavlink.MAV_STATE_ACTIVE
+        else:  # PX4: UNINIT until its pre-arm checks pass
+            status = mavlink.MAV_STATE_STANDBY if self.prearm_ok() else mavlink.MAV_STATE_UNINIT
         return mavlink.MAVLink_heartbeat_message(
             mavlink.MAV_TYPE_QUADROTOR,
             mavlink.MAV_AUTOPILOT_PX4,
@@ -564,7 +938,8 @@ class VehicleModel:
         )
 
     def _kinematics(self) -> tuple[float, float, float, float]:
-        """(north, east, vn, ve): position m and ground velocity m/s, as float32 can carry."""
+        """(north, east, vn, ve): world position m and ground velocity m/s, as float32 can
+        carry."""
         physics, row = self._physics, self._row
         north, east = physics.x[row].tolist()
         vn, ve = physics.ground_v[row].tolist()
@@ -576,8 +951,10 @@ class VehicleModel:
         # about 50 of these a second per vehicle.
         if msg_id == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
             north, east, vn, ve = self._kinematics()
+            n0, e0 = self.config.start
             return mavlink.MAVLink_local_position_ned_message(
-                self.time_boot_ms(), north, east, _f32(-self.config.altitude_m), vn, ve, 0.0)
+                self.time_boot_ms(), _f32(north - n0), _f32(east - e0), _f32(self.z), vn, ve,
+                _f32(self.vz))
         if msg_id == mavlink.MAVLINK_MSG_ID_ATTITUDE:
             return mavlink.MAVLink_attitude_message(
                 self.time_boot_ms(), 0.0, 0.0, _f32(self.yaw), 0.0, 0.0, _f32(self.yaw_rate)
@@ -592,32 +969,30 @@ class VehicleModel:
                 | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
                 | mavlink.MAV_SYS_STATUS_SENSOR_GPS
             )
+            # PX4 sets the pre-arm bit in health only, and only while it could arm.
+            health = sensors | (mavlink.MAV_SYS_STATUS_PREARM_CHECK if self.prearm_ok() else 0)
             errors = _clamp_int(self.counters["malformed"], 0, 65535)
             # voltage UINT16_MAX, current -1, remaining -1: no battery is simulated.
             return mavlink.MAVLink_sys_status_message(
-                sensors, sensors, sensors, 0, 65535, -1, -1, 0, errors, 0, 0, 0, 0
+                sensors, sensors, health, 0, 65535, -1, -1, 0, errors, 0, 0, 0, 0
             )
         if msg_id == mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
-            landed = (
-                mavlink.MAV_LANDED_STATE_IN_AIR
-                if self.armed
-                else mavlink.MAV_LANDED_STATE_ON_GROUND
-            )
-            return mavlink.MAVLink_extended_sys_state_message(mavlink.MAV_VTOL_STATE_MC, landed)
+            return mavlink.MAVLink_extended_sys_state_message(
+                mavlink.MAV_VTOL_STATE_MC, self.landed_state)
         if msg_id == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
             north, east, vn, ve = self._kinematics()
             ms = self.time_boot_ms()
-            lat, lon, alt = self.geodetic(north, east, self.config.altitude_m)
+            lat, lon, alt = self.geodetic(north, east, -self.z)
             hdg = _clamp_int(math.degrees(self.yaw) % 360.0 * 100.0, 0, 35999)
             return mavlink.MAVLink_global_position_int_message(
                 ms,
                 _clamp_int(lat * 1e7, -900_000_000, 900_000_000),
                 _clamp_int(lon * 1e7, -1_800_000_000, 1_800_000_000),
                 _clamp_int(alt * 1000.0, -(2**31), 2**31 - 1),
-                _clamp_int(self.config.altitude_m * 1000.0, -(2**31), 2**31 - 1),
+                _clamp_int(-self.z * 1000.0, -(2**31), 2**31 - 1),
                 _clamp_int(vn * 100.0, -32768, 32767),
                 _clamp_int(ve * 100.0, -32768, 32767),
-                0,
+                _clamp_int(self.vz * 100.0, -32768, 32767),
                 hdg,
             )
         if msg_id == mavlink.MAVLINK_MSG_ID_HOME_POSITION:
@@ -627,8 +1002,8 @@ class VehicleModel:
                 _clamp_int(lat * 1e7, -900_000_000, 900_000_000),
                 _clamp_int(lon * 1e7, -1_800_000_000, 1_800_000_000),
                 _clamp_int(alt * 1000.0, -(2**31), 2**31 - 1),
-                n0,
-                e0,
+                0.0,  # home in the local frame: its origin, where the vehicle booted
+                0.0,
                 0.0,
                 [1.0, 0.0, 0.0, 0.0],
                 0.0,
@@ -652,11 +1027,10 @@ class VehicleModel:
         return None
 
     def geodetic(self, north: float, east: float, up: float) -> tuple[float, float, float]:
-        """Local NED metres -> (lat deg, lon deg, alt m AMSL) about the configured origin."""
-        lat0, lon0, alt0 = self.config.origin
-        lat = lat0 + math.degrees(north / _EARTH_RADIUS_M)
-        lon = lon0 + math.degrees(east / (_EARTH_RADIUS_M * math.cos(math.radians(lat0))))
-        return lat, lon, alt0 + up
+        """World-frame (north, east) m and height up m above the origin -> (lat deg, lon deg,
+        alt m AMSL), through swarm.core.geodesy (PX4's projection)."""
+        point = geodesy.from_ned(geodesy.Geodetic(*self.config.origin), north, east, -up)
+        return point.lat, point.lon, point.alt
 
     # -- message handlers -----------------------------------------------------------
 
@@ -668,14 +1042,24 @@ class VehicleModel:
         if frame not in _WORLD_FRAMES and frame not in _BODY_FRAMES:
             self.counters["setpoint_bad_frame"] += 1
             return
-        if not velocity_setpoint_accepted(mask):
+        axes = setpoint_axes(mask)
+        if axes is None:
             self.counters["setpoint_bad_type_mask"] += 1
             return
-        if not _finite(msg.vx, msg.vy):
+        pos_xy, vel_xy, pos_z, vel_z = axes
+        if (pos_xy or pos_z) and frame != mavlink.MAV_FRAME_LOCAL_NED:
+            self.counters["setpoint_bad_frame"] += 1  # positions only in the local frame
+            return
+        used = [v for v, on in ((msg.x, pos_xy), (msg.y, pos_xy), (msg.z, pos_z),
+                                (msg.vx, vel_xy), (msg.vy, vel_xy), (msg.vz, vel_z)) if on]
+        if not _finite(*used):
             self.counters["setpoint_nonfinite"] += 1
             return
-        vn, ve = float(msg.vx), float(msg.vy)
-        if math.hypot(vn, ve) > _ABSURD_VELOCITY:
+        vn, ve = (float(msg.vx), float(msg.vy)) if vel_xy else (0.0, 0.0)
+        vz = float(msg.vz) if vel_z else 0.0
+        if math.hypot(vn, ve) > _ABSURD_VELOCITY or abs(vz) > _ABSURD_VELOCITY or (
+                pos_xy and max(abs(msg.x), abs(msg.y)) > _ABSURD_DISTANCE) or (
+                pos_z and abs(msg.z) > _ABSURD_DISTANCE):
             self.counters["setpoint_absurd"] += 1
             return
         if frame in _BODY_FRAMES:
@@ -684,7 +1068,12 @@ class VehicleModel:
         vn, ve, clamped = clamp_xy_velocity(vn, ve, self.max_xy_velocity)
         if clamped:
             self.counters["setpoint_clamped"] += 1
-        self.velocity_setpoint = np.array([[vn, ve]])
+        n0, e0 = self.config.start  # local frame -> world frame
+        pn, pe = (float(msg.x) + n0, float(msg.y) + e0) if pos_xy else (math.nan, math.nan)
+        # z in the local frame is z in the world frame: both are 0 on the ground.
+        self._offboard_sp = (vn, ve, pn, pe, min(float(msg.z), 0.0) if pos_z else math.nan, vz)
+        if self.mode == PX4_OFFBOARD:
+            self._apply_flight()
         self._yaw_setpoint = None
         self._yaw_rate_setpoint = 0.0
         if not mask & _YAW_IGNORE and _finite(msg.yaw):
@@ -729,22 +1118,18 @@ class VehicleModel:
         mode = Px4Mode.from_custom_mode(msg.custom_mode)
         self._do_set_mode(float(msg.base_mode), float(mode.main), float(mode.sub), now, source)
 
-    # Parameters, PX4-named, all MAV_PARAM_TYPE_REAL32, in index order.
-    PARAMS = ("COM_OF_LOSS_T", "MPC_XY_VEL_MAX", "MPC_ACC_HOR")
+    # Parameter names, in index order (see PARAMETERS).
+    PARAMS = tuple(p.name for p in PARAMETERS)
 
     def param(self, name: str) -> float:
         """The value in force of a parameter in PARAMS (SI units; MPC_ACC_HOR 0 = no limit)."""
-        if name == "COM_OF_LOSS_T":
-            return self.offboard_loss_timeout_s
-        if name == "MPC_XY_VEL_MAX":
-            return self.max_xy_velocity
         if name == "MPC_ACC_HOR":
             return self.max_xy_accel or 0.0
-        raise KeyError(name)
+        return self.params[name]
 
     def _on_param_request_list(self, msg: Any, now: float, source: tuple[int, int]) -> None:
         if self._addressed_to_us(msg.target_system, msg.target_component):
-            for index in range(len(self.PARAMS)):
+            for index in range(len(PARAMETERS)):
                 self._param_value(index)
 
     def _on_param_request_read(self, msg: Any, now: float, source: tuple[int, int]) -> None:
@@ -752,11 +1137,11 @@ class VehicleModel:
             return
         if msg.param_index == -1:
             name = _param_name(msg.param_id)
-            if name in self.PARAMS:
-                self._param_value(self.PARAMS.index(name))
+            if name in _PARAM_INDEX:
+                self._param_value(_PARAM_INDEX[name])
             else:
                 self.counters["param_unknown"] += 1
-        elif 0 <= msg.param_index < len(self.PARAMS):
+        elif 0 <= msg.param_index < len(PARAMETERS):
             self._param_value(msg.param_index)
         else:
             self.counters["param_unknown"] += 1
@@ -765,33 +1150,32 @@ class VehicleModel:
         if not self._addressed_to_us(msg.target_system, msg.target_component):
             return
         name = _param_name(msg.param_id)
-        if name not in self.PARAMS:
+        if name not in _PARAM_INDEX:
             self.counters["param_unknown"] += 1
             return
-        value = msg.param_value
-        if name == "COM_OF_LOSS_T":
-            limit = _MAX_LOSS_TIMEOUT_S
-        else:
-            limit = _MAX_ENVELOPE
-        if _finite(value) and 0.0 < value <= limit:
-            if name == "COM_OF_LOSS_T":
-                self.offboard_loss_timeout_s = float(value)
-            elif name == "MPC_XY_VEL_MAX":
-                self.max_xy_velocity = float(value)
-            else:
+        spec = PARAMETERS[_PARAM_INDEX[name]]
+        value = param_from_wire(spec, msg.param_value) if _finite(msg.param_value) else math.nan
+        if name == "COM_OBL_RC_ACT" and value not in OFFBOARD_LOSS_ACTIONS:
+            value = math.nan
+        if _finite(value) and spec.lo <= value <= spec.hi:
+            if name == "MPC_ACC_HOR":
                 self.max_xy_accel = float(value)
+            else:
+                self.params[name] = float(value)
+            self._apply_flight()
         else:
             self.counters["param_rejected"] += 1
-        self._param_value(self.PARAMS.index(name))  # the value in force, accepted or not
+        self._param_value(_PARAM_INDEX[name])  # the value in force, accepted or not
 
     def _param_value(self, index: int) -> None:
-        name = self.PARAMS[index]
+        spec = PARAMETERS[index]
+        kind = mavlink.MAV_PARAM_TYPE_INT32 if spec.integer else mavlink.MAV_PARAM_TYPE_REAL32
         self._outbox.append(
             mavlink.MAVLink_param_value_message(
-                name.encode("ascii"),
-                _f32(self.param(name)),
-                mavlink.MAV_PARAM_TYPE_REAL32,
-                len(self.PARAMS),
+                spec.name.encode("ascii"),
+                param_wire_value(spec, self.param(spec.name)),
+                kind,
+                len(PARAMETERS),
                 index,
             )
         )
@@ -804,6 +1188,16 @@ class VehicleModel:
             self._arm_disarm(p[0], p[1], source)
         elif command == mavlink.MAV_CMD_DO_SET_MODE:
             self._do_set_mode(p[0], p[1], p[2], now, source)
+        elif command == mavlink.MAV_CMD_NAV_TAKEOFF:
+            self._takeoff(p[6], now, source)
+        elif command == mavlink.MAV_CMD_NAV_LAND:
+            self._ack(command, mavlink.MAV_RESULT_ACCEPTED, source)
+            self._statustext(mavlink.MAV_SEVERITY_INFO, "Landing at current position")
+            self._set_mode(PX4_AUTO_LAND, now)
+        elif command == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            self._ack(command, mavlink.MAV_RESULT_ACCEPTED, source)
+            self._statustext(mavlink.MAV_SEVERITY_INFO, "Returning to launch")
+            self._set_mode(PX4_AUTO_RTL, now)
         elif command == mavlink.MAV_CMD_REQUEST_MESSAGE:
             self._request_message(p[0], source)
         elif command == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
@@ -820,31 +1214,63 @@ class VehicleModel:
             self.counters["command_unsupported"] += 1
             self._ack(command, mavlink.MAV_RESULT_UNSUPPORTED, source)
 
+    def _takeoff(self, p7: float, now: float, source: tuple[int, int]) -> None:
+        """MAV_CMD_NAV_TAKEOFF: param7 the altitude AMSL, NaN for MIS_TAKEOFF_ALT above home.
+        PX4 accepts it disarmed too (it selects AUTO.TAKEOFF and waits for an arm)."""
+        cmd = mavlink.MAV_CMD_NAV_TAKEOFF
+        if _finite(p7):
+            altitude = float(p7) - self.config.origin[2]  # above home, m
+            if not 0.0 < altitude <= _MAX_ALTITUDE:
+                self._ack(cmd, mavlink.MAV_RESULT_DENIED, source)
+                self._statustext(mavlink.MAV_SEVERITY_CRITICAL,
+                                 f"Takeoff altitude {altitude:.1f} m above home out of range")
+                return
+        else:
+            altitude = self.params["MIS_TAKEOFF_ALT"]
+            self._statustext(mavlink.MAV_SEVERITY_INFO,
+                             f"Using default takeoff altitude: {altitude:.1f} m")
+        self._ack(cmd, mavlink.MAV_RESULT_ACCEPTED, source)
+        self._takeoff_z = -altitude
+        self._set_mode(PX4_AUTO_TAKEOFF, now)
+
     def _arm_disarm(self, p1: float, p2: float, source: tuple[int, int]) -> None:
         cmd = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
         want = _as_int(p1)
         if want not in (0, 1):
             self._ack(cmd, mavlink.MAV_RESULT_DENIED, source)
             return
-        # Forcing (param2 = 21196) is accepted and changes nothing: there are no
-        # pre-arm checks to bypass, and disarming "in the air" is always allowed
-        # because the simulated vehicle lands instantly.
-        arm = want == 1
-        changed = arm != self.armed
-        self.armed = arm
-        if arm and changed:
-            self.hold_point = self.position.copy()
-        if not arm:
-            self.velocity[:] = 0.0
-            self.ground_velocity[:] = 0.0
+        forced = _as_int(p2) == ARM_FORCE_MAGIC  # PX4: bypasses the checks
+        if want == 1:
+            refusal = None if forced or self.armed else self._arm_refusal()
+            if refusal is not None:
+                self.counters["arm_denied"] += 1
+                log.warning("vehicle %d: arming denied: %s", self.sysid, refusal)
+                self._ack(cmd, mavlink.MAV_RESULT_TEMPORARILY_REJECTED, source)
+                self._statustext(mavlink.MAV_SEVERITY_CRITICAL, ARM_DENIED_TEXT)
+                if refusal == NOT_READY_TEXT:
+                    self._statustext(mavlink.MAV_SEVERITY_CRITICAL, NOT_READY_TEXT)
+                return
+            self._ack(cmd, mavlink.MAV_RESULT_ACCEPTED, source)
+            if not self.armed:
+                self.armed = True
+                self._armed_t = self.t
+                self._took_off = False
+                self._landed_t = self.t
+                self.hold_point = self.position.copy()
+                self._apply_flight()
+                log.info("vehicle %d: armed", self.sysid)
+                self._statustext(mavlink.MAV_SEVERITY_INFO, "Armed by external command")
+            self._queue_heartbeat()
+            return
+        if self.armed and not self.landed and not forced:
+            self._ack(cmd, mavlink.MAV_RESULT_DENIED, source)
+            self._statustext(mavlink.MAV_SEVERITY_CRITICAL, "Disarming denied: not landed")
+            return
         self._ack(cmd, mavlink.MAV_RESULT_ACCEPTED, source)
-        self._queue_heartbeat()
-        if changed:
-            log.info("vehicle %d: %s", self.sysid, "armed" if arm else "disarmed")
-            self._statustext(
-                mavlink.MAV_SEVERITY_INFO,
-                "Armed by external command" if arm else "Disarmed by external command",
-            )
+        if self.armed:
+            self._disarm("Disarmed by external command")
+        else:
+            self._queue_heartbeat()
 
     def _do_set_mode(
         self, p1: float, p2: float, p3: float, now: float, source: tuple[int, int]
@@ -865,12 +1291,15 @@ class VehicleModel:
             self._ack(cmd, mavlink.MAV_RESULT_DENIED, source)
             self._statustext(mavlink.MAV_SEVERITY_WARNING, f"Mode {mode.name} not supported")
             return
-        if mode == PX4_OFFBOARD and now - self.last_setpoint_t > self.config.setpoint_fresh_s:
-            # PX4 enters OFFBOARD only while a setpoint stream (> 2 Hz) is alive.
+        if mode == PX4_OFFBOARD and self.armed and not self._setpoints_fresh():
+            # PX4 enters OFFBOARD armed only while a setpoint stream (> 2 Hz) is alive;
+            # disarmed it accepts the mode and refuses the arm instead.
             self.counters["offboard_denied"] += 1
             self._ack(cmd, mavlink.MAV_RESULT_TEMPORARILY_REJECTED, source)
             self._statustext(mavlink.MAV_SEVERITY_WARNING, "Offboard denied: no setpoint stream")
             return
+        if mode == PX4_AUTO_TAKEOFF and self.mode != PX4_AUTO_TAKEOFF:
+            self._takeoff_z = -self.params["MIS_TAKEOFF_ALT"]
         self._ack(cmd, mavlink.MAV_RESULT_ACCEPTED, source)
         self._set_mode(mode, now)
 

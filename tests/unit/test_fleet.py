@@ -61,17 +61,29 @@ def _script(i: int, t: float) -> list:
     return msgs
 
 
+def _airborne(model, altitude: float = 5.0) -> None:
+    """Put the vehicle in the air at altitude m, as if it had taken off (take-off and
+    landing are tested in test_vehicle_flight; these tests are about flight aloft)."""
+    model.z = -altitude
+    model.touchdown_t = float("nan")
+    model.landed = False
+    model._took_off = True
+
+
 def _fly(models: list[VehicleModel], until: float = 5.0) -> None:
     for k in range(1, int(round(until / 0.05)) + 1):
         t = round(k * 0.05, 9)
         for i, model in enumerate(models, start=1):
             for msg in _script(i, t):
                 model.handle(msg, t, GCS)
+            if k == 1:
+                _airborne(model)
             model.tick(t)
 
 
 def test_a_vehicle_in_a_fleet_flies_as_it_would_alone():
-    configs = [VehicleConfig(agent_id=i, start=(3.0 * i, -i), dynamics=DYN) for i in range(1, 5)]
+    configs = [VehicleConfig(agent_id=i, start=(3.0 * i, -i), dynamics=DYN, ready_after_s=0.0,
+                             offboard_loss_action=5) for i in range(1, 5)]
     fleet = FleetPhysics(DYN, 200.0, 0.0)
     together = [VehicleModel(c, 0.0, fleet) for c in configs]
     alone = [VehicleModel(c, 0.0) for c in configs]

@@ -117,7 +117,9 @@ class Stream:
 
 def make_fleet(fake: FakeTime, ids: tuple[int, ...] = (1,),
                gcs: tuple[str, int] | None = None) -> Fleet:
-    configs = [VehicleConfig(agent_id=i, dynamics=STILL) for i in ids]
+    # Hold on an offboard loss (COM_OBL_RC_ACT 5): these tests time the loss, not its action.
+    configs = [VehicleConfig(agent_id=i, dynamics=STILL, ready_after_s=0.0,
+                             offboard_loss_action=5) for i in ids]
     t0 = fake.now()
     physics = FleetPhysics(STILL, configs[0].physics_hz, t0)
     ports = [VehiclePort(VehicleEndpoint(c, t0, physics),
@@ -378,7 +380,7 @@ def test_a_signing_state_is_saved_once_a_period_when_it_changed_and_always_when_
         tmp_path):
     fake = FakeTime()
     key = bytes(range(32))
-    config = VehicleConfig(agent_id=1, dynamics=STILL, signing_key=key.hex())
+    config = VehicleConfig(agent_id=1, dynamics=STILL, ready_after_s=0.0, signing_key=key.hex())
     endpoint = VehicleEndpoint(config, 0.0)
     path = tmp_path / "v1.signing.json"
     saver = SigningSaver(endpoint, str(path), monotonic=fake.monotonic)

@@ -22,6 +22,7 @@ from swarm.mavlink.fake import InMemoryVehicleLink
 from swarm.mavlink.link import MavlinkVehicleLink, VehicleLink
 from swarm.mavlink.px4 import (
     PX4_AUTO_LOITER,
+    PX4_AUTO_RTL,
     PX4_OFFBOARD,
     PX4_POSCTL,
     TYPE_MASK_VELOCITY,
@@ -35,6 +36,7 @@ from swarm.mavlink.px4 import (
     px4_sitl_ports,
 )
 from swarm.mavlink.vehicle import (
+    ALT_ACCEPT_M,
     CAPABILITIES,
     VehicleConfig,
     VehicleEndpoint,
@@ -52,8 +54,18 @@ KEY = bytes(range(32))
 
 
 def make_model(t0: float = 0.0, **kw) -> VehicleModel:
+    """A vehicle ready to arm at once (readiness has tests of its own, test_vehicle_flight)."""
     kw.setdefault("dynamics", STILL)
+    kw.setdefault("ready_after_s", 0.0)
     return VehicleModel(VehicleConfig(agent_id=1, **kw), t0)
+
+
+def airborne(model: VehicleModel, altitude: float = 5.0) -> None:
+    """Put an armed vehicle in the air at altitude m, as if it had taken off (the take-off
+    itself is tested in test_vehicle_flight; these tests are about the protocol aloft)."""
+    model.z = -altitude
+    model.landed = False
+    model._took_off = True
 
 
 def command(cmd: int, *params: float, target: int = 1) -> object:
@@ -99,8 +111,9 @@ def arm(model: VehicleModel, now: float) -> list:
 
 
 def fly_offboard(model: VehicleModel, now: float) -> float:
-    """Arm, stream one setpoint, enter OFFBOARD; return the time reached."""
+    """Arm, be in the air, stream one setpoint, enter OFFBOARD; return the time reached."""
     arm(model, now)
+    airborne(model)
     model.handle(setpoint(0.0, 0.0), now, GCS)
     out = model.handle(set_mode_cmd(PX4_OFFBOARD), now, GCS)
     assert ack_of(out, mavlink.MAV_CMD_DO_SET_MODE).result == mavlink.MAV_RESULT_ACCEPTED
@@ -183,8 +196,12 @@ def test_our_modes_and_base_mode_flags_match_pymavlink_px4_map():
     ):
         base_mode, main_mode, sub = mavutil.px4_map[name]
         assert (mode.main, mode.sub) == (main_mode, sub), name
-        # px4_map's base_mode is what PX4 reports disarmed in that mode.
-        assert base_mode_flags(mode, False) == base_mode, name
+        # px4_map's base_mode is what PX4 reports disarmed in that mode, but for OFFBOARD,
+        # where PX4 SITL reports CUSTOM_MODE | STABILIZE (17), not AUTO and GUIDED (29).
+        expected = 17 if name == "OFFBOARD" else base_mode
+        assert base_mode_flags(mode, False) == expected, name
+    assert base_mode_flags(PX4_OFFBOARD, True) == 145  # measured, armed
+    assert base_mode_flags(PX4_AUTO_LOITER, True) == 157
 
 
 def test_vehicle_heartbeats_read_as_their_mode_to_pymavlink():
@@ -200,8 +217,9 @@ def test_vehicle_heartbeats_read_as_their_mode_to_pymavlink():
         return name
 
     model = make_model()
-    assert as_pymavlink_sees_it(model.tick(0.0)) == "POSCTL"
+    assert as_pymavlink_sees_it(model.tick(0.0)) == "LOITER"  # PX4 boots in AUTO.LOITER
     arm(model, 0.1)
+    airborne(model)
     model.handle(setpoint(0.0, 0.0), 0.1, GCS)
     out = model.handle(set_mode_cmd(PX4_OFFBOARD), 0.2, GCS)
     assert as_pymavlink_sees_it(out) == "OFFBOARD"
@@ -209,7 +227,7 @@ def test_vehicle_heartbeats_read_as_their_mode_to_pymavlink():
     out = model.tick(1.2)  # the periodic heartbeat, still streaming
     assert model.mode == PX4_OFFBOARD
     assert as_pymavlink_sees_it(out) == "OFFBOARD"
-    assert as_pymavlink_sees_it(model.tick(3.0)) == "LOITER"  # setpoint loss: AUTO.LOITER
+    assert as_pymavlink_sees_it(model.tick(3.0)) == "RTL"  # setpoint loss: PX4's failsafe
 
 
 # --------------------------------------------------------------------------- type_mask
@@ -372,13 +390,13 @@ def test_scenario_supplies_dynamics_and_start():
 # --------------------------------------------------------------------------- the model
 
 
-def test_boots_disarmed_in_posctl_with_px4_heartbeat():
+def test_boots_disarmed_in_auto_loiter_with_px4_heartbeat():
     model = make_model()
     hb = of_type(model.tick(0.0), "HEARTBEAT")[0]
     assert (hb.type, hb.autopilot) == (mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4)
     assert hb.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
     assert not hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-    assert hb.custom_mode == PX4_POSCTL.custom_mode
+    assert hb.custom_mode == PX4_AUTO_LOITER.custom_mode
     assert hb.system_status == mavlink.MAV_STATE_STANDBY
 
 
@@ -396,8 +414,9 @@ def test_arm_is_acked_and_the_next_heartbeat_is_armed():
     assert hb.system_status == mavlink.MAV_STATE_ACTIVE
     assert model.armed
     ess = model.telemetry(mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE)
-    assert ess.landed_state == mavlink.MAV_LANDED_STATE_IN_AIR
-    # Forced disarm (param2 = 21196) is accepted too.
+    assert ess.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND  # armed, not taken off
+    airborne(model)
+    # A disarm in the air is denied; forced (param2 = 21196) is accepted too.
     out = model.handle(command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196), 0.2, GCS)
     assert ack_of(out, mavlink.MAV_CMD_COMPONENT_ARM_DISARM).result == mavlink.MAV_RESULT_ACCEPTED
     assert not model.armed
@@ -419,7 +438,7 @@ def test_offboard_is_refused_without_a_setpoint_stream():
     out = model.handle(set_mode_cmd(PX4_OFFBOARD), 0.1, GCS)
     ack = ack_of(out, mavlink.MAV_CMD_DO_SET_MODE)
     assert ack.result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
-    assert model.mode == PX4_POSCTL
+    assert model.mode == PX4_AUTO_LOITER
     assert not of_type(out, "HEARTBEAT")
     assert of_type(out, "STATUSTEXT")
 
@@ -470,8 +489,20 @@ def test_set_mode_message_and_command_int_work_like_command_long():
     assert model.armed
 
 
-def test_offboard_loss_switches_to_hold_and_says_so():
+def test_offboard_loss_is_px4s_failsafe_return_by_default():
     model = make_model()
+    fly_offboard(model, 0.0)
+    model.handle(setpoint(1.0, 0.0), 1.0, GCS)
+    model.tick(1.9)
+    assert model.mode == PX4_OFFBOARD
+    out = model.tick(2.02)
+    assert model.mode == PX4_AUTO_RTL  # COM_OBL_RC_ACT 0 without RC: Return, as PX4 SITL
+    assert [text_of(m) for m in of_type(out, "STATUSTEXT")][0] == "Failsafe activated"
+    assert of_type(out, "HEARTBEAT")[0].system_status == mavlink.MAV_STATE_CRITICAL
+
+
+def test_offboard_loss_switches_to_hold_and_says_so():
+    model = make_model(offboard_loss_action=5)  # COM_OBL_RC_ACT 5: Hold
     fly_offboard(model, 0.0)
     model.handle(setpoint(1.0, 0.0), 1.0, GCS)
     out = model.tick(1.9)  # 0.9 s without a setpoint: still OFFBOARD
@@ -482,21 +513,23 @@ def test_offboard_loss_switches_to_hold_and_says_so():
     hb = of_type(out, "HEARTBEAT")[0]
     assert hb.custom_mode == PX4_AUTO_LOITER.custom_mode == (4 << 16) | (3 << 24)
     assert hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-    assert any("Offboard" in text_of(m) for m in of_type(out, "STATUSTEXT"))
+    assert any("Failsafe" in text_of(m) for m in of_type(out, "STATUSTEXT"))
+    z = model.z  # holding its altitude too
     assert np.all(model.velocity_setpoint == 0.0)
     # Holding: the position stops changing.
     p = model.position.copy()
     model.tick(4.0)
     np.testing.assert_allclose(model.position, p, atol=1e-9)
+    assert model.z == pytest.approx(z, abs=1e-6)
     assert model.counters["offboard_loss"] == 1
 
 
 def test_offboard_loss_timeout_is_a_parameter():
-    model = make_model(offboard_loss_timeout_s=0.3)
+    model = make_model(offboard_loss_timeout_s=0.3, offboard_loss_action=5)
     fly_offboard(model, 0.0)
     model.tick(0.4)
     assert model.mode == PX4_AUTO_LOITER
-    model = make_model()
+    model = make_model(offboard_loss_action=5)
     msg = mavlink.MAVLink_param_set_message(
         1, 1, b"COM_OF_LOSS_T", 2.5, mavlink.MAV_PARAM_TYPE_REAL32
     )
@@ -515,8 +548,10 @@ def test_velocity_setpoints_fly_the_vehicle_only_armed_in_offboard():
     model.tick(1.0)  # disarmed: nothing moves
     np.testing.assert_allclose(model.position, [[0.0, 0.0]])
     arm(model, 1.0)
+    model.tick(1.2)  # armed on the ground, in OFFBOARD or not: the ground holds it
+    airborne(model)
     model.handle(setpoint(1.0, 0.0), 1.0, GCS)
-    model.tick(1.4)  # armed but POSCTL: holds
+    model.tick(1.4)  # armed but AUTO.LOITER: holds
     np.testing.assert_allclose(model.position, [[0.0, 0.0]], atol=1e-12)
     model.handle(set_mode_cmd(PX4_OFFBOARD), 1.4, GCS)
     t = 1.4
@@ -526,13 +561,14 @@ def test_velocity_setpoints_fly_the_vehicle_only_armed_in_offboard():
     lp = model.telemetry(mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED)
     assert lp.x == pytest.approx(2.0, abs=0.01)
     assert lp.y == pytest.approx(0.0, abs=1e-9)
-    assert lp.z == pytest.approx(-10.0)
+    assert lp.z == pytest.approx(-5.0)
     assert lp.vx == pytest.approx(1.0)
 
 
 def test_paper_dynamics_are_integrated_when_configured():
     model = make_model(dynamics=DynamicsConfig(), hold_gain=0.0)
     arm(model, 0.0)
+    airborne(model)
     model.tick(0.25)  # forcing cos(2 pi t) moves it: its integral over [0, 0.25] is 1/(2 pi)
     assert model.position[0, 0] == pytest.approx(1.0 / (2.0 * math.pi), abs=0.02)
 
@@ -548,7 +584,7 @@ def test_non_finite_setpoints_are_dropped_and_counted(bad):
     np.testing.assert_allclose(model.velocity_setpoint, [[0.5, 0.0]])
     assert model.last_setpoint_t == 0.1  # a dropped setpoint does not keep OFFBOARD alive
     model.tick(1.15)
-    assert model.mode == PX4_AUTO_LOITER
+    assert model.mode == PX4_AUTO_RTL
     assert np.all(np.isfinite(model.position))
 
 
@@ -557,7 +593,8 @@ def test_setpoints_for_others_in_other_frames_or_masks_are_ignored():
     fly_offboard(model, 0.0)
     model.handle(setpoint(3.0, 0.0, target=2), 0.1, GCS)
     model.handle(setpoint(3.0, 0.0, frame=mavlink.MAV_FRAME_GLOBAL_INT), 0.1, GCS)
-    model.handle(setpoint(3.0, 0.0, mask=0), 0.1, GCS)
+    # neither a position nor a velocity north and east (x, y, vx, vy ignored):
+    model.handle(setpoint(3.0, 0.0, mask=1 | 2 | 8 | 16), 0.1, GCS)
     assert model.counters["setpoint_not_for_us"] == 1
     assert model.counters["setpoint_bad_frame"] == 1
     assert model.counters["setpoint_bad_type_mask"] == 1
@@ -574,8 +611,8 @@ def test_yaw_setpoints_show_in_attitude():
 
 def test_unknown_commands_are_unsupported_and_others_ignored():
     model = make_model()
-    out = model.handle(command(mavlink.MAV_CMD_NAV_TAKEOFF), 0.0, GCS)
-    assert ack_of(out, mavlink.MAV_CMD_NAV_TAKEOFF).result == mavlink.MAV_RESULT_UNSUPPORTED
+    out = model.handle(command(mavlink.MAV_CMD_NAV_WAYPOINT), 0.0, GCS)
+    assert ack_of(out, mavlink.MAV_CMD_NAV_WAYPOINT).result == mavlink.MAV_RESULT_UNSUPPORTED
     out = model.handle(command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, target=7), 0.0, GCS)
     assert not of_type(out, "COMMAND_ACK") and not model.armed
 
@@ -662,7 +699,7 @@ def _decode(packets: list[bytes], key: bytes | None = None) -> list:
 
 
 def test_malformed_datagrams_are_counted_and_dropped():
-    ep = VehicleEndpoint(VehicleConfig(dynamics=STILL), 0.0)
+    ep = VehicleEndpoint(VehicleConfig(dynamics=STILL, ready_after_s=0.0), 0.0)
     good = _packet(command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1))
     corrupt = bytearray(good)
     corrupt[-1] ^= 0xFF
@@ -677,14 +714,15 @@ def test_malformed_datagrams_are_counted_and_dropped():
 
 
 def test_two_packets_in_one_datagram_are_both_handled():
-    ep = VehicleEndpoint(VehicleConfig(dynamics=STILL), 0.0)
+    ep = VehicleEndpoint(VehicleConfig(dynamics=STILL, ready_after_s=0.0), 0.0)
     data = _packet(command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)) + _packet(setpoint(1, 0))
     assert ep.receive(data, 0.0).valid
     assert ep.model.armed and ep.counters["setpoints"] == 1
 
 
 def test_signed_vehicle_rejects_unsigned_commands():
-    ep = VehicleEndpoint(VehicleConfig(dynamics=STILL, signing_key=KEY.hex()), 0.0)
+    config = VehicleConfig(dynamics=STILL, ready_after_s=0.0, signing_key=KEY.hex())
+    ep = VehicleEndpoint(config, 0.0)
     inbound = ep.receive(_packet(command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)), 0.0)
     assert not inbound.valid and not inbound.replies and not ep.model.armed
     assert ep.counters["signature_rejected"] == 1
@@ -708,28 +746,35 @@ def test_both_links_implement_the_interface():
 def test_in_memory_link_flies_like_the_real_vehicle():
     with InMemoryVehicleLink(2, start=(5.0, -3.0), dynamics=STILL) as link:
         hb = link.wait_heartbeat(timeout=2.0)
-        assert hb.system == 2 and hb.mode == "POSCTL" and not hb.armed
-        assert link.latest_position()[:2] == (5.0, -3.0)
+        assert hb.system == 2 and hb.mode == "AUTO.LOITER" and not hb.armed
+        assert link.latest_position()[:2] == (0.0, 0.0)  # its local frame starts at its boot
+        np.testing.assert_allclose(link.vehicle_model.position, [[5.0, -3.0]])  # world frame
         link.arm()
         assert link.armed
-        link.set_offboard(prestream_s=0.5)
+        ground = link.vehicle_model.config.origin[2]
+        link.takeoff(ground + 4.0)
+        assert link.wait_until(lambda: link.mode == "AUTO.LOITER", 15.0)
+        assert -link.vehicle_model.z == pytest.approx(4.0, abs=ALT_ACCEPT_M)
+        link.set_offboard(prestream_s=0.5, down=-4.0)
         assert link.mode == "OFFBOARD"
         t0, (n0, e0, _) = link.now(), link.latest_position()
         for _ in range(100):  # 2 s of 0.5 m/s east at 50 Hz
-            link.send_velocity(0.0, 0.5)
+            link.send_velocity(0.0, 0.5, down=-4.0)
             link.step(0.02)
         n1, e1, stamp = link.latest_position()
         assert stamp == pytest.approx(link.now())
-        assert (n1 - n0, e1 - e0) == (pytest.approx(0.0, abs=1e-9), pytest.approx(1.0, abs=0.02))
+        assert (n1 - n0, e1 - e0) == (pytest.approx(0.0, abs=1e-6), pytest.approx(1.0, abs=0.02))
+        assert link.vehicle_model.z == pytest.approx(-4.0, abs=0.1)  # the altitude held
         assert link.now() - t0 == pytest.approx(2.0)
-        link.step(1.2)  # silence: COM_OF_LOSS_T
-        assert link.mode == "AUTO.LOITER"
-        assert any("Offboard" in text for _, _, text in link.status_texts())
-        link.set_offboard(prestream_s=0.0)
+        link.step(1.2)  # silence: COM_OF_LOSS_T, PX4's failsafe
+        assert link.mode == "AUTO.RTL"
+        assert any("Failsafe" in text for _, _, text in link.status_texts())
+        link.set_offboard(prestream_s=0.0, down=-4.0)
         link.hold()
         assert link.mode == "AUTO.LOITER"
-        link.disarm()
-        assert not link.armed
+        link.land()
+        assert link.wait_until(lambda: not link.armed, 30.0)  # landed, then disarmed by it
+        assert link.vehicle_model.z == 0.0
         assert link.vehicle_model.counters["setpoint_nonfinite"] == 0
 
 
@@ -754,7 +799,7 @@ def test_in_memory_link_errors_name_what_failed():
         # Bypassing set_offboard's pre-stream: the vehicle refuses, and the error says so.
         with pytest.raises(LinkError, match="TEMPORARILY_REJECTED.*no setpoint stream"):
             link._set_mode("set_offboard", PX4_OFFBOARD)
-        assert link.mode == "POSCTL"
+        assert link.mode == "AUTO.LOITER"
     link = InMemoryVehicleLink(1)
     with pytest.raises(LinkError, match="not open"):
         link.step(0.1)
@@ -781,7 +826,7 @@ def test_a_long_stall_is_skipped_not_replayed():
     model.tick(100.0)
     assert model.t == pytest.approx(100.0)
     assert model.counters["physics_steps_skipped"] > 0
-    assert model.mode == PX4_AUTO_LOITER  # the loss timeout still applied
+    assert model.mode == PX4_AUTO_RTL  # the loss timeout still applied
 
 
 def test_a_wait_for_a_silent_vehicle_ends_when_told_to_stop():

@@ -21,6 +21,7 @@ from swarm.mavlink.codec import new_codec
 from swarm.mavlink.px4 import PX4_OFFBOARD
 from swarm.mavlink.vehicle import (
     _HANDLERS,
+    PARAMETERS,
     VehicleConfig,
     VehicleEndpoint,
     clamp_xy_velocity,
@@ -63,10 +64,20 @@ def _setpoint(vn: float, ve: float, mask: int = 3527):
     )
 
 
+def _airborne(model, altitude: float = 5.0) -> None:
+    """Put the vehicle in the air at altitude m, as if it had taken off (take-off and
+    landing are tested in test_vehicle_flight; these tests are about flight aloft)."""
+    model.z = -altitude
+    model.touchdown_t = float("nan")
+    model.landed = False
+    model._took_off = True
+
+
 def _flying(**overrides) -> tuple[VehicleEndpoint, float]:
     """An endpoint armed in OFFBOARD at sim time 0.1 (setpoints streaming)."""
-    ep = VehicleEndpoint(VehicleConfig(dynamics=STILL, **overrides), 0.0)
+    ep = VehicleEndpoint(VehicleConfig(dynamics=STILL, ready_after_s=0.0, **overrides), 0.0)
     ep.receive(_packet(_command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)), 0.0)
+    _airborne(ep.model)
     ep.receive(_packet(_setpoint(0.0, 0.0)), 0.05)
     ep.receive(_packet(_command(mavlink.MAV_CMD_DO_SET_MODE, 1, PX4_OFFBOARD.main,
                                 PX4_OFFBOARD.sub)), 0.1)
@@ -93,14 +104,22 @@ def test_clamp_keeps_direction():
 
 
 def test_params_read_by_name_index_and_list():
-    ep = VehicleEndpoint(VehicleConfig(dynamics=STILL), 0.0)
+    ep = VehicleEndpoint(VehicleConfig(dynamics=STILL, ready_after_s=0.0), 0.0)
     listed = _params(ep.receive(_packet(mavlink.MAVLink_param_request_list_message(SYSID, 1)),
                                 0.0).replies)
-    assert listed == {
-        "COM_OF_LOSS_T": (1.0, mavlink.MAV_PARAM_TYPE_REAL32, 3, 0),
-        "MPC_XY_VEL_MAX": (12.0, mavlink.MAV_PARAM_TYPE_REAL32, 3, 1),
-        "MPC_ACC_HOR": (0.0, mavlink.MAV_PARAM_TYPE_REAL32, 3, 2),  # 0: no limit (the paper)
-    }
+    n = len(PARAMETERS)
+    assert list(listed) == [p.name for p in PARAMETERS]
+    assert listed["COM_OF_LOSS_T"] == (1.0, mavlink.MAV_PARAM_TYPE_REAL32, n, 0)
+    assert listed["MPC_XY_VEL_MAX"] == (12.0, mavlink.MAV_PARAM_TYPE_REAL32, n, 1)
+    assert listed["MPC_ACC_HOR"] == (0.0, mavlink.MAV_PARAM_TYPE_REAL32, n, 2)  # 0: none
+    # PX4's defaults, measured on PX4 SITL; INT32 sent bytewise, as PX4 does (0 is 0.0).
+    assert listed["COM_OBL_RC_ACT"][:2] == (0.0, mavlink.MAV_PARAM_TYPE_INT32)
+    for name, value in (("MPC_Z_VEL_MAX_UP", 3.0), ("MPC_Z_VEL_MAX_DN", 1.5),
+                        ("MPC_TKO_SPEED", 1.5), ("MPC_LAND_SPEED", 0.7),
+                        ("MIS_TAKEOFF_ALT", 2.5), ("RTL_RETURN_ALT", 30.0),
+                        ("RTL_DESCEND_ALT", 10.0), ("COM_DISARM_LAND", 2.0),
+                        ("COM_DISARM_PRFLT", 10.0)):
+        assert listed[name][:2] == (pytest.approx(value), mavlink.MAV_PARAM_TYPE_REAL32), name
     by_name = mavlink.MAVLink_param_request_read_message(SYSID, 1, b"MPC_XY_VEL_MAX", -1)
     assert list(_params(ep.receive(_packet(by_name), 0.0).replies)) == ["MPC_XY_VEL_MAX"]
     by_index = mavlink.MAVLink_param_request_read_message(SYSID, 1, b"", 2)
@@ -108,12 +127,13 @@ def test_params_read_by_name_index_and_list():
     unknown = mavlink.MAVLink_param_request_read_message(SYSID, 1, b"NO_SUCH", -1)
     assert ep.receive(_packet(unknown), 0.0).replies == []
     assert ep.counters["param_unknown"] == 1
-    limited = VehicleEndpoint(VehicleConfig(dynamics=STILL, max_xy_accel=3.0), 0.0)
+    limited = VehicleEndpoint(
+        VehicleConfig(dynamics=STILL, ready_after_s=0.0, max_xy_accel=3.0), 0.0)
     assert _params(limited.receive(_packet(by_index), 0.0).replies)["MPC_ACC_HOR"][0] == 3.0
 
 
 def test_param_set_accepts_sane_values_only():
-    ep = VehicleEndpoint(VehicleConfig(dynamics=STILL), 0.0)
+    ep = VehicleEndpoint(VehicleConfig(dynamics=STILL, ready_after_s=0.0), 0.0)
     for value, expected in ((5.0, 5.0), (math.nan, 5.0), (-1.0, 5.0), (3.4e38, 5.0)):
         msg = mavlink.MAVLink_param_set_message(SYSID, 1, b"MPC_XY_VEL_MAX", value,
                                                 mavlink.MAV_PARAM_TYPE_REAL32)
@@ -160,7 +180,7 @@ def test_telemetry_of_a_far_away_vehicle_packs():
     [(1, 0.02), (10_000, 0.02), (100_000, 0.1), (-1, None)],
 )
 def test_set_message_interval_has_a_50_hz_floor(interval_us, expected_s):
-    ep = VehicleEndpoint(VehicleConfig(dynamics=STILL), 0.0)
+    ep = VehicleEndpoint(VehicleConfig(dynamics=STILL, ready_after_s=0.0), 0.0)
     msg_id = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
     ep.receive(_packet(_command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, interval_us)), 0.0)
     assert ep.model.intervals[msg_id] == (None if expected_s is None
