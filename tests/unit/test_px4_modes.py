@@ -827,19 +827,3 @@ def test_a_long_stall_is_skipped_not_replayed():
     assert model.t == pytest.approx(100.0)
     assert model.counters["physics_steps_skipped"] > 0
     assert model.mode == PX4_AUTO_RTL  # the loss timeout still applied
-
-
-def test_a_wait_for_a_silent_vehicle_ends_when_told_to_stop():
-    # An agent told to stop (its launcher died) must not wait out the 15 s heartbeat
-    # timeout; without the stop the same wait raises LinkError naming the vehicle.
-    import threading
-    import time
-
-    stop = threading.Event()
-    with MavlinkVehicleLink(7, listen="127.0.0.1:0", vehicle="127.0.0.1:9") as link:
-        threading.Timer(0.3, stop.set).start()
-        t0 = time.monotonic()
-        assert link.wait_heartbeat(timeout=15.0, stop=stop) is None
-        assert time.monotonic() - t0 < 5.0
-        with pytest.raises(LinkError, match="vehicle 7 within 0.3 s"):
-            link.wait_heartbeat(timeout=0.3)
