@@ -244,8 +244,9 @@ def _check_sane(ep: VehicleEndpoint, replies: list[bytes]) -> None:
     for value in (*model.position.ravel(), *model.velocity.ravel(),
                   *model.ground_velocity.ravel(), *model.velocity_setpoint.ravel(),
                   model.yaw, model.yaw_rate, model.offboard_loss_timeout_s,
-                  model.max_xy_velocity):
+                  model.max_xy_velocity, model.z, model.vz):
         assert math.isfinite(value)
+    assert model.z <= 0.0  # never below the ground
     assert np.linalg.norm(model.velocity_setpoint) <= model.max_xy_velocity + 1e-9
     assert ep.counters["handler_errors"] == 0 and ep.counters["encode_errors"] == 0
     _decode(replies)  # every reply decodes
