@@ -40,6 +40,7 @@ log = logging.getLogger("swarm.vehicle")
 MAX_CATCHUP_S = 5.0  # sim seconds of physics replayed after a stall, at most
 Z_P = 1.0  # PX4 MPC_Z_P, 1/s: vertical velocity per metre of altitude error
 TAU_Z_S = 0.5  # s: how fast the vertical velocity follows its command (PX4 SIH, measured)
+SPOOLUP_S = 1.0  # PX4 COM_SPOOLUP_TIME: s from a climb command on the ground to lift-off
 
 
 class PhysicsOwner(Protocol):
@@ -244,9 +245,14 @@ class FleetPhysics:
             frac = np.clip((alt - self.land_alt2) / span, 0.0, 1.0)
             vz_sp = np.where(landing, vz_sp + (self.land_fast - vz_sp) * frac, vz_sp)
         target = self.z_target
-        command = np.where(np.isnan(target), vz_sp, Z_P * (target - z))
-        ramp = np.minimum(1.0, (self.ramp_elapsed + dt) / np.maximum(self.ramp_s, dt))
-        command = np.clip(command, -self.up_limit * ramp, self.dn_limit)
+        command = np.clip(np.where(np.isnan(target), vz_sp, Z_P * (target - z)),
+                          -self.up_limit, self.dn_limit)
+        # PX4's take-off: the motors spool up, then the climb is ramped in over
+        # MPC_TKO_RAMP_T (measured: 5 m at 1 m/s from the ground took PX4 SIH ~9 s).
+        ramp = np.clip((self.ramp_elapsed + dt - SPOOLUP_S) / np.maximum(self.ramp_s, dt),
+                       0.0, 1.0)
+        climb = command < 0.0
+        command = np.where(climb, command * ramp, command)
         change = np.clip((command - self.vz) * (dt / TAU_Z_S), -self.acc_up * dt,
                          self.acc_dn * dt)
         vz_next = self.vz + change
@@ -258,7 +264,7 @@ class FleetPhysics:
         arrived = on_ground & ((z < 0.0) | np.isnan(self.touchdown_t))
         self.touchdown_t[:] = np.where(on_ground, np.where(arrived, ts + dt, self.touchdown_t),
                                        np.nan)
-        self.ramp_elapsed[:] = np.where(armed & ~(on_ground & (command >= 0.0)),
+        self.ramp_elapsed[:] = np.where(armed & (climb | ~on_ground),
                                         self.ramp_elapsed + dt, 0.0)
         self.z[:] = np.where(armed, z_next, z)
         self.vz[:] = np.where(armed, vz_next, 0.0)
@@ -343,4 +349,4 @@ class Row:
             values[model._row] = value
 
 
-__all__ = ["MAX_CATCHUP_S", "TAU_Z_S", "Z_P", "FleetPhysics", "PhysicsOwner", "Row", "wrap_pi"]
+__all__ = ["MAX_CATCHUP_S", "SPOOLUP_S", "TAU_Z_S", "Z_P", "FleetPhysics", "PhysicsOwner", "Row", "wrap_pi"]

@@ -141,7 +141,7 @@ ARM_DENIED_TEXT = "Arming denied: Resolve system health failures first"
 NOT_READY_TEXT = "Preflight Fail: heading estimate not stable"
 
 TAKEOFF_DETECT_M = 0.3  # m above the ground at which PX4 reported "Takeoff detected"
-LAND_DETECT_S = 1.5  # s on the ground before "Landing detected" (PX4's land detector)
+LAND_DETECT_S = 2.5  # s on the ground before "Landing detected" (PX4 SIH: 2.5-3 s)
 ALT_ACCEPT_M = 0.8  # PX4 NAV_MC_ALT_RAD: a take-off or climb is done this close, m
 
 # Capabilities the simulated vehicle really has (MAV_PROTOCOL_CAPABILITY in standard.xml).
@@ -871,6 +871,9 @@ class VehicleModel:
         if self._failsafe:  # PX4 goes back to the mode chosen before the failsafe
             self._failsafe = False
             self._switch(self._chosen_mode)
+        elif self.mode in (PX4_AUTO_LAND, PX4_AUTO_RTL) and text == "Disarmed by landing":
+            self._chosen_mode = PX4_AUTO_LOITER  # PX4, landed by AUTO.LAND: back to hold
+            self._switch(PX4_AUTO_LOITER)
         else:
             self._hold_z = None
             self._apply_flight()

@@ -158,8 +158,9 @@ def test_takeoff_climbs_at_mpc_tko_speed_then_holds_in_auto_loiter():
     t, out = run(model, 0.0, 30.0, every=lambda: seen.add(model.landed_state) or
                  model.mode == PX4_AUTO_LOITER)
     assert "Takeoff detected" in texts(out)
-    # 5 m at 1.5 m/s with PX4's 3 s ramp and the acceptance of 0.8 m: about 4-6 s.
-    assert 3.5 <= t <= 6.5
+    # 5 m at 1.5 m/s after the spool-up and PX4's 3 s ramp, to within 0.8 m: about 6 s
+    # (PX4 SIH, smoother, took 6.4 s to 2.5 m and 14 s to 12 m).
+    assert 4.5 <= t <= 7.5
     assert seen >= {mavlink.MAV_LANDED_STATE_ON_GROUND, mavlink.MAV_LANDED_STATE_TAKEOFF}
     t, _ = run(model, t, t + 5.0)
     assert model.z == pytest.approx(-5.0, abs=0.05)
@@ -252,8 +253,8 @@ def test_land_descends_at_mpc_land_speed_detects_the_landing_and_disarms():
     found = texts(out)
     assert found.index("Landing detected") < found.index("Disarmed by landing")
     assert model.z == 0.0 and model.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND
-    # about 4 m at 0.7 m/s, LAND_DETECT_S 1.5 s and COM_DISARM_LAND 2 s
-    assert 6.0 <= t2 - t <= 11.0
+    # about 4 m at 0.7 m/s, then LAND_DETECT_S on the ground and COM_DISARM_LAND 2 s
+    assert 8.0 <= t2 - t <= 13.0
 
 
 def test_rtl_from_far_climbs_flies_home_and_lands_there():
