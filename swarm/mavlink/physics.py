@@ -349,4 +349,5 @@ class Row:
             values[model._row] = value
 
 
-__all__ = ["MAX_CATCHUP_S", "SPOOLUP_S", "TAU_Z_S", "Z_P", "FleetPhysics", "PhysicsOwner", "Row", "wrap_pi"]
+__all__ = ["MAX_CATCHUP_S", "SPOOLUP_S", "TAU_Z_S", "Z_P", "FleetPhysics", "PhysicsOwner",
+           "Row", "wrap_pi"]
