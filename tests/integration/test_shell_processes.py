@@ -1,6 +1,6 @@
-"""The shell's process helpers in real child processes: a signal that lands while the
-stop event is locked (StopOnSignals), and ProcessGroup's niceness (the child's own and its
-session's autogroup)."""
+"""The app's process helpers in real child processes: a signal that lands while the
+stop event is locked (StopOnSignals), ProcessGroup's niceness (the child's own and its
+session's autogroup), and the /proc reader of children and their CPU time."""
 
 import os
 import subprocess
@@ -125,3 +125,32 @@ sys.exit(max(p.wait(timeout=60) for p in procs))
     assert run.returncode == 0, run.stderr
     seen = [(tmp_path / f"c{i}.log").read_text().split()[-1] for i in range(6)]
     assert seen == [str(wanted)] * 6, seen
+
+
+# Busy until it has used 0.3 s of CPU, then say how much (s, user + system) and sleep.
+_BUSY_THEN_ASLEEP = """
+import time
+while time.process_time() < 0.3:
+    pass
+print(time.process_time(), flush=True)
+time.sleep(30)
+"""
+
+
+def test_child_processes_are_read_from_proc_with_their_command_and_cpu():
+    from swarm.app.procfs import child_processes
+
+    child = subprocess.Popen([sys.executable, "-c", _BUSY_THEN_ASLEEP, "swarm-agent-probe"],
+                             stdout=subprocess.PIPE, text=True)
+    try:
+        assert child.stdout is not None
+        own_cpu_s = float(child.stdout.readline())  # the child's own count, now asleep
+        argv, cpu = child_processes(os.getpid())[child.pid]
+        assert argv[0] == sys.executable and argv[-1] == "swarm-agent-probe"
+        # /proc counts in clock ticks (10 ms): the same seconds, to a tick or two.
+        assert abs(cpu - own_cpu_s) <= 0.03, (cpu, own_cpu_s)
+        assert os.getpid() not in child_processes(os.getpid())
+    finally:
+        child.kill()
+        child.wait()
+        child.stdout.close()

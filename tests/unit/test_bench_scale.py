@@ -2,11 +2,6 @@
 
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
-import time
-
 import numpy as np
 import pytest
 
@@ -118,24 +113,6 @@ def test_an_unknown_scenario_exits_2_before_anything_runs(tmp_path, capsys):
     assert scale.main(["no-such-scenario", "--agents", "2", "--out", str(tmp_path)]) == 2
     assert "no-such-scenario" in capsys.readouterr().err
     assert not (tmp_path / "scale.json").exists()
-
-
-def test_child_processes_are_read_from_proc_with_their_command_and_cpu():
-    from swarm.app.procfs import child_processes
-
-    child = subprocess.Popen([sys.executable, "-c", "import time; sum(range(10**6)); "
-                              "time.sleep(30)", "swarm-agent-probe"])
-    try:
-        deadline = time.monotonic() + 10
-        while child.pid not in child_processes(os.getpid()):
-            assert time.monotonic() < deadline
-        argv, cpu = child_processes(os.getpid())[child.pid]
-        assert argv[0] == sys.executable and argv[-1] == "swarm-agent-probe"
-        assert cpu >= 0.0
-        assert os.getpid() not in child_processes(os.getpid())
-    finally:
-        child.kill()
-        child.wait()
 
 
 def test_position_ages_take_the_median_agent_and_the_worst_max():
