@@ -21,6 +21,11 @@ from swarm.runtime import agent_logic
 from swarm.runtime.agent_loop import AgentLoop, AgentLoopOptions
 
 
+#: Sim s the test vehicles boot at: the launch's t = 0 comes after the take-off (as a
+#: launch's start-up delay has it), so the mission's times below start at 0.
+T0 = -20.0
+
+
 class VehicleClock:
     """The in-memory vehicle's sim time as the loop's clock: sleeping advances the vehicle
     (and calls `on_time(t)` first, where a test publishes its peers' states)."""
@@ -76,7 +81,8 @@ def _scenario(name: str, control_hz: float = 50.0):
 
 def _loop(sc, aid: int, *, bus: InMemoryBus | None = None, link=None, on_time=None,
           options: AgentLoopOptions | None = None, transport=None, before_arming=None):
-    link = link or InMemoryVehicleLink(aid, start=tuple(sc.initial_positions[aid - 1]))
+    link = link or InMemoryVehicleLink(aid, start=tuple(sc.initial_positions[aid - 1]),
+                                       t0=T0)
     link.open()
     clock = VehicleClock(link, on_time)
     transport = transport or InMemoryTransport(bus or InMemoryBus())
@@ -118,21 +124,24 @@ def _messages(caplog) -> list[str]:
     return [r.getMessage() for r in caplog.records if r.name == "swarm.agent"]
 
 
-def test_a_lone_pinned_agent_flies_to_the_reference_and_ends_held_and_disarmed():
+def test_a_lone_pinned_agent_takes_off_flies_to_the_reference_lands_and_is_disarmed():
     sc = _scenario("paper-consensus")
     loop, link, clock = _loop(sc, 2)  # agent 2 hears only the virtual leader
-    heard = []
     watcher = InMemoryTransport(loop.transport.bus)
     watcher.subscribe_states([2])
+    heights: list[float] = []
+    clock.on_time = lambda t: heights.append(-link.vehicle_model.z)
     assert loop.run(StopAt(clock, 20.0)) is True
-    heard = watcher.latest_states(clock.now(), 1.0)
+    last = watcher.latest_states(clock.now(), 1e6)[2]
     model = link.vehicle_model
-    error = np.linalg.norm(model.position[0] - np.array(sc.reference))
     start_error = np.linalg.norm(np.array(sc.initial_positions[1]) - np.array(sc.reference))
-    assert start_error > 40.0 and error < 1.0, error
+    # the agent flew in the swarm frame: its last state's position is at the reference
+    assert start_error > 40.0 and np.linalg.norm(np.array(last.position) - sc.reference) < 1.0
+    assert last.seq == loop.seq - 1 and last.altitude == pytest.approx(5.0, abs=0.3)
     assert abs(loop.stats.ticks_flown - (20.0 - loop.t_first_tick) * 50.0) <= 2
-    assert 2 in heard and heard[2].seq == loop.seq - 1
-    assert not model.armed and model.mode.name != "OFFBOARD"
+    assert max(heights) == pytest.approx(sc.vehicle.altitude_m, abs=0.5)
+    assert model.landed and not model.armed and model.z == pytest.approx(0.0, abs=0.05)
+    assert loop.flight.landed_and_disarmed and loop.stats_report()["landed_and_disarmed"]
     assert loop.stats.overruns == 0
 
 
@@ -155,7 +164,7 @@ def test_a_lost_vehicle_withdraws_the_agent_and_its_return_brings_it_back(caplog
     caplog.set_level(logging.INFO, logger="swarm.agent")
     sc = _scenario("paper-consensus")
     bus = InMemoryBus()
-    link = CuttableLink(2, start=tuple(sc.initial_positions[1]))
+    link = CuttableLink(2, start=tuple(sc.initial_positions[1]), t0=T0)
     observer = InMemoryTransport(bus)
     observer.watch_alive([2])
     observer.subscribe_states([2])
@@ -182,7 +191,7 @@ def test_a_lost_vehicle_withdraws_the_agent_and_its_return_brings_it_back(caplog
 
 def test_a_vehicle_lost_at_exit_is_not_commanded_and_reported():
     sc = _scenario("paper-consensus")
-    link = CuttableLink(2, start=tuple(sc.initial_positions[1]))
+    link = CuttableLink(2, start=tuple(sc.initial_positions[1]), t0=T0)
 
     def on_time(t: float) -> None:
         link.cut = t >= 2.0
@@ -237,7 +246,7 @@ def test_an_overrun_is_counted_once_with_its_time_and_the_schedule_skips_ahead()
                 self.slowed = True
                 link.step(0.07)  # this tick took 3.5 periods
 
-    link = InMemoryVehicleLink(2, start=tuple(sc.initial_positions[1]))
+    link = InMemoryVehicleLink(2, start=tuple(sc.initial_positions[1]), t0=T0)
     loop, _, clock = _loop(sc, 2, link=link, transport=SlowOnce(InMemoryBus()))
     assert loop.run(StopAt(clock, 4.0))
     assert loop.stats.overruns == 1
@@ -274,7 +283,7 @@ def test_a_vehicle_that_left_offboard_is_taken_back(caplog):
             taken.append(t)
             link.hold()
 
-    link = InMemoryVehicleLink(2, start=tuple(sc.initial_positions[1]))
+    link = InMemoryVehicleLink(2, start=tuple(sc.initial_positions[1]), t0=T0)
     loop, _, clock = _loop(sc, 2, link=link, on_time=on_time,
                            options=AgentLoopOptions(heartbeat_timeout_s=5.0,
                                                     reclaim_offboard_s=1.0))
@@ -291,7 +300,7 @@ def test_a_vehicle_that_left_offboard_is_taken_back(caplog):
 def test_without_reclaim_a_vehicle_that_left_offboard_is_left_alone(caplog):
     caplog.set_level(logging.INFO, logger="swarm.agent")
     sc = _scenario("paper-consensus")
-    link = InMemoryVehicleLink(2, start=tuple(sc.initial_positions[1]))
+    link = InMemoryVehicleLink(2, start=tuple(sc.initial_positions[1]), t0=T0)
     done = []
 
     def on_time(t: float) -> None:
