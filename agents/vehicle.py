@@ -86,8 +86,9 @@ def build_parser() -> tuple[argparse.ArgumentParser, list[shell.OptionSpec]]:
 
 
 def _from_scenario(data: dict, ns: argparse.Namespace) -> dict:
-    """Fill dynamics and start from --scenario (options win); the signing key from
-    --signing-key-file, else from the environment variable MAVLINK_SIGNING_KEY."""
+    """Fill dynamics, start and the world origin from --scenario (options win); the
+    signing key from --signing-key-file, else from the environment variable
+    MAVLINK_SIGNING_KEY."""
     name = ns.scenario or os.environ.get("SCENARIO") or None
     if name is not None:
         from swarm.app.scenarios import load_scenario
@@ -104,6 +105,8 @@ def _from_scenario(data: dict, ns: argparse.Namespace) -> dict:
             raise ConfigError(f"--id {agent_id}: scenario {name!r} has {scenario.n_agents} "
                               "agents")
         data["dynamics"] = {**scenario.dynamics.model_dump(), **data.get("dynamics", {})}
+        # The world frame the start is in is the scenario's, as the agents place it.
+        data.setdefault("origin", tuple(scenario.world.origin))
     key = signing_key_from(data.get("signing_key_file"))
     if key is not None:
         data["signing_key"] = key.hex()
