@@ -66,4 +66,10 @@ def test_an_agent_stopped_for_half_a_second_reports_the_overrun_and_when(tmp_pat
     stats = json.loads((out / "logs" / "agent2.json").read_text())
     assert stats["overrun_times_s"] == times
     assert len(times) == min(stats["overruns"], 32) and times == sorted(times)
-    assert stats["overruns_after_end"] >= 0 and "agent_overruns_after_end" in summary
+    # Overruns at or past the end (9 s) are counted apart, never as control overruns;
+    # the summary's count of them is the agents' own, added up.
+    assert all(t < 9.0 for t in times), times
+    after_end = [json.loads((out / "logs" / f"agent{i}.json").read_text())["overruns_after_end"]
+                 for i in (1, 2, 3)]
+    assert all(isinstance(n, int) and n >= 0 for n in after_end), after_end
+    assert summary["agent_overruns_after_end"] == sum(after_end), (summary, after_end)
