@@ -852,7 +852,7 @@ class VehicleModel:
         self.counters["offboard_loss"] += 1
         self.velocity_setpoint = np.zeros((1, 2))
         action = OFFBOARD_LOSS_ACTIONS[int(self.params["COM_OBL_RC_ACT"])]
-        log.warning("vehicle %d: offboard signal lost (no setpoint for %.2f s): %s",
+        log.warning("vehicle %d: Offboard signal lost (no setpoint for %.2f s): failsafe %s",
                     self.sysid, ts - self.last_setpoint_t, action.name)
         self._statustext(mavlink.MAV_SEVERITY_CRITICAL, "Failsafe activated")
         self._failsafe = True

@@ -8,6 +8,8 @@ import time
 
 import pytest
 
+from swarm.core import geodesy
+from swarm.core.config import DEFAULT_WORLD_ORIGIN
 from swarm.mavlink.codec import new_codec
 from swarm.mavlink.px4 import decode_px4_custom_mode
 
@@ -27,7 +29,7 @@ def test_listening_ground_station_gets_heartbeat_and_position():
             mav = new_codec(255, 190)
             seen = {}
             deadline = time.monotonic() + 30.0
-            wanted = {"HEARTBEAT", "LOCAL_POSITION_NED"}
+            wanted = {"HEARTBEAT", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT"}
             while time.monotonic() < deadline and not wanted <= set(seen):
                 try:
                     data, _ = gcs.recvfrom(4096)
@@ -37,8 +39,16 @@ def test_listening_ground_station_gets_heartbeat_and_position():
                     seen.setdefault(m.get_type(), m)
             hb, pos = seen["HEARTBEAT"], seen["LOCAL_POSITION_NED"]
             assert (hb.get_srcSystem(), hb.type, hb.autopilot) == (3, 2, 12)
-            assert decode_px4_custom_mode(hb.custom_mode)[0] in (3, 4)  # POSCTL / AUTO
-            assert (round(pos.x), round(pos.y)) == (4, 5)
+            assert decode_px4_custom_mode(hb.custom_mode) == (4, 3)  # AUTO.LOITER, as PX4
+            # On the ground at its boot point: (0, 0, 0) in its local frame, and (4, 5)
+            # north-east of the world origin.
+            assert (pos.x, pos.y, pos.z) == (0.0, 0.0, 0.0)
+            gp = seen["GLOBAL_POSITION_INT"]
+            where = geodesy.to_ned(geodesy.Geodetic(*DEFAULT_WORLD_ORIGIN), geodesy.Geodetic(
+                gp.lat * 1e-7, gp.lon * 1e-7, gp.alt * 1e-3))
+            assert where == (pytest.approx(4.0, abs=0.02), pytest.approx(5.0, abs=0.02),
+                             pytest.approx(0.0, abs=1e-3))
+            assert gp.relative_alt == 0
         finally:
             proc.send_signal(signal.SIGINT)
             assert proc.wait(15) == 0

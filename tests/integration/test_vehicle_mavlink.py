@@ -27,13 +27,17 @@ os.environ.setdefault("MAVLINK20", "1")  # before mavutil is imported: speak MAV
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
+from swarm.core.config import DEFAULT_WORLD_ORIGIN  # noqa: E402
 from swarm.core.errors import LinkError  # noqa: E402
 from swarm.mavlink.link import MavlinkVehicleLink  # noqa: E402
 from swarm.mavlink.px4 import PX4_AUTO_LOITER, PX4_OFFBOARD
 
-pytestmark = pytest.mark.integration
+# Every test starts the vehicle process (or its CLI) and talks to it over UDP.
+pytestmark = [pytest.mark.integration, pytest.mark.system]
 
-STILL = ("--drift", "zero", "--disturbance", "zero")
+# No drift or disturbance, and ready to arm at once: these tests are about the protocol
+# (readiness is test_vehicle_flight's and test_vehicle_mavsdk's).
+STILL = ("--drift", "zero", "--disturbance", "zero", "--ready-after", "0")
 KEY = bytes(range(100, 132))
 STARTUP_S = 30.0  # generous: a loaded machine imports numpy/scipy/pydantic slowly
 
@@ -163,6 +167,13 @@ def send_setpoint(conn: mavutil.mavfile, vn: float, ve: float, target: int = 1) 
     )
 
 
+def take_off(link: MavlinkVehicleLink, altitude: float = 3.0) -> None:
+    """NAV_TAKEOFF to altitude m above the ground (the vehicle's origin altitude), then
+    wait for AUTO.LOITER there: horizontal flight needs the vehicle off the ground."""
+    link.takeoff(DEFAULT_WORLD_ORIGIN[2] + altitude)
+    assert link.wait_until(lambda: link.mode == "AUTO.LOITER", 30.0), link.mode
+
+
 def is_type(kind: str) -> Callable[[object], bool]:
     return lambda m: m.get_type() == kind
 
@@ -178,14 +189,15 @@ def test_plain_pymavlink_ground_station_flies_it(start_vehicle):
     with ground_station() as gcs:
         gcs_port = gcs.port.getsockname()[1]
         vp = start_vehicle(
-            "--id", "1", "--listen", "127.0.0.1:0", "--target", f"127.0.0.1:{gcs_port}", *STILL
+            "--id", "1", "--listen", "127.0.0.1:0", "--target", f"127.0.0.1:{gcs_port}", *STILL,
+            "--offboard-loss-action", "5",  # hold on a loss (PX4's default returns)
         )
         hb = gcs.wait_heartbeat(timeout=STARTUP_S)
         assert hb is not None, vp.log()
         assert (hb.type, hb.autopilot) == (mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4)
         assert (hb.get_srcSystem(), hb.get_srcComponent()) == (1, 1)
         assert hb.get_msgbuf()[0] == mavlink.PROTOCOL_MARKER_V2  # MAVLink 2 on the wire
-        assert gcs.flightmode == "POSCTL" and not gcs.motors_armed()
+        assert gcs.flightmode == "LOITER" and not gcs.motors_armed()  # PX4 boots in it
 
         # AUTOPILOT_VERSION on request.
         gcs.mav.command_long_send(
@@ -208,10 +220,19 @@ def test_plain_pymavlink_ground_station_flies_it(start_vehicle):
         assert av.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
         assert av.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
 
-        # OFFBOARD without a setpoint stream is refused, as PX4 does.
+        # OFFBOARD without a setpoint stream: selected disarmed, then the arm is refused,
+        # as PX4 does.
         gcs.set_mode("OFFBOARD")  # pymavlink's own PX4 helper (MAV_CMD_DO_SET_MODE)
         ack = recv_until(gcs, is_ack(mavlink.MAV_CMD_DO_SET_MODE), 3.0)
+        assert ack is not None and ack.result == mavlink.MAV_RESULT_ACCEPTED
+        gcs.mav.command_long_send(
+            1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0
+        )
+        ack = recv_until(gcs, is_ack(mavlink.MAV_CMD_COMPONENT_ARM_DISARM), 3.0)
         assert ack is not None and ack.result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+        gcs.set_mode("LOITER")
+        ack = recv_until(gcs, is_ack(mavlink.MAV_CMD_DO_SET_MODE), 3.0)
+        assert ack is not None and ack.result == mavlink.MAV_RESULT_ACCEPTED
 
         # Arm: ACK accepted, then a heartbeat with SAFETY_ARMED.
         gcs.mav.command_long_send(
@@ -222,6 +243,16 @@ def test_plain_pymavlink_ground_station_flies_it(start_vehicle):
         hb = recv_until(gcs, is_type("HEARTBEAT"), 3.0)
         assert hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
         assert hb.system_status == mavlink.MAV_STATE_ACTIVE
+
+        # Take off to 3 m: AUTO.TAKEOFF, then AUTO.LOITER there.
+        nan = math.nan
+        gcs.mav.command_long_send(1, 1, mavlink.MAV_CMD_NAV_TAKEOFF, 0, nan, 0, 0, nan, nan,
+                                  nan, DEFAULT_WORLD_ORIGIN[2] + 3.0)
+        ack = recv_until(gcs, is_ack(mavlink.MAV_CMD_NAV_TAKEOFF), 3.0)
+        assert ack is not None and ack.result == mavlink.MAV_RESULT_ACCEPTED
+        hb = recv_until(gcs, lambda m: m.get_type() == "HEARTBEAT"
+                        and m.custom_mode == PX4_AUTO_LOITER.custom_mode, 30.0)
+        assert hb is not None, "no AUTO.LOITER after the take-off"
 
         # Stream setpoints, then OFFBOARD: ACK, and the very next heartbeat says so.
         north = (1.0, 0.0)
@@ -251,7 +282,7 @@ def test_plain_pymavlink_ground_station_flies_it(start_vehicle):
         dt = (last.time_boot_ms - first.time_boot_ms) / 1000.0
         assert last.x - first.x == pytest.approx(dt * 1.0, abs=0.06)
         assert last.x - first.x == pytest.approx(2.0, abs=0.2)
-        assert abs(last.y - first.y) < 1e-3 and last.z == pytest.approx(-10.0)
+        assert abs(last.y - first.y) < 1e-3 and last.z == pytest.approx(-3.0, abs=0.1)
         assert last.vx == pytest.approx(1.0, abs=1e-3)
         assert len(positions) / dt >= 20.0  # LOCAL_POSITION_NED at >= 20 Hz
 
@@ -270,7 +301,7 @@ def test_plain_pymavlink_ground_station_flies_it(start_vehicle):
         assert gcs.flightmode == "LOITER"
         texts = [m.text for m in seen if m.get_type() == "STATUSTEXT"]
         texts += [m.text for m in [recv_until(gcs, is_type("STATUSTEXT"), 0.3)] if m]
-        assert any("Offboard" in str(t) for t in texts), texts
+        assert any("Failsafe" in str(t) for t in texts), texts
 
         # ... and the position stops changing.
         p1 = recv_until(gcs, is_type("LOCAL_POSITION_NED"), 1.0)
@@ -280,8 +311,15 @@ def test_plain_pymavlink_ground_station_flies_it(start_vehicle):
         assert math.hypot(p2.x - p1.x, p2.y - p1.y) < 1e-3
         assert p2.vx == pytest.approx(0.0, abs=1e-6)
 
+        # A disarm in the air is denied (PX4: "Disarming denied: not landed"); forced, it is
+        # accepted.
         gcs.mav.command_long_send(
             1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0, 0
+        )
+        ack = recv_until(gcs, is_ack(mavlink.MAV_CMD_COMPONENT_ARM_DISARM), 3.0)
+        assert ack is not None and ack.result == mavlink.MAV_RESULT_DENIED
+        gcs.mav.command_long_send(
+            1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 21196, 0, 0, 0, 0, 0
         )
         ack = recv_until(gcs, is_ack(mavlink.MAV_CMD_COMPONENT_ARM_DISARM), 3.0)
         assert ack is not None and ack.result == mavlink.MAV_RESULT_ACCEPTED
@@ -310,21 +348,23 @@ def test_vehicle_link_as_offboard_program(start_vehicle):
             *STILL,
         )
         hb = link.wait_heartbeat(timeout=STARTUP_S)
-        assert hb.system == 2 and hb.mode == "POSCTL" and not hb.armed
+        assert hb.system == 2 and hb.mode == "AUTO.LOITER" and not hb.armed
+        n0, e0, _ = link.latest_position()
+        assert (n0, e0) == (0.0, 0.0)  # the local frame starts where it booted, (3, 4)
         link.arm()
         assert link.armed
-        link.set_offboard(prestream_s=0.3)
+        take_off(link)
+        link.set_offboard(prestream_s=0.3, down=-3.0)
         assert link.mode == "OFFBOARD"
         n0, e0, _ = link.latest_position()
-        assert (n0, e0) == (pytest.approx(3.0), pytest.approx(4.0))
         lp_mid = None
         t_start = time.monotonic()
-        while time.monotonic() < t_start + 1.5:  # a 20 Hz stream, 1 m/s east
-            link.send_velocity(0.0, 1.0)
+        while time.monotonic() < t_start + 1.5:  # a 20 Hz stream, 1 m/s east at 3 m
+            link.send_velocity(0.0, 1.0, down=-3.0)
             if lp_mid is None and time.monotonic() > t_start + 0.5:
                 lp_mid = link.latest_local_position()
             time.sleep(0.05)  # pacing the stream, not waiting for an event
-        link.send_velocity(0.0, 1.0)
+        link.send_velocity(0.0, 1.0, down=-3.0)
         lp = link.latest_local_position()
         assert time.monotonic() - lp.stamp < 1.0  # kept fresh by the reader thread
         assert lp.east - e0 > 0.8
@@ -332,11 +372,11 @@ def test_vehicle_link_as_offboard_program(start_vehicle):
         elapsed = (lp.time_boot_ms - lp_mid.time_boot_ms) / 1000.0
         assert elapsed > 0.3
         assert lp.east - lp_mid.east == pytest.approx(elapsed, abs=0.02)
-        assert lp.north == pytest.approx(3.0, abs=1e-6)
+        assert lp.north == pytest.approx(n0, abs=1e-6)
         assert lp.ve == pytest.approx(1.0, abs=1e-3)
         link.hold()
         assert link.mode == "AUTO.LOITER" and link.armed
-        link.disarm()
+        link.disarm(force=True)  # in the air only forced (PX4: "Disarming denied")
         assert not link.armed
         assert vp.stop() == 0, vp.log()
 
@@ -552,6 +592,7 @@ def test_the_vehicle_wakes_once_a_physics_step_however_fast_setpoints_come(start
                            *STILL)
         assert link.wait_heartbeat(timeout=STARTUP_S) is not None, vp.log()
         link.arm()
+        take_off(link)
         link.set_offboard(prestream_s=0.3)
         w0, t0 = _wakeups(vp.proc.pid), time.monotonic()
         sent = 0
@@ -586,9 +627,11 @@ def test_a_stalled_vehicle_does_not_call_queued_setpoints_lost_but_real_silence_
     link = MavlinkVehicleLink(4, listen="127.0.0.1:0")
     with link:
         vp = start_vehicle("--id", "4", "--listen", "127.0.0.1:0", "--target",
-                           f"127.0.0.1:{link.local_address[1]}", *STILL)
+                           f"127.0.0.1:{link.local_address[1]}", *STILL,
+                           "--offboard-loss-action", "5")  # a loss holds
         assert link.wait_heartbeat(timeout=STARTUP_S) is not None, vp.log()
         link.arm()
+        take_off(link)  # in the air: on the ground it would disarm itself (COM_DISARM_PRFLT)
         link.set_offboard(prestream_s=0.3)
         stop = threading.Event()
         streamer = threading.Thread(target=_stream, args=(link, stop), daemon=True)
