@@ -1,7 +1,8 @@
 """`swarm launch`: the whole swarm as separate OS processes, recorded from the wire.
 
 Starts a Zenoh router, the plume server (plume scenarios), one simulated
-vehicle and one agent per graph node (subprocess, never fork), shows live
+vehicle (or, with ``vehicles="px4"``, one PX4 SITL instance: ``swarm.app.px4_sitl``)
+and one agent per graph node (subprocess, never fork), shows live
 progress, stops everything at the end or on Ctrl-C (agents first, so they hold
 and disarm), leaves no process behind, and writes the same run directory as
 `swarm simulate` from the states the agents published.
@@ -83,10 +84,11 @@ STARTUP_GRACE_S = 10.0  # wall s after t = 0 to wait for every member's liveline
 #: agents take off before the launch's t = 0, so the mission starts on station.
 TAKEOFF_OVERHEAD_S = 12.0
 TAKEOFF_SPEED_M_S = 1.5
-#: Wall s more a PX4 SITL launch waits before t = 0: PX4 boots (first heartbeat ~1.5 s,
-#: ready to arm ~7 s with four instances starting on two cores) while the agents start,
-#: and its climb to 5 m took 10 s from the arm, beside OFFBOARD's entry (~2 s).
-PX4_BOOT_S = 8.0
+#: Wall s more a PX4 SITL launch waits before t = 0 than the take-off allowance: a PX4
+#: instance costs more to boot than a simulated vehicle (ready to arm 7 s after its start
+#: with four starting at once on two cores, where the allowance counts 5). Four agents
+#: were on station in OFFBOARD 18-19 s after the start: 7 s before t = 0 with this.
+PX4_BOOT_S = 5.0
 #: How a child process runs a `swarm` command: the same interpreter, this package.
 SWARM_COMMAND = ("-m", "swarm")
 FOXGLOVE_DEFAULT = "127.0.0.1:8765"  # the Foxglove app's default WebSocket address
