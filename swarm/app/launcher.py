@@ -737,14 +737,14 @@ class LaunchOptions(FrozenConfig):
         if self.vehicles == "px4":
             if self.time_scale != 1.0:
                 raise ValueError(
-                    f"time_scale: --vehicles px4 flies PX4 SITL in real time, so the time "
+                    f"--time-scale: --vehicles px4 flies PX4 SITL in real time, so the time "
                     f"scale must be 1 (got {self.time_scale:g}); PX4's PX4_SIM_SPEED_FACTOR "
                     "could run it faster, not supported yet")
             if self.port_base is not None:
-                raise ValueError("port_base: PX4 SITL's ports are its own (14540 + N, "
+                raise ValueError("--port-base: PX4 SITL's ports are its own (14540 + N, "
                                  "14580 + N); choose the instances N with --px4-instance")
         elif self.px4 is not None or self.px4_instance != 0:
-            raise ValueError("px4: --px4 and --px4-instance are for --vehicles px4 only")
+            raise ValueError("--px4, --px4-instance: for --vehicles px4 only")
         return self
 
 

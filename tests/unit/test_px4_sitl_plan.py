@@ -241,18 +241,18 @@ def test_the_start_up_waits_for_px4s_boot_beside_the_take_off(tmp_path):
 def test_px4_vehicles_fly_at_time_scale_1_and_refuse_another(tmp_path):
     assert LaunchOptions(vehicles="px4").time_scale == 1.0
     assert LaunchOptions().time_scale == 2.0  # the simulated vehicles' default is kept
-    with pytest.raises(ValidationError, match=r"time_scale: .*must be 1 \(got 2\).*"
+    with pytest.raises(ValidationError, match=r"--time-scale: .*must be 1 \(got 2\).*"
                        "PX4_SIM_SPEED_FACTOR"):
         LaunchOptions(vehicles="px4", time_scale=2.0)
-    with pytest.raises(ValidationError, match="port_base: PX4 SITL's ports"):
+    with pytest.raises(ValidationError, match="--port-base: PX4 SITL's ports"):
         LaunchOptions(vehicles="px4", port_base=20000)
-    with pytest.raises(ValidationError, match="px4: --px4 and --px4-instance are for"):
+    with pytest.raises(ValidationError, match="--px4, --px4-instance: for --vehicles px4 only"):
         LaunchOptions(px4="/somewhere")
     parser, specs = build_parser()
     opts, _ = parse_model(LaunchOptions, parser, specs, ["--vehicles", "px4", "--px4", "D"],
                           environ={})
     assert (opts.vehicles, opts.px4, opts.time_scale) == ("px4", "D", 1.0)
-    with pytest.raises(ConfigError, match="time"):
+    with pytest.raises(ConfigError, match="--time-scale: .*got 4"):
         parse_model(LaunchOptions, parser, specs,
                     ["--vehicles", "px4", "--time-scale", "4"], environ={})
 
