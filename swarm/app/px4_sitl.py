@@ -31,9 +31,15 @@ Instance i of a launch (``Px4Instance``, planned by the pure ``plan_instances``)
   14580 + N and sends that link to 14540 + N; its GCS link listens on 18570 + N. The
   conventions overlap from N = 40 (14540 + 40 = 14580), the first instance's port.
 
-PX4 exits on SIGINT and SIGTERM, so its processes stop with the launch's ProcessGroup
-like any member. Its readiness (estimator settled, a home) is read over MAVLink by the
-agent; the launcher needs only that the process is up (``start_instances``).
+- its MAVLink system id is its agent's id (PX4's own would be N + 1).
+
+The launcher (``swarm.app.launcher``, ``--vehicles px4``) empties the working
+directories (``fresh_workdirs``) and starts each instance as a member of the launch's
+ProcessGroup from ``Px4Instance.args`` and ``env``. PX4 exits on SIGINT and SIGTERM, so
+it stops with the group like any member. Its readiness (estimator settled, a home) is
+read over MAVLink by the agent; the launcher needs only that the process is up, and
+refuses instance numbers whose ports are taken (``require_free``: a PX4 of that number
+running already).
 """
 
 from __future__ import annotations
