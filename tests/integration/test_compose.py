@@ -433,6 +433,7 @@ def test_whole_file_interpolates_without_run_variables():
             assert environment(service)["TIME_SCALE"] == "1", name
 
 
+@pytest.mark.system
 def test_docker_compose_config_without_run_variables():
     """The same with Compose itself (`config` parses and interpolates; no engine needed)."""
     command = compose_command()
@@ -448,6 +449,7 @@ def test_docker_compose_config_without_run_variables():
     assert result.returncode == 0, f"{' '.join(command)} config -q: {result.stderr}"
 
 
+@pytest.mark.system
 @pytest.mark.parametrize("unset", [False, True], ids=["empty", "unset"])
 @pytest.mark.parametrize("name", EPOCH_SERVICES)
 def test_service_without_epoch_fails_naming_it(name, unset, tmp_path):
@@ -542,6 +544,7 @@ def test_compose_file_layout():
     assert sorted(EPOCH_SERVICES) == sorted(["plume", "recorder", *agents, *vehicles])
 
 
+@pytest.mark.system
 def test_credentials_service_writes_a_set_every_member_can_use(tmp_path):
     """The one-shot's command, run as Compose would: certificates for every member the
     other services name, the router's ACL, a signing key per vehicle, private files 0600."""

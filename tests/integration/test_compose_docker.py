@@ -30,7 +30,8 @@ from test_compose import COMPOSE_FILE, environment, load_services
 from swarm.app.recording import read_recording
 from swarm.app.scenarios import load_scenario
 
-pytestmark = [pytest.mark.integration, pytest.mark.system]
+# Its own limits add up to about 40 min (the image build alone may take 20).
+pytestmark = [pytest.mark.integration, pytest.mark.system, pytest.mark.timeout(3600)]
 
 TIME_SCALE = 2.0
 STARTUP_S = 30.0  # wall s from `up` to sim t = 0: containers start and arm first

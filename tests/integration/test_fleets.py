@@ -9,7 +9,7 @@ import pytest
 
 from swarm.app import launcher
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.integration, pytest.mark.system]  # a launch: real processes
 
 
 def test_fleet_ranges_cover_every_vehicle_once_in_order():

@@ -20,7 +20,7 @@ from swarm.net.keys import KeySpace, key_expr_matches
 
 zenoh = pytest.importorskip("zenoh")
 
-pytestmark = pytest.mark.integration
+# No marker: zenoh's key expressions need no session, so these run in the fast tier.
 
 # (a, b, whether they intersect): the expected answer is zenoh's, written out so
 # that a change of zenoh's rules shows as such, not only as a disagreement.

@@ -127,6 +127,7 @@ def key_file(tmp_path):
     return path
 
 
+@pytest.mark.system
 def test_unsigned_mavlink1_and_wrongly_signed_arms_are_rejected_and_counted(
     start_vehicle, key_file, station
 ):
@@ -150,6 +151,7 @@ def test_unsigned_mavlink1_and_wrongly_signed_arms_are_rejected_and_counted(
     assert "accessible by group/others" not in log  # the key file is 0600
 
 
+@pytest.mark.system
 def test_a_group_readable_key_file_is_warned_about(start_vehicle, key_file, station):
     os.chmod(key_file, 0o640)
     vp = _start_signed(start_vehicle, key_file, station)
@@ -157,6 +159,7 @@ def test_a_group_readable_key_file_is_warned_about(start_vehicle, key_file, stat
     assert "accessible by group/others (mode 0640); chmod 600 it" in vp.log()
 
 
+@pytest.mark.system
 @pytest.mark.parametrize("kill", ["SIGTERM", "SIGKILL"])
 def test_a_captured_arm_replayed_after_a_restart_is_rejected(start_vehicle, key_file, station,
                                                              kill):
@@ -190,6 +193,7 @@ def test_a_captured_arm_replayed_after_a_restart_is_rejected(start_vehicle, key_
     assert _counter(again.log(), "rejected_replay") == 1, again.log()
 
 
+@pytest.mark.system
 def test_without_the_saved_state_the_replay_would_pass(start_vehicle, key_file, station):
     # The control experiment: the same replay against a vehicle that forgot its state.
     vp = _start_signed(start_vehicle, key_file, station)

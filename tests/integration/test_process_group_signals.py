@@ -14,8 +14,6 @@ import pytest
 
 from swarm.app.processes import ProcessGroup, StartupStopped, wait_until
 
-pytestmark = [pytest.mark.integration]
-
 # On SIGINT: note it, put the default handler back, take a while to exit, exit 0.
 MEMBER = """
 import signal, sys, time
@@ -38,6 +36,7 @@ def _wait_ready(group: ProcessGroup, name: str) -> None:
         time.sleep(0.05)
 
 
+@pytest.mark.system
 def test_interrupt_then_stop_signals_once_and_keeps_the_exit_code(tmp_path):
     group = ProcessGroup(tmp_path)
     group.start("agent1", ["-c", MEMBER])
@@ -51,6 +50,7 @@ def test_interrupt_then_stop_signals_once_and_keeps_the_exit_code(tmp_path):
     assert group.exit_codes["agent1"] == 0  # a second SIGINT would make it -2
 
 
+@pytest.mark.system
 def test_a_restarted_member_is_signalled_again(tmp_path):
     group = ProcessGroup(tmp_path)
     group.start("agent1", ["-c", MEMBER])
@@ -77,6 +77,7 @@ def test_waiting_stops_at_once_when_the_stop_is_set():
     assert time.monotonic() - t0 < 1.0
 
 
+@pytest.mark.integration
 @pytest.mark.system
 def test_sigint_while_a_launch_starts_its_agents_stops_it_at_once(tmp_path):
     # 24 agents take seconds to start and to answer on this machine's two cores. The

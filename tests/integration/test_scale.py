@@ -23,7 +23,8 @@ from swarm.app.rundir import summary_of
 from swarm.app.scenarios import load_scenario
 from swarm.sim.simulator import simulate
 
-pytestmark = [pytest.mark.integration, pytest.mark.system]
+# Above the launch's own 600 s limit (subprocess.run below), so that one speaks first.
+pytestmark = [pytest.mark.integration, pytest.mark.system, pytest.mark.timeout(900)]
 
 # 32 in CI, as issue 9 asks. An earlier CI run of 32 starved the fleet process for
 # 1-1.6 s at a time and the swarm did not gather; since then the launcher runs agents of

@@ -16,7 +16,7 @@ import pytest
 
 from swarm.bench.search import METHODS, RUN_COLUMNS, load_bench_set, main_search
 
-pytestmark = pytest.mark.integration
+pytestmark = pytest.mark.system  # worker processes (spawned), and `swarm bench` as one
 
 # Wall-clock seconds of each run: the one column that may differ between two runs.
 TIMING_COLUMNS = {"wall_s"}
