@@ -181,7 +181,7 @@ def test_restore_moves_the_outgoing_timestamp_past_the_saved_one():
 
 
 def test_signed_endpoint_counts_reasons_and_state_survives():
-    config = VehicleConfig(signing_key=KEY.hex())
+    config = VehicleConfig(signing_key=KEY.hex(), ready_after_s=0.0)  # armable at once
     ep = VehicleEndpoint(config, 0.0)
     captured = _packet(ARM)
     assert ep.receive(captured, 0.0).valid and ep.model.armed
