@@ -180,18 +180,6 @@ _MAX_ALTITUDE = 500.0  # m above home a take-off may ask for
 # --------------------------------------------------------------------------- pure helpers
 
 
-def velocity_setpoint_accepted(type_mask: int) -> bool:
-    """True if a SET_POSITION_TARGET type_mask asks for a velocity setpoint this vehicle flies.
-
-    The rule: all three position bits ignored, vx and vy used. 3527 (velocity),
-    2503 (velocity + yaw) and 1479 (velocity + yaw rate) pass; vz, acceleration,
-    yaw and yaw-rate bits may be either way.
-    """
-    return (type_mask & _POSITION_IGNORE) == _POSITION_IGNORE and (
-        type_mask & _VELOCITY_XY_IGNORE
-    ) == 0
-
-
 def setpoint_axes(type_mask: int) -> tuple[bool, bool, bool, bool] | None:
     """What a SET_POSITION_TARGET type_mask gives, as PX4's offboard reads it:
     (position xy, velocity xy, position z, velocity z), or None if it gives the
@@ -1473,20 +1461,34 @@ class VehicleEndpoint:
 
 
 __all__ = [
+    "ALT_ACCEPT_M",
+    "ARM_DENIED_TEXT",
     "ARM_FORCE_MAGIC",
     "AUTOPILOT_COMPONENT",
     "CAPABILITIES",
     "FLIGHT_SW_VERSION",
     "HEARTBEAT_PERIOD_S",
+    "LAND_DETECT_S",
     "MAX_PEERS",
+    "NOT_READY_TEXT",
+    "OFFBOARD_LOSS_ACTIONS",
+    "PARAMETERS",
     "PEER_TIMEOUT_S",
+    "PX4_ALTCTL",
+    "PX4_MANUAL",
+    "PX4_STABILIZED",
+    "RC_MODES",
     "STREAM_IDS",
+    "TAKEOFF_DETECT_M",
     "Inbound",
+    "Param",
     "StreamRates",
     "VehicleConfig",
     "VehicleEndpoint",
     "VehicleModel",
     "base_mode_flags",
     "clamp_xy_velocity",
-    "velocity_setpoint_accepted",
+    "param_from_wire",
+    "param_wire_value",
+    "setpoint_axes",
 ]

@@ -42,7 +42,7 @@ from swarm.mavlink.vehicle import (
     VehicleEndpoint,
     VehicleModel,
     base_mode_flags,
-    velocity_setpoint_accepted,
+    setpoint_axes,
 )
 
 GCS = (255, 190)  # (system, component) of the sender in these tests
@@ -234,32 +234,33 @@ def test_vehicle_heartbeats_read_as_their_mode_to_pymavlink():
 
 
 @pytest.mark.parametrize(
-    "mask",
+    ("mask", "axes"),
     [
-        3527,
-        2503,
-        1479,
-        3527 | mavlink.POSITION_TARGET_TYPEMASK_VZ_IGNORE,
-        3527 & ~mavlink.POSITION_TARGET_TYPEMASK_AX_IGNORE,
+        # (position xy, velocity xy, position z, velocity z), as PX4's offboard reads them
+        (3527, (False, True, False, True)),  # velocity
+        (2503, (False, True, False, True)),  # ... with yaw
+        (1479, (False, True, False, True)),  # ... with yaw rate
+        (3527 | mavlink.POSITION_TARGET_TYPEMASK_VZ_IGNORE, (False, True, False, False)),
+        (3527 & ~mavlink.POSITION_TARGET_TYPEMASK_AX_IGNORE, (False, True, False, True)),
+        (3555, (False, True, True, False)),  # velocity north and east, altitude
+        (3576, (True, False, True, False)),  # position
+        (0, (True, True, True, True)),  # position with velocity feed-forward
     ],
 )
-def test_velocity_type_masks_are_accepted(mask):
-    assert velocity_setpoint_accepted(mask)
+def test_type_masks_give_each_axis_a_position_or_a_velocity(mask, axes):
+    assert setpoint_axes(mask) == axes
 
 
 @pytest.mark.parametrize(
     "mask",
     [
-        0,  # everything used, position included
-        3576,  # position only (velocity and acceleration ignored)
-        3527 | mavlink.POSITION_TARGET_TYPEMASK_VX_IGNORE,
+        3527 | mavlink.POSITION_TARGET_TYPEMASK_VX_IGNORE,  # vy alone, no x or y
         3527 | mavlink.POSITION_TARGET_TYPEMASK_VY_IGNORE,
-        3527 & ~mavlink.POSITION_TARGET_TYPEMASK_X_IGNORE,
-        3527 & ~mavlink.POSITION_TARGET_TYPEMASK_Z_IGNORE,
+        1 | 2 | 8 | 16,  # neither x, y nor vx, vy
     ],
 )
-def test_position_or_non_velocity_type_masks_are_refused(mask):
-    assert not velocity_setpoint_accepted(mask)
+def test_masks_without_a_horizontal_position_or_velocity_are_refused(mask):
+    assert setpoint_axes(mask) is None
 
 
 def test_link_type_mask_constants_are_the_documented_values():
