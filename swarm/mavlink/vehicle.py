@@ -49,8 +49,9 @@ docs/architecture.md, "MAVLink facts the code relies on"), and where it is simpl
 - auto-disarm COM_DISARM_LAND after landing ("Disarmed by landing") and
   COM_DISARM_PRFLT after arming without taking off ("Disarmed by auto preflight
   disarming"); a disarm in the air is denied unless forced;
-- OFFBOARD is refused (TEMPORARILY_REJECTED) unless a valid setpoint arrived in
-  the last 0.5 s (a > 2 Hz stream); it can be entered armed or disarmed;
+- armed, OFFBOARD is refused (TEMPORARILY_REJECTED) unless a valid setpoint arrived
+  in the last 0.5 s (a > 2 Hz stream); disarmed it is accepted without one, and the
+  arm is refused until the stream runs, as PX4 does;
 - armed in OFFBOARD, COM_OF_LOSS_T (default 1 s) without a setpoint is PX4's failsafe
   "Failsafe activated" and the COM_OBL_RC_ACT action: 0 (PX4's default, Position mode,
   which without RC falls back to Return) or 3 AUTO.RTL, 4 AUTO.LAND, 5 AUTO.LOITER
