@@ -8,6 +8,7 @@ docs/architecture.md ("MAVLink facts the code relies on") lists.
 from __future__ import annotations
 
 import math
+import struct
 
 import numpy as np
 import pytest
@@ -295,3 +296,33 @@ def test_parameters_are_settable_and_change_the_flight():
     takeoff(model, 0.0)
     run(model, 0.0, 15.0)
     assert model.z == pytest.approx(-4.0, abs=0.05)
+
+
+def test_home_position_is_answered_on_request_even_before_ready():
+    model = make(ready_after_s=4.0, start=(2.0, 1.0))
+    out = model.handle(command(mavlink.MAV_CMD_REQUEST_MESSAGE,
+                               mavlink.MAVLINK_MSG_ID_HOME_POSITION), 0.5, GCS)
+    assert ack(out, mavlink.MAV_CMD_REQUEST_MESSAGE) == mavlink.MAV_RESULT_ACCEPTED
+    (home,) = [m for m in out if m.get_type() == "HOME_POSITION"]
+    assert (home.x, home.y, home.z) == (0.0, 0.0, 0.0)
+    assert home.altitude == round(DEFAULT_WORLD_ORIGIN[2] * 1000)
+
+
+def test_the_offboard_loss_action_is_an_int32_parameter_sent_bytewise():
+    model = make(ready_after_s=0.0)
+    hold = struct.unpack("<f", struct.pack("<i", 5))[0]  # 5 (Hold), as PX4 encodes an INT32
+    msg = mavlink.MAVLink_param_set_message(1, 1, b"COM_OBL_RC_ACT", hold,
+                                            mavlink.MAV_PARAM_TYPE_INT32)
+    (value,) = [m for m in model.handle(msg, 0.0, GCS) if m.get_type() == "PARAM_VALUE"]
+    assert value.param_type == mavlink.MAV_PARAM_TYPE_INT32
+    assert struct.unpack("<i", struct.pack("<f", value.param_value))[0] == 5
+    t = in_the_air(model, 3.0)
+    setpoint(model, t, 3555, z=-3.0)
+    model.handle(command(mavlink.MAV_CMD_DO_SET_MODE, 1, PX4_OFFBOARD.main), t, GCS)
+    run(model, t, t + 3.0)
+    assert model.mode == PX4_AUTO_LOITER and model.armed  # held, not returned
+    assert model.z == pytest.approx(-3.0, abs=0.05)
+    bad = struct.unpack("<f", struct.pack("<i", 2))[0]  # 2 (Manual): not flown here
+    model.handle(mavlink.MAVLink_param_set_message(1, 1, b"COM_OBL_RC_ACT", bad,
+                                                   mavlink.MAV_PARAM_TYPE_INT32), t, GCS)
+    assert model.params["COM_OBL_RC_ACT"] == 5 and model.counters["param_rejected"] == 1
