@@ -730,7 +730,7 @@ class VehicleModel:
             self.landed = False
             self._took_off = True
             self._statustext(mavlink.MAV_SEVERITY_INFO, "Takeoff detected")
-        elif not self.landed and t - self.touchdown_t >= LAND_DETECT_S:
+        elif not self.landed and z >= 0.0 and t - self.touchdown_t >= LAND_DETECT_S:
             self.landed = True
             self._landed_t = t
             self._statustext(mavlink.MAV_SEVERITY_INFO, "Landing detected")

@@ -64,6 +64,7 @@ def airborne(model: VehicleModel, altitude: float = 5.0) -> None:
     """Put an armed vehicle in the air at altitude m, as if it had taken off (the take-off
     itself is tested in test_vehicle_flight; these tests are about the protocol aloft)."""
     model.z = -altitude
+    model.touchdown_t = math.nan  # off the ground
     model.landed = False
     model._took_off = True
 
