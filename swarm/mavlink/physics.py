@@ -211,6 +211,11 @@ class FleetPhysics:
         self._all_offboard = np.count_nonzero(self.offboard) == n
         self._accel_limited = bool(np.count_nonzero(np.isfinite(self.max_accel)))
         self._any_pos_target = bool(np.count_nonzero(~np.isnan(self.pos_target)))
+        self._any_landing = bool(np.count_nonzero(np.isfinite(self.land_alt2)))
+        # Whether some row's take-off ramp may still be running; read per advance (a row
+        # that lands and climbs again within one advance's steps keeps its ramp done).
+        self._ramping = bool(np.count_nonzero(self.ramp_elapsed < SPOOLUP_S + self.ramp_s))
+        self._touchdown_clear = not np.count_nonzero(~np.isnan(self.touchdown_t))
         flying = self.offboard & self.armed
         if np.count_nonzero(flying):
             self._next_loss = float(np.min(np.where(
@@ -238,36 +243,49 @@ class FleetPhysics:
         """One step of the vertical axis of every armed row (see the class docstring)."""
         dt, z = self.dt, self.z
         vz_sp = self.vz_setpoint
-        landing = np.isfinite(self.land_alt2)
-        if np.count_nonzero(landing):
-            alt = -z
+        if self._any_landing:
+            landing = np.isfinite(self.land_alt2)
             span = np.maximum(self.land_alt1 - self.land_alt2, 1e-9)
-            frac = np.clip((alt - self.land_alt2) / span, 0.0, 1.0)
+            frac = np.clip((-z - self.land_alt2) / span, 0.0, 1.0)
             vz_sp = np.where(landing, vz_sp + (self.land_fast - vz_sp) * frac, vz_sp)
         target = self.z_target
         command = np.clip(np.where(np.isnan(target), vz_sp, Z_P * (target - z)),
                           -self.up_limit, self.dn_limit)
-        # PX4's take-off: the motors spool up, then the climb is ramped in over
-        # MPC_TKO_RAMP_T (measured: 5 m at 1 m/s from the ground took PX4 SIH ~9 s).
-        ramp = np.clip((self.ramp_elapsed + dt - SPOOLUP_S) / np.maximum(self.ramp_s, dt),
-                       0.0, 1.0)
         climb = command < 0.0
-        command = np.where(climb, command * ramp, command)
+        if self._ramping:
+            # PX4's take-off: the motors spool up, then the climb is ramped in over
+            # MPC_TKO_RAMP_T (measured: 5 m at 1 m/s from the ground took PX4 SIH ~9 s).
+            ramp = np.clip((self.ramp_elapsed + dt - SPOOLUP_S)
+                           / np.maximum(self.ramp_s, dt), 0.0, 1.0)
+            command = np.where(climb, command * ramp, command)
         change = np.clip((command - self.vz) * (dt / TAU_Z_S), -self.acc_up * dt,
                          self.acc_dn * dt)
         vz_next = self.vz + change
         z_next = z + vz_next * dt
-        on_ground = z_next >= 0.0
-        z_next = np.where(on_ground, 0.0, z_next)
-        vz_next = np.where(on_ground & (vz_next > 0.0), 0.0, vz_next)
         armed = self.armed
-        arrived = on_ground & ((z < 0.0) | np.isnan(self.touchdown_t))
-        self.touchdown_t[:] = np.where(on_ground, np.where(arrived, ts + dt, self.touchdown_t),
-                                       np.nan)
-        self.ramp_elapsed[:] = np.where(armed & (climb | ~on_ground),
-                                        self.ramp_elapsed + dt, 0.0)
-        self.z[:] = np.where(armed, z_next, z)
-        self.vz[:] = np.where(armed, vz_next, 0.0)
+        # Disarmed rows stay where they are: on the ground, as far as this test goes.
+        highest = z_next.max() if self._all_armed else np.where(armed, z_next, 0.0).max()
+        if highest < 0.0:  # every row in the air: no ground contact to handle
+            if not self._touchdown_clear:
+                self.touchdown_t[:] = np.nan
+                self._touchdown_clear = True
+            self.ramp_elapsed += dt
+        else:
+            on_ground = z_next >= 0.0
+            z_next = np.where(on_ground, 0.0, z_next)
+            vz_next = np.where(on_ground & (vz_next > 0.0), 0.0, vz_next)
+            arrived = on_ground & ((z < 0.0) | np.isnan(self.touchdown_t))
+            self.touchdown_t[:] = np.where(
+                on_ground, np.where(arrived, ts + dt, self.touchdown_t), np.nan)
+            self._touchdown_clear = False
+            self.ramp_elapsed[:] = np.where(armed & (climb | ~on_ground),
+                                            self.ramp_elapsed + dt, 0.0)
+        if self._all_armed:
+            self.z[:] = z_next
+            self.vz[:] = vz_next
+        else:
+            self.z[:] = np.where(armed, z_next, z)
+            self.vz[:] = np.where(armed, vz_next, 0.0)
 
     def _step(self, ts: float, time_increment: float) -> None:
         airborne = self.z < 0.0  # the horizontal dynamics run only off the ground

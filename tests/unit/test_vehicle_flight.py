@@ -326,3 +326,16 @@ def test_the_offboard_loss_action_is_an_int32_parameter_sent_bytewise():
     model.handle(mavlink.MAVLink_param_set_message(1, 1, b"COM_OBL_RC_ACT", bad,
                                                    mavlink.MAV_PARAM_TYPE_INT32), t, GCS)
     assert model.params["COM_OBL_RC_ACT"] == 5 and model.counters["param_rejected"] == 1
+
+
+def test_a_takeoff_sent_disarmed_waits_on_the_ground_for_the_arm():
+    model = make(ready_after_s=0.0)
+    out = takeoff(model, 0.0, 3.0)
+    assert ack(out, mavlink.MAV_CMD_NAV_TAKEOFF) == 0 and model.mode == PX4_AUTO_TAKEOFF
+    t, _ = run(model, 0.0, 5.0)
+    assert model.z == 0.0 and model.landed and not model.armed
+    arm(model, t)
+    t1, _ = run(model, t, t + 0.9)
+    assert model.z == 0.0  # the motors' spool-up after the arm, as on any take-off
+    run(model, t1, t + 20.0, every=lambda: model.mode == PX4_AUTO_LOITER)
+    assert model.mode == PX4_AUTO_LOITER and model.z == pytest.approx(-3.0, abs=0.8)
