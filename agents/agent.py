@@ -21,7 +21,7 @@ import numpy as np
 
 from swarm.app import shell
 from swarm.core.errors import ConfigError
-from swarm.mavlink.keys import key_file_warning, refuse_key_on_argv, signing_key_from
+from swarm.mavlink.signing_keys import key_file_warning, refuse_key_on_argv, signing_key_from
 from swarm.runtime.agent_config import AgentConfig
 from swarm.runtime.agent_loop import AgentLoop
 from swarm.runtime.clock import SimClock

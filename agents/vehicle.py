@@ -20,7 +20,7 @@ from collections.abc import Sequence
 from swarm.app import shell
 from swarm.core.errors import ConfigError
 from swarm.mavlink.fleet import check_fleet, open_fleet, per_vehicle_options
-from swarm.mavlink.keys import refuse_key_on_argv, signing_key_from
+from swarm.mavlink.signing_keys import refuse_key_on_argv, signing_key_from
 from swarm.mavlink.vehicle import VehicleConfig
 from swarm.runtime.clock import SimClock
 

@@ -28,7 +28,7 @@ import sys
 import time
 from pathlib import Path
 
-from swarm.app.credentials import vehicle_key_file
+from swarm.app.credentials_cli import vehicle_key_file
 from swarm.core.errors import LinkError
 from swarm.net.messages import AgentState
 from swarm.net.netconfig import NetworkConfig

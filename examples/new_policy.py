@@ -29,7 +29,7 @@ from swarm.app.scenarios import load_scenario
 from swarm.core.methods import FollowerParams
 from swarm.core.planning import SEARCH, SURGE
 from swarm.policy.base import FlownBy, Members, Observation, Plan, Published
-from swarm.policy.methods import METHODS, make_policy
+from swarm.policy.registry import METHODS, make_policy
 from swarm.sim.simulator import RunResult, simulate
 
 

@@ -14,7 +14,7 @@ too), ``start_swarm`` starts the members, ``fly`` supervises them to the end,
 ``land`` ends the recording and stops the agents, ``finish`` writes the run.
 
 Trust: unless ``insecure``, each launch makes fresh credentials in
-``RUN/credentials/`` (``swarm.app.credentials``: a CA, a certificate per process,
+``RUN/credentials/`` (``swarm.app.credentials_cli``: a CA, a certificate per process,
 the router's ACL from the scenario's graph, a MAVLink signing key per vehicle;
 files mode 0600, passed to the children as paths, never as secrets on a command
 line). The router then takes only mutual-TLS sessions of the swarm's CA and
@@ -206,7 +206,7 @@ class LaunchPlan:
         """--signing-key-file of vehicle id ("{id}": each fleet vehicle's own); none for
         PX4 SITL, whose default configuration takes unsigned MAVLink (Zenoh's TLS and
         ACL stay as configured)."""
-        from swarm.app.credentials import vehicle_key_file
+        from swarm.app.credentials_cli import vehicle_key_file
 
         if self.credentials is None or self.vehicles == "px4":
             return []
@@ -270,7 +270,7 @@ class LaunchPlan:
     def join_info(self, epoch: float) -> dict:
         """What a member started by hand needs to join this launch (launch.json; no
         secret: the credentials are paths to files of mode 0600)."""
-        from swarm.app.credentials import vehicle_key_file
+        from swarm.app.credentials_cli import vehicle_key_file
 
         cred = None if self.credentials is None else str(Path(self.credentials).resolve())
         scenario = str(self.scenario_file)
@@ -338,7 +338,7 @@ def prepare_launch(opts: LaunchOptions, out_dir: Path) -> LaunchPlan:
     the credentials (unless insecure) and write the scenario every member reads, then
     plan the launch. With PX4 SITL vehicles: find the build (--px4, PX4_SITL_DIR), make
     its runnable copy and check that no PX4 of the instances' numbers runs already."""
-    from swarm.app.credentials import make_swarm_credentials
+    from swarm.app.credentials_cli import make_swarm_credentials
     from swarm.app.scenarios import load_scenario, scenario_to_toml
     from swarm.runtime.agent_logic import require_flyable
 

@@ -26,7 +26,7 @@ from swarm.core.errors import ConfigError
 from swarm.core.metrics import SETTLE_WINDOW_S, stayed_within, summarize
 from swarm.core.planning import MODE_NAMES
 from swarm.net.messages import PlumeTruth
-from swarm.policy.methods import policy_of
+from swarm.policy.registry import policy_of
 from swarm.sim.simulator import RunResult
 
 

@@ -67,7 +67,7 @@ from swarm.core.errors import ConfigError, SwarmError
 from swarm.core.graph import spanning_tree_graph
 from swarm.core.methods import MethodConfig
 from swarm.core.metrics import SETTLE_WINDOW_S, stayed_within, summarize
-from swarm.policy.methods import BaselineParams, make_policy
+from swarm.policy.registry import BaselineParams, make_policy
 from swarm.sim.simulator import RunResult, simulate
 
 #: Every method the benchmark knows, in table order.

@@ -2,7 +2,7 @@
 
 A scenario names its method in ``[method]`` (``name``, default the paper's
 hierarchy) with the parameters of every method beside it; the policies of
-``swarm.policy`` are built from these models (``swarm.policy.methods``).
+``swarm.policy`` are built from these models (``swarm.policy.registry``).
 """
 
 from __future__ import annotations

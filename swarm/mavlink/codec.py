@@ -30,7 +30,7 @@ from typing import Any
 from pymavlink.dialects.v20 import common as mavlink
 
 from swarm.core.errors import ConfigError
-from swarm.mavlink.keys import SigningState
+from swarm.mavlink.signing_keys import SigningState
 
 _SIGNING_EPOCH = 1420070400  # MAVLink signing timestamps count from 2015-01-01 UTC
 _NEW_STREAM_WINDOW = 6_000_000  # 60 s in signing units (10 us), as in the spec / pymavlink

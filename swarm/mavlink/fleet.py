@@ -27,15 +27,15 @@ from typing import Protocol
 
 from swarm.core.errors import ConfigError, LinkError
 from swarm.core.schedule import STALL_WALL_S
-from swarm.mavlink.keys import (
+from swarm.mavlink.physics import FleetPhysics
+from swarm.mavlink.px4 import parse_udp_address
+from swarm.mavlink.signing_keys import (
     SIGNING_KEY_ENV,
     SigningState,
     key_file_warning,
     load_signing_state,
     save_signing_state,
 )
-from swarm.mavlink.physics import FleetPhysics
-from swarm.mavlink.px4 import parse_udp_address
 from swarm.mavlink.vehicle import MAX_PEERS, PEER_TIMEOUT_S, VehicleConfig, VehicleEndpoint
 
 log = logging.getLogger("swarm.vehicle")

@@ -92,7 +92,6 @@ from swarm.mavlink.codec import (
     restore_signing_state,
     signing_state,
 )
-from swarm.mavlink.keys import SigningState, default_state_path
 from swarm.mavlink.physics import FleetPhysics, Row
 from swarm.mavlink.px4 import (
     DEFAULT_PORT_BASE,
@@ -106,6 +105,7 @@ from swarm.mavlink.px4 import (
     parse_udp_address,
     px4_sitl_ports,
 )
+from swarm.mavlink.signing_keys import SigningState, default_state_path
 
 log = logging.getLogger("swarm.vehicle")
 

@@ -1,7 +1,7 @@
 """The site's Zenoh router, as a Python process (no zenohd binary needed; a shell module).
 
-``run_router`` (the command is ``swarm router``, ``swarm.app.router``) opens a zenoh session in mode
-"router" listening on ``tcp/0.0.0.0:7447`` by default (7447 is zenohd's port;
+``run_router`` (the command is ``swarm router``, ``swarm.app.router_cli``) opens a zenoh
+session in mode "router" listening on ``tcp/0.0.0.0:7447`` by default (7447 is zenohd's port;
 zenohd itself listens on ``tcp/[::]:7447``, which fails where IPv6 is off),
 with multicast scouting off unless ``--multicast-scouting``. Agents, vehicles
 and the plume server connect to it explicitly (``--connect tcp/HOST:7447``);

@@ -48,7 +48,7 @@ from swarm.core.errors import ConfigError
 from swarm.core.graph import Graph
 from swarm.net.messages import AgentState, encode_state
 from swarm.policy.base import Heard, Members, Observation, Policy, follow, hears_both_ways
-from swarm.policy.methods import policy_of
+from swarm.policy.registry import policy_of
 
 
 @dataclass(frozen=True)

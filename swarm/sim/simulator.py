@@ -18,7 +18,7 @@ from swarm.core.config import Scenario, evaluation_target
 from swarm.core.graph import Graph, padded_in_neighbours
 from swarm.core.membership import both_ways
 from swarm.policy.base import Heard, Members, Observation, Policy, follow, hears_both_ways
-from swarm.policy.methods import policy_of
+from swarm.policy.registry import policy_of
 
 
 @dataclass(frozen=True)

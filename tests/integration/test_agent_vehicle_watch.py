@@ -45,7 +45,7 @@ class Arrivals:
 def test_agent_stops_publishing_while_its_vehicle_is_gone(procs):
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     base = free_udp_base(1)
-    router = procs.start("router", "swarm.app.router", "--insecure", "--listen", endpoint)
+    router = procs.start("router", "swarm.app.router_cli", "--insecure", "--listen", endpoint)
     wait_for_router(endpoint, 30.0, router, procs.log_dir / "router.log")
     clock = SimClock.starting_now(1.0, delay_s=2.0)
     common = ["--epoch", repr(clock.epoch), "--time-scale", "1.0"]

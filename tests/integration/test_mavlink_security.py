@@ -25,8 +25,8 @@ from test_vehicle_mavlink import (  # noqa: F401  (start_vehicle: the shared fix
 )
 
 from swarm.mavlink.codec import decode_datagram, new_codec
-from swarm.mavlink.keys import default_state_path, write_signing_key
 from swarm.mavlink.link import MavlinkVehicleLink
+from swarm.mavlink.signing_keys import default_state_path, write_signing_key
 
 pytestmark = pytest.mark.integration
 

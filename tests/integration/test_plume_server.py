@@ -1,4 +1,4 @@
-"""The plume server as a real process: ``python -m swarm.app.router`` plus ``python -m
+"""The plume server as a real process: ``python -m swarm.app.router_cli`` plus ``python -m
 plume_server`` (both started with ``start_new_session=True`` and stopped with SIGINT),
 and a client ``ZenohTransport`` on 127.0.0.1 with multicast scouting off playing two
 fake agents: agent 1 on the plume centreline downwind of the source, agent 2 upwind.
@@ -173,7 +173,7 @@ class Collector:
 @pytest.fixture(scope="module")
 def router(tmp_path_factory) -> Iterator[str]:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    proc = Process(["-m", "swarm.app.router", "--insecure", "--listen", endpoint])
+    proc = Process(["-m", "swarm.app.router_cli", "--insecure", "--listen", endpoint])
     no_log = tmp_path_factory.mktemp("router") / "none.log"  # its output is on pipes
     try:
         # Ready when a client session opens (not when it prints its ready line).

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import os
+import subprocess
 import sys
 import threading
 import time
@@ -147,10 +148,13 @@ def test_one_agent_flies_one_px4_from_the_ground_through_offboard_to_its_disarm(
             "--stats-file", str(tmp_path / "agent1.json")])
         assert wait_until(lambda: agent.poll() is not None, 150.0), procs.log("agent")[-3000:]
         assert agent.returncode == 0, procs.log("agent")[-3000:]
-        # PX4 itself: still running, disarmed, on the ground at the end.
+        # PX4 itself: still running, and its telemetry since the agent's exit says
+        # disarmed, on the ground.
         assert px4.poll() is None, procs.log(inst.name)[-2000:]
-        assert wait_until(lambda: watch.landed and watch.modes, 5.0)
-        time.sleep(1.5)  # the telemetry of the last second
+        ended = time.monotonic()
+        assert wait_until(lambda: watch.modes and watch.modes[-1][0] > ended
+                          and watch.landed and watch.landed[-1][0] > ended
+                          and watch.local and watch.local[-1][0] > ended, 5.0)
     finally:
         stop.set()
         reader.join(5.0)
@@ -179,8 +183,6 @@ def test_one_agent_flies_one_px4_from_the_ground_through_offboard_to_its_disarm(
 
 @pytest.mark.timeout(480)
 def test_a_launch_of_four_agents_on_px4_reaches_the_source_and_lands_every_vehicle(tmp_path):
-    import subprocess
-
     build = _build()
     n = _free_instances(4)
     out = tmp_path / "run"

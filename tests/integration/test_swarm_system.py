@@ -119,7 +119,8 @@ class Swarm:
         self.port = free_tcp_port()
         self.endpoint = f"tcp/127.0.0.1:{self.port}"
         self.base = free_udp_base(4)
-        router = procs.start("router", "swarm.app.router", "--insecure", "--listen", self.endpoint)
+        router = procs.start("router", "swarm.app.router_cli", "--insecure", "--listen",
+                             self.endpoint)
         # Ready when a client session opens, not when a line is logged.
         wait_for_router(self.endpoint, 30.0, router, procs.log_dir / "router.log")
         self.clock = SimClock.starting_now(time_scale, delay_s=4.0)

@@ -1,7 +1,7 @@
 """ZenohTransport over a real zenoh router on 127.0.0.1, multicast scouting off.
 
 Every transport test runs twice: against a router in this process (``run_router`` on
-a thread; tier ``integration``) and against ``python -m swarm.app.router`` started as a
+a thread; tier ``integration``) and against ``python -m swarm.app.router_cli`` started as a
 real subprocess (tiers ``integration`` and ``system``), with two client sessions.
 """
 
@@ -70,13 +70,13 @@ def make_reading(agent_id: int, seq: int) -> SensorReading:
 
 
 class RouterProcess:
-    """``python -m swarm.app.router`` in its own session, stdout read on a thread."""
+    """``python -m swarm.app.router_cli`` in its own session, stdout read on a thread."""
 
     def __init__(self, port: int) -> None:
         self.endpoint = f"tcp/127.0.0.1:{port}"
         self.lines: queue.Queue[str] = queue.Queue()
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "swarm.app.router", "--insecure", "--listen", self.endpoint],
+            [sys.executable, "-m", "swarm.app.router_cli", "--insecure", "--listen", self.endpoint],
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,
@@ -506,23 +506,24 @@ def test_open_fails_cleanly_without_a_router():
 @pytest.mark.system
 def test_router_process_cli():
     help_run = subprocess.run(
-        [sys.executable, "-m", "swarm.app.router", "--help"], capture_output=True, text=True
+        [sys.executable, "-m", "swarm.app.router_cli", "--help"], capture_output=True, text=True
     )
     assert help_run.returncode == 0 and "--listen" in help_run.stdout
     for bad in (["--bogus"], ["--listen", "not-an-endpoint"]):
         run = subprocess.run(
-            [sys.executable, "-m", "swarm.app.router", *bad], capture_output=True, text=True
+            [sys.executable, "-m", "swarm.app.router_cli", *bad], capture_output=True, text=True
         )
         assert run.returncode == 2, run.stderr
     # Neither credentials nor an explicit --insecure: refused, naming the flag.
-    bare = subprocess.run([sys.executable, "-m", "swarm.app.router", "--listen",
+    bare = subprocess.run([sys.executable, "-m", "swarm.app.router_cli", "--listen",
                            f"tcp/127.0.0.1:{free_port()}"], capture_output=True, text=True)
     assert bare.returncode == 2 and "error: --credentials:" in bare.stderr, bare.stderr
     first = RouterProcess(free_port())
     try:
         first.wait_ready()
         busy = subprocess.run(
-            [sys.executable, "-m", "swarm.app.router", "--insecure", "--listen", first.endpoint],
+            [sys.executable, "-m", "swarm.app.router_cli", "--insecure", "--listen",
+             first.endpoint],
             capture_output=True,
             text=True,
             timeout=30,

@@ -161,7 +161,7 @@ def test_a_burst_of_express_messages_crosses_a_router_whole():
         port = s.getsockname()[1]
     endpoint = f"tcp/127.0.0.1:{port}"
     env = _clean_env(None) | {"RUST_LOG": "error"}
-    router = subprocess.Popen([sys.executable, "-m", "swarm.app.router", "--insecure",
+    router = subprocess.Popen([sys.executable, "-m", "swarm.app.router_cli", "--insecure",
                                "--listen", endpoint], stdout=subprocess.PIPE,
                               stderr=subprocess.DEVNULL, text=True, env=env,
                               start_new_session=True)

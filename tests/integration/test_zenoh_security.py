@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from conftest import free_tcp_port, wait_until
 
-from swarm.app.credentials import make_swarm_credentials
+from swarm.app.credentials_cli import make_swarm_credentials
 from swarm.app.scenarios import load_scenario
 from swarm.core.errors import ConfigError, LinkError
 from swarm.net.acl import LAUNCHER, access_control, agent_name, in_neighbours

@@ -70,7 +70,7 @@ def test_an_agent_flies_its_scenarios_method_with_the_batch_policy_objects():
     # policy plans for it. At t = 0 nobody has a clue, so paper-consensus+ sweeps
     # crosswind (no random draw), and the sweep side alternates by agent index.
     from swarm.policy.base import Heard, Members, Observation, Published
-    from swarm.policy.methods import policy_of
+    from swarm.policy.registry import policy_of
 
     sc = load_scenario("plume-consensus+")
     x = np.array(sc.initial_positions, float)

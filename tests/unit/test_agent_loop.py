@@ -20,7 +20,6 @@ from swarm.net.transport import InMemoryBus, InMemoryTransport
 from swarm.runtime import agent_logic
 from swarm.runtime.agent_loop import AgentLoop, AgentLoopOptions
 
-
 #: Sim s the test vehicles boot at: the launch's t = 0 comes after the take-off (as a
 #: launch's start-up delay has it), so the mission's times below start at 0.
 T0 = -20.0

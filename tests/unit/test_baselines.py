@@ -33,7 +33,7 @@ from swarm.policy.baselines import (
     random_walk_initial,
     random_walk_step,
 )
-from swarm.policy.methods import BaselineParams, make_policy
+from swarm.policy.registry import BaselineParams, make_policy
 from swarm.sim.simulator import RunResult, simulate
 
 NORTH = np.array([1.0, 0.0])

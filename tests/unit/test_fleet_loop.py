@@ -25,9 +25,9 @@ from swarm.mavlink.fleet import (
     VehiclePort,
     per_vehicle_options,
 )
-from swarm.mavlink.keys import load_signing_state
 from swarm.mavlink.physics import FleetPhysics
 from swarm.mavlink.px4 import PX4_AUTO_LOITER, PX4_OFFBOARD, TYPE_MASK_VELOCITY
+from swarm.mavlink.signing_keys import load_signing_state
 from swarm.mavlink.vehicle import (
     MAX_PEERS,
     PEER_TIMEOUT_S,

@@ -9,7 +9,7 @@ from swarm.app.scenarios import load_scenario
 from swarm.core.errors import ConfigError
 from swarm.net.messages import AgentState
 from swarm.policy.formation import FormationPolicy, feeds
-from swarm.policy.methods import policy_of
+from swarm.policy.registry import policy_of
 from swarm.runtime import agent_logic
 from swarm.sim.simulator import simulate
 

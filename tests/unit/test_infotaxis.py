@@ -20,7 +20,7 @@ from swarm.policy.infotaxis import (
     log_k0,
     posterior_mean,
 )
-from swarm.policy.methods import BASELINE_METHODS, make_policy
+from swarm.policy.registry import BASELINE_METHODS, make_policy
 from swarm.runtime import agent_logic
 from swarm.sim.simulator import simulate
 

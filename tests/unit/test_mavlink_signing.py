@@ -16,7 +16,7 @@ from swarm.mavlink.codec import (
     restore_signing_state,
     signing_state,
 )
-from swarm.mavlink.keys import (
+from swarm.mavlink.signing_keys import (
     SigningState,
     default_state_path,
     key_file_warning,

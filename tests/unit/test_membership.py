@@ -267,7 +267,7 @@ def _sharing(name: str, share: bool = True, **graph) -> object:
 
 
 def test_a_decision_layer_that_hears_both_ways_keeps_the_control_row():
-    from swarm.app.credentials import acl_adjacency
+    from swarm.app.credentials_cli import acl_adjacency
 
     sc = _sharing("plume-consensus+")  # the paper's graph: agent 2 hears nobody
     ctx = agent_logic.agent_context(sc, 2)

@@ -7,7 +7,7 @@ import pytest
 from agents import agent, vehicle
 from swarm.app import shell
 from swarm.core.errors import ConfigError
-from swarm.mavlink.keys import write_signing_key
+from swarm.mavlink.signing_keys import write_signing_key
 
 KEY = bytes(range(1, 33))
 

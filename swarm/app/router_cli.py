@@ -77,4 +77,4 @@ __all__ = ["build_parser", "main"]
 
 
 if __name__ == "__main__":
-    sys.exit(main(prog="python -m swarm.app.router"))
+    sys.exit(main(prog="python -m swarm.app.router_cli"))

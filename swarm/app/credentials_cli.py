@@ -21,7 +21,7 @@ import numpy as np
 from swarm.app import shell
 from swarm.core.config import Scenario
 from swarm.core.errors import ConfigError
-from swarm.mavlink.keys import new_signing_key, write_signing_key
+from swarm.mavlink.signing_keys import new_signing_key, write_signing_key
 from swarm.net.acl import access_control
 from swarm.net.credentials import DEFAULT_ROUTER_HOSTS, issue_member, make_credentials
 
@@ -40,7 +40,7 @@ def acl_adjacency(sc: Scenario) -> np.ndarray:
     both ways along each edge for a policy whose decision layer hears out-neighbours."""
     from swarm.core.membership import both_ways, candidate_adjacency
     from swarm.policy.base import hears_both_ways
-    from swarm.policy.methods import policy_of
+    from swarm.policy.registry import policy_of
 
     both = hears_both_ways(policy_of(sc))  # a decision layer that hears out-neighbours
     if sc.graph.policy == "ranked":
