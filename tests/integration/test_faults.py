@@ -9,6 +9,7 @@ figures (time to detect, time to resume) are printed for docs/reliability.md.
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import signal
@@ -27,7 +28,8 @@ from swarm.net.messages import AgentState
 from swarm.net.netconfig import NetworkConfig
 from swarm.net.zenoh_transport import ZenohTransport
 
-pytestmark = [pytest.mark.integration, pytest.mark.system]
+# Its own waits add up to about 15 min at worst (the launch's join alone may take 5).
+pytestmark = [pytest.mark.integration, pytest.mark.system, pytest.mark.timeout(1200)]
 
 TIME_SCALE = 2.0
 
@@ -87,7 +89,11 @@ def _kill_each_kind(out: Path, port: int, base: int, result: dict, thread,
     with pytest.raises(LinkError):
         ZenohTransport(NetworkConfig(mode="client", connect=[f"tls/127.0.0.1:{port}"],
                                      config_file=_tls_without_certificate(out, tmp_dir)))
-    time.sleep(5.0)
+    # The launcher supervises (records deaths, restarts) from the mission's start, sim t = 0;
+    # the first kill comes once every agent has flown steadily for 5 s of it.
+    epoch = json.loads((out / "launch.json").read_text())["epoch"]
+    assert wait_until(lambda: time.time() > epoch and _steady(arrivals, 5.0), 120.0), (
+        "the agents never flew steadily once the mission began")
     victims = [
         ("agent2", ("-m swarm agent", "--id 2", str(stats))),
         ("vehicles", ("-m swarm vehicle", "--id 1-4", f"--port-base {base}")),  # the fleet
@@ -99,7 +105,13 @@ def _kill_each_kind(out: Path, port: int, base: int, result: dict, thread,
         killed_at[name] = _kill9(*needles)
         # Back when a process with the same command line runs again.
         assert wait_until(lambda n=needles: len(_pids(*n)) == 1, 30.0), f"{name} not restarted"
-        time.sleep(8.0)
+        t_kill = killed_at[name][0]
+        # Flying again (3 s of every agent's states), and past the 5 s after the kill in
+        # which _resumed_after looks for its pause (the next kill's must not fall in them).
+        assert wait_until(lambda t=t_kill: time.monotonic() > t + 5.3 and _steady(arrivals, 3.0),
+                          45.0), (
+            f"the agents' states did not flow again after the kill of {name}: "
+            f"{ {i: [round(x - t_kill, 2) for x in v[-5:]] for i, v in arrivals.items()} }")
     thread.join(timeout=300.0)
     viewer.close()
     assert "error" not in result, result.get("error")
@@ -138,6 +150,19 @@ def _tls_without_certificate(out: Path, tmp_dir: Path) -> Path:
     path.write_text(json.dumps({"transport": {"link": {"tls": {"root_ca_certificate":
                                                                     str(ca)}}}}))
     return path
+
+
+def _steady(arrivals: dict[int, list[float]], steady_s: float, gap_s: float = 0.3) -> bool:
+    """True if every agent's states (arrival wall times) came for the last steady_s
+    without a pause > gap_s."""
+    now = time.monotonic()
+    for times in arrivals.values():
+        recent = [t for t in times[-2000:] if t >= now - steady_s]
+        if not recent or now - recent[-1] > gap_s or recent[0] - (now - steady_s) > gap_s:
+            return False
+        if any(b - a > gap_s for a, b in itertools.pairwise(recent)):
+            return False
+    return True
 
 
 def _resumed_after(times: list[float], t_kill: float, gap_s: float = 0.3) -> float:
