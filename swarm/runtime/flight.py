@@ -59,7 +59,7 @@ class FlightOptions:
     ready_timeout_s: float = 60.0  # boot to ready to arm: PX4 SITL takes about 5 s
     climb_timeout_s: float = 60.0  # take-off command to the altitude: PX4 SITL ~11 s for 5 m
     landing_timeout_s: float = 90.0  # land / RTL command to the autopilot's own disarm
-    altitude_tolerance_m: float = 0.5  # the climb is done this close to the altitude
+    altitude_tolerance_m: float = 0.5  # the climb is done this close to the altitude, or above
 
 
 @dataclass(frozen=True)
@@ -174,9 +174,12 @@ class Flight:
         return True
 
     def _at_altitude(self) -> bool:
+        # Above the altitude counts too: PX4 holds its take-off altitude AMSL, and its
+        # local height can read a metre over (5.9 m of 5 seen in SITL); OFFBOARD then
+        # holds the altitude in the local frame.
         local = self.vehicle.latest_local_position()
         return (local is not None and self.vehicle.mode != "AUTO.TAKEOFF"
-                and abs(local.down - self.hold_down) <= self.options.altitude_tolerance_m)
+                and local.down - self.hold_down <= self.options.altitude_tolerance_m)
 
     def enter_offboard(self, prestream_s: float = 1.0) -> None:
         """OFFBOARD, streaming setpoints that hold the altitude; FlightError if refused."""

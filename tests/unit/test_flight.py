@@ -115,3 +115,29 @@ def test_a_flight_stopped_before_arming_never_arms():
     assert flight.take_off(Stopped()) is False
     flight.end()
     assert not link.armed and not flight.took_off
+
+
+class ReadsHigh:
+    """The in-memory link, its local height read `over` m high (PX4 settles its take-off
+    AMSL, and its local height can read about a metre over)."""
+
+    def __init__(self, link: InMemoryVehicleLink, over: float) -> None:
+        self._link, self._over = link, over
+
+    def __getattr__(self, name):
+        return getattr(self._link, name)
+
+    def latest_local_position(self):
+        import dataclasses
+
+        local = self._link.latest_local_position()
+        return None if local is None else dataclasses.replace(local, down=local.down - self._over)
+
+
+def test_a_take_off_that_settles_above_its_altitude_is_done():
+    _, link = _flight()
+    # 1.5 m over: past the 0.5 m tolerance wherever in it the vehicle ends its climb.
+    flight = Flight(ReadsHigh(link, 1.5), ORIGIN, FlightOptions(climb_timeout_s=30.0),
+                    agent_id=3)
+    assert flight.prepare(Never())
+    assert flight.take_off(Never())
