@@ -164,7 +164,10 @@ def test_one_agent_flies_one_px4_from_the_ground_through_offboard_to_its_disarm(
     assert watch.landed[-1][1] == mavutil.mavlink.MAV_LANDED_STATE_ON_GROUND
     assert watch.modes[-1][2] is False  # disarmed
     altitudes = watch.altitudes()
-    assert abs(altitudes[-1][1]) < 0.5, altitudes[-1]  # down on the ground, m
+    # On the ground says PX4 (landed state, above); its estimate of the height, from
+    # SIH's simulated GPS and baro, drifts by up to about a metre over a flight
+    # (measured -0.9 m against the ground it armed on).
+    assert abs(altitudes[-1][1]) < 1.5, altitudes[-1]
     top = max(alt for _, alt in altitudes)
     assert ALTITUDE_M - 0.6 < top < ALTITUDE_M + 1.0, top
     # OFFBOARD: the velocity leg flown at the held altitude.
