@@ -31,11 +31,12 @@ import numpy as np
 import pytest
 from conftest import wait_until
 
-from swarm.app.credentials import make_swarm_credentials, vehicle_key_file
+from swarm.app.credentials_cli import make_swarm_credentials, vehicle_key_file
 from swarm.app.scenarios import load_scenario, scenario_to_toml
 from swarm.net.acl import VIEWER
 from swarm.net.messages import AgentState
 from swarm.net.netconfig import NetworkConfig
+from swarm.net.router import READY_PREFIX
 from swarm.net.zenoh_transport import ZenohTransport
 from swarm.runtime.clock import SimClock
 
@@ -191,9 +192,10 @@ def _start_swarm(hosts: Hosts, procs, tmp_path: Path, delay_ms: float | None = N
         own = a if h == "A" else b
         listen = ["--listen", f"tls/{own}:{PORT}", "--listen", f"tls/{WATCH[h][1]}:{PORT}"]
         mesh = ["--connect", f"tls/{router_a}"] if h == "B" else []
-        _in(procs, hosts, h, f"router{h}", "swarm.app.router", "--credentials", str(creds),
+        _in(procs, hosts, h, f"router{h}", "swarm.app.router_cli", "--credentials", str(creds),
             *listen, *mesh)
-    time.sleep(3.0)
+    for h in HOSTS:  # the agents dial their host's router: it must listen first
+        procs.wait_log(f"router{h}", READY_PREFIX, 30.0)
     for h, ids in HOSTS.items():
         own = LINK[0] if h == "A" else LINK[1]
         for i in ids:
@@ -254,7 +256,9 @@ def test_swarm_across_two_hosts_converges_through_a_50_ms_link(hosts, procs, tmp
         assert wait_until(lambda: watch.tracking() < 0.1 and watch.crossed(0.0) > 100, 120.0), \
             _why(procs, watch)
         converged_s = time.monotonic() - started
-        time.sleep(3.0)
+        heard = {h: len(watch.age_of_2[h]) for h in ("A", "B")}
+        assert wait_until(lambda: all(len(watch.age_of_2[h]) >= heard[h] + 200 for h in heard),
+                          30.0), _why(procs, watch)  # 200 fresh ages on each host
         local, remote = (np.median(watch.age_of_2[h][-200:]) * 1e3 for h in ("A", "B"))
         print(f"50 ms each way between the routers: converged to 0.1 m {converged_s:.1f} s "
               f"after the viewers joined; agent 2's states {local:.1f} ms old on its own host, "

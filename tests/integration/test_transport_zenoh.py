@@ -367,12 +367,10 @@ def test_a_batched_subscription_delivers_all_in_order_a_few_at_a_time(client_con
             if msg.seq == 7:
                 raise RuntimeError("a recorder's bad moment")
 
-        _heard_by(a, b)
+        seen = _heard_by(a, b)
         b.subscribe(b.keys.all_states(), AgentState, on_state, batch_s=0.1)
         started = time.monotonic()
-        for seq in range(40):
-            a.publish_state(make_state(2, seq))
-            time.sleep(0.01)
+        _put_until_seen(a, seen, 40, gap_s=0.01)
         putting_s = time.monotonic() - started
         assert wait_until(lambda: len(got) == 40, DEADLINE_S), f"{len(got)} of 40"
         assert [seq for seq, _, _ in got] == list(range(40))
@@ -404,12 +402,16 @@ def _heard_by(a: ZenohTransport, b: ZenohTransport) -> list[int]:
     raise AssertionError("unreachable")
 
 
-def _put_until_seen(a: ZenohTransport, seen: list[int], n: int) -> None:
-    """Put states 0..n-1 of agent 2 and return once the subscriber of _heard_by (seen)
-    has heard all n: they have reached b's rings too."""
+def _put_until_seen(a: ZenohTransport, seen: list[int], n: int, gap_s: float = 0.0) -> None:
+    """Put states 0..n-1 of agent 2, each once the subscriber of _heard_by (seen) has heard
+    the one before, then gap_s more; return once it has heard all n: they have reached
+    b's rings too. One at a time: a put that meets congestion is dropped, not queued
+    (zenoh's default for puts), and back to back on a loaded machine 2 of 5 arrived."""
     for seq in range(n):
         a.publish_state(make_state(2, seq))
-    assert wait_until(lambda: seen[-n:] == list(range(n)), DEADLINE_S), f"heard {seen}"
+        assert wait_until(lambda s=seq: seen[-1] == s, DEADLINE_S), f"{seq} not in {seen}"
+        if gap_s:
+            time.sleep(gap_s)
 
 
 def test_closing_a_batched_subscription_delivers_what_its_ring_holds(client_config):

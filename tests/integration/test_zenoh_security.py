@@ -139,10 +139,13 @@ def test_an_agent_cannot_write_anothers_state_nor_read_a_non_neighbour(secure_ro
                 break
             assert time.monotonic() < deadline, f"the recorder heard {set(seen)}"
             time.sleep(0.02)
-        # A last genuine state of agent 2, put after every forgery on the same session:
-        # once the recorder has it, any forgery the router let through has arrived too.
-        a2.publish_state(_state(2, 5000, 0.01 * k, (2.5, 0.0)))
-        assert wait_until(lambda: (2, 2.5) in seen, 5.0), "agent 2's last state never arrived"
+        # A last genuine state of agent 2, put after every forgery on the same session
+        # (again until heard: a put that meets congestion is dropped): once the recorder
+        # has it, any forgery the router let through has arrived too.
+        deadline = time.monotonic() + 5.0
+        while not wait_until(lambda: (2, 2.5) in seen, 0.1):
+            assert time.monotonic() < deadline, "agent 2's last state never arrived"
+            a2.publish_state(_state(2, 5000, 0.01 * k, (2.5, 0.0)))
         assert not any(x == -99.0 for _, x in seen), "the forged state reached the recorder"
         heard = a1.latest_states(now=10.0, staleness_s=100.0)
         assert set(heard) == {3} and heard[3].position[0] == 3.0, heard
