@@ -226,9 +226,9 @@ def test_non_neighbour_does_not_receive(pair, client_config):
         c.subscribe_states([3])  # hears agent 3 only
         b.subscribe_states([2])  # control: proves agent 2's states were delivered
         seq = publish_until_heard(a, b)
-        for s in range(seq, seq + 20):
+        for s in range(seq, seq + 20):  # one at a time: a put that meets congestion is dropped
             a.publish_state(make_state(2, s))
-        assert wait_until(lambda: b.latest_states(0.0, math.inf)[2].seq == seq + 19, DEADLINE_S)
+            assert wait_until(lambda s=s: b.latest_states(0.0, math.inf)[2].seq == s, DEADLINE_S)
         assert c.latest_states(0.0, math.inf) == {}
         assert c.received == {} and c.dropped == {}
 
