@@ -168,8 +168,10 @@ def test_one_agent_flies_one_px4_from_the_ground_through_offboard_to_its_disarm(
     # SIH's simulated GPS and baro, drifts by up to about a metre over a flight
     # (measured -0.9 m against the ground it armed on).
     assert abs(altitudes[-1][1]) < 1.5, altitudes[-1]
+    # The climb reached the altitude; PX4 holds its take-off target AMSL, which read up
+    # to 0.9 m over in its local frame.
     top = max(alt for _, alt in altitudes)
-    assert ALTITUDE_M - 0.6 < top < ALTITUDE_M + 1.0, top
+    assert ALTITUDE_M - 0.6 < top < ALTITUDE_M + 1.5, top
     # OFFBOARD: the velocity leg flown at the held altitude.
     offboard = [t for t, mode, armed in watch.modes if mode == "OFFBOARD" and armed]
     assert offboard, f"never armed in OFFBOARD: {sorted({m for _, m, _ in watch.modes})}"
@@ -177,11 +179,17 @@ def test_one_agent_flies_one_px4_from_the_ground_through_offboard_to_its_disarm(
     moved = ((leg[-1][1] - leg[0][1]) ** 2 + (leg[-1][2] - leg[0][2]) ** 2) ** 0.5
     assert moved > 10.0, f"the leg moved {moved:.1f} m in {leg[-1][0] - leg[0][0]:.1f} s"
     held = [alt for t, alt in altitudes if offboard[0] + 2.0 <= t <= offboard[-1]]
-    assert max(abs(a - ALTITUDE_M) for a in held) < 0.5, (min(held), max(held))
+    mean = sum(held) / len(held)
+    # Held on average; PX4's estimate of its own height (SIH's simulated GPS and baro)
+    # corrected itself by up to 1.2 m in a few seconds mid-leg in one run of five, and
+    # its controller followed.
+    assert abs(mean - ALTITUDE_M) < 0.3, (mean, min(held), max(held))
+    assert max(abs(a - ALTITUDE_M) for a in held) < 1.5, (min(held), max(held))
     stats = json.loads((tmp_path / "agent1.json").read_text())
     assert stats.get("landed_and_disarmed") is True, stats
     print(f"\nPX4 SITL one flight: {time.monotonic() - started:.0f} s wall; leg "
-          f"{moved:.1f} m at {min(held):.2f}..{max(held):.2f} m; top {top:.2f} m")
+          f"{moved:.1f} m at {min(held):.2f}..{max(held):.2f} m (mean {mean:.2f}); top "
+          f"{top:.2f} m")
 
 
 @pytest.mark.timeout(480)
