@@ -17,9 +17,20 @@ def test_import_linter_contracts_hold(capsys):
     # The layers (pyproject.toml [tool.importlinter]): core pure, no upward import,
     # the library independent of agents/ and plume_server/. In this process, as
     # `lint-imports --no-cache` would check them (a unit test starts no process).
+    import logging
+
     from importlinter.cli import lint_imports
 
-    code = lint_imports(config_filename=str(ROOT / "pyproject.toml"), no_cache=True)
+    # import-linter configures logging with disable_existing_loggers: every logger made
+    # so far would stay disabled for the tests after this one (their caplog saw nothing).
+    loggers = [lg for lg in logging.root.manager.loggerDict.values()
+               if isinstance(lg, logging.Logger)]
+    disabled = [lg.disabled for lg in loggers]
+    try:
+        code = lint_imports(config_filename=str(ROOT / "pyproject.toml"), no_cache=True)
+    finally:
+        for lg, was in zip(loggers, disabled, strict=True):
+            lg.disabled = was
     out = capsys.readouterr().out
     assert code == 0, out[-3000:]
     assert "0 broken" in out
