@@ -181,7 +181,7 @@ def test_one_agent_flies_one_px4_from_the_ground_through_offboard_to_its_disarm(
     held = [alt for t, alt in altitudes if offboard[0] + 2.0 <= t <= offboard[-1]]
     mean = sum(held) / len(held)
     # Held on average; PX4's estimate of its own height (SIH's simulated GPS and baro)
-    # corrected itself by up to 1.2 m in a few seconds mid-leg in one run of five, and
+    # corrected itself by up to 1.2 m in a few seconds mid-leg in two runs of nine, and
     # its controller followed.
     assert abs(mean - ALTITUDE_M) < 0.3, (mean, min(held), max(held))
     assert max(abs(a - ALTITUDE_M) for a in held) < 1.5, (min(held), max(held))
