@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
+from vehicle_aloft import airborne as _airborne
 
 from agents.vehicle import fleet_configs_from_args, parse_ids
 from swarm.app.scenarios import load_scenario, with_agents
@@ -59,15 +60,6 @@ def _script(i: int, t: float) -> list:
         msgs.append(_command(mavlink.MAV_CMD_DO_SET_MODE, 1, PX4_OFFBOARD.main,
                              PX4_OFFBOARD.sub, target=i))
     return msgs
-
-
-def _airborne(model, altitude: float = 5.0) -> None:
-    """Put the vehicle in the air at altitude m, as if it had taken off (take-off and
-    landing are tested in test_vehicle_flight; these tests are about flight aloft)."""
-    model.z = -altitude
-    model.touchdown_t = float("nan")
-    model.landed = False
-    model._took_off = True
 
 
 def _fly(models: list[VehicleModel], until: float = 5.0) -> None:

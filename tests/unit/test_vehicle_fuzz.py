@@ -15,6 +15,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink
+from vehicle_aloft import airborne as _airborne
 
 from swarm.core.config import DynamicsConfig
 from swarm.mavlink.codec import new_codec
@@ -62,15 +63,6 @@ def _setpoint(vn: float, ve: float, mask: int = 3527):
     return mavlink.MAVLink_set_position_target_local_ned_message(
         0, SYSID, 1, mavlink.MAV_FRAME_LOCAL_NED, mask, 0, 0, 0, vn, ve, 0, 0, 0, 0, 0, 0
     )
-
-
-def _airborne(model, altitude: float = 5.0) -> None:
-    """Put the vehicle in the air at altitude m, as if it had taken off (take-off and
-    landing are tested in test_vehicle_flight; these tests are about flight aloft)."""
-    model.z = -altitude
-    model.touchdown_t = float("nan")
-    model.landed = False
-    model._took_off = True
 
 
 def _flying(**overrides) -> tuple[VehicleEndpoint, float]:
