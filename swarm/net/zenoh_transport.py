@@ -230,7 +230,10 @@ class _Drainer:
 
     def _deliver(self, ring: _Ring) -> None:
         taken = 0
-        while ring.open:
+        # At most a ring's worth per pass: all it held when the pass began (it holds no
+        # more), and never a pass without end while its publishers outpace the delivery
+        # (a flush before the recorder's last look waited for ever on a loaded host).
+        while ring.open and taken < BATCH_RING_CAPACITY:
             try:
                 sample = ring.subscriber.try_recv()
             except zenoh.ZError as err:
