@@ -90,6 +90,10 @@ class AgentConfig(FrozenConfig):
         "and withdraws its liveliness until it returns; lost at exit = exit 1 (default: 1 s "
         "sim but never under 3 wall s, MAVSDK's timeout, since a busy host delays "
         "telemetry; a value given is used as it is)", json_schema_extra={"metavar": "S"})
+    ready_timeout_s: float = Field(
+        60.0, gt=0.0, description="wall s to wait for the vehicle to be ready to arm (its "
+        "pre-arm checks passed) and to report a home position; then exit 1 naming the step",
+        json_schema_extra={"metavar": "S"})
     on_end: Literal["land", "rtl", "hold"] = Field(
         "land", description="at the mission's end (its duration, or a signal): land where "
         "the vehicle is, return to launch and land there, or hold in the air (armed); with "
@@ -105,7 +109,8 @@ class AgentConfig(FrozenConfig):
             reclaim_offboard_s=self.reclaim_offboard_s, spread_ticks=self.spread_ticks,
             heartbeat_timeout_s=self.heartbeat_timeout_s,
             vehicle_timeout_s=self.vehicle_timeout_s,
-            measure_latency=self.stats_file is not None, on_end=self.on_end)
+            measure_latency=self.stats_file is not None, on_end=self.on_end,
+            ready_timeout_s=self.ready_timeout_s)
 
 
 __all__ = ["AgentConfig"]

@@ -135,9 +135,9 @@ class Flight:
 
     def _not_ready_text(self) -> str:
         vehicle = self.vehicle
-        missing = [what for what, ok in (("the pre-arm checks passed", vehicle.ready),
+        missing = [what for what, ok in (("its pre-arm checks passed", vehicle.ready),
                                          ("a home position", vehicle.home is not None)) if not ok]
-        return (f"ready: vehicle {self.agent_id} reported no {' and no '.join(missing)} "
+        return (f"ready: vehicle {self.agent_id} did not report {' nor '.join(missing)} "
                 f"within {self.options.ready_timeout_s:g} s{self._last_text()}")
 
     def _last_text(self) -> str:
@@ -235,7 +235,9 @@ class Flight:
         except FlightError:
             raise
         except LinkError as err:
-            raise FlightError(f"{name}: {err}") from None
+            text = str(err)  # the link's own text names its command already
+            raise FlightError(text if text.startswith(f"{name}:") else f"{name}: {text}") \
+                from None
 
 
 __all__ = ["ARMABLE_MODES", "ON_END_CHOICES", "Flight", "FlightError", "FlightOptions",

@@ -693,3 +693,25 @@ def test_an_agent_slow_to_start_keeps_the_stream_from_the_moment_it_enters_offbo
     assert "mode OFFBOARD" in log, log
     assert "Offboard signal lost" not in log, log
     assert vp.stop() == 0, vp.log()
+
+
+def test_an_agent_whose_vehicle_never_gets_ready_exits_1_naming_the_step(start_vehicle,
+                                                                          tmp_path):
+    """A vehicle that never passes its pre-arm checks (PX4 with a failing estimator): the
+    agent process waits --ready-timeout, says which step and why on one line, exits 1,
+    and never arms it."""
+    agent_port = free_udp_port()
+    vp = start_vehicle("--id", "1", "--listen", "127.0.0.1:0", "--target",
+                       f"127.0.0.1:{agent_port}", "--ready-after", "1000")
+    port = vp.listen_port()
+    run = subprocess.run(
+        [sys.executable, "-m", "swarm", "agent", "--id", "1", "--scenario", "paper-consensus",
+         "--mavlink-listen", f"127.0.0.1:{agent_port}", "--vehicle", f"127.0.0.1:{port}",
+         "--ready-timeout", "2", "--heartbeat-timeout", str(STARTUP_S)],
+        capture_output=True, text=True, timeout=STARTUP_S + 30, start_new_session=True)
+    assert run.returncode == 1, run.stderr[-2000:]
+    last = run.stderr.strip().splitlines()[-1]
+    assert last == ("swarm agent: link error: ready: vehicle 1 did not report its pre-arm "
+                    "checks passed within 2 s"), run.stderr[-2000:]
+    assert "armed" not in vp.log().replace("disarmed", ""), vp.log()
+    assert vp.stop() == 0, vp.log()

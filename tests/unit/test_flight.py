@@ -78,7 +78,8 @@ def test_hold_at_the_end_leaves_the_vehicle_armed_in_the_air():
 
 def test_a_vehicle_never_ready_is_refused_naming_the_step_and_never_armed():
     flight, link = _flight(ready_after_s=1000.0, ready_timeout_s=3.0)
-    with pytest.raises(FlightError, match=r"^ready: vehicle 3 reported no the pre-arm checks"):
+    with pytest.raises(FlightError, match=r"^ready: vehicle 3 did not report its pre-arm "
+                       r"checks passed within 3 s"):
         flight.prepare(Never())
     assert not link.armed
 
