@@ -196,7 +196,8 @@ def publish_until_heard(
 ) -> int:
     """Put states with rising seq until the listener holds one; returns the next seq.
 
-    A put right after a remote subscribe can be lost (DESIGN section 6).
+    A put right after a remote subscribe can be lost (docs/architecture.md, "Zenoh facts the
+    code relies on").
     """
     assert publisher.wait_for_subscribers(publisher.keys.state(agent_id), DEADLINE_S)
     deadline = time.monotonic() + DEADLINE_S
@@ -253,7 +254,8 @@ def test_bad_puts_are_dropped_counted_and_the_next_valid_one_arrives(pair, raw_s
     _, b = pair
     b.subscribe_states([2])
     key = b.keys.state(2)
-    # Make sure the subscription is live before the bad puts (DESIGN section 6).
+    # Make sure the subscription is live before the bad puts (docs/architecture.md, "Zenoh
+    # facts the code relies on": a put right after a remote subscribe can be lost).
     deadline = time.monotonic() + DEADLINE_S
     while 2 not in b.latest_states(0.0, math.inf) and time.monotonic() < deadline:
         raw_session.put(key, encode(make_state(2, 0)))
