@@ -228,6 +228,7 @@ class AgentLoop:
         self.last_drops: dict[str, int] = {}
         self.t_reclaim = -np.inf
         self.left_offboard = False
+        self.grounded = False  # the vehicle was found landed and disarmed (said once)
         self.vehicle_lost = False
         self.armed_by_loop = False
         self.listening_since = self.t_last_tick = clock.now()
@@ -408,16 +409,22 @@ class AgentLoop:
         agent reclaims OFFBOARD."""
         log.info("agent %d: vehicle is back", self.agent_id)
         if self.options.reclaim_offboard and not self.vehicle.armed:
-            # A vehicle that restarted is on the ground: the whole take-off again.
-            try:
-                self.flight.took_off = False
-                if self.flight.prepare(self._stop) and self.flight.take_off(self._stop):
-                    self.flight.enter_offboard()
-                    log.info("agent %d: vehicle re-armed, taken off and in OFFBOARD",
-                             self.agent_id)
-            except SwarmError as err:
-                log.warning("agent %d: could not take the vehicle up again: %s",
-                            self.agent_id, err)
+            self._take_off_again()
+
+    def _take_off_again(self) -> bool:
+        """A vehicle on the ground again (it restarted, or its failsafe landed it): the
+        whole take-off and OFFBOARD once more. True if it is back in OFFBOARD."""
+        try:
+            self.flight.took_off = False
+            if self.flight.prepare(self._stop) and self.flight.take_off(self._stop):
+                self.flight.enter_offboard()
+                log.info("agent %d: vehicle re-armed, taken off and in OFFBOARD",
+                         self.agent_id)
+                return True
+        except SwarmError as err:
+            log.warning("agent %d: could not take the vehicle up again: %s",
+                        self.agent_id, err)
+        return False
 
     def reform_graph(self, t: float, neighbours: dict) -> None:
         """Ranked graphs: leave out members silent too long, re-form the row from who is
@@ -484,6 +491,16 @@ class AgentLoop:
         """If the vehicle left OFFBOARD (its failsafe, or a pilot), say so once, and every
         reclaim_offboard_s try to enter it again. True: this tick was spent trying."""
         mode = self.vehicle.mode
+        if not self.vehicle.armed:
+            # Landed and disarmed by its failsafe or a pilot (PX4 then reports the mode
+            # chosen before, OFFBOARD): a person's call to take it up again, not the
+            # agent's. A vehicle that restarted is taken up again (_vehicle_back).
+            if not self.grounded:
+                log.warning("agent %d: vehicle landed and disarmed (mode %s): not taking it "
+                            "up again", self.agent_id, mode)
+                self.grounded = True
+            return False
+        self.grounded = False
         if mode is None or mode == "OFFBOARD":
             return False
         if not self.left_offboard:

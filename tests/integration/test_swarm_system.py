@@ -350,7 +350,8 @@ def test_garbage_on_every_agent_key_is_dropped_and_counted(procs):
 
 
 def test_stalled_agent_reclaims_offboard_after_failsafe(procs):
-    """SIGSTOP the agent past COM_OF_LOSS_T: the vehicle holds; on SIGCONT it re-enters."""
+    """SIGSTOP the agent past COM_OF_LOSS_T: the vehicle's failsafe (PX4's default,
+    Return) takes it out of OFFBOARD; on SIGCONT the agent takes it back."""
     import os
     import signal
 
@@ -361,7 +362,7 @@ def test_stalled_agent_reclaims_offboard_after_failsafe(procs):
         assert wait_until(lambda: log.last(1) is not None and swarm.clock.now() > 2.0, 30.0), \
             procs.log("agent1")[-2000:]
         pid = procs.procs["agent1"].pid
-        lost = "Offboard signal lost: switching to AUTO.LOITER"
+        lost = "Offboard signal lost"
         assert lost not in procs.log("vehicle1")
         os.kill(pid, signal.SIGSTOP)
         try:
@@ -370,6 +371,7 @@ def test_stalled_agent_reclaims_offboard_after_failsafe(procs):
                 procs.log("vehicle1")[-2000:]
         finally:
             os.kill(pid, signal.SIGCONT)
+        assert "failsafe AUTO.RTL" in procs.log("vehicle1"), procs.log("vehicle1")[-2000:]
         procs.wait_log("agent1", "back in OFFBOARD", 20.0)
         n = len(log.of(1))
         assert wait_until(lambda: len(log.of(1)) > n + 50, 20.0)

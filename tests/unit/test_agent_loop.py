@@ -330,3 +330,29 @@ def test_the_stats_report_counts_the_ticks_and_latencies():
     assert report["neighbour_messages"] >= 0.9 * (3.0 - loop.t_first_tick) * 50.0
     assert report["overruns"] == 0 and report["overrun_times_s"] == []
     assert 0.0 <= report["neighbour_latency_ms_p50"] <= 25.0
+
+
+def test_a_vehicle_a_pilot_landed_is_not_taken_up_again(caplog):
+    """Without --no-reclaim a pilot's landing is taken back into OFFBOARD at once (the
+    reclaim test above); with it, once the vehicle is down and disarmed the agent says so
+    once and leaves it on the ground: taking off again is a person's call."""
+    caplog.set_level(logging.INFO, logger="swarm.agent")
+    sc = _scenario("paper-consensus")
+    link = InMemoryVehicleLink(2, start=tuple(sc.initial_positions[1]), t0=T0)
+    landed: list[float] = []
+
+    def on_time(t: float) -> None:
+        if t >= 1.0 and not landed:
+            landed.append(t)
+            link.land()  # a ground station's MAV_CMD_NAV_LAND
+
+    loop, _, clock = _loop(sc, 2, link=link, on_time=on_time,
+                           options=AgentLoopOptions(heartbeat_timeout_s=5.0,
+                                                    reclaim_offboard=False))
+    assert loop.run(StopAt(clock, 20.0))
+    text = _messages(caplog)
+    assert sum("vehicle landed and disarmed" in m and "not taking it up again" in m
+               for m in text) == 1, text
+    assert not any("taken off and in OFFBOARD" in m for m in text), text
+    assert link.vehicle_model.landed and not link.vehicle_model.armed
+
