@@ -1,10 +1,11 @@
 """`swarm launch`: the whole swarm as separate OS processes, recorded from the wire.
 
-Starts a Zenoh router, the plume server (plume scenarios), one simulated
-vehicle (or, with ``vehicles="px4"``, one PX4 SITL instance: ``swarm.app.px4_sitl``)
-and one agent per graph node (subprocess, never fork), shows live
-progress, stops everything at the end or on Ctrl-C (agents first, so they hold
-and disarm), leaves no process behind, and writes the same run directory as
+Starts a Zenoh router, the plume server (plume scenarios), the simulated vehicles
+(in fleet processes of up to 32; ``vehicles="each"``: one process each; ``"px4"``: one
+PX4 SITL instance each, ``swarm.app.px4_sitl``) and one agent per graph node
+(subprocess, never fork), shows live progress, stops everything at the end or on
+Ctrl-C (agents first, so they land their vehicles and wait for the disarm), leaves no
+process behind, and writes the same run directory as
 `swarm simulate` from the states the agents published.
 
 A launch is a plan and four steps (``run_launch``): ``prepare_launch`` decides what
