@@ -91,6 +91,15 @@ def _cmd_bench(ns: argparse.Namespace) -> int:
         from swarm.bench.search import main_search
 
         return main_search(ns.rest)
+    if ns.rest:  # core takes no options: `core --help` must not run the benchmark
+        if ns.rest in (["--help"], ["-h"]):
+            print("usage: swarm bench core\n\nThe core benchmark (no options): the plume "
+                  "step and sampling, the simulator's agent-steps/s, a vehicle fleet's "
+                  "MAVLink work and an agent tick's parts; it prints their tables.")
+            return 0
+        print(f"swarm bench: error: core takes no options, got {' '.join(ns.rest)}",
+              file=sys.stderr)
+        return 2
     from swarm.bench.core import print_core_bench
 
     print_core_bench()
