@@ -235,14 +235,18 @@ def test_swarm_across_two_hosts_survives_a_cut_and_packet_loss(hosts, procs, tmp
         # 3. 30 % loss on the link: states still cross, and the swarm stays converged.
         hosts.loss(0.3)
         lossy_at = time.monotonic()
+        # Until 100 states have crossed (TCP's retransmissions under 30 % loss pace them:
+        # 87 in 8 s on a loaded host), for at least 8 s, at most 30 s.
         time.sleep(8.0)
+        wait_until(lambda: watch.crossed(lossy_at) > 100, 22.0)
+        lossy_s = time.monotonic() - lossy_at
         crossed = watch.crossed(lossy_at)
         tracking = watch.tracking()
         hosts.loss(None)
         assert crossed > 100 and tracking < 0.1, (crossed, _why(procs, watch))
         print(f"cut {healed_at - cut_at:.1f} s mid-flight (agent 3's tracking error while cut "
               f"off: {min(errors):.2f}-{max(errors):.2f} m); converged to 0.1 m "
-              f"{converged_s:.1f} s after healing; with 30 % loss {crossed / 8.0:.0f} of "
+              f"{converged_s:.1f} s after healing; with 30 % loss {crossed / lossy_s:.0f} of "
               f"agent 2's states per s crossed, tracking {tracking:.3f} m")
         assert max(errors) < 30.0
     finally:

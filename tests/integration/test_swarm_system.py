@@ -107,8 +107,9 @@ class Swarm:
     """Router + vehicles + agents of one scenario, sharing one clock."""
 
     def __init__(self, procs, scenario: str, ids, time_scale: float = 1.0,
-                 rates: dict | None = None) -> None:
-        """rates: scenario rates to change (e.g. control_hz), written to a scenario file."""
+                 rates: dict | None = None, vehicle_args: tuple[str, ...] = ()) -> None:
+        """rates: scenario rates to change (e.g. control_hz), written to a scenario file;
+        vehicle_args: more options of every vehicle."""
         self.procs, self.scenario, self.scale = procs, scenario, time_scale
         self.sc = load_scenario(scenario)
         if rates:
@@ -127,7 +128,7 @@ class Swarm:
         self.clock_args = ["--epoch", repr(self.clock.epoch), "--time-scale", repr(time_scale)]
         for i in ids:
             procs.start(f"vehicle{i}", "agents.vehicle", "--id", str(i), "--scenario", scenario,
-                        "--port-base", str(self.base), *self.clock_args)
+                        "--port-base", str(self.base), *self.clock_args, *vehicle_args)
         for i in ids:
             self.start_agent(i)
 
@@ -268,8 +269,11 @@ def test_kill_an_agent_vehicle_holds_rest_converge_and_it_rejoins(procs):
     # physics steps per wall second each. On a loaded CI host that starved them: one run
     # left agents 1-3 4-15 m out 40 s after the kill, others reported the hold late.
     # The batch at these rates ends 0.0022 m from the reference (radius 0.05 m).
+    # The vehicles fail safe by holding (PX4's COM_OBL_RC_ACT 5), not by PX4's default
+    # return: the test watches agent 4's vehicle hold where it was.
     swarm = Swarm(procs, "paper-consensus", [1, 2, 3, 4], time_scale=2.0,
-                  rates={"control_hz": 100.0, "physics_hz": 400.0})
+                  rates={"control_hz": 100.0, "physics_hz": 400.0},
+                  vehicle_args=("--offboard-loss-action", "5"))
     sc = swarm.sc
     ref = np.array(sc.reference)
     log = StateLog()

@@ -125,7 +125,11 @@ def _fly(port: int, timeout_s: float = 150.0) -> dict:
 
 
 def test_the_vehicle_flies_the_script_as_px4_sitl_does(tmp_path: Path):
-    px4 = _px4_dir()
+    from swarm.app.px4_sitl import runnable_copy
+
+    # The build as shipped may not run in place (read-only, its command aliases flattened):
+    # the launcher's own runnable copy of it, in this test's directory.
+    px4 = runnable_copy(_px4_dir(), tmp_path / "px4-cache")
     env = dict(os.environ, PX4_SIH_WORKDIR=str(tmp_path / "px4"), PX4_SIH_FRESH="1",
                PX4_SIH_NOLOG="1")
     with open(tmp_path / "px4.log", "wb") as log:
