@@ -125,16 +125,22 @@ def _fly(port: int, timeout_s: float = 150.0) -> dict:
 
 
 def test_the_vehicle_flies_the_script_as_px4_sitl_does(tmp_path: Path):
-    from swarm.app.px4_sitl import runnable_copy
+    from swarm.app.px4_sitl import Px4Instance, runnable_copy
+    from swarm.core.geodesy import Geodetic
 
     # The build as shipped may not run in place (read-only, its command aliases flattened):
-    # the launcher's own runnable copy of it, in this test's directory.
+    # the launcher's own runnable copy of it, in this test's directory, started as the
+    # launcher starts an instance (SIH, the logger off, a fresh working directory).
     px4 = runnable_copy(_px4_dir(), tmp_path / "px4-cache")
-    env = dict(os.environ, PX4_SIH_WORKDIR=str(tmp_path / "px4"), PX4_SIH_FRESH="1",
-               PX4_SIH_NOLOG="1")
+    instance = Px4Instance(agent_id=PX4_INSTANCE + 1, instance=PX4_INSTANCE,
+                           home=Geodetic(47.397742, 8.545594, 488.0),
+                           workdir=tmp_path / "px4" / str(PX4_INSTANCE))
+    instance.workdir.mkdir(parents=True)
+    env = dict(os.environ, **instance.env())
     with open(tmp_path / "px4.log", "wb") as log:
-        proc = subprocess.Popen([str(px4 / "px4-sih"), str(PX4_INSTANCE)], env=env,
-                                stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+        proc = subprocess.Popen([str(px4 / "bin" / "px4"), *instance.args(px4)], env=env,
+                                cwd=instance.workdir, stdout=log, stderr=subprocess.STDOUT,
+                                start_new_session=True)
     try:
         real = _fly(14540 + PX4_INSTANCE)
     finally:
