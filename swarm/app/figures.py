@@ -76,7 +76,7 @@ def trajectories(result: RunResult, path: Path) -> None:
 
 
 def _per_agent(result: RunResult, series: np.ndarray, ylabel: str, title: str, path: Path,
-               log: bool = False) -> None:
+               log: bool = False, from_zero: bool = False) -> None:
     n = series.shape[1]
     cols = _agent_colors(n)
     comps = 1 if series.ndim == 2 else series.shape[2]
@@ -90,6 +90,9 @@ def _per_agent(result: RunResult, series: np.ndarray, ylabel: str, title: str, p
                     label=f"agent {i + 1}" if (n <= 10 and c == 0) else None)
         if log:
             ax.set_yscale("log")
+        if from_zero:  # a held altitude: metres from the ground, not its micrometre noise
+            top = float(np.nanmax(series)) if np.isfinite(series).any() else 1.0
+            ax.set_ylim(0.0, max(1.0, 1.2 * top))
         ax.set_ylabel(ylabel if comps == 1 else f"{ylabel} ({names[c]})")
         ax.grid(alpha=0.3)
     axes[0, 0].set_title(title)
@@ -123,7 +126,8 @@ def write_all(result: RunResult, out_dir: Path) -> list[Path]:
         if spec is None:
             trajectories(result, p)
         else:
-            _per_agent(result, spec[0], spec[1], f"{result.scenario.name}: {spec[2]}", p, spec[3])
+            _per_agent(result, spec[0], spec[1], f"{result.scenario.name}: {spec[2]}", p, spec[3],
+                       from_zero=name == "altitude.png")
         written.append(p)
     return written
 
