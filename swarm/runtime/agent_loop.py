@@ -213,7 +213,7 @@ class AgentLoop:
         # the silence clock restarts from the wake-up.
         self.stall_s = STALL_WALL_S * clock.time_scale
         start = agent_logic.agent_context(scenario, agent_id)
-        self.context = start
+        self._start_context = start
         self.memory: Any = None  # agent_logic's memory, from the vehicle's first fix
         self.subscribed: set[int] = set(start.heard_ids)
         self.silence = SilentMembers(options.silent_after_s)
@@ -230,7 +230,6 @@ class AgentLoop:
         self.left_offboard = False
         self.grounded = False  # the vehicle was found landed and disarmed (said once)
         self.vehicle_lost = False
-        self.armed_by_loop = False
         self.listening_since = self.t_last_tick = clock.now()
         self.flight = Flight(vehicle, Geodetic(*scenario.world.origin), FlightOptions(
             altitude_m=scenario.vehicle.altitude_of(agent_id), on_end=options.on_end,
@@ -238,6 +237,12 @@ class AgentLoop:
             landing_timeout_s=options.landing_timeout_s), agent_id)
         self.flight_failed: str | None = None  # the flight step that failed at the end
         self._stop: StopFlag | None = None
+
+    @property
+    def context(self):
+        """This agent's current graph row (agent_logic.AgentContext): its memory's, or the
+        scenario's before the memory exists."""
+        return self._start_context if self.memory is None else self.memory.context
 
     # -- the whole flight ------------------------------------------------------------
 
@@ -322,7 +327,6 @@ class AgentLoop:
             log.info("agent %d: stopped before arming; the vehicle was never armed",
                      self.agent_id)
             return False
-        self.armed_by_loop = True
         if stop.is_set():
             log.info("agent %d: stopped while taking off", self.agent_id)
             return False
@@ -444,7 +448,6 @@ class AgentLoop:
             self.subscribed = set(ctx.heard_ids) | self.silent
             self.transport.subscribe_states(sorted(self.subscribed))
             self.memory = replace(memory, context=ctx)
-            self.context = ctx
 
     def note_heard(self, neighbours: dict) -> None:
         """Log each neighbour that starts to be heard, or falls silent (stale)."""
