@@ -49,6 +49,9 @@ def test_a_process_that_is_gone_reads_as_none_and_has_no_children():
 
 @pytest.mark.skipif(not os.path.exists("/proc/self/autogroup"), reason="no autogroups")
 def test_this_process_autogroup_niceness_is_read_from_its_file():
+    # "/autogroup-ID nice N" where autogroups are on; a kernel booted with noautogroup
+    # keeps the file but it reads empty, and the reader then says None.
     fields = Path("/proc/self/autogroup").read_text().split()
-    assert procfs.autogroup_nice("self") == int(fields[-1])
-    assert procfs.autogroup_nice(os.getpid()) == int(fields[-1])
+    expected = int(fields[-1]) if len(fields) == 3 and fields[1] == "nice" else None
+    assert procfs.autogroup_nice("self") == expected
+    assert procfs.autogroup_nice(os.getpid()) == expected
