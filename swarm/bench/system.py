@@ -111,7 +111,8 @@ def swarm_plan(n: int, control_hz: float, duration_s: float, work: Path,
     opts = LaunchOptions(scenario=str(work / "scenario.toml"), time_scale=1.0, insecure=True,
                          vehicles=vehicles, agent_nice=0)
     plan = plan_launch(opts, sc, work, router_port=free_tcp_port(), port_base=free_udp_base(n),
-                       credentials=None, agent_duration_s=duration_s)
+                       credentials=None, cpus=os.cpu_count() or 1,
+                       agent_duration_s=duration_s)
     plan.logs.mkdir(exist_ok=True)
     plan.scenario_file.write_text(scenario_to_toml(sc))
     return plan
@@ -145,8 +146,9 @@ def run_swarm(n: int, control_hz: float, duration_s: float, work: Path,
     plan = swarm_plan(n, control_hz, duration_s, work, vehicles)
     group = ProcessGroup(plan.logs)
     result: dict = {"agents": n, "control_hz": control_hz}
-    # Each process's start (imports, session) costs about 1.5 CPU s; they start at once.
-    startup_s = 4.0 + 1.5 * (n + 2) / (os.cpu_count() or 1)
+    # The launch's own delay: every member's start-up, then the vehicles' take-off, so
+    # that t = 0 finds the agents on station in OFFBOARD (the steady state measured).
+    startup_s = plan.startup_delay_s
     try:
         start_members(group, [plan.router()])
         wait_for_router(plan.endpoint, 15.0, group.procs["router"], plan.logs / "router.log")

@@ -120,8 +120,21 @@ class AgentLoopStats:
     first_overrun_times: list[float] = field(default_factory=list)  # sim s
     latest_overrun_times: deque[float] = field(
         default_factory=lambda: deque(maxlen=MAX_OVERRUN_TIMES))
+    #: Wall (monotonic) and CPU s at the flight's start and end (``begin_flight``,
+    #: ``end_flight``): the achieved rate and the CPU share are the ticking's, not the
+    #: start-up's, take-off's or landing's. Until begin_flight, the loop's creation.
     wall_start: float = field(default_factory=time.monotonic)
     cpu_start: float = field(default_factory=time.process_time)
+    wall_end: float | None = None
+    cpu_end: float | None = None
+
+    def begin_flight(self) -> None:
+        """The first tick is next: the rate and CPU share count from here."""
+        self.wall_start, self.cpu_start = time.monotonic(), time.process_time()
+
+    def end_flight(self) -> None:
+        """The ticking ended (stopped, or the duration reached)."""
+        self.wall_end, self.cpu_end = time.monotonic(), time.process_time()
 
     def count_overrun(self, t: float) -> None:
         """One tick, at sim t, ended after the next one was due."""
@@ -145,7 +158,9 @@ class AgentLoopStats:
         this receiver's share). Latencies are given in ms of wall time."""
         import resource
 
-        wall = time.monotonic() - self.wall_start
+        wall_end = time.monotonic() if self.wall_end is None else self.wall_end
+        cpu_end = time.process_time() if self.cpu_end is None else self.cpu_end
+        wall = wall_end - self.wall_start
         lat = np.asarray(state_latencies, float) / time_scale * 1e3
         put = np.asarray(put_latencies, float) * 1e3
         ticks = self.lateness.count
@@ -160,7 +175,7 @@ class AgentLoopStats:
             "overruns": self.overruns,
             "overrun_times_s": self.overrun_times,
             "overruns_after_end": self.overruns_after_end,
-            "cpu_fraction": (time.process_time() - self.cpu_start) / wall if wall > 0 else 0.0,
+            "cpu_fraction": (cpu_end - self.cpu_start) / wall if wall > 0 else 0.0,
             "max_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
             "neighbour_latency_ms_p50": float(np.percentile(lat, 50)) if lat.size else None,
             "neighbour_latency_ms_p99": float(np.percentile(lat, 99)) if lat.size else None,
@@ -353,6 +368,13 @@ class AgentLoop:
     def fly(self, stop: StopFlag) -> None:
         """Tick until stopped or the duration ends."""
         duration = self.options.duration_s
+        self.stats.begin_flight()
+        try:
+            self._tick_until(duration, stop)
+        finally:
+            self.stats.end_flight()
+
+    def _tick_until(self, duration: float | None, stop: StopFlag) -> None:
         while not stop.is_set():
             self.clock.sleep_until(self.t_next)
             # Telemetry queued while asleep is read here, not by a thread woken per datagram.

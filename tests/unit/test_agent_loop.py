@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import logging
 import math
+import time
 
 import numpy as np
 import pytest
@@ -330,6 +331,20 @@ def test_the_stats_report_counts_the_ticks_and_latencies():
     assert report["neighbour_messages"] >= 0.9 * (3.0 - loop.t_first_tick) * 50.0
     assert report["overruns"] == 0 and report["overrun_times_s"] == []
     assert 0.0 <= report["neighbour_latency_ms_p50"] <= 25.0
+
+
+def test_the_rate_and_cpu_share_count_the_ticking_only_not_the_take_off_or_landing():
+    # Wall time spent before the first tick (start-up, take-off) and after the last
+    # (landing) is left out of the achieved rate: it was 3.9 Hz of a 20 Hz flight.
+    sc = _scenario("paper-consensus")
+    loop, _, clock = _loop(sc, 3, options=AgentLoopOptions(heartbeat_timeout_s=5.0))
+    loop.stats.wall_start -= 100.0  # as if the loop were made 100 s before it flew
+    assert loop.run(StopAt(clock, 1.0))
+    time.sleep(0.2)  # after the flight: not counted either
+    ticking = loop.stats.wall_end - loop.stats.wall_start
+    assert 0.0 < ticking < 50.0
+    report = loop.stats_report()
+    assert report["achieved_hz_wall"] == pytest.approx(report["ticks"] / ticking)
 
 
 def test_a_vehicle_a_pilot_landed_is_not_taken_up_again(caplog):
