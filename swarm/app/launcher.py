@@ -516,6 +516,8 @@ def finish(plan: LaunchPlan, out_dir: Path, flight: Flight, extras: dict, wire,
     recorded rows; (summary, RunResult). SwarmError if no state was recorded."""
     wire.event("end", sim_end, summary_extra=extras)
     wire.close()
+    if wire.recording_problem is not None:  # a full disk: the file ends where it stopped
+        extras = {**extras, "recording": f"truncated: {wire.recording_problem}"}
     if not flight.states:
         raise SwarmError(f"no agent state was recorded (see {plan.logs}/)")
     sc = plan.scenario

@@ -219,34 +219,41 @@ class Sink(Protocol):
 
 
 class McapSink:
-    """Writes channels to an MCAP file (zstd chunks when available, else lz4 or none)."""
+    """Writes channels to an MCAP file that is complete at every commit (at most
+    mcap_file.COMMIT_EVERY_S apart): a recorder killed mid-run leaves a file the
+    standard readers read up to its last commit. A full disk stops the file there
+    (``problem`` says so) and the swarm goes on."""
 
     def __init__(self, path: Path, metadata: dict[str, dict[str, str]] | None = None) -> None:
-        from mcap.writer import Writer
+        from swarm.app.mcap_file import CrashSafeMcapWriter
 
         self.path = Path(path)
-        self._fh = open(self.path, "wb")  # noqa: SIM115 (closed in close())
-        self._writer = Writer(self._fh)
-        self._writer.start(profile="", library="odor-swarm")
-        for name, data in (metadata or {}).items():
-            self._writer.add_metadata(name, data)
+        self._file = CrashSafeMcapWriter(self.path)
+        self._writer = self._file.writer
+        self._file.start(metadata)
         self._channels: dict[str, int] = {}
         self._seq: dict[str, int] = {}
+
+    @property
+    def problem(self) -> str | None:
+        """Why the file stopped short of the run (a full disk), or None."""
+        return self._file.problem
 
     def add_channel(self, topic: str, schema_name: str, schema: dict) -> None:
         sid = self._writer.register_schema(schema_name, "jsonschema",
                                            json.dumps(schema).encode())
         self._channels[topic] = self._writer.register_channel(topic, "json", sid)
         self._seq[topic] = 0
+        self._file.after_write()
 
     def write(self, topic: str, payload: bytes, log_ns: int, publish_ns: int) -> None:
         self._seq[topic] += 1
         self._writer.add_message(self._channels[topic], log_time=log_ns, data=payload,
                                  publish_time=publish_ns, sequence=self._seq[topic])
+        self._file.after_write()
 
     def close(self) -> None:
-        self._writer.finish()
-        self._fh.close()
+        self._file.finish()
 
 
 class FoxgloveSink:
@@ -356,6 +363,7 @@ class SwarmRecorder:
         self.latest: dict[int, AgentState] = {}
         self.counts: dict[str, int] = {topic: 0 for topic in CHANNELS}
         self.sink_errors = 0
+        self.closed_sinks: list[Sink] = []
         self.heard_after_freeze = 0
         self._frozen = False
         self._last_view = 0.0
@@ -462,7 +470,13 @@ class SwarmRecorder:
                     sink.close()
                 except Exception:  # noqa: BLE001
                     self.sink_errors += 1
-            self.sinks = []
+            self.closed_sinks, self.sinks = self.closed_sinks + self.sinks, []
+
+    @property
+    def recording_problem(self) -> str | None:
+        """Why a file sink stopped short of the run (a full disk), or None."""
+        problems = [getattr(s, "problem", None) for s in self.sinks + self.closed_sinks]
+        return next((p for p in problems if p), None)
 
 
 #: s a recording's messages may wait to be taken, many at once: one wake-up per period
@@ -508,42 +522,65 @@ class Recording:
     deaths: list[ProcessDeath] = field(default_factory=list)
     counts: dict[str, int] = field(default_factory=dict)
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    #: True when the file was never finished (its writer killed): read up to its last
+    #: whole record.
+    recovered: bool = False
 
 
 def read_recording(path: Path) -> Recording:
-    """Decode a run.mcap (raises ValueError naming the file when it is not one)."""
+    """Decode a run.mcap (raises ValueError naming the file when it is not one).
+
+    A file its writer never finished (killed mid-write: no footer, or a record cut
+    short) is read linearly up to its last whole record; ``recovered`` then says so."""
     from mcap.exceptions import McapError
     from mcap.reader import make_reader
 
+    from swarm.app.mcap_file import read_unfinished
+
     rec = Recording()
-    decoders = {TOPIC_STATE: AgentState, TOPIC_TRUTH: PlumeTruth, TOPIC_EVENTS: LauncherEvent,
-                TOPIC_DEATHS: ProcessDeath}
     try:
         with open(path, "rb") as fh:
             reader = make_reader(fh)
-            for _schema, channel, message in reader.iter_messages():
-                topic = channel.topic
-                rec.counts[topic] = rec.counts.get(topic, 0) + 1
-                kind = decoders.get(topic)
-                if kind is None:
-                    continue
-                msg = kind.model_validate_json(message.data)
-                if isinstance(msg, AgentState):
-                    rec.states.setdefault(msg.agent_id, []).append(msg)
-                elif isinstance(msg, PlumeTruth):
-                    rec.truth = msg
-                elif isinstance(msg, ProcessDeath):
-                    rec.deaths.append(msg)
-                elif msg.event == "start":
-                    rec.start = msg
-                else:
-                    rec.end = msg
+            _take_messages(rec, reader.iter_messages())
             fh.seek(0)
             for meta in make_reader(fh).iter_metadata():
                 rec.metadata[meta.name] = dict(meta.metadata)
-    except (McapError, struct.error, OSError, EOFError) as err:
+        return rec
+    except OSError as err:
         raise ValueError(f"{path}: not a readable MCAP recording ({err})") from None
+    except (McapError, struct.error, EOFError) as err:
+        problem = err
+    rec = Recording(recovered=True)
+    try:
+        _take_messages(rec, read_unfinished(path))
+    except McapError as err:  # not an MCAP file at all (its magic)
+        problem = err
+    if not rec.counts:
+        raise ValueError(f"{path}: not a readable MCAP recording ({problem})") from None
     return rec
+
+
+def _take_messages(rec: Recording, messages) -> None:
+    """Decode (schema, channel, message) triples into rec."""
+    decoders = {TOPIC_STATE: AgentState, TOPIC_TRUTH: PlumeTruth, TOPIC_EVENTS: LauncherEvent,
+                TOPIC_DEATHS: ProcessDeath}
+    for _schema, channel, message in messages:
+        topic = channel.topic
+        rec.counts[topic] = rec.counts.get(topic, 0) + 1
+        kind = decoders.get(topic)
+        if kind is None:
+            continue
+        msg = kind.model_validate_json(message.data)
+        if isinstance(msg, AgentState):
+            rec.states.setdefault(msg.agent_id, []).append(msg)
+        elif isinstance(msg, PlumeTruth):
+            rec.truth = msg
+        elif isinstance(msg, ProcessDeath):
+            rec.deaths.append(msg)
+        elif msg.event == "start":
+            rec.start = msg
+        else:
+            rec.end = msg
 
 
 __all__ = [

@@ -6,8 +6,10 @@ the launcher heard (in the order it heard them), ``/swarm/truth`` the plume, and
 the end event the summary fields that no message carries (exit codes, deaths,
 wall time). From these this writes summary.json, the time series and the
 figures exactly as the launch did (by default into RUN itself; ``--out`` for
-another directory). Exit 0 written, 2 bad input (no such file, not an MCAP
-recording, a recording without its start or end event).
+another directory). A recording its launcher never finished (killed, or its host
+lost) is replayed up to its last message, and its summary says so
+(``recording``). Exit 0 written, 2 bad input (no such file, not an MCAP recording,
+a recording without its start event).
 """
 
 from __future__ import annotations
@@ -36,8 +38,6 @@ def replay(recording: Path, out_dir: Path, figures: bool = True) -> dict:
         raise ConfigError(f"RUN: {err}") from None
     if rec.start is None or "scenario_toml" not in rec.start.detail:
         raise ConfigError(f"RUN: {recording} has no start event with the scenario")
-    if rec.end is None:
-        raise ConfigError(f"RUN: {recording} has no end event (the launch did not finish)")
     sc = load_scenario_text(rec.start.detail["scenario_toml"], str(recording))
     rows = Recorder()
     for states in rec.states.values():
@@ -46,8 +46,15 @@ def replay(recording: Path, out_dir: Path, figures: bool = True) -> dict:
     if not rows.rows:
         raise ConfigError(f"RUN: {recording} holds no agent state")
     result = run_result(sc, rows.arrays(), rec.truth)
-    return write_run(result, out_dir, figures=figures,
-                     extra=dict(rec.end.detail.get("summary_extra", {})))
+    if rec.end is not None:
+        extra = dict(rec.end.detail.get("summary_extra", {}))
+    else:  # the launcher died (or was killed): what it recorded, to its last commit
+        last = max(states[-1].stamp for states in rec.states.values())
+        extra = {"recording": f"unfinished: the launch did not end it; states up to "
+                              f"t = {last:.2f} s"
+                              + (", read up to its last whole record" if rec.recovered
+                                 else "")}
+    return write_run(result, out_dir, figures=figures, extra=extra)
 
 
 def build_parser(prog: str = "swarm replay") -> argparse.ArgumentParser:

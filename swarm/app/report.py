@@ -65,6 +65,8 @@ def summary_lines(summary: dict, out: Path, figures: bool) -> list[str]:
             f"{i} at {t:.1f} s" for i, t in summary["failed_at_s"].items())
             + f" (figures above: survivors {summary['survivors']})"]
           if summary.get("failed_at_s") else []),
+        *([f"  recording                       {summary['recording']}"]
+          if summary.get("recording") else []),
     ]
 
 
