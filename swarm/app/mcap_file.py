@@ -4,7 +4,8 @@ The standard ``mcap`` writer keeps the current chunk in memory and writes the su
 and footer only in ``finish``; a recorder killed with SIGKILL (or a host that loses
 power) leaves a file that indexed readers refuse ("Expected MCAP magic") and that
 holds nothing of the last chunk. Here the writer runs unchunked into ``CommittedFile``,
-which holds what the writer wrote in memory and, at most every ``commit_every_s``,
+which holds what the writer wrote in memory and, every ``commit_every_s`` (or
+sooner, once ``COMMIT_BYTES`` are pending),
 writes it to the file *followed by a closing tail* (Data End, a Footer with no
 summary, the magic) in one ``pwrite`` at the end of the data committed so far: the
 next commit writes over that tail. So between commits the file is a complete MCAP
@@ -38,6 +39,8 @@ log = logging.getLogger("swarm.recording")
 
 #: Wall s between commits: a killed recorder loses at most this much, plus a write.
 COMMIT_EVERY_S = 0.5
+#: Bytes pending that make a commit due before its time (a busy swarm: ~100 KB/s).
+COMMIT_BYTES = 64 * 1024
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 RECORD_LIMIT = 64 * 1024 * 1024  # bytes: no record of ours is near this
 
@@ -87,8 +90,10 @@ class CommittedFile:
     # -- commits --------------------------------------------------------------------
 
     def commit_if_due(self) -> None:
-        """Commit when the last commit is commit_every_s old (called per message)."""
-        if self.clock() - self._last_commit >= self.commit_every_s:
+        """Commit when the last commit is commit_every_s old, or COMMIT_BYTES are
+        pending (called per message): at most that much lost to a kill or a full disk."""
+        if (len(self._pending) >= COMMIT_BYTES
+                or self.clock() - self._last_commit >= self.commit_every_s):
             self.commit()
 
     def commit(self, final: bool = False) -> bool:
