@@ -10,8 +10,9 @@ writes it to the file *followed by a closing tail* (Data End, a Footer with no
 summary, the magic) in one ``pwrite`` at the end of the data committed so far: the
 next commit writes over that tail. So between commits the file is a complete MCAP
 that the standard readers read linearly (``make_reader`` falls back to its
-non-seeking reader when the footer points to no summary), and at ``finish`` it gets
-its summary (schemas, channels, statistics, metadata index) as usual.
+non-seeking reader when the footer points to no summary, and Foxglove to its
+unindexed source). At ``finish`` it gets its summary, and is then rewritten chunked,
+compressed and indexed (``compact_mcap``: a second or so per 70,000 messages).
 
 A commit is one system call, so a kill lands before or after it, except in the rare
 case of a SIGKILL during a multi-page write (the kernel then stops the write between
@@ -158,18 +159,62 @@ class CrashSafeMcapWriter:
     def after_write(self) -> None:
         self.file.commit_if_due()
 
-    def finish(self) -> None:
-        """The summary, the footer; the file closed."""
+    def finish(self, compact: bool = True) -> None:
+        """The summary, the footer; the file closed. With compact, the finished file is
+        then rewritten chunked, zstd-compressed and indexed (``compact_mcap``), as
+        indexed readers and Foxglove's seeking want it; a file stopped short is not."""
         try:
             if self.file.problem is None:
                 self.writer.finish()
                 self.file.commit(final=True)
         finally:
             self.file.close()
+        if compact and self.file.problem is None:
+            compact_mcap(self.file.path)
 
     @property
     def problem(self) -> str | None:
         return self.file.problem
+
+
+def compact_mcap(path: Path) -> bool:
+    """Rewrite a finished MCAP file chunked (zstd) with its chunk and message indexes,
+    every message, schema, channel and metadata record kept in file order. Written
+    beside it and renamed over it: a kill meanwhile leaves the unchunked file whole
+    (and a ``.compacting`` file to delete). False (the file left as it was, a warning
+    logged) when the rewrite fails."""
+    from mcap.reader import make_reader
+
+    path = Path(path)
+    tmp = path.with_name(path.name + ".compacting")
+    try:
+        with open(path, "rb") as src, open(tmp, "wb") as out:
+            writer = Writer(out, compression=CompressionType.ZSTD)
+            writer.start(profile="", library="odor-swarm")
+            reader = make_reader(src)
+            summary = reader.get_summary()
+            for meta in reader.iter_metadata():
+                writer.add_metadata(meta.name, dict(meta.metadata))
+            # Every schema and channel, those without a message too, in their id order.
+            schemas = {sid: writer.register_schema(s.name, s.encoding, s.data)
+                       for sid, s in sorted(summary.schemas.items())}
+            channels = {cid: writer.register_channel(c.topic, c.message_encoding,
+                                                     schemas.get(c.schema_id, 0),
+                                                     dict(c.metadata))
+                        for cid, c in sorted(summary.channels.items())}
+            src.seek(0)
+            for _schema, channel, message in make_reader(src).iter_messages(
+                    log_time_order=False):
+                writer.add_message(channels[channel.id], log_time=message.log_time,
+                                   data=message.data, publish_time=message.publish_time,
+                                   sequence=message.sequence)
+            writer.finish()
+        os.replace(tmp, path)
+        return True
+    except Exception as err:  # noqa: BLE001 (the unchunked file is a good recording)
+        log.warning("%s: left unchunked (compaction failed: %s)", path, err)
+        tmp.unlink(missing_ok=True)
+        return False
 
 
 def read_unfinished(path: Path):
@@ -189,5 +234,5 @@ def read_unfinished(path: Path):
             return
 
 
-__all__ = ["COMMIT_EVERY_S", "CommittedFile", "CrashSafeMcapWriter", "closing_tail",
-           "read_unfinished"]
+__all__ = ["COMMIT_BYTES", "COMMIT_EVERY_S", "CommittedFile", "CrashSafeMcapWriter",
+           "closing_tail", "compact_mcap", "read_unfinished"]

@@ -71,6 +71,10 @@ def test_a_finished_file_has_its_summary_and_metadata(tmp_path):
         assert [c.topic for c in summary.channels.values()] == ["/t"]
         assert [m.metadata for m in reader.iter_metadata()] == [{"scenario": "test"}]
     assert path.read_bytes().endswith(mcap_file.MCAP_MAGIC)
+    # compacted: chunked and indexed, as indexed readers and Foxglove's seeking want it
+    assert summary.statistics.chunk_count >= 1 and summary.chunk_indexes
+    assert not (tmp_path / "run.mcap.compacting").exists()
+    assert _read_all(path) == list(range(1, 31))
 
 
 def test_a_write_cut_short_by_a_kill_is_recovered_up_to_its_last_whole_record(tmp_path):
