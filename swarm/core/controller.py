@@ -64,6 +64,7 @@ from typing import Any
 import numpy as np
 import scipy.linalg
 
+from swarm.core import agent_law
 from swarm.core.config import GainsConfig
 from swarm.core.dynamics import limit_norm
 from swarm.core.graph import Graph
@@ -219,9 +220,9 @@ def agent_control(
     switching_max: r_max of ``switching_limit`` for the swarm's graph (None: unbounded).
     Returns a ControlOutput whose arrays are (1, 2).
 
-    The same equations as `swarm_control`, per axis in Python floats: one agent's
-    two axes are too few for numpy to pay (profiled in an agent process: 150-290 us
-    a tick in numpy calls on 2-element arrays, against about 20 us here).
+    The same equations as `swarm_control`, in Python floats (``swarm.core.agent_law``,
+    which the agent's tick calls directly): one agent's two axes are too few for numpy
+    to pay. gains.saturation = "common" raises ValueError (it needs every agent).
     """
     w = [float(a) for a in (neighbour_weights.reshape(-1).tolist()
                             if isinstance(neighbour_weights, np.ndarray) else neighbour_weights)]
@@ -230,40 +231,19 @@ def agent_control(
     if len(ne) != len(w) or len(nv) != len(w):
         raise ValueError(f"agent_control: {len(w)} weights, {len(ne)} errors, "
                          f"{len(nv)} Jacobi terms")
-    rate = None if reference_rate is None else np.asarray(reference_rate, float).reshape(2)
-    lam = gains.lambda1 * gains.lambda2
-    local = gains.inverse == "local"
-    eps, surface, gam, v, u = [0.0, 0.0], [0.0, 0.0], [0.0, 0.0], [0.0, 0.0], [0.0, 0.0]
-    for axis in (0, 1):
-        eps_a = h_ii * e[axis] - sum(wj * ej[axis] for wj, ej in zip(w, ne, strict=True))
-        th = math.tanh(gains.lambda2 * eps_a)
-        s_a = gains.lambda1 * th
-        g_a = max(1.0 - th * th, gains.gamma_floor)
-        sign = (s_a > 0.0) - (s_a < 0.0)
-        push = gains.mu * math.asinh(gains.m + gains.w * abs(s_a)) * sign  # -reaching law
-        r_a = _finite_scalar(push / g_a if g_a != 0.0 else
-                             (math.copysign(math.inf, push) if push else math.nan))
-        if switching_max is not None:
-            r_a = max(-switching_max, min(switching_max, r_a))
-        if local:
-            v_a = r_a / (lam * h_ii)
-        else:
-            v_a = (r_a / lam + sum(wj * vj[axis] for wj, vj in zip(w, nv, strict=True))) / h_ii
-        u_a = -(v_a + f[axis])
-        if rate is not None:
-            u_a += float(rate[axis])
-        eps[axis], surface[axis], gam[axis], v[axis], u[axis] = eps_a, s_a, g_a, v_a, u_a
-    saturated = False
-    if gains.max_speed is not None:
-        norm = math.hypot(u[0], u[1])
-        saturated = norm > gains.max_speed * (1 + 1e-12)
-        scale = min(1.0, gains.max_speed / max(norm, 1e-300))
-        u = [u[0] * scale, u[1] * scale]
-        if saturated and gains.saturation == "guarded":
-            u = _guard_outward_one(u, e, f, rate, gains.max_speed, gains.guard_radius_m)
-    rows = np.array([u, eps, surface, gam, v])  # one array; the outputs are its rows
+    rate = None if reference_rate is None else _pair(np.asarray(reference_rate, float))
+    ax = ay = bx = by = 0.0
+    for wj, ej, vj in zip(w, ne, nv, strict=True):
+        ax += wj * ej[0]
+        ay += wj * ej[1]
+        bx += wj * vj[0]
+        by += wj * vj[1]
+    law = agent_law.AgentLaw(gains, switching_max=switching_max)
+    c = agent_law.sliding(law, float(h_ii), e[0], e[1], ax, ay, bx, by, f[0], f[1], rate)
+    rows = np.array([[c.ux, c.uy], [c.eps_x, c.eps_y], [c.s_x, c.s_y],
+                     [c.gamma_x, c.gamma_y], [c.v_x, c.v_y]])  # one array; outputs its rows
     return ControlOutput(u=rows[0:1], eps=rows[1:2], s=rows[2:3], gamma=rows[3:4],
-                         jacobi_term=rows[4:5], saturated=np.array([saturated]))
+                         jacobi_term=rows[4:5], saturated=np.array([c.limited]))
 
 
 def _pair(x: Any) -> list[float]:
@@ -279,26 +259,6 @@ def _pairs(rows: Any) -> list[list[float]]:
     if isinstance(rows, np.ndarray):
         return rows.astype(float, copy=False).reshape(-1, 2).tolist()
     return [_pair(r) for r in rows]
-
-
-def _guard_outward_one(u: list[float], e: list[float], f: list[float],
-                       rate: np.ndarray | None, max_speed: float, radius: float) -> list[float]:
-    """`guard_outward` for one agent whose command was scaled (Python floats)."""
-    norm_e = math.hypot(e[0], e[1])
-    rx = f[0] - (0.0 if rate is None else float(rate[0]))
-    ry = f[1] - (0.0 if rate is None else float(rate[1]))
-    if norm_e <= radius or (u[0] + rx) * e[0] + (u[1] + ry) * e[1] <= 0.0:
-        return u
-    gx, gy = -max_speed * e[0] / norm_e - rx, -max_speed * e[1] / norm_e - ry
-    k = min(1.0, max_speed / max(math.hypot(gx, gy), 1e-300))
-    return [gx * k, gy * k]
-
-
-def _finite_scalar(r: float) -> float:
-    """`_finite` for one float."""
-    if math.isnan(r):
-        return 0.0
-    return max(-_HUGE, min(_HUGE, r))
 
 
 def _finite(r: np.ndarray) -> np.ndarray:

@@ -37,17 +37,17 @@ the argument above is ours, and tests/unit/test_membership.py checks it
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
-from swarm.core import controller, dynamics, planning
+from swarm.core import agent_law, controller, planning
 from swarm.core.config import GainsConfig, Scenario
 from swarm.core.errors import ConfigError
 from swarm.core.graph import Graph
 from swarm.net.messages import AgentState, encode_state
-from swarm.policy.base import Heard, Members, Observation, Policy, follow, hears_both_ways
+from swarm.policy.base import Heard, Members, Observation, Policy, hears_both_ways
 from swarm.policy.registry import policy_of
 
 
@@ -62,12 +62,21 @@ class AgentContext:
     offset: np.ndarray  # (2,) m, formation offset o_i (zeros for follower policies)
     control_gains: GainsConfig  # "centralised" replaced by "distributed" (one agent)
     policy: Policy
+    law: agent_law.AgentLaw  # the control law's and the drift model's constants, floats
     #: r_max of controller.switching_limit for the scenario's graph (ranked: the whole
     #: swarm alive, the largest ||H^-1|| its re-formed graphs reach); None: unbounded.
     switching_max: float | None = None
     #: 1-based ids whose published decision state the policy hears: the in-neighbours,
     #: or in- and out-neighbours for a policy that hears both ways. None: neighbour_ids.
     decision_ids: tuple[int, ...] | None = None
+    #: (id, a_ij) of each in-neighbour, and the offset as two floats: what a tick reads.
+    row: tuple[tuple[int, float], ...] = field(init=False, repr=False, compare=False)
+    offset_xy: tuple[float, float] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "row", tuple((j, float(self.weights[j]))
+                                              for j in self.neighbour_ids))
+        object.__setattr__(self, "offset_xy", (float(self.offset[0]), float(self.offset[1])))
 
     @property
     def heard_ids(self) -> tuple[int, ...]:
@@ -142,27 +151,82 @@ def agent_context(scenario: Scenario, agent_id: int) -> AgentContext:
     sliding = policy.flown_by == "sliding-mode"
     decision = (tuple(sorted(set(nbrs) | {j + 1 for j in g.out_neighbours(i)}))
                 if hears_both_ways(policy) else None)
+    switching_max = controller.switching_limit(g, gains)
     return AgentContext(
         agent_id=agent_id, neighbour_ids=nbrs,
         weights={j: float(g.adjacency[i, j - 1]) for j in nbrs}, h_ii=float(g.h_diagonal[i]),
         offset=np.array(scenario.offsets()[i] if sliding else [0.0, 0.0], float),
         control_gains=gains, policy=policy,
-        switching_max=controller.switching_limit(g, gains), decision_ids=decision,
+        law=agent_law.AgentLaw(gains, scenario.dynamics, switching_max=switching_max,
+                               follower_gain=policy.follower.gain),
+        switching_max=switching_max, decision_ids=decision,
     )
 
 
 @dataclass(frozen=True)
 class AgentMemory:
-    """Everything one agent carries between ticks. Vectors (2,) m or m/s."""
+    """Everything one agent carries between ticks. Vectors (2,) m or m/s.
+
+    What changes only at a sensing instant (the reference, the policy's published
+    decision state) is also kept as plain values, taken once at construction, so that a
+    control tick reads floats; a tick's new memory is a copy with its command
+    (``_ticked``), not a ``dataclasses.replace``.
+    """
 
     context: AgentContext
     policy_state: Any  # the policy's state for N = 1 (None in fixed mode)
     reference: np.ndarray
     cruise: float  # m/s, the follower's cap (inf: only max_speed)
     mode: int
-    jacobi_term: np.ndarray
+    jacobi_term: tuple[float, float]  # v_i, the last tick's (zeros before it)
     concentration: float
-    last_output: controller.ControlOutput | None = None
+    last_output: agent_law.Command | None = None
+    reference_xy: tuple[float, float] = field(init=False, repr=False, compare=False)
+    #: The published state's fields set at the sensing instant (``_told``).
+    told: dict = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "reference_xy",
+                           (float(self.reference[0]), float(self.reference[1])))
+        object.__setattr__(self, "told", _told(self))
+
+
+def _told(memory: AgentMemory) -> dict:
+    """The AgentState fields that change only when the policy steps: the reference, the
+    policy's published bests, reading and detection, the mode and the concentration."""
+    best, best_value = None, 0.0
+    nbest, nbest_value, last_detection = None, 0.0, None
+    sampled_at, detected = None, False
+    if memory.policy_state is not None:
+        told = memory.context.policy.published(memory.policy_state)
+        if told.reading_position is not None and told.detected is not None:
+            sampled_at = told.reading_position[0].tolist()
+            detected = bool(told.detected[0])
+        best, best_value = _known(told.best_position, told.best_value)
+        nbest, nbest_value = _known(told.neighbourhood_best_position,
+                                    told.neighbourhood_best_value)
+        ldt = told.last_detection_time[0]
+        last_detection = None if np.isnan(ldt) else float(ldt)
+    return dict(
+        reference=list(memory.reference_xy),
+        best_position=best, best_value=max(0.0, best_value),
+        neighbourhood_best_position=nbest, neighbourhood_best_value=max(0.0, nbest_value),
+        last_detection_time=last_detection, mode=planning.MODE_NAMES[memory.mode],
+        concentration=max(0.0, float(memory.concentration)),
+        sampled_at=sampled_at, detected=detected,
+    )
+
+
+def _ticked(memory: AgentMemory, out: agent_law.Command, jacobi: tuple[float, float]
+            ) -> AgentMemory:
+    """memory after a control tick: last_output and jacobi_term replaced. A shallow copy
+    of its fields (the rest only change at sensing instants, through the constructor)."""
+    new = object.__new__(AgentMemory)
+    fields = memory.__dict__.copy()
+    fields["last_output"] = out
+    fields["jacobi_term"] = jacobi
+    object.__setattr__(new, "__dict__", fields)
+    return new
 
 
 def graph_of(scenario: Scenario) -> Graph:
@@ -191,7 +255,7 @@ def initial_memory(scenario: Scenario, agent_id: int, position: np.ndarray,
                                                   ctx.members)
     reference = np.array(scenario.reference, float) if fixed else start
     return AgentMemory(context=ctx, policy_state=state, reference=reference, cruise=np.inf,
-                       mode=planning.IDLE, jacobi_term=np.zeros(2), concentration=0.0)
+                       mode=planning.IDLE, jacobi_term=(0.0, 0.0), concentration=0.0)
 
 
 def _vec(v) -> np.ndarray:
@@ -262,30 +326,39 @@ def control_step(
     agent_id: int,
     memory: AgentMemory,
     t: float,
-    position: np.ndarray,
+    position: Any,
     neighbours: dict[int, AgentState],
-) -> tuple[AgentMemory, controller.ControlOutput]:
+) -> tuple[AgentMemory, agent_law.Command]:
     """The command: sliding-mode (local or distributed form) from fresh neighbour states,
-    or the waypoint follower for follower policies."""
+    or the waypoint follower for follower policies. position: (2,) m (floats, a tuple
+    or an array); the law's constants (gains, drift model) are the memory's context's.
+
+    Python floats from the position to the command (``swarm.core.agent_law``): a tick
+    reads a received state's e_j and v_j as they came, and touches no numpy."""
     ctx = memory.context
-    pos = np.asarray(position, float)
-    error = tracking_error(scenario, agent_id, memory, pos)
+    law = ctx.law
+    px, py = position
+    px, py = float(px), float(py)
+    rx, ry = memory.reference_xy
+    ox, oy = ctx.offset_xy
+    ex, ey = px - rx - ox, py - ry - oy
+    fx, fy = law.drift(px, py, t)
     if not ctx.sliding:
-        drift = dynamics.controller_drift(scenario.dynamics, pos[None], t)
-        u = follow(ctx.policy.follower, pos[None], memory.reference[None],
-                   np.array([memory.cruise]), drift, scenario.gains.max_speed)
-        zero = np.zeros((1, 2))
-        out = controller.ControlOutput(u=u, eps=error[None], s=zero, gamma=zero,
-                                       jacobi_term=zero, saturated=np.zeros(1, bool))
-        return replace(memory, last_output=out), out
-    # Python floats from here: a received state's vectors are lists already.
-    ids = [j for j in ctx.neighbour_ids if j in neighbours]
-    out = controller.agent_control(
-        ctx.control_gains, ctx.h_ii, error, [ctx.weights[j] for j in ids],
-        [neighbours[j].tracking_error for j in ids], [neighbours[j].jacobi_term for j in ids],
-        dynamics.controller_drift_one(scenario.dynamics, float(pos[0]), float(pos[1]), t),
-        switching_max=ctx.switching_max)
-    return replace(memory, jacobi_term=out.jacobi_term[0], last_output=out), out
+        ux, uy = agent_law.follow(law, px, py, rx, ry, memory.cruise, fx, fy)
+        out = agent_law.Command(ux, uy, ex, ey, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, False)
+        return _ticked(memory, out, memory.jacobi_term), out
+    # Missing neighbours (stale or gone) count as on target: they add nothing.
+    ax = ay = bx = by = 0.0
+    for j, a in ctx.row:
+        state = neighbours.get(j)
+        if state is not None:
+            e, v = state.tracking_error, state.jacobi_term
+            ax += a * e[0]
+            ay += a * e[1]
+            bx += a * v[0]
+            by += a * v[1]
+    out = agent_law.sliding(law, ctx.h_ii, ex, ey, ax, ay, bx, by, fx, fy)
+    return _ticked(memory, out, (out.v_x, out.v_y)), out
 
 
 def _known(position: np.ndarray | None, value: np.ndarray | None) -> tuple[list | None, float]:
@@ -296,43 +369,34 @@ def _known(position: np.ndarray | None, value: np.ndarray | None) -> tuple[list 
 
 def state_fields(
     scenario: Scenario, agent_id: int, memory: AgentMemory, seq: int, t: float,
-    position: np.ndarray, mode_override: str | None = None, altitude: float = 0.0,
+    position: Any, mode_override: str | None = None, altitude: float = 0.0,
 ) -> dict:
     """The fields of the AgentState this agent publishes after a control tick, as plain
     Python values (``AgentState(**fields)``, or ``messages.encode_state(**fields)``).
-    altitude: m above the vehicle's home (negative readings on the ground count as 0)."""
+    position: (2,) m; altitude: m above the vehicle's home (negative readings on the
+    ground count as 0). Each call's lists are its own."""
     out = memory.last_output
-    zero = [0.0, 0.0]
-    best, best_value = None, 0.0
-    nbest, nbest_value, last_detection = None, 0.0, None
-    sampled_at, detected = None, False
-    if memory.policy_state is not None:
-        told = memory.context.policy.published(memory.policy_state)
-        if told.reading_position is not None and told.detected is not None:
-            sampled_at = told.reading_position[0].tolist()
-            detected = bool(told.detected[0])
-        best, best_value = _known(told.best_position, told.best_value)
-        nbest, nbest_value = _known(told.neighbourhood_best_position,
-                                    told.neighbourhood_best_value)
-        ldt = told.last_detection_time[0]
-        last_detection = None if np.isnan(ldt) else float(ldt)
-    return dict(
-        sender=agent_id, seq=seq, stamp=t, agent_id=agent_id,
-        position=np.asarray(position, float).tolist(),
-        velocity=out.u[0].tolist() if out is not None else zero,
-        reference=memory.reference.tolist(),
-        tracking_error=tracking_error(scenario, agent_id, memory, position).tolist(),
-        jacobi_term=memory.jacobi_term.tolist(),
-        best_position=best, best_value=max(0.0, best_value),
-        neighbourhood_best_position=nbest, neighbourhood_best_value=max(0.0, nbest_value),
-        last_detection_time=last_detection,
-        mode=mode_override or planning.MODE_NAMES[memory.mode],
-        concentration=max(0.0, memory.concentration),
-        sampled_at=sampled_at, detected=detected,
-        eps=out.eps[0].tolist() if out is not None else zero,
-        s=out.s[0].tolist() if out is not None else zero,
-        altitude=max(0.0, float(altitude)),
-    )
+    px, py = position
+    px, py = float(px), float(py)
+    rx, ry = memory.reference_xy
+    ox, oy = memory.context.offset_xy
+    fields = memory.told.copy()
+    for name in ("reference", "best_position", "neighbourhood_best_position", "sampled_at"):
+        vec = fields[name]
+        if vec is not None:
+            fields[name] = vec[:]
+    if mode_override:
+        fields["mode"] = mode_override
+    fields.update(
+        sender=agent_id, seq=seq, stamp=t, agent_id=agent_id, position=[px, py],
+        tracking_error=[px - rx - ox, py - ry - oy],
+        jacobi_term=list(memory.jacobi_term), altitude=max(0.0, float(altitude)))
+    if out is None:
+        fields.update(velocity=[0.0, 0.0], eps=[0.0, 0.0], s=[0.0, 0.0])
+    else:
+        fields.update(velocity=[out.ux, out.uy], eps=[out.eps_x, out.eps_y],
+                      s=[out.s_x, out.s_y])
+    return fields
 
 
 def state_message(
