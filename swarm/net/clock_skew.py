@@ -1,0 +1,100 @@
+"""Whose clock is off, judged from the stamps of received states (pure).
+
+Every process reads the launch's sim clock from its host's wall clock (an epoch in
+UNIX time): across hosts, keeping those clocks together is NTP's job. A receiver
+sees a sender's skew directly: a state is stamped at the sender's tick and put at
+once, so ``stamp - now`` at receipt is the sender's clock minus the receiver's,
+less the network's few milliseconds. The tolerance follows from the receivers'
+rules (``Admission.future_tolerance_s`` and the staleness, both 1 sim s by
+default): a sender more than 1 s ahead has every state dropped as a forgery, one
+more than 1 s behind has every state ignored as stale, and in between its states
+are used with an age error of the skew. So a skew beyond ``tolerance_s`` (0.5 s:
+half the margin, the rest being the network's and a tick's) is said aloud, once
+per change, naming the direction and against whom:
+
+- every sender heard (two or more) off the same way by about the same amount:
+  this receiver's own clock is off (by minus that amount);
+- otherwise each sender that is off is named with its offset.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field
+from statistics import median
+
+#: Sim s of |stamp - now| beyond which a clock is reported off.
+SKEW_TOLERANCE_S = 0.5
+#: Offsets within this of each other (sim s) are "about the same amount".
+SAME_SKEW_S = 0.25
+
+
+@dataclass
+class ClockSkew:
+    """Offsets of senders' clocks against this receiver's (sim s; positive: the sender's
+    clock is ahead), from the last ``window`` states of each, and the report of them.
+
+    ``observe`` takes every state received, those later dropped included (a state 3 s
+    ahead is dropped as a forgery, and is the evidence); ``report`` says what changed."""
+
+    tolerance_s: float = SKEW_TOLERANCE_S
+    window: int = 25
+    min_samples: int = 5  # states of a sender before its offset is judged
+    _samples: dict[int, deque[float]] = field(default_factory=dict)
+    _reported: str | None = None
+
+    def observe(self, sender: int, stamp: float, now: float) -> None:
+        """A state of sender stamped stamp (its sim s) received at now (this clock's)."""
+        samples = self._samples.get(sender)
+        if samples is None:
+            samples = self._samples[sender] = deque(maxlen=self.window)
+        samples.append(stamp - now)
+
+    def forget(self, sender: int) -> None:
+        """sender is gone (or restarted, maybe on a host with another clock)."""
+        self._samples.pop(sender, None)
+
+    def offsets(self) -> dict[int, float]:
+        """sender -> median offset (sim s), for senders with min_samples states."""
+        return {s: median(v) for s, v in sorted(self._samples.items())
+                if len(v) >= self.min_samples}
+
+    def verdict(self) -> str | None:
+        """One line on the clocks that are off, or None when all are within tolerance."""
+        offsets = self.offsets()
+        off = {s: d for s, d in offsets.items() if abs(d) > self.tolerance_s}
+        if not off:
+            return None
+        values = list(offsets.values())
+        if (len(offsets) >= 2 and len(off) == len(offsets)
+                and max(values) - min(values) <= SAME_SKEW_S
+                and (min(values) > 0 or max(values) < 0)):
+            own = -median(values)
+            return (f"this host's clock is {_how(own)} the swarm's: every sender heard "
+                    f"({_ids(offsets)}) is {abs(own):.2f} s {'ahead' if own < 0 else 'behind'}"
+                    f" of it (tolerance {self.tolerance_s:g} s; check NTP on this host)")
+        return "; ".join(f"agent {s}'s clock is {_how(d)} this one's by {abs(d):.2f} s"
+                         for s, d in off.items()) + (
+            f" (tolerance {self.tolerance_s:g} s; check NTP on that host)")
+
+    def report(self) -> str | None:
+        """The verdict when it changed since the last report (a clock back within
+        tolerance is said too), else None."""
+        verdict = self.verdict()
+        if verdict == self._reported:
+            return None
+        previous, self._reported = self._reported, verdict
+        if verdict is None:
+            return "clocks back within tolerance" if previous is not None else None
+        return verdict
+
+
+def _how(offset: float) -> str:
+    return "ahead of" if offset > 0 else "behind"
+
+
+def _ids(offsets: dict[int, float]) -> str:
+    return "agents " + ", ".join(str(s) for s in offsets)
+
+
+__all__ = ["SAME_SKEW_S", "SKEW_TOLERANCE_S", "ClockSkew"]

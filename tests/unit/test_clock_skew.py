@@ -1,0 +1,54 @@
+"""Whose clock is off, from received stamps: the receiver's own, or a sender's."""
+
+from __future__ import annotations
+
+from swarm.net.clock_skew import ClockSkew
+
+
+def _feed(skew: ClockSkew, offsets: dict[int, float], n: int = 10, latency: float = 0.003):
+    for k in range(n):
+        now = 10.0 + 0.02 * k
+        for sender, offset in offsets.items():
+            skew.observe(sender, now + offset - latency, now)
+
+
+def test_clocks_within_tolerance_say_nothing():
+    skew = ClockSkew()
+    _feed(skew, {1: 0.2, 2: -0.2, 3: 0.0})
+    assert skew.verdict() is None and skew.report() is None
+    assert abs(skew.offsets()[1] - 0.197) < 1e-9
+
+
+def test_every_sender_ahead_by_the_same_amount_means_this_host_is_behind():
+    skew = ClockSkew()
+    _feed(skew, {1: 3.0, 2: 3.05, 4: 2.98})
+    line = skew.report()
+    assert line.startswith("this host's clock is behind the swarm's")
+    assert "agents 1, 2, 4" in line and "3.00 s ahead of it" in line
+    assert skew.report() is None  # said once
+
+
+def test_one_sender_off_is_named_with_its_direction_and_amount():
+    skew = ClockSkew()
+    _feed(skew, {1: 0.0, 2: -3.0, 3: 0.01})
+    line = skew.report()
+    assert "agent 2's clock is behind this one's by 3.00 s" in line
+    assert "agent 1" not in line and "agent 3" not in line
+
+
+def test_a_single_neighbour_off_is_named_not_this_host():
+    skew = ClockSkew()
+    _feed(skew, {5: 1.5})
+    assert skew.report().startswith("agent 5's clock is ahead of this one's by 1.50 s")
+
+
+def test_too_few_states_are_not_judged_and_a_recovery_is_said():
+    skew = ClockSkew()
+    _feed(skew, {1: 3.0}, n=4)
+    assert skew.verdict() is None
+    _feed(skew, {1: 3.0}, n=2)
+    assert skew.report() is not None
+    _feed(skew, {1: 0.0}, n=25)  # the window forgets the old offsets
+    assert skew.report() == "clocks back within tolerance"
+    skew.forget(1)
+    assert skew.offsets() == {}
