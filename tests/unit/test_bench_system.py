@@ -1,15 +1,20 @@
-"""`swarm bench system`'s tick-logic floor: it does an agent's tick work, and its
-figures and the agent floor built from them."""
+"""`swarm bench system`: its per-node run is a launch's fleet of FLEET_SIZE with the agents
+absent flown by the setpoint driver, its tick-logic floor does an agent's tick work, and
+its figures (the agent's floor, the CPU per received state, the vehicle's share, the
+verdict) are the arithmetic they name."""
 
 from __future__ import annotations
 
 import json
+import threading
 import time
 
 import pytest
 
+from swarm.app.launcher import FLEET_SIZE, LaunchOptions, plan_launch
 from swarm.bench import system
 from swarm.mavlink.codec import decode_datagram, new_codec
+from swarm.mavlink.fake import InMemoryVehicleLink
 from swarm.net.messages import AgentState
 from swarm.runtime import agent_logic
 
@@ -28,48 +33,162 @@ def test_the_tick_logic_decodes_a_neighbour_and_packs_the_controllers_command():
     assert abs(msgs[0].vx) + abs(msgs[0].vy) > 0.0
 
 
-def test_the_logic_floor_writes_its_ticks_and_both_costs(tmp_path):
+def test_the_logic_floor_writes_its_ticks_and_each_cost(tmp_path):
     out = tmp_path / "logic.json"
     # t = 0 after the floor's start-up (its scenario, its warm-up ticks): 0.6 s at 50 Hz.
     assert system._logic_floor(50.0, time.time() + 1.0, 0.6, str(out), back_to_back=200) == 0
     figures = json.loads(out.read_text())
     assert 29 <= figures["ticks"] <= 31
     assert figures["us_per_tick_back_to_back"] > 0.0
-    assert figures["us_per_tick_at_rate"] > 0.0
+    # The logic between the clock's two reads is part of its loop's tick, never more.
+    assert 0.0 < figures["us_per_tick_at_rate"] <= figures["us_per_loop_tick_at_rate"]
     assert 0.0 < figures["cpu_fraction"] < 1.0
 
 
-def test_the_agent_floor_adds_the_logic_beyond_the_sleep_to_the_io_floor():
-    row = {"floor_io": {"cpu_fraction_steady": 0.0166},
-           "floor_logic": {"cpu_fraction_steady": 0.031},
-           "floor_loop": {"cpu_fraction_steady": 0.0044}}
-    assert system.agent_floor_fraction(row) == pytest.approx(0.0166 + 0.031 - 0.0044)
-    row["floor_logic"] = None  # its process wrote nothing
-    assert system.agent_floor_fraction(row) is None
+def _row(**over):
+    row = {"floor_put": {"cpu_fraction_steady": 0.0050},
+           "floor_rx": {"cpu_fraction_steady": 0.0200, "received_per_s_steady": 200.0},
+           "floor_rx_raw": {"cpu_fraction_steady": 0.0130, "received_per_s_steady": 200.0},
+           "floor_logic": {"cpu_fraction_steady": 0.0110},
+           "floor_loop": {"cpu_fraction_steady": 0.0035},
+           "in_neighbours_by_id": {"1": 0, "2": 1, "3": 1},
+           "states_per_s_by_id": {"1": 0.0, "2": 50.0, "3": 48.0}}
+    row.update(over)
+    return row
 
 
-def test_each_floor_process_gets_the_arguments_its_flag_takes(tmp_path):
-    sc = system.bench_scenario(4, 50.0)
-    floors = system.floor_members(sc, 50.0, 1.8e9, 15.0, tmp_path, "tcp/127.0.0.1:7447")
-    assert [m.name for m in floors] == [name for name, _ in system.FLOORS]
+def test_a_state_costs_the_receiving_floor_less_its_twin_over_the_states_it_took():
+    figures = system.floor_figures(_row())
+    assert figures["state_us"] == pytest.approx((0.0200 - 0.0050) / 200.0 * 1e6)  # 75 us
+    assert figures["state_us_raw"] == pytest.approx((0.0130 - 0.0050) / 200.0 * 1e6)
+    # One put + the logic beyond the bare loop + the hearing agents' 49 states/s at 75 us.
+    assert figures["agent_floor_fraction"] == pytest.approx(
+        0.0050 + (0.0110 - 0.0035) + 49.0 * 75e-6)
+    assert system.agent_floor_fraction(_row()) == figures["agent_floor_fraction"]
+
+
+def test_a_floor_that_wrote_nothing_or_received_nothing_gives_no_figure():
+    assert system.floor_figures(_row(floor_rx=None))["state_us"] is None
+    assert system.floor_figures(_row(floor_rx=None))["agent_floor_fraction"] is None
+    silent = {"cpu_fraction_steady": 0.01, "received_per_s_steady": None}
+    assert system.floor_figures(_row(floor_rx_raw=silent))["state_us_raw"] is None
+    assert system.floor_figures(_row(floor_logic=None))["agent_floor_fraction"] is None
+
+
+def _stats(ticks=400, hz=50.0, messages=0):
+    return {"ticks": ticks, "achieved_hz_wall": hz, "neighbour_messages": messages,
+            "jitter_ms_p50": 0.1, "jitter_ms_p99": 1.0, "overruns": 0,
+            "neighbour_latency_ms_p50": 1.0 if messages else None,
+            "neighbour_latency_ms_p99": 2.0 if messages else None,
+            "put_latency_ms_p50": 0.8 if messages else None,
+            "put_latency_ms_p99": 1.5 if messages else None,
+            "publish_lag_ms_p50": 0.3, "max_rss_mb": 60.0}
+
+
+def test_the_node_is_the_hearing_agents_cpu_and_the_fleets_cpu_over_its_vehicles():
+    stats = {1: _stats(), 2: _stats(messages=400), 3: _stats(messages=400),
+             4: _stats(messages=400)}
+    cpu = {"agent1": 0.020, "agent2": 0.030, "agent3": 0.032, "agent4": 0.034,
+           "vehicles": 0.32, "router": 0.02, "driver": 0.5, "floor_put": 0.005}
+    rss = {"vehicles": 90.0}
+    r = system.swarm_figures(stats, 8.0, 50.0, cpu, rss, 32, {1: 0, 2: 1, 3: 1, 4: 1})
+    assert r["vehicle_cpu_fraction"] == pytest.approx(0.01)  # 32 vehicles, not 4 agents
+    assert r["agent_cpu_fraction_hearing"] == pytest.approx(0.032)  # agents 2-4
+    assert r["agent_cpu_fraction"] == pytest.approx(0.029)  # all four
+    assert r["node_cpu_fraction"] == pytest.approx(0.042)
+    assert r["states_per_s_by_id"] == {"1": 0.0, "2": 50.0, "3": 50.0, "4": 50.0}
+    # (mean of the hearing - the deaf one) / the 50 states a second more.
+    assert r["state_us_from_agents"] == pytest.approx((0.032 - 0.020) / 50.0 * 1e6)
+    assert r["agents_flown"] == 4 and r["fleet_vehicles"] == 32
+
+
+def test_the_verdict_holds_each_figure_to_issue_26s_target():
+    row = {"control_hz": 50.0, "fleet_vehicles": 32, "node_cpu_fraction": 0.031,
+           "floor_logic": {"us_per_tick_at_rate": 150.0}, "state_us": 80.0}
+    (node, tick, state) = system.verdict(row)
+    assert node[1:] == (pytest.approx(3.1), 3.0, False) and "fleet of 32" in node[0]
+    assert tick[1:] == (150.0, 200.0, True)
+    assert state[1:] == (80.0, 80.0, True)
+    assert [v[3] for v in system.verdict({**row, "state_us": None, "floor_logic": None})] \
+        == [False, None, None]
+
+
+def _plan(tmp_path, monkeypatch, fleet_of):
+    monkeypatch.setattr(system, "free_tcp_port", lambda: 7447)
+    monkeypatch.setattr(system, "free_udp_base", lambda n: 20000)
+    return system.swarm_plan(system.NODE_AGENTS, 50.0, 8.0, tmp_path, fleet_of=fleet_of)
+
+
+def test_the_per_node_run_is_a_launch_of_a_whole_fleet_with_the_other_vehicles_driven(
+        tmp_path, monkeypatch):
+    plan = _plan(tmp_path, monkeypatch, FLEET_SIZE)
+    assert plan.scenario.n_agents == FLEET_SIZE
+    assert plan.present == (1, 2, 3, 4) and plan.absent == tuple(range(5, FLEET_SIZE + 1))
+    (fleet,) = plan.vehicle_members(0.0)  # one fleet process of every vehicle
+    assert fleet.args[fleet.args.index("--id") + 1] == f"1-{FLEET_SIZE}"
+    assert [m.name for m in plan.agent_members(0.0)] == ["agent1", "agent2", "agent3",
+                                                         "agent4"]
+    driver = system.driver_member(plan, 1.8e9, 8.0)
+    assert driver.args[3:6] == (str(plan.scenario_file), "20000",
+                                ",".join(map(str, range(5, FLEET_SIZE + 1))))
+    # Its start-up allowance is the launch's for the processes started, not for 32 agents.
+    whole = plan_launch(LaunchOptions(scenario=str(plan.scenario_file), insecure=True),
+                        plan.scenario, tmp_path, router_port=7447, port_base=20000,
+                        credentials=None, cpus=2)
+    assert plan.startup_delay_s < whole.startup_delay_s or whole.startup_delay_s == \
+        pytest.approx(plan.startup_delay_s)
+    # A swarm of its own size has no driver.
+    assert system.driver_member(_plan(tmp_path / "own", monkeypatch, None), 0.0, 8.0) is None
+
+
+def test_each_process_of_the_run_gets_the_arguments_its_flag_takes(tmp_path, monkeypatch):
+    plan = _plan(tmp_path, monkeypatch, FLEET_SIZE)
+    members = [*system.floor_members(plan, 1.8e9, 8.0), system.driver_member(plan, 1.8e9, 8.0)]
+    assert [m.name for m in members] == [*system.NODE_FLOORS, "driver"]
+    targets = {"--bare-loop": "_bare_loop", "--cold-listener": "_cold_listener",
+               "--zenoh-floor": "_zenoh_floor", "--logic-floor": "_logic_floor",
+               "--setpoint-driver": "_setpoint_driver"}
     seen = {}
-
-    def take(flag):
-        def run(*args, **_kw):
-            seen[flag] = args
-            return 0
-        return run
-
-    for member in floors:
+    for member in members:
         assert member.args[:2] == ("-m", "swarm.bench.system") and member.nice == 0
         flag = member.args[2]
-        target = {"--bare-loop": "_bare_loop", "--cold-listener": "_cold_listener",
-                  "--io-floor": "_io_floor", "--logic-floor": "_logic_floor"}[flag]
-        with pytest.MonkeyPatch.context() as mp:
-            mp.setattr(system, target, take(flag))
-            assert system.main(list(member.args[2:])) == 0
-        assert str(tmp_path / f"{member.name}.json") in seen[flag]
-    assert seen["--bare-loop"] == (50.0, 1.8e9, 15.0, str(tmp_path / "floor_loop.json"))
-    heard = [j + 1 for j in range(4) if sc.graph.adjacency[1][j] > 0]
-    assert seen["--io-floor"][-2:] == ("tcp/127.0.0.1:7447", ",".join(map(str, heard)))
-    assert seen["--cold-listener"][-1] == "tcp/127.0.0.1:7447"
+
+        def run(*args, _name=member.name):
+            seen[_name] = args
+            return 0
+
+        monkeypatch.setattr(system, targets[flag], run)
+        assert system.main(list(member.args[2:])) == 0
+    logs = plan.logs
+    assert seen["floor_loop"] == (50.0, 1.8e9, 8.0, str(logs / "floor_loop.json"))
+    assert seen["floor_loop_physics"][0] == 200.0
+    heard = "1,2,3,4"
+    for name, variant in (("floor_session", "idle"), ("floor_put", "put"),
+                          ("floor_rx", "receive"), ("floor_rx_raw", "raw-receive")):
+        assert seen[name] == (variant, 50.0, 1.8e9, 8.0, str(logs / f"{name}.json"),
+                              plan.endpoint, heard)
+    assert seen["floor_listener"][-1] == plan.endpoint
+    assert seen["driver"][1:3] == (20000, ",".join(map(str, plan.absent)))
+    assert system.floor_members(plan, 0.0, 8.0, system.SEARCH_FLOORS)[0].name == "floor_loop"
+
+
+def test_a_run_too_short_for_its_steady_state_is_refused(capsys):
+    assert system.main(["--duration", "2"]) == 2
+    assert "--duration" in capsys.readouterr().err
+
+
+def test_the_driver_takes_a_vehicle_up_and_keeps_it_flying_in_offboard():
+    sc = system.bench_scenario(FLEET_SIZE, 50.0)
+    aid = 7
+    link = InMemoryVehicleLink(aid, start=tuple(sc.initial_positions[aid - 1])).open()
+    driver = system.SetpointDriver(sc, {aid: link}, heartbeat_timeout_s=5.0)
+    driver.take_off(aid, threading.Event())
+    assert driver.aloft == [aid] and not driver.failed
+    flight, before = driver.flights[aid], link.latest_local_position()
+    for _ in range(100):  # 2 s at 50 Hz: the vehicle flies on the driver's setpoints alone
+        link.step(0.02)
+        driver.tick(link.now())
+    assert driver.setpoints == 100 and driver.flying() == [aid]
+    after = link.latest_local_position()
+    assert flight.altitude_of(after.down) == pytest.approx(sc.vehicle.altitude_of(aid), abs=0.5)
+    assert abs(after.north - before.north) + abs(after.east - before.east) > 0.5  # it moved
