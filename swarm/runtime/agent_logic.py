@@ -375,33 +375,45 @@ def state_fields(
     Python values (``AgentState(**fields)``, or ``messages.encode_state(**fields)``).
     position: (2,) m; altitude: m above the vehicle's home (negative readings on the
     ground count as 0). Each call's lists are its own."""
+    fields = _fields(agent_id, memory, seq, t, position, mode_override, altitude)
+    for name in _SHARED_VECTORS:
+        vec = fields[name]
+        if vec is not None:
+            fields[name] = vec[:]
+    return fields
+
+
+#: The vectors of ``AgentMemory.told``, shared by every tick's fields until copied.
+_SHARED_VECTORS = ("reference", "best_position", "neighbourhood_best_position", "sampled_at")
+
+
+def _fields(agent_id: int, memory: AgentMemory, seq: int, t: float, position: Any,
+            mode_override: str | None, altitude: float) -> dict:
+    """``state_fields`` with the memory's told vectors shared (for encoding only)."""
     out = memory.last_output
     px, py = position
     px, py = float(px), float(py)
     rx, ry = memory.reference_xy
     ox, oy = memory.context.offset_xy
-    fields = memory.told.copy()
-    for name in ("reference", "best_position", "neighbourhood_best_position", "sampled_at"):
-        vec = fields[name]
-        if vec is not None:
-            fields[name] = vec[:]
+    vx, vy = memory.jacobi_term
+    if out is None:
+        velocity, eps, s = [0.0, 0.0], [0.0, 0.0], [0.0, 0.0]
+    else:
+        velocity, eps, s = [out.ux, out.uy], [out.eps_x, out.eps_y], [out.s_x, out.s_y]
+    fields = {
+        **memory.told, "sender": agent_id, "seq": seq, "stamp": t, "agent_id": agent_id,
+        "position": [px, py], "velocity": velocity,
+        "tracking_error": [px - rx - ox, py - ry - oy], "jacobi_term": [vx, vy],
+        "eps": eps, "s": s, "altitude": max(0.0, float(altitude)),
+    }
     if mode_override:
         fields["mode"] = mode_override
-    fields.update(
-        sender=agent_id, seq=seq, stamp=t, agent_id=agent_id, position=[px, py],
-        tracking_error=[px - rx - ox, py - ry - oy],
-        jacobi_term=list(memory.jacobi_term), altitude=max(0.0, float(altitude)))
-    if out is None:
-        fields.update(velocity=[0.0, 0.0], eps=[0.0, 0.0], s=[0.0, 0.0])
-    else:
-        fields.update(velocity=[out.ux, out.uy], eps=[out.eps_x, out.eps_y],
-                      s=[out.s_x, out.s_y])
     return fields
 
 
 def state_message(
     scenario: Scenario, agent_id: int, memory: AgentMemory, seq: int, t: float,
-    position: np.ndarray, mode_override: str | None = None,
+    position: Any, mode_override: str | None = None,
 ) -> AgentState:
     """The AgentState this agent publishes after a control tick."""
     return AgentState(**state_fields(scenario, agent_id, memory, seq, t, position,
@@ -410,12 +422,12 @@ def state_message(
 
 def state_payload(
     scenario: Scenario, agent_id: int, memory: AgentMemory, seq: int, t: float,
-    position: np.ndarray, mode_override: str | None = None, altitude: float = 0.0,
+    position: Any, mode_override: str | None = None, altitude: float = 0.0,
 ) -> bytes:
     """The wire bytes of `state_message` (same checks), without building the model:
     what the agent process puts each tick."""
-    return encode_state(**state_fields(scenario, agent_id, memory, seq, t, position,
-                                       mode_override, altitude))
+    return encode_state(**_fields(agent_id, memory, seq, t, position, mode_override,
+                                  altitude))
 
 
 __all__ = [

@@ -327,7 +327,7 @@ class AgentLoop:
             self.clock.sleep_until(self.clock.now() + 0.02 * self.clock.time_scale)
         return True
 
-    def warm_up(self, position: np.ndarray) -> None:
+    def warm_up(self, position: tuple[float, float]) -> None:
         """Run the control tick's pure steps once, results dropped, so that their first
         run (lazy imports, first calls) is not the first tick in OFFBOARD. Neither step
         draws on the planning rng: the flight is the same with or without this."""
@@ -398,7 +398,7 @@ class AgentLoop:
             self.reform_graph(t, neighbours)
         fix = self.vehicle.latest_local_position()
         self.stats.position_age.add(t - fix.stamp)
-        position = np.array(self.flight.to_swarm(fix.north, fix.east))
+        position = self.flight.to_swarm(fix.north, fix.east)  # (2,) floats: the tick's kind
         altitude = self.flight.altitude_of(fix.down)
         self.note_heard(neighbours)
         if self.plume_mode and t >= self.t_sense:
@@ -473,9 +473,9 @@ class AgentLoop:
 
     def note_heard(self, neighbours: dict) -> None:
         """Log each neighbour that starts to be heard, or falls silent (stale)."""
-        now_heard = set(neighbours)
-        if now_heard == self.heard:
+        if neighbours.keys() == self.heard:
             return
+        now_heard = set(neighbours)
         for j in sorted(now_heard - self.heard):
             log.info("agent %d: neighbour %d is heard", self.agent_id, j)
         for j in sorted(self.heard - now_heard):
@@ -483,7 +483,7 @@ class AgentLoop:
                         "target", self.agent_id, j, self.options.staleness_s)
         self.heard = now_heard
 
-    def sense(self, t: float, position: np.ndarray, neighbours: dict) -> None:
+    def sense(self, t: float, position: tuple[float, float], neighbours: dict) -> None:
         """A sensing instant: step the policy on the latest reading if it is fresh (else
         on none: the reference is kept), and schedule the next instant."""
         self.t_sense += self.sense_period
@@ -543,7 +543,7 @@ class AgentLoop:
             log.warning("agent %d: could not re-enter OFFBOARD: %s", self.agent_id, err)
         return True
 
-    def control(self, t: float, position: np.ndarray, neighbours: dict,
+    def control(self, t: float, position: tuple[float, float], neighbours: dict,
                 altitude: float = 0.0) -> None:
         """The controller's step; the state (with the altitude above home, m) published,
         then the setpoint sent."""
@@ -556,7 +556,7 @@ class AgentLoop:
             agent_logic.state_payload(self.sc, self.agent_id, self.memory, self.seq, t,
                                       position, altitude=altitude))
         self.stats.publish_lag.add(self.clock.now() - t)
-        self.flight.setpoint(float(out.u[0, 0]), float(out.u[0, 1]))
+        self.flight.setpoint(out.ux, out.uy)
         self.seq += 1
         self.stats.ticks_flown += 1
 
@@ -617,10 +617,10 @@ class AgentLoop:
 
     # -- helpers ---------------------------------------------------------------------
 
-    def _position(self) -> np.ndarray:
+    def _position(self) -> tuple[float, float]:
         """The vehicle's latest position in the swarm frame, (2,) m."""
         fix = self.vehicle.latest_position()
-        return np.array(self.flight.to_swarm(fix.north, fix.east))
+        return self.flight.to_swarm(fix.north, fix.east)
 
     def _hold_still(self) -> None:
         try:
