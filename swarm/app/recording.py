@@ -24,7 +24,8 @@ Channels, JSON encoding, schema encoding ``jsonschema`` (topic: schema, what):
 - ``/foxglove/graph``: ``foxglove.SceneUpdate``, the graph's edges as lines
   between the agents, and the source as a sphere.
 
-The swarm's JSON schemas are the pydantic models' own (``model_json_schema``).
+The swarm's JSON schemas are the messages' own (``swarm.net.messages.json_schema``;
+the launcher's events: the pydantic models' ``model_json_schema``).
 Times: log time is the receipt (UNIX ns), publish time the message's sim stamp
 (ns, clamped at 0). Foxglove frame ``world``: x = north, y = -east (so a top
 view has east to the right), z up; positions in metres.
@@ -48,7 +49,16 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from swarm.core.errors import ConfigError
-from swarm.net.messages import AgentState, LauncherCommand, PlumeTruth, SensorReading
+from swarm.net.messages import (
+    AgentState,
+    LauncherCommand,
+    Message,
+    PlumeTruth,
+    SensorReading,
+    decode,
+    encode,
+    json_schema,
+)
 
 TOPIC_STATE = "/swarm/state"
 TOPIC_SENSOR = "/swarm/sensor"
@@ -116,7 +126,9 @@ FOXGLOVE_SCHEMAS: dict[str, dict] = {
 _FLOAT32 = 7  # foxglove.NumericType.FLOAT32
 
 
-def _schema_of(model: type[BaseModel], name: str) -> dict:
+def _schema_of(model: type[BaseModel] | type[Message], name: str) -> dict:
+    if issubclass(model, Message):
+        return json_schema(model, name)
     schema = model.model_json_schema()
     schema["title"] = name
     return schema
@@ -392,14 +404,14 @@ class SwarmRecorder:
             self.heard_after_freeze += 1
         return not self._frozen
 
-    def _message(self, topic: str, msg: BaseModel, stamp: float,
+    def _message(self, topic: str, msg: Message, stamp: float,
                  payload: bytes | None) -> int | None:
         now = self.clock()
         log_ns = int(now * 1e9)
         with self.lock:
             if not self._heard():
                 return None
-            self._write(topic, payload or msg.model_dump_json().encode(), log_ns, _ns(stamp))
+            self._write(topic, payload or encode(msg), log_ns, _ns(stamp))
         return log_ns
 
     # The on_* callbacks take the message and, when the transport gives it
@@ -410,7 +422,7 @@ class SwarmRecorder:
         with self.lock:
             if not self._heard():
                 return
-            self._write(TOPIC_STATE, payload or msg.model_dump_json().encode(), log_ns,
+            self._write(TOPIC_STATE, payload or encode(msg), log_ns,
                         _ns(msg.stamp))
             if self.rows is not None:
                 self.rows.on_state(msg)
@@ -570,7 +582,8 @@ def _take_messages(rec: Recording, messages) -> None:
         kind = decoders.get(topic)
         if kind is None:
             continue
-        msg = kind.model_validate_json(message.data)
+        msg = (decode(kind, message.data) if issubclass(kind, Message)
+               else kind.model_validate_json(message.data))
         if isinstance(msg, AgentState):
             rec.states.setdefault(msg.agent_id, []).append(msg)
         elif isinstance(msg, PlumeTruth):

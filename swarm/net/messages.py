@@ -1,23 +1,32 @@
-"""Wire messages exchanged over the transport, and their codec (pure: pydantic only).
+"""Wire messages exchanged over the transport, and their codec (pure: msgspec only).
 
-Every message is a frozen pydantic model that forbids unknown fields and
-non-finite floats, and carries a common header:
+Every message is a frozen ``msgspec.Struct`` that forbids unknown fields, and the
+class is the one declaration of its rules: the field types and their ``Meta``
+constraints (ranges, lengths, finiteness) are checked by msgspec, in C, on each of
+the three ways a message comes to be (decoding a payload, ``encode_state``, and
+building one in Python, ``AgentState(**fields)``); what a constraint cannot say (an
+agent publishes only its own state, some kinds come only from sender 0) is the
+class's ``__post_init__``, which msgspec runs on the same three paths. Every message
+carries a common header:
 
-- ``schema_version``: ``1``; a receiver rejects any other version.
+- ``schema_version``: ``1``, required on the wire; a receiver rejects any other
+  version (building a message in Python fills it in).
 - ``sender``: agent id (>= 1), or 0 for the plume server and the launcher.
 - ``seq``: per-sender counter (>= 0), restarts at 0 when the sender restarts.
 - ``stamp``: sim time of the content, seconds (see ``swarm.runtime.clock``).
 
 Vectors (``Vec2``) are length-2 lists of finite floats: [north, east] in metres
-(positions) or metres per second (velocities, wind), local NED.
+(positions) or metres per second (velocities, wind), local NED. Every float is
+finite (NaN and the infinities are refused), every int an int (``true`` is not 1).
 
-``encode`` produces compact JSON (UTF-8 bytes); ``encode_state`` produces the same
-JSON for an AgentState from its fields, with the model's checks but without building
-it (an agent's per-tick path). ``decode`` is the only way a
-received payload becomes a message: it checks the size, the JSON, finiteness,
-the schema version, the fields, and the sender against the id in the key; it
-raises ``MessageError`` whose text names the problem and whose ``reason``
-attribute is one of ``DROP_REASONS`` (transports count drops by it).
+``encode`` produces compact JSON (UTF-8 bytes), in the fields' declared order;
+``encode_state`` produces the same JSON for an AgentState from its fields (an agent's
+per-tick path). ``decode`` is the only way a received payload becomes a message: it
+checks the size, the JSON, finiteness, the schema version, the fields, and the sender
+against the id in the key; it raises ``MessageError`` whose text names the problem
+and whose ``reason`` attribute is one of ``DROP_REASONS`` (transports count drops by
+it). Building a message with a bad field raises the same ``MessageError``.
+``json_schema`` gives a kind's JSON schema (the recording's channels).
 """
 
 from __future__ import annotations
@@ -25,19 +34,12 @@ from __future__ import annotations
 import json
 import math
 import re
-import types
-import typing
+import sys
 from typing import Annotated, Any, ClassVar, Literal, TypeVar
 
-import pydantic_core
-from pydantic import (
-    BaseModel,
-    BeforeValidator,
-    ConfigDict,
-    Field,
-    ValidationError,
-    model_validator,
-)
+import msgspec
+from msgspec import Meta
+from msgspec.structs import StructMeta
 
 from swarm.core.errors import MessageError
 
@@ -58,150 +60,168 @@ DROP_REASONS = (
 )
 """Values of ``MessageError.reason`` set by ``decode``."""
 
-
-def _as_list(value: Any) -> Any:
-    # Accept numpy arrays and tuples from Python callers; the wire is JSON lists.
-    if hasattr(value, "tolist"):
-        return value.tolist()
-    if isinstance(value, tuple):
-        return list(value)
-    return value
-
-
-Vec2 = Annotated[list[float], BeforeValidator(_as_list), Field(min_length=2, max_length=2)]
+_MAX = sys.float_info.max
+# NaN fails both bounds and an infinity one of them: the finiteness of every float is
+# a constraint msgspec checks, not a Python loop over the fields.
+Finite = Annotated[float, Meta(ge=-_MAX, le=_MAX)]
+"""A finite float."""
+NonNegative = Annotated[float, Meta(ge=0.0, le=_MAX)]
+"""A finite float >= 0."""
+Vec2 = Annotated[list[Finite], Meta(min_length=2, max_length=2)]
 """[north, east]: two finite floats."""
 
 
-class Message(BaseModel):
-    """Common header of every wire message."""
+class _Refused(Exception):  # noqa: N818 (internal: becomes a MessageError with its reason)
+    """A __post_init__ check that failed; not a ValueError, so that msgspec passes it
+    through unwrapped with its reason (the decoders turn it into MessageError)."""
 
-    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+    def __init__(self, reason: str, text: str) -> None:
+        super().__init__(text)
+        self.reason = reason
+
+
+class _Checked(StructMeta):
+    """The metaclass of the messages: ``Kind(**fields)`` is ``msgspec.convert(fields,
+    Kind)``, so building a message in Python checks the same declaration as decoding
+    one (a bare Struct's constructor checks no type and no constraint)."""
+
+    def __call__(cls, **fields: Any) -> Any:  # noqa: N805 (a metaclass: the class)
+        return _build(cls, fields)
+
+
+class Message(msgspec.Struct, metaclass=_Checked, kw_only=True, frozen=True,
+              forbid_unknown_fields=True):
+    """Common header of every wire message."""
 
     kind: ClassVar[str] = "message"
     """Short name used in counters and logs."""
     max_bytes: ClassVar[int] = 4096
     """Largest accepted encoded size, bytes."""
 
-    schema_version: Literal[1] = SCHEMA_VERSION
-    sender: int = Field(ge=0, description="agent id >= 1, or 0 for plume server / launcher")
-    seq: int = Field(ge=0, description="per-sender counter; resets when the sender restarts")
-    stamp: float = Field(description="sim time, s")
+    schema_version: Literal[1]
+    sender: Annotated[int, Meta(ge=0, description="agent id >= 1, or 0 for plume server / "
+                                "launcher")]
+    seq: Annotated[int, Meta(ge=0, description="per-sender counter; resets when the sender "
+                             "restarts")]
+    stamp: Annotated[Finite, Meta(description="sim time, s")]
 
 
-class _FromServer(Message):
+class _FromServer(Message, kw_only=True):
     """A message only the plume server or the launcher (sender 0) may send."""
 
-    @model_validator(mode="after")
-    def _sender_is_server(self) -> _FromServer:
+    def __post_init__(self) -> None:
         if self.sender != 0:
-            raise ValueError(
-                f"sender: {type(self).__name__} comes from the plume server or launcher "
-                f"(sender 0), got {self.sender}"
-            )
-        return self
+            raise _Refused("invalid", f"sender: {type(self).__name__} comes from the plume "
+                           f"server or launcher (sender 0), got {self.sender}")
 
 
-class AgentState(Message):
+def _zero2() -> list[float]:
+    return [0.0, 0.0]
+
+
+class AgentState(Message, kw_only=True):
     """What agent i publishes each control tick for its out-neighbours (and recorders)."""
 
     kind: ClassVar[str] = "state"
 
-    agent_id: int = Field(ge=1, description="must equal sender")
-    position: Vec2 = Field(description="m, [n, e]")
-    velocity: Vec2 = Field(description="m/s, commanded velocity")
-    reference: Vec2 = Field(description="m, tracking reference psi_i")
-    tracking_error: Vec2 = Field(description="m, e_i = x_i - reference_i - offset_i")
-    jacobi_term: Vec2 = Field(
-        default_factory=lambda: [0.0, 0.0],
+    agent_id: Annotated[int, Meta(ge=1, description="must equal sender")]
+    position: Annotated[Vec2, Meta(description="m, [n, e]")]
+    velocity: Annotated[Vec2, Meta(description="m/s, commanded velocity")]
+    reference: Annotated[Vec2, Meta(description="m, tracking reference psi_i")]
+    tracking_error: Annotated[Vec2, Meta(description="m, e_i = x_i - reference_i - offset_i")]
+    jacobi_term: Annotated[Vec2, Meta(
         description="v_i, this agent's term of the distributed (Lambda H)^-1 solve",
-    )
-    best_position: Vec2 | None = Field(None, description="m, personal best position x_l")
-    best_value: float = Field(0.0, ge=0.0, description="concentration at best_position")
-    neighbourhood_best_position: Vec2 | None = Field(None, description="m, x_g heard so far")
-    neighbourhood_best_value: float = Field(0.0, ge=0.0)
-    last_detection_time: float | None = Field(
-        None, description="sim s, latest detection known (own or heard)"
-    )
+    )] = msgspec.field(default_factory=_zero2)
+    best_position: Annotated[Vec2 | None, Meta(description="m, personal best position x_l")] \
+        = None
+    best_value: Annotated[NonNegative, Meta(description="concentration at best_position")] \
+        = 0.0
+    neighbourhood_best_position: Annotated[Vec2 | None, Meta(
+        description="m, x_g heard so far")] = None
+    neighbourhood_best_value: NonNegative = 0.0
+    last_detection_time: Annotated[Finite | None, Meta(
+        description="sim s, latest detection known (own or heard)")] = None
     mode: Literal["idle", "surge", "cast", "search", "hold"] = "idle"
-    concentration: float = Field(0.0, ge=0.0, description="latest sensor reading")
-    sampled_at: Vec2 | None = Field(
-        None, description="m, where `concentration` was read (formations decided by one "
-        "agent: swarm.policy.formation)")
-    detected: bool = Field(False, description="`concentration` was a detection")
-    eps: Vec2 = Field(default_factory=lambda: [0.0, 0.0], description="topological error")
-    s: Vec2 = Field(default_factory=lambda: [0.0, 0.0], description="sliding surface")
-    altitude: float = Field(0.0, ge=0.0, description="m above the vehicle's home (0 on "
-                            "the ground)")
+    concentration: Annotated[NonNegative, Meta(description="latest sensor reading")] = 0.0
+    sampled_at: Annotated[Vec2 | None, Meta(
+        description="m, where `concentration` was read (formations decided by one "
+        "agent: swarm.policy.formation)")] = None
+    detected: Annotated[bool, Meta(description="`concentration` was a detection")] = False
+    eps: Annotated[Vec2, Meta(description="topological error")] = msgspec.field(
+        default_factory=_zero2)
+    s: Annotated[Vec2, Meta(description="sliding surface")] = msgspec.field(
+        default_factory=_zero2)
+    altitude: Annotated[NonNegative, Meta(description="m above the vehicle's home (0 on "
+                                          "the ground)")] = 0.0
 
-    @model_validator(mode="after")
-    def _agent_is_sender(self) -> AgentState:
+    def __post_init__(self) -> None:
         if self.agent_id != self.sender:
-            raise ValueError(
-                f"agent_id: {self.agent_id} does not match sender {self.sender} "
-                "(an agent publishes only its own state)"
-            )
-        return self
+            raise _Refused("agent_id_mismatch", f"agent_id: {self.agent_id} does not match "
+                           f"sender {self.sender} (an agent publishes only its own state)")
 
 
-class SensorReading(_FromServer):
+class SensorReading(_FromServer, kw_only=True):
     """What agent ``agent_id``'s sensors read at ``sampled_at`` (plume server -> one agent)."""
 
     kind: ClassVar[str] = "sensor"
     max_bytes: ClassVar[int] = 1024
 
-    agent_id: int = Field(ge=1, description="the agent this reading is for")
-    concentration: float = Field(ge=0.0, description="mass units / m^3, after sensor noise")
-    detected: bool = Field(description="concentration above the detection threshold")
-    wind: Vec2 = Field(description="m/s, measured wind (anemometer)")
-    sampled_at: Vec2 = Field(description="m, where the reading was taken")
+    agent_id: Annotated[int, Meta(ge=1, description="the agent this reading is for")]
+    concentration: Annotated[NonNegative, Meta(
+        description="mass units / m^3, after sensor noise")]
+    detected: Annotated[bool, Meta(description="concentration above the detection threshold")]
+    wind: Annotated[Vec2, Meta(description="m/s, measured wind (anemometer)")]
+    sampled_at: Annotated[Vec2, Meta(description="m, where the reading was taken")]
 
 
-class PlumeTruth(_FromServer):
+class PlumeTruth(_FromServer, kw_only=True):
     """Ground truth for evaluation and display: no agent may subscribe to it."""
 
     kind: ClassVar[str] = "truth"
     max_bytes: ClassVar[int] = 256 * 1024
 
-    source: Vec2 = Field(description="m, true source position")
-    filaments: list[Vec2] = Field(
-        default_factory=list, max_length=MAX_FILAMENTS, description="m, filament centres"
-    )
-    wind: Vec2 = Field(description="m/s, mean wind")
+    source: Annotated[Vec2, Meta(description="m, true source position")]
+    filaments: Annotated[list[Vec2], Meta(max_length=MAX_FILAMENTS,
+                                          description="m, filament centres")] = \
+        msgspec.field(default_factory=list)
+    wind: Annotated[Vec2, Meta(description="m/s, mean wind")]
 
 
-class LauncherCommand(_FromServer):
+class LauncherCommand(_FromServer, kw_only=True):
     """Start or stop a launch; ``start`` carries the shared clock."""
 
     kind: ClassVar[str] = "command"
     max_bytes: ClassVar[int] = 1024
 
     command: Literal["start", "stop"]
-    epoch: float | None = Field(None, description="UNIX time, s, at sim t = 0")
-    time_scale: float | None = Field(None, gt=0.0, description="sim seconds per wall second")
+    epoch: Annotated[Finite | None, Meta(description="UNIX time, s, at sim t = 0")] = None
+    time_scale: Annotated[Annotated[float, Meta(gt=0.0, le=_MAX)] | None, Meta(
+        description="sim seconds per wall second")] = None
 
 
-class SampleRequest(Message):
+class SampleRequest(Message, kw_only=True):
     """Query payload on ``{swarm}/plume/sample``: where to evaluate the concentration."""
 
     kind: ClassVar[str] = "sample_request"
     max_bytes: ClassVar[int] = 64 * 1024
 
-    points: list[Vec2] = Field(min_length=1, max_length=MAX_SAMPLE_POINTS, description="m")
+    points: Annotated[list[Vec2], Meta(min_length=1, max_length=MAX_SAMPLE_POINTS,
+                                       description="m")]
 
 
-class SampleReply(_FromServer):
+class SampleReply(_FromServer, kw_only=True):
     """Reply to a ``SampleRequest``: one concentration per point, at plume time ``stamp``."""
 
     kind: ClassVar[str] = "sample_reply"
     max_bytes: ClassVar[int] = 64 * 1024
 
-    concentrations: list[Annotated[float, Field(ge=0.0)]] = Field(max_length=MAX_SAMPLE_POINTS)
+    concentrations: Annotated[list[NonNegative], Meta(max_length=MAX_SAMPLE_POINTS)]
 
 
 _M = TypeVar("_M", bound=Message)
 
 
-def _error(kind: type[Message], reason: str, detail: str) -> MessageError:
+def _error(kind: type, reason: str, detail: str) -> MessageError:
     err = MessageError(f"{kind.__name__}: {detail}")
     err.reason = reason  # type: ignore[attr-defined]  # read back by drop_reason()
     return err
@@ -212,34 +232,104 @@ def drop_reason(err: MessageError) -> str:
     return getattr(err, "reason", "invalid")
 
 
-def _reject_constant(token: str) -> float:
-    raise ValueError(f"non-finite number {token}")
+# -- refusals in words ------------------------------------------------------------------
+
+_AT = re.compile(r"^(?P<msg>.*?)(?: - at `\$(?P<path>[^`]*)`)?$", re.S)
+_STEP = re.compile(r"\.([A-Za-z_]\w*)|\[(\d+)\]")
+_WORDS = (  # msgspec's wording -> the project's (field first, then what was wrong)
+    (re.compile(r"Object missing required field `(?P<f>.+)`"), "Field required"),
+    (re.compile(r"Object contains unknown field `(?P<f>.+)`"), "Extra inputs are not permitted"),
+    (re.compile(r"Expected `(?:float|int)` >= (?P<n>.+)"), "Input should be greater than or "
+     "equal to {n}"),
+    (re.compile(r"Expected `(?:float|int)` > (?P<n>.+)"), "Input should be greater than {n}"),
+    (re.compile(r"Expected `(?:float|int)` <= (?P<n>.+)"), "Input should be less than or "
+     "equal to {n}"),
+    (re.compile(r"Expected `array` of length >= (?P<n>\d+)"), "List should have at least {n} "
+     "items"),
+    (re.compile(r"Expected `array` of length <= (?P<n>\d+)"), "List should have at most {n} "
+     "items"),
+    (re.compile(r"Expected `float(?: \| null)?`, got .*"), "Input should be a valid number"),
+    (re.compile(r"Expected `int(?: \| null)?`, got .*"), "Input should be a valid integer"),
+    (re.compile(r"Expected `bool`, got .*"), "Input should be a valid boolean"),
+    (re.compile(r"Expected `array(?: \| null)?`, got .*"), "Input should be a valid list"),
+)
 
 
-def _finite_float(text: str) -> float:
-    value = float(text)
-    if not math.isfinite(value):  # e.g. 1e999 parses to inf
-        raise ValueError(f"non-finite number {text}")
+def _number(text: str) -> str:
+    try:
+        return f"{float(text):g}"
+    except ValueError:
+        return text
+
+
+def _refusal(err: msgspec.ValidationError, given: Any) -> tuple[str, str]:
+    """(reason, "field.0: what was wrong (got value)") of msgspec's refusal of ``given``
+    (the fields as parsed or passed)."""
+    match = _AT.match(str(err))
+    assert match is not None  # the pattern matches any text
+    text, path = match["msg"], match["path"] or ""
+    steps: list[str | int] = [name or int(index) for name, index in _STEP.findall(path)]
+    for pattern, words in _WORDS:
+        found = pattern.fullmatch(text)
+        if found is None:
+            continue
+        named = found.groupdict()
+        if "f" in named:
+            steps.append(named["f"])
+        text = words.format(n=_number(named.get("n", "")))
+        break
+    value, known = given, True
+    for step in steps:
+        try:
+            value = value[step]
+        except (KeyError, IndexError, TypeError):
+            known = False
+            break
+    loc = ".".join(str(s) for s in steps)
+    if known and isinstance(value, float) and not math.isfinite(value):
+        return "non_finite", f"{loc}: Input should be a finite number (got {value!r})"
+    shown = f" (got {value!r})" if known and steps and not isinstance(value, dict) else ""
+    if text == "Field required":
+        shown = ""
+    return "invalid", f"{loc}: {text}{shown}" if loc else text
+
+
+def _plain(value: Any) -> Any:
+    # numpy arrays and scalars, and tuples, from Python callers; the wire is JSON lists.
+    if hasattr(value, "tolist"):
+        return value.tolist()
+    if isinstance(value, list | tuple):
+        return [_plain(v) for v in value]
     return value
 
 
-def _describe(err: ValidationError) -> str:
-    parts = []
-    for e in err.errors():
-        msg = e["msg"].removeprefix("Value error, ")
-        if not e["loc"]:  # a model-level check: its message starts with the field name
-            parts.append(msg)
-            continue
-        loc = ".".join(str(p) for p in e["loc"])
-        got = e.get("input")
-        shown = "" if isinstance(got, dict) or e["type"] == "missing" else f" (got {got!r})"
-        parts.append(f"{loc}: {msg}{shown}")
-    return "; ".join(parts)
+def _build(kind: type[_M], fields: dict[str, Any]) -> _M:
+    """``fields`` (without the schema_version) checked into a ``kind``, or MessageError
+    naming the first bad field."""
+    fields = {"schema_version": SCHEMA_VERSION, **fields}
+    try:
+        return msgspec.convert(fields, kind)
+    except msgspec.ValidationError:
+        pass
+    except _Refused as err:
+        raise _error(kind, err.reason, str(err)) from None
+    plain = {name: _plain(value) for name, value in fields.items()}
+    try:  # numpy values, tried only once plain Python values failed: the tick passes those
+        return msgspec.convert(plain, kind)
+    except msgspec.ValidationError as err:
+        raise _error(kind, *_refusal(err, plain)) from None
+    except _Refused as err:
+        raise _error(kind, err.reason, str(err)) from None
+
+
+# -- encoding ----------------------------------------------------------------------------
+
+_ENCODER = msgspec.json.Encoder()
 
 
 def encode(msg: Message) -> bytes:
     """Compact JSON bytes of ``msg``; MessageError if larger than its kind's ``max_bytes``."""
-    data = msg.model_dump_json().encode()
+    data = _ENCODER.encode(msg)
     if len(data) > type(msg).max_bytes:
         raise _error(
             type(msg),
@@ -247,58 +337,6 @@ def encode(msg: Message) -> bytes:
             f"encoded size {len(data)} bytes exceeds max {type(msg).max_bytes}",
         )
     return data
-
-
-
-
-
-def _state_float(name: str, value: Any, minimum: float | None = None) -> float:
-    """A finite float (int allowed, bool not) for encode_state, or MessageError naming it."""
-    if type(value) not in (float, int) and not isinstance(value, float):
-        raise _error(AgentState, "invalid", f"{name}: expected a number, got {value!r}")
-    number = float(value)
-    if not math.isfinite(number):
-        raise _error(AgentState, "non_finite", f"{name}: {value!r} is not finite")
-    if minimum is not None and number < minimum:
-        raise _error(AgentState, "invalid", f"{name}: {value!r} is below {minimum:g}")
-    return number
-
-
-def _state_vec(name: str, value: Any) -> list[float]:
-    items = _as_list(value)
-    if not isinstance(items, list) or len(items) != 2:
-        raise _error(AgentState, "invalid", f"{name}: expected [north, east], got {value!r}")
-    return [_state_float(name, items[0]), _state_float(name, items[1])]
-
-
-def _state_id(name: str, value: Any, minimum: int) -> int:
-    if type(value) is not int or value < minimum:
-        raise _error(AgentState, "invalid", f"{name}: expected an integer >= {minimum}, "
-                     f"got {value!r}")
-    return value
-
-
-def _is_vec2(annotation: Any) -> bool:
-    return annotation == list[float] or (
-        typing.get_origin(annotation) is typing.Annotated
-        and typing.get_args(annotation)[0] == list[float])
-
-
-def _state_rules() -> tuple[tuple[str, ...], tuple[str, ...], tuple[str, ...], tuple[str, ...]]:
-    """encode_state's checks read from the AgentState model itself, its one declaration:
-    (the [north, east] fields, the optional ones, the floats >= 0, the modes)."""
-    fields = AgentState.model_fields
-    pairs = tuple(n for n, f in fields.items() if _is_vec2(f.annotation))
-    optional = tuple(n for n, f in fields.items() if typing.get_origin(f.annotation) in
-                     (typing.Union, types.UnionType)
-                     and any(_is_vec2(a) for a in typing.get_args(f.annotation)))
-    non_negative = tuple(n for n, f in fields.items() if f.annotation is float and any(
-        getattr(m, "ge", None) == 0.0 for m in f.metadata))
-    modes = typing.get_args(fields["mode"].annotation)
-    return pairs, optional, non_negative, modes
-
-
-_STATE_PAIRS, _STATE_OPTIONAL_PAIRS, _STATE_NON_NEGATIVE, _STATE_MODES = _state_rules()
 
 
 def encode_state(
@@ -310,56 +348,40 @@ def encode_state(
     concentration: float = 0.0, sampled_at: Any = None, detected: bool = False,
     eps: Any = (0.0, 0.0), s: Any = (0.0, 0.0), altitude: float = 0.0,
 ) -> bytes:
-    """The wire bytes of ``AgentState(**fields)`` without building the model.
+    """The wire bytes of ``AgentState(**fields)``: ``encode(AgentState(**fields))``.
 
-    An agent publishes a state every control tick; building the pydantic model to
-    serialise it once cost most of that (its per-field validators). The checks are the
-    model's: finite numbers, ids and seq in range, agent_id == sender, the vectors of
-    length 2, the non-negative values, a known mode; a failed one raises MessageError
-    naming the field, never a payload a receiver would drop. The bytes are JSON with
-    the model's field order; a test asserts that ``decode`` of them equals the model
-    built from the same fields, and that both refuse the same inputs.
-
-    The JSON is pydantic-core's writer, as the model's own (``encode``): a fifth of the
-    json module's time.
+    An agent publishes a state every control tick. The vectors may be lists or tuples
+    of two numbers (or numpy arrays); a refused field raises MessageError naming it,
+    never a payload a receiver would drop. (The keywords are AgentState's fields in
+    its order, a test holds them to it.)
     """
-    fields = {  # the model's field order, which is the wire's
-        "schema_version": SCHEMA_VERSION, "sender": sender, "seq": seq, "stamp": stamp,
-        "agent_id": agent_id, "position": position, "velocity": velocity,
-        "reference": reference, "tracking_error": tracking_error,
-        "jacobi_term": jacobi_term, "best_position": best_position,
-        "best_value": best_value, "neighbourhood_best_position": neighbourhood_best_position,
+    msg = _build(AgentState, {
+        "sender": sender, "seq": seq, "stamp": stamp, "agent_id": agent_id,
+        "position": position, "velocity": velocity, "reference": reference,
+        "tracking_error": tracking_error, "jacobi_term": jacobi_term,
+        "best_position": best_position, "best_value": best_value,
+        "neighbourhood_best_position": neighbourhood_best_position,
         "neighbourhood_best_value": neighbourhood_best_value,
         "last_detection_time": last_detection_time, "mode": mode,
         "concentration": concentration, "sampled_at": sampled_at, "detected": detected,
         "eps": eps, "s": s, "altitude": altitude,
-    }
-    if type(detected) is not bool:
-        raise _error(AgentState, "invalid", f"detected: expected a bool, got {detected!r}")
-    if mode not in _STATE_MODES:
-        raise _error(AgentState, "invalid", f"mode: expected one of {_STATE_MODES}, "
-                     f"got {mode!r}")
-    if _state_id("agent_id", agent_id, 1) != _state_id("sender", sender, 0):
-        raise _error(AgentState, "agent_id_mismatch",
-                     f"agent_id: {agent_id} does not match sender {sender}")
-    # Checked values replace the given ones in place: the keys keep the wire's order.
-    fields["seq"] = _state_id("seq", seq, 0)
-    fields["stamp"] = _state_float("stamp", stamp)
-    for name in _STATE_PAIRS:
-        fields[name] = _state_vec(name, fields[name])
-    for name in _STATE_OPTIONAL_PAIRS:
-        if fields[name] is not None:
-            fields[name] = _state_vec(name, fields[name])
-    for name in _STATE_NON_NEGATIVE:
-        fields[name] = _state_float(name, fields[name], 0.0)
-    if last_detection_time is not None:
-        fields["last_detection_time"] = _state_float("last_detection_time",
-                                                     last_detection_time)
-    data = pydantic_core.to_json(fields)  # every number is checked finite above
-    if len(data) > AgentState.max_bytes:
-        raise _error(AgentState, "too_large", f"encoded size {len(data)} bytes exceeds max "
-                     f"{AgentState.max_bytes}")
-    return data
+    })
+    return encode(msg)
+
+
+# -- decoding ----------------------------------------------------------------------------
+
+
+class _Decoders(dict):
+    """One msgspec decoder per kind, made on first use."""
+
+    def __missing__(self, kind: type[Message]) -> msgspec.json.Decoder:
+        decoder = self[kind] = msgspec.json.Decoder(kind)
+        return decoder
+
+
+_DECODERS: dict[type[Message], msgspec.json.Decoder] = _Decoders()
+_NOT_VALID = (msgspec.ValidationError, msgspec.DecodeError, _Refused)
 
 
 def decode(
@@ -377,52 +399,41 @@ def decode(
     max_bytes: size limit, bytes; None uses ``kind.max_bytes``.
     key_agent_id: for messages addressed to one agent (``{swarm}/agent/{id}/sensor``),
         the id in the key, checked against ``agent_id``.
+
+    A valid payload is parsed and checked by msgspec in one pass; anything it refuses
+    goes to ``_decode_checked``, which says why (a test compares the two on mutated
+    payloads: msgspec never accepts what the checks refuse).
     """
     limit = kind.max_bytes if max_bytes is None else max_bytes
     if len(payload) > limit:
         raise _error(kind, "too_large", f"payload of {len(payload)} bytes exceeds max {limit}")
-    msg = _decode_valid(kind, payload, key_sender, key_agent_id)
-    if msg is not None:
-        return msg
+    try:
+        msg = _DECODERS[kind].decode(payload)
+    except _NOT_VALID:
+        pass
+    else:
+        if ((key_sender is None or msg.sender == key_sender)
+                and (key_agent_id is None or getattr(msg, "agent_id", key_agent_id)
+                     == key_agent_id)):
+            return msg
     return _decode_checked(kind, payload, key_sender, key_agent_id)
 
 
-_SCHEMA_ONE = re.compile(rb'"schema_version"[ \t\n\r]*:[ \t\n\r]*1[ \t\n\r]*[,}]')
+def _reject_constant(token: str) -> float:
+    raise ValueError(f"non-finite number {token}")
 
 
-def _decode_valid(kind: type[_M], payload: bytes, key_sender: int | None,
-                  key_agent_id: int | None) -> _M | None:
-    """The fast path for a payload that passes every check, else None.
-
-    pydantic-core parses and validates the JSON in one pass (about 2.5x faster than
-    json.loads then model_validate, most of the receive cost of an agent, the plume
-    server and the launcher). It accepts no payload `_decode_checked` would refuse
-    (a test compares the two on mutated payloads); anything it refuses goes to
-    `_decode_checked`, which says why.
-    """
-    # pydantic's Literal[1] also takes true and 1.0 from JSON, which the checks refuse:
-    # the version must be the one key of that name, the plain integer 1 (an escaped
-    # key could hide a second one).
-    if (b"\\u" in payload or payload.count(b'"schema_version"') != 1
-            or not _SCHEMA_ONE.search(payload)):
-        return None
-    try:
-        msg = kind.model_validate_json(payload, strict=True)
-    except (ValidationError, ValueError):
-        return None
-    if "schema_version" not in msg.model_fields_set:  # the default is not on the wire
-        return None
-    if key_sender is not None and msg.sender != key_sender:
-        return None
-    agent_id = getattr(msg, "agent_id", None)
-    if agent_id is not None and key_agent_id is not None and agent_id != key_agent_id:
-        return None
-    return msg
+def _finite_float(text: str) -> float:
+    value = float(text)
+    if not math.isfinite(value):  # e.g. 1e999 parses to inf
+        raise ValueError(f"non-finite number {text}")
+    return value
 
 
 def _decode_checked(kind: type[_M], payload: bytes, key_sender: int | None,
                     key_agent_id: int | None) -> _M:
-    """Every check in turn, raising MessageError with the first that fails."""
+    """Every check in turn, raising MessageError with the first that fails: the JSON,
+    the version, the sender and agent id against the key, then the kind's declaration."""
     try:
         obj = json.loads(payload, parse_constant=_reject_constant, parse_float=_finite_float)
     except UnicodeDecodeError as err:
@@ -444,25 +455,54 @@ def _decode_checked(kind: type[_M], payload: bytes, key_sender: int | None,
     sender = obj.get("sender")
     if key_sender is not None and isinstance(sender, int) and sender != key_sender:
         raise _error(kind, "spoofed", f"sender: {sender} does not match id {key_sender} in the key")
-    if "agent_id" in kind.model_fields and isinstance(obj.get("agent_id"), int):
-        agent_id = obj["agent_id"]
-        if key_agent_id is not None and agent_id != key_agent_id:
-            raise _error(
-                kind,
-                "agent_id_mismatch",
-                f"agent_id: {agent_id} does not match id {key_agent_id} in the key",
-            )
-        if kind is AgentState and isinstance(sender, int) and agent_id != sender:
-            raise _error(
-                kind,
-                "agent_id_mismatch",
-                f"agent_id: {agent_id} does not match sender {sender}",
-            )
+    agent_id = obj.get("agent_id")
+    if (key_agent_id is not None and "agent_id" in kind.__struct_fields__
+            and isinstance(agent_id, int) and agent_id != key_agent_id):
+        raise _error(
+            kind,
+            "agent_id_mismatch",
+            f"agent_id: {agent_id} does not match id {key_agent_id} in the key",
+        )
     try:
-        # Strict on the wire: no "1.5" strings for floats, no true for ints.
-        return kind.model_validate(obj, strict=True)
-    except ValidationError as err:
-        raise _error(kind, "invalid", f"fails validation: {_describe(err)}") from None
+        return msgspec.convert(obj, kind)  # strict: no "1.5" strings for floats, no true for ints
+    except msgspec.ValidationError as err:
+        reason, detail = _refusal(err, obj)
+        raise _error(kind, reason, f"fails validation: {detail}") from None
+    except _Refused as err:
+        raise _error(kind, err.reason, str(err)) from None
+
+
+# -- JSON schema -------------------------------------------------------------------------
+
+
+def _tidy(node: Any) -> Any:
+    """The schema without the finiteness bounds (JSON numbers are finite by definition),
+    with the type of an enum said (as the viewers read it)."""
+    if isinstance(node, list):
+        return [_tidy(n) for n in node]
+    if not isinstance(node, dict):
+        return node
+    out = {k: _tidy(v) for k, v in node.items()
+           if not (k in ("minimum", "maximum") and abs(v) == _MAX)}
+    if "enum" in out and "type" not in out:
+        kinds = {type(v) for v in out["enum"]}
+        if kinds == {int}:
+            out["type"] = "integer"
+        elif kinds == {str}:
+            out["type"] = "string"
+    return out
+
+
+def json_schema(kind: type[Message], title: str | None = None) -> dict[str, Any]:
+    """The JSON schema of ``kind`` (an object schema, title ``title`` or the class name,
+    its docstring as description): what the recording's channels declare."""
+    schema = msgspec.json.schema(kind)
+    body = _tidy(schema["$defs"][schema["$ref"].rsplit("/", 1)[-1]])
+    if title is not None:
+        body["title"] = title
+    for name, prop in body["properties"].items():  # a viewer's label for each field
+        prop.setdefault("title", name.replace("_", " ").title())
+    return body
 
 
 MESSAGE_KINDS: dict[str, type[Message]] = {
@@ -478,8 +518,10 @@ __all__ = [
     "MESSAGE_KINDS",
     "SCHEMA_VERSION",
     "AgentState",
+    "Finite",
     "LauncherCommand",
     "Message",
+    "NonNegative",
     "PlumeTruth",
     "SampleReply",
     "SampleRequest",
@@ -489,4 +531,5 @@ __all__ = [
     "drop_reason",
     "encode",
     "encode_state",
+    "json_schema",
 ]

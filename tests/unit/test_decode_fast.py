@@ -59,7 +59,7 @@ def _same_outcome(kind, payload: bytes, key_sender, key_agent_id) -> None:
 
 @settings(max_examples=600, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(base=st.sampled_from([STATE, SENSOR]), field=st.text(max_size=3) | st.sampled_from(
-    list(AgentState.model_fields) + list(SensorReading.model_fields)),
+    list(AgentState.__struct_fields__) + list(SensorReading.__struct_fields__)),
        value=json_values, drop=st.booleans())
 def test_a_replaced_or_removed_field_is_judged_the_same(base, field, value, drop):
     obj = json.loads(encode(base))
@@ -73,7 +73,8 @@ def test_a_replaced_or_removed_field_is_judged_the_same(base, field, value, drop
 
 @settings(max_examples=600, deadline=None)
 @given(base=st.sampled_from([STATE, SENSOR]),
-       field=st.sampled_from(list(AgentState.model_fields) + list(SensorReading.model_fields)),
+       field=st.sampled_from(list(AgentState.__struct_fields__)
+                             + list(SensorReading.__struct_fields__)),
        token=raw_tokens)
 def test_a_raw_json_token_in_a_field_is_judged_the_same(base, field, token):
     obj = json.loads(encode(base))

@@ -1,4 +1,4 @@
-"""`encode_state` (the agent's per-tick path, no model built) agrees with AgentState.
+"""`encode_state` (the agent's per-tick path) agrees with AgentState and its stated rules.
 
 For fields of the kinds a caller passes (ints, floats, lists and tuples of two,
 None), with values Hypothesis bends out of range (NaN, infinities, negatives,
@@ -14,7 +14,6 @@ import math
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from pydantic import ValidationError
 
 from swarm.core.errors import MessageError
 from swarm.net.messages import AgentState, decode, drop_reason, encode, encode_state
@@ -63,7 +62,7 @@ def state_fields(draw):
 def test_encode_state_refuses_what_the_model_refuses_and_decodes_to_the_model(fields):
     try:
         model = AgentState(**fields)
-    except ValidationError:
+    except MessageError:
         model = None
     try:
         payload = encode_state(**fields)
@@ -113,7 +112,7 @@ def test_an_agents_plain_floats_give_the_models_own_bytes(fields):
     gives byte for byte what the model's own serialisation gives, or both refuse."""
     try:
         expected = encode(AgentState(**fields))
-    except ValidationError:
+    except MessageError:
         expected = None
     try:
         got = encode_state(**fields)
@@ -129,19 +128,86 @@ def test_a_nan_or_an_infinity_is_named():
     assert drop_reason(err.value) == "non_finite"
 
 
-def test_encode_states_rules_are_read_from_the_model_and_cover_each_of_its_fields():
-    """The model is the one declaration: encode_state's tables come from its fields, and
-    every field falls under a check (a field added to AgentState that no rule reads
-    would be written unchecked)."""
-    from swarm.net import messages
+def _accepted(fields: dict) -> bool:
+    """AgentState's rules written out apart from its declaration (the oracle below)."""
+    def number(v, minimum=-math.inf):
+        return type(v) in (int, float) and math.isfinite(v) and v >= minimum
 
-    assert messages._STATE_PAIRS == VECTORS
-    assert messages._STATE_OPTIONAL_PAIRS == OPTIONAL_VECTORS
-    assert messages._STATE_NON_NEGATIVE == FLOATS[1:]
-    assert set(messages._STATE_MODES) == {"idle", "surge", "cast", "search", "hold"}
-    checked_apart = {"schema_version", "sender", "seq", "stamp", "agent_id",
-                     "last_detection_time", "mode", "detected"}
-    by_rule = (set(messages._STATE_PAIRS) | set(messages._STATE_OPTIONAL_PAIRS)
-               | set(messages._STATE_NON_NEGATIVE) | checked_apart)
-    assert by_rule == set(AgentState.model_fields)
-    assert list(FIELDS) == [n for n in AgentState.model_fields if n != "schema_version"]
+    def pair(v):
+        return isinstance(v, list | tuple) and len(v) == 2 and all(number(x) for x in v)
+
+    return (all(pair(fields[n]) for n in VECTORS)
+            and all(fields[n] is None or pair(fields[n]) for n in OPTIONAL_VECTORS)
+            and number(fields["stamp"]) and all(number(fields[n], 0.0) for n in FLOATS[1:])
+            and (fields["last_detection_time"] is None or number(fields["last_detection_time"]))
+            and fields["sender"] >= 0 and fields["seq"] >= 0 and fields["agent_id"] >= 1
+            and fields["agent_id"] == fields["sender"]
+            and fields["mode"] in ("idle", "surge", "cast", "search", "hold")
+            and type(fields["detected"]) is bool)
+
+
+@settings(max_examples=800, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.one_of(state_fields(), plain_fields()))
+def test_the_declaration_says_the_rules_written_out(fields):
+    """The Struct's types and constraints are the only copy of the rules in the codec:
+    held here to the rules as the module docstring states them."""
+    try:
+        payload = encode_state(**fields)
+    except MessageError:
+        payload = None
+    assert (payload is not None) == _accepted(fields), fields
+
+
+@pytest.mark.parametrize("field", ["sender", "seq", "agent_id"])
+def test_a_bool_is_not_an_integer(field):
+    with pytest.raises(MessageError, match=field):
+        encode_state(**{**FIELDS, field: True})
+
+
+def test_encode_states_keywords_are_the_models_fields_in_order_with_its_defaults():
+    """encode_state's signature is the one other list of AgentState's fields: held to the
+    declaration (a field added to AgentState and not to encode_state fails here)."""
+    import inspect
+
+    import msgspec
+
+    params = inspect.signature(encode_state).parameters
+    fields = msgspec.structs.fields(AgentState)
+    assert list(params) == [f.name for f in fields if f.name != "schema_version"]
+    assert list(FIELDS) == list(params)
+    for f in fields[1:]:
+        default = params[f.name].default
+        if f.default is msgspec.NODEFAULT and f.default_factory is msgspec.NODEFAULT:
+            assert default is inspect.Parameter.empty, f.name
+        else:
+            declared = f.default if f.default is not msgspec.NODEFAULT else f.default_factory()
+            assert (list(default) if isinstance(default, tuple) else default) == declared
+
+
+def test_every_float_of_every_message_is_declared_finite():
+    """Finiteness is a constraint msgspec checks (bounds at the largest float), so no
+    float field may be declared without it."""
+    import sys
+
+    import msgspec
+
+    from swarm.net.messages import MESSAGE_KINDS
+
+    def floats(t):
+        if isinstance(t, msgspec.inspect.FloatType):
+            yield t
+        for attr in ("type", "item_type", "types"):
+            inner = getattr(t, attr, None)
+            for u in (inner if isinstance(inner, tuple) else (inner,)):
+                if u is not None:
+                    yield from floats(u)
+
+    seen = 0
+    for kind in MESSAGE_KINDS.values():
+        for field in msgspec.inspect.type_info(kind).fields:
+            for t in floats(field.type):
+                seen += 1
+                low = t.ge if t.ge is not None else t.gt
+                assert low is not None and low >= -sys.float_info.max, (kind, field.name)
+                assert t.le is not None and t.le <= sys.float_info.max, (kind, field.name)
+    assert seen >= 30

@@ -124,7 +124,7 @@ def test_non_finite_number_is_rejected(token):
 
 
 def test_non_finite_cannot_be_built_either():
-    with pytest.raises(ValidationError, match="finite"):
+    with pytest.raises(MessageError, match="finite"):
         make_state(position=[math.nan, 0.0])
 
 
@@ -206,7 +206,7 @@ def test_agent_id_must_be_the_sender():
     err = reject(AgentState, data, 2)
     assert drop_reason(err) == "agent_id_mismatch"
     assert "agent_id: 4 does not match sender 2" in str(err)
-    with pytest.raises(ValidationError, match="agent_id: 2 does not match sender 4"):
+    with pytest.raises(MessageError, match="agent_id: 2 does not match sender 4"):
         make_state(agent_id=2, sender=4)
 
 
@@ -223,13 +223,13 @@ def test_sensor_reading_checks_key_and_sender():
 
 
 def test_agent_state_sender_cannot_be_zero():
-    with pytest.raises(ValidationError, match="agent_id"):
+    with pytest.raises(MessageError, match="agent_id"):
         make_state(agent_id=0)
 
 
 def test_filament_count_is_capped():
     too_many = [[0.0, 0.0]] * (MAX_FILAMENTS + 1)
-    with pytest.raises(ValidationError, match="filaments"):
+    with pytest.raises(MessageError, match="filaments"):
         PlumeTruth(sender=0, seq=0, stamp=0.0, source=[0, 0], filaments=too_many, wind=[1, 0])
     full = PlumeTruth(
         sender=0,

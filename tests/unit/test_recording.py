@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import msgspec
 import numpy as np
 import pytest
 from mcap.reader import make_reader
@@ -105,7 +106,7 @@ def test_wire_bytes_are_recorded_as_sent_and_rows_follow_the_file(tmp_path):
     rows = Recorder()
     rec = _recorder(tmp_path, clock, rows)
     msg = _state(1, 0.5, 3.0)
-    wire = msg.model_dump_json(exclude_defaults=True).encode()
+    wire = json.dumps(msgspec.to_builtins(msg), indent=1).encode()  # not what encode() gives
     rec.on_state(msg, wire)
     rec.freeze()
     rec.on_state(_state(2, 0.6, 4.0))  # heard after the freeze: neither file nor rows
