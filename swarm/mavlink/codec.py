@@ -16,6 +16,13 @@ checks the signature, so one forged packet with a far-future timestamp would
 make every later genuine packet of that stream look like a replay; the check
 here verifies the signature first. Outgoing timestamps follow the spec: never
 behind the wall clock (pymavlink only adds 1 per packet), always increasing.
+
+The hot frames (the setpoint an agent sends 20-50 times a second, the telemetry a
+fleet sends about 50 times a second per vehicle) skip pymavlink's message objects:
+``pack_fields`` / ``pack_velocity_setpoint`` pack a `FrameKind`'s precomputed struct
+into the very bytes ``send`` makes, and ``read_frames`` reads a datagram of such
+frames that passes every check above (CRC_EXTRA, signature, replay), leaving
+anything else (refusals included) to ``decode_datagram`` to judge and count.
 """
 
 from __future__ import annotations
@@ -25,7 +32,9 @@ import hmac
 import struct
 import time
 from collections import Counter
-from typing import Any
+from collections.abc import Mapping
+from operator import itemgetter
+from typing import Any, NamedTuple
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -91,7 +100,7 @@ class _Codec(mavlink.MAVLink):
     def _check_signature(self, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:  # noqa: N803
         signing = self.signing
         reasons = _rejections(signing)
-        expected = hashlib.sha256(signing.secret_key + bytes(msgbuf[:-6])).digest()[:6]
+        expected = _signature(signing, bytes(msgbuf[:-6]))
         if not hmac.compare_digest(expected, bytes(msgbuf[-6:])):
             reasons["bad_signature"] += 1
             return False
@@ -153,17 +162,46 @@ def restore_signing_state(mav: Any, state: SigningState) -> None:
 
 
 _V2_HEADER = struct.Struct("<BBBBBBBHB")
-_SETPOINT_PAYLOAD = struct.Struct(
-    mavlink.MAVLink_set_position_target_local_ned_message.native_format.decode())
-_SETPOINT_ID = mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED
-_SETPOINT_CRC_EXTRA = mavlink.MAVLink_set_position_target_local_ned_message.crc_extra
+# A frame's header after its magic byte (the CRC starts there): payload length,
+# incompat and compat flags, sequence, system, component, message id (24 bits).
+_HEADER_AFTER_MAGIC = struct.Struct("<BBBBBBHB")
+_CRC = struct.Struct("<H")
 _SIGNING_TAIL = struct.Struct("<BQ")
-
+_MAGIC_V2 = bytes([mavlink.PROTOCOL_MARKER_V2])
+_SIGNED = mavlink.MAVLINK_IFLAG_SIGNED
+_SIGNATURE_LEN = mavlink.MAVLINK_SIGNATURE_BLOCK_LEN  # link id, 48-bit timestamp, 6 bytes
 
 _CRC_EXTRA_BYTES = [bytes([b]) for b in range(256)]
 # The kinds whose fields are all scalars: packed and read here by their own struct.
 _PLAIN_KINDS = frozenset(kind for kind in mavlink.mavlink_map.values()
                          if not any(kind.array_lengths))
+
+if mavlink.mcrf4xx is not None:  # pymavlink's own CRC-16/MCRF4XX, compiled (fastcrc)
+    _mcrf4xx = mavlink.mcrf4xx
+
+    def _crc16(data: bytes) -> int:
+        return _mcrf4xx(data, 0xFFFF)
+else:  # pragma: no cover (fastcrc is a dependency)
+    def _crc16(data: bytes) -> int:
+        return mavlink.x25crc(data).crc
+
+
+def _keyed_sha256(signing: Any) -> Any:
+    """sha256 already fed signing's secret key, kept on signing (copied per frame: the
+    key's block is hashed once, not once per frame)."""
+    keyed = getattr(signing, "keyed_sha256", None)
+    if keyed is None or keyed[0] is not signing.secret_key:
+        keyed = signing.keyed_sha256 = (signing.secret_key,
+                                        hashlib.sha256(signing.secret_key))
+    return keyed[1].copy()
+
+
+def _signature(signing: Any, signed_part: bytes) -> bytes:
+    """The 6-byte MAVLink 2 signature of signed_part (header to timestamp): the first 48
+    bits of sha256(secret key + signed_part)."""
+    digest = _keyed_sha256(signing)
+    digest.update(signed_part)
+    return digest.digest()[:6]
 
 
 def pack_payload(mav: Any, msg_id: int, crc_extra: int, payload: bytes) -> bytes:
@@ -176,23 +214,84 @@ def pack_payload(mav: Any, msg_id: int, crc_extra: int, payload: bytes) -> bytes
     """
     payload = payload.rstrip(b"\0") or payload[:1]
     signing = mav.signing
-    signed = bool(signing.sign_outgoing)
-    frame = bytearray(_V2_HEADER.pack(
-        mavlink.PROTOCOL_MARKER_V2, len(payload), mavlink.MAVLINK_IFLAG_SIGNED if signed else 0,
-        0, mav.seq, mav.srcSystem, mav.srcComponent, msg_id & 0xFFFF, msg_id >> 16))
-    frame += payload
-    crc = mavlink.x25crc(bytes(frame[1:]))  # pymavlink's own (fastcrc when installed)
-    crc.accumulate(_CRC_EXTRA_BYTES[crc_extra])
-    frame += struct.pack("<H", crc.crc)
-    if signed:
-        signing.timestamp = max(signing.timestamp, signing_timestamp_now())
-        frame += _SIGNING_TAIL.pack(signing.link_id, signing.timestamp)[:7]
-        frame += hashlib.sha256(signing.secret_key + frame).digest()[:6]
-        signing.timestamp += 1
-    mav.seq = (mav.seq + 1) % 256
+    seq = mav.seq
+    if signing.sign_outgoing:
+        body = _HEADER_AFTER_MAGIC.pack(len(payload), _SIGNED, 0, seq, mav.srcSystem,
+                                        mav.srcComponent, msg_id & 0xFFFF, msg_id >> 16)
+        body += payload
+        frame = _MAGIC_V2 + body + _CRC.pack(_crc16(body + _CRC_EXTRA_BYTES[crc_extra]))
+        timestamp = signing.timestamp
+        now = signing_timestamp_now()
+        if now > timestamp:
+            timestamp = now
+        frame += _SIGNING_TAIL.pack(signing.link_id, timestamp)[:7]
+        frame += _signature(signing, frame)
+        signing.timestamp = timestamp + 1
+    else:
+        body = _HEADER_AFTER_MAGIC.pack(len(payload), 0, 0, seq, mav.srcSystem,
+                                        mav.srcComponent, msg_id & 0xFFFF, msg_id >> 16)
+        body += payload
+        frame = _MAGIC_V2 + body + _CRC.pack(_crc16(body + _CRC_EXTRA_BYTES[crc_extra]))
+    mav.seq = (seq + 1) % 256
     mav.total_packets_sent += 1
     mav.total_bytes_sent += len(frame)
-    return bytes(frame)
+    return frame
+
+
+class FrameKind:
+    """One message kind framed by its own precomputed struct, without pymavlink's message
+    object: its id, CRC_EXTRA and payload struct (wire order), and the maps between the
+    declaration order (pymavlink's constructor, ``fieldnames``) and the wire order.
+
+    Only kinds whose fields are all numbers (no arrays, no strings): a hot message
+    (a setpoint, a position, a heartbeat) is packed and read here; the others stay on
+    pymavlink's generic path.
+    """
+
+    __slots__ = ("cls", "crc_extra", "extra", "fields", "from_wire", "msg_id", "name",
+                 "payload", "to_wire")
+
+    def __init__(self, cls: Any) -> None:
+        if any(cls.array_lengths) or "char" in cls.fieldtypes:
+            raise ValueError(f"FrameKind: {cls.msgname} has array or string fields; it stays "
+                             "on pymavlink's generic path")
+        self.cls = cls
+        self.name: str = cls.msgname
+        self.msg_id: int = cls.id
+        self.crc_extra: int = cls.crc_extra
+        self.extra = _CRC_EXTRA_BYTES[cls.crc_extra]
+        self.payload: struct.Struct = cls.unpacker
+        self.fields: tuple[str, ...] = tuple(cls.fieldnames)
+        # itemgetter of one index returns the item, not a 1-tuple: every kind here has more.
+        self.to_wire = itemgetter(*[cls.fieldnames.index(n) for n in cls.ordered_fieldnames])
+        self.from_wire = itemgetter(*cls.orders)
+
+    def values(self, msg: Any) -> tuple:
+        """A pymavlink message's fields in declaration order."""
+        return tuple(getattr(msg, name) for name in self.fields)
+
+    def __repr__(self) -> str:
+        return f"FrameKind({self.name})"
+
+
+def pack_fields(mav: Any, kind: FrameKind, fields: tuple) -> bytes:
+    """One frame of kind with fields (declaration order, as pymavlink's constructor takes
+    them) from codec mav: the bytes and codec state ``mav.send(kind.cls(*fields))`` gives
+    (see `pack_payload`), struct.error for a value its type cannot hold, as pymavlink's."""
+    return pack_payload(mav, kind.msg_id, kind.crc_extra,
+                        kind.payload.pack(*kind.to_wire(fields)))
+
+
+SET_POSITION_TARGET_LOCAL_NED = FrameKind(mavlink.MAVLink_set_position_target_local_ned_message)
+LOCAL_POSITION_NED = FrameKind(mavlink.MAVLink_local_position_ned_message)
+HEARTBEAT = FrameKind(mavlink.MAVLink_heartbeat_message)
+ATTITUDE = FrameKind(mavlink.MAVLink_attitude_message)
+SYS_STATUS = FrameKind(mavlink.MAVLink_sys_status_message)
+EXTENDED_SYS_STATE = FrameKind(mavlink.MAVLink_extended_sys_state_message)
+GLOBAL_POSITION_INT = FrameKind(mavlink.MAVLink_global_position_int_message)
+_SETPOINT_PAYLOAD = SET_POSITION_TARGET_LOCAL_NED.payload
+_SETPOINT_ID = SET_POSITION_TARGET_LOCAL_NED.msg_id
+_SETPOINT_CRC_EXTRA = SET_POSITION_TARGET_LOCAL_NED.crc_extra
 
 
 def pack_velocity_setpoint(mav: Any, time_boot_ms: int, target_system: int,
@@ -207,6 +306,102 @@ def pack_velocity_setpoint(mav: Any, time_boot_ms: int, target_system: int,
     return pack_payload(mav, _SETPOINT_ID, _SETPOINT_CRC_EXTRA, _SETPOINT_PAYLOAD.pack(
         time_boot_ms, 0.0, 0.0, z, vx, vy, 0.0, 0.0, 0.0, 0.0, yaw, 0.0, type_mask,
         target_system, target_component, coordinate_frame))
+
+
+class Frame(NamedTuple):
+    """One accepted frame read by `read_frames`: its kind, sender and fields in
+    declaration order (pymavlink's ``fieldnames``)."""
+
+    kind: FrameKind
+    src_system: int
+    src_component: int
+    fields: tuple
+
+
+def read_frames(mav: Any, data: bytes, kinds: Mapping[int, FrameKind],
+                wanted: frozenset[int] | None = None) -> tuple[list[Frame], int] | None:
+    """Datagram data read by precomputed structs when codec mav accepts every frame of it
+    outright: ([Frame], frames passed over as not in wanted), as `decode_datagram` would
+    answer it; None for anything else, with nothing changed, for `decode_datagram` to
+    judge and count.
+
+    Accepted outright: whole MAVLink 2 frames by their headers (no other incompat flag),
+    each either of an id not in wanted (passed over unread, as decode_datagram does) or
+    of a kind in kinds with a good CRC (CRC_EXTRA included); with a key, signed (the
+    codec's key, sha256 of key + frame), from a stream the codec has accepted a frame of
+    before and newer than its last (also within the datagram). Without a key, unsigned.
+    The signing state then moves on as pymavlink's decode with this module's
+    check_signature moves it (the stream's timestamp, the codec's, sig_count and
+    goodsig_count). The rest (an unsigned frame to a signing codec, a bad signature, a
+    replay, a new stream, a bad CRC, an unknown or rarely used kind, a cut frame) is
+    decode_datagram's: it refuses it, or accepts it, by pymavlink's rules.
+
+    A vehicle reads one setpoint per datagram, an agent one or a few telemetry frames:
+    pymavlink's generic decode (its message object, per-field checks, bytearray copies)
+    was most of their receive cost.
+    """
+    size = len(data)
+    if size < 12:
+        return None
+    signing = mav.signing
+    keyed = signing.secret_key is not None
+    frames: list[Frame] = []
+    unused = 0
+    pending: dict[tuple[int, int, int], int] = {}  # stream -> timestamp accepted here
+    start = 0
+    while start < size:
+        if size - start < 12 or data[start] != mavlink.PROTOCOL_MARKER_V2:
+            return None
+        mlen = data[start + 1]
+        flags = data[start + 2]
+        if flags == _SIGNED:
+            end = start + 12 + mlen + _SIGNATURE_LEN
+        elif flags == 0:
+            end = start + 12 + mlen
+        else:
+            return None
+        if end > size:
+            return None
+        msg_id = data[start + 7] | data[start + 8] << 8 | data[start + 9] << 16
+        if wanted is not None and msg_id not in wanted:
+            unused += 1
+            start = end
+            continue
+        kind = kinds.get(msg_id)
+        if kind is None or (flags == _SIGNED) != keyed:
+            return None
+        crc_at = start + 10 + mlen
+        if _crc16(data[start + 1:crc_at] + kind.extra) != (data[crc_at]
+                                                            | data[crc_at + 1] << 8):
+            return None
+        if keyed:
+            if not hmac.compare_digest(_signature(signing, data[start:end - 6]),
+                                       data[end - 6:end]):
+                return None
+            stream = (data[end - 13], data[start + 5], data[start + 6])
+            last = pending.get(stream)
+            if last is None:
+                last = signing.stream_timestamps.get(stream)
+            timestamp = int.from_bytes(data[end - 12:end - 6], "little")
+            if last is None or timestamp <= last:
+                return None
+            pending[stream] = timestamp
+        payload_struct = kind.payload
+        payload = data[start + 10:crc_at]
+        if mlen != payload_struct.size:  # MAVLink 2 cut the trailing zeros; longer: extensions
+            payload = (payload + bytes(payload_struct.size))[:payload_struct.size]
+        frames.append(Frame(kind, data[start + 5], data[start + 6],
+                            kind.from_wire(payload_struct.unpack(payload))))
+        start = end
+    if pending:
+        streams = signing.stream_timestamps
+        for stream, timestamp in pending.items():
+            streams[stream] = timestamp
+            if timestamp > signing.timestamp:
+                signing.timestamp = timestamp
+        signing.sig_count += len(frames)
+        signing.goodsig_count += len(frames)
+    return frames, unused
 
 
 def pack_message(mav: Any, msg: Any) -> bytes | None:
@@ -307,10 +502,8 @@ def _decode_plain(parser: Any, data: bytes) -> Any:
     if kind not in _PLAIN_KINDS or len(data) != end + 2 + (
             mavlink.MAVLINK_SIGNATURE_BLOCK_LEN if signed else 0):
         return None
-    crc = mavlink.x25crc(data[1:end])
-    crc.accumulate(_CRC_EXTRA_BYTES[kind.crc_extra])
     received_crc = data[end] | data[end + 1] << 8
-    if crc.crc != received_crc:
+    if _crc16(data[1:end] + _CRC_EXTRA_BYTES[kind.crc_extra]) != received_crc:
         return None
     parser._frame_is_v1 = False
     parser._signature_failed = False
@@ -422,13 +615,24 @@ def decode_datagram(mav: Any, data: bytes,
 
 
 __all__ = [
+    "ATTITUDE",
+    "EXTENDED_SYS_STATE",
+    "GLOBAL_POSITION_INT",
+    "HEARTBEAT",
+    "LOCAL_POSITION_NED",
+    "SET_POSITION_TARGET_LOCAL_NED",
     "SIGNATURE_REASONS",
+    "SYS_STATUS",
+    "Frame",
+    "FrameKind",
     "PacketBuffer",
     "decode_datagram",
     "new_codec",
+    "pack_fields",
     "pack_message",
     "pack_payload",
     "pack_velocity_setpoint",
+    "read_frames",
     "restore_signing_state",
     "signing_state",
     "signing_timestamp_now",

@@ -48,7 +48,16 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from swarm.core.errors import ConfigError, LinkError
 from swarm.core.geodesy import Geodetic
-from swarm.mavlink.codec import decode_datagram, new_codec, pack_velocity_setpoint
+from swarm.mavlink.codec import (
+    EXTENDED_SYS_STATE,
+    HEARTBEAT,
+    LOCAL_POSITION_NED,
+    SYS_STATUS,
+    decode_datagram,
+    new_codec,
+    pack_velocity_setpoint,
+    read_frames,
+)
 from swarm.mavlink.px4 import (
     DEFAULT_PORT_BASE,
     PX4_AUTO_LAND,
@@ -72,11 +81,22 @@ _USED_MESSAGES = frozenset({
     mavlink.MAVLINK_MSG_ID_COMMAND_ACK, mavlink.MAVLINK_MSG_ID_STATUSTEXT,
     mavlink.MAVLINK_MSG_ID_SYS_STATUS, mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
     mavlink.MAVLINK_MSG_ID_HOME_POSITION})
+#: Of those, the kinds read by their precomputed structs when they pass every check
+#: (`codec.read_frames`): the position 30-50 times a second, the status once; the acks,
+#: texts and home position (rare, or with arrays) go through pymavlink's decode.
+_FAST_KINDS = {kind.msg_id: kind for kind in (
+    LOCAL_POSITION_NED, HEARTBEAT, SYS_STATUS, EXTENDED_SYS_STATE)}
+_AUTOPILOT = mavlink.MAV_COMP_ID_AUTOPILOT1
 #: MAV_LANDED_STATE names, for messages.
 LANDED_STATE_NAMES = {
     mavlink.MAV_LANDED_STATE_UNDEFINED: "undefined", mavlink.MAV_LANDED_STATE_ON_GROUND:
     "on the ground", mavlink.MAV_LANDED_STATE_IN_AIR: "in the air",
     mavlink.MAV_LANDED_STATE_TAKEOFF: "taking off", mavlink.MAV_LANDED_STATE_LANDING: "landing"}
+
+
+def _finite(value: object) -> bool:
+    return isinstance(value, (int, float)) and math.isfinite(value)  # noqa: UP038 (faster)
+
 
 # --------------------------------------------------------------------------- snapshots
 
@@ -298,47 +318,76 @@ class _LinkBase(ABC):
     def _ingest(self, data: bytes) -> bool:
         """Decode a datagram from the vehicle and update the state; True if it held a
         valid message from the vehicle's autopilot."""
+        fast = read_frames(self._rx, data, _FAST_KINDS, _USED_MESSAGES)
+        if fast is not None:  # hot frames that pass every check: no message objects
+            frames, unused = fast
+            from_vehicle = False
+            with self._cond:
+                if unused:
+                    self.counters["not_used"] += unused
+                now = self._clock()
+                for frame in frames:
+                    if frame.src_system != self.agent_id or frame.src_component != _AUTOPILOT:
+                        self.counters["not_from_vehicle"] += 1
+                        continue
+                    from_vehicle = True
+                    self._on_fields(frame.kind.msg_id, frame.src_system, frame.src_component,
+                                    frame.fields, now)
+                if from_vehicle:
+                    self._last_heard = now
+                self._cond.notify_all()
+            return from_vehicle
         msgs, dropped = decode_datagram(self._rx, data, _USED_MESSAGES)
         from_vehicle = False
         with self._cond:
             if dropped:
                 self.counters.update(dropped)
+            now = self._clock()
             for msg in msgs:
                 if (
                     msg.get_srcSystem() != self.agent_id
-                    or msg.get_srcComponent() != mavlink.MAV_COMP_ID_AUTOPILOT1
+                    or msg.get_srcComponent() != _AUTOPILOT
                 ):
                     self.counters["not_from_vehicle"] += 1
                     continue
                 from_vehicle = True
-                self._on_message(msg)
+                self._on_message(msg, now)
             if from_vehicle:
-                self._last_heard = self._clock()
+                self._last_heard = now
             self._cond.notify_all()
         return from_vehicle
 
-    def _on_message(self, msg: Any) -> None:
-        kind = msg.get_type()
-        now = self._clock()
-        if kind == "HEARTBEAT":
-            self._heartbeat = Heartbeat(
-                msg.get_srcSystem(),
-                msg.get_srcComponent(),
-                msg.type,
-                msg.autopilot,
-                msg.base_mode,
-                msg.custom_mode,
-                msg.system_status,
-                now,
-            )
-            self._heartbeats += 1
-        elif kind == "LOCAL_POSITION_NED":
-            values = (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz)
-            if all(math.isfinite(v) for v in values):
-                self._local = LocalPosition(*values, msg.time_boot_ms, now)
+    def _on_fields(self, msg_id: int, system: int, component: int, fields: tuple,
+                   now: float) -> None:
+        """One message of a `_FAST_KINDS` kind by its fields (declaration order), received
+        at the link's clock `now`; called with the state lock held."""
+        if msg_id == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            time_boot_ms, x, y, z, vx, vy, vz = fields
+            if (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)
+                    and math.isfinite(vx) and math.isfinite(vy) and math.isfinite(vz)):
+                self._local = LocalPosition(x, y, z, vx, vy, vz, time_boot_ms, now)
             else:
                 self.counters["position_nonfinite"] += 1
-        elif kind == "COMMAND_ACK":
+        elif msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
+            mav_type, autopilot, base_mode, custom_mode, system_status, _ = fields
+            self._heartbeat = Heartbeat(system, component, mav_type, autopilot, base_mode,
+                                        custom_mode, system_status, now)
+            self._heartbeats += 1
+        elif msg_id == mavlink.MAVLINK_MSG_ID_SYS_STATUS:
+            self._ready = bool(fields[2] & mavlink.MAV_SYS_STATUS_PREARM_CHECK)  # health
+        elif msg_id == mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
+            self._landed_state = int(fields[1])  # landed_state
+
+    def _on_message(self, msg: Any, now: float) -> None:
+        """One decoded message received at the link's clock `now` (state lock held)."""
+        msg_id = msg.get_msgId()
+        kind = _FAST_KINDS.get(msg_id)
+        if kind is not None:
+            self._on_fields(msg_id, msg.get_srcSystem(), msg.get_srcComponent(),
+                            kind.values(msg), now)
+            return
+        name = msg.get_type()
+        if name == "COMMAND_ACK":
             # The vehicle copies every ack to every peer; take only those for us.
             target_system = getattr(msg, "target_system", 0)
             target_component = getattr(msg, "target_component", 0)
@@ -349,19 +398,14 @@ class _LinkBase(ABC):
                 return
             self._acks[msg.command] = CommandAck(msg.command, msg.result, now, self._heartbeats)
             self._ack_counts[msg.command] += 1
-        elif kind == "SYS_STATUS":
-            self._ready = bool(msg.onboard_control_sensors_health
-                               & mavlink.MAV_SYS_STATUS_PREARM_CHECK)
-        elif kind == "EXTENDED_SYS_STATE":
-            self._landed_state = int(msg.landed_state)
-        elif kind == "HOME_POSITION":
+        elif name == "HOME_POSITION":
             values = (msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3,
                       msg.x, msg.y, msg.z)
             if all(math.isfinite(v) for v in values):
                 self._home = HomePosition(*values, now)
             else:
                 self.counters["home_nonfinite"] += 1
-        elif kind == "STATUSTEXT":
+        elif name == "STATUSTEXT":
             text = msg.text
             if isinstance(text, bytes):
                 text = text.decode("ascii", "replace")
@@ -383,8 +427,8 @@ class _LinkBase(ABC):
         """One velocity setpoint, m/s north and east (yaw rad, optional). down: a local z
         to hold, m NED (the altitude flown while the velocity is), as PX4 flies each axis
         by what it is given; None: vertical velocity 0, no altitude held."""
-        values = (vn, ve) + (() if yaw is None else (yaw,)) + (() if down is None else (down,))
-        if not all(isinstance(v, int | float) and math.isfinite(v) for v in values):
+        if not (_finite(vn) and _finite(ve) and (yaw is None or _finite(yaw))
+                and (down is None or _finite(down))):
             raise ValueError(f"send_velocity: vn={vn!r} ve={ve!r} yaw={yaw!r} down={down!r} "
                              "must be finite")
         if down is None:

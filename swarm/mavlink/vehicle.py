@@ -70,6 +70,7 @@ in the air.
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 import re
@@ -86,9 +87,18 @@ from swarm.core import geodesy
 from swarm.core.config import DEFAULT_WORLD_ORIGIN, DynamicsConfig, FrozenConfig
 from swarm.core.schedule import tick_phase
 from swarm.mavlink.codec import (
+    ATTITUDE,
+    EXTENDED_SYS_STATE,
+    GLOBAL_POSITION_INT,
+    HEARTBEAT,
+    LOCAL_POSITION_NED,
+    SET_POSITION_TARGET_LOCAL_NED,
+    SYS_STATUS,
     decode_datagram,
     new_codec,
+    pack_fields,
     pack_message,
+    read_frames,
     restore_signing_state,
     signing_state,
 )
@@ -155,6 +165,14 @@ CAPABILITIES = (
 # flight_sw_version: major.minor.patch.type, one byte each (type DEV = 0).
 FLIGHT_SW_VERSION = (1 << 24) | (14 << 16) | (0 << 8) | mavlink.FIRMWARE_VERSION_TYPE_DEV
 
+#: The telemetry kinds packed by their precomputed structs (`VehicleModel.telemetry_fields`);
+#: HOME_POSITION (an array) and the rare replies go through pymavlink's message objects.
+TELEMETRY_KINDS = {kind.msg_id: kind for kind in (
+    LOCAL_POSITION_NED, ATTITUDE, HEARTBEAT, SYS_STATUS, EXTENDED_SYS_STATE, GLOBAL_POSITION_INT)}
+#: What a vehicle reads by its precomputed struct when it passes every check
+#: (`codec.read_frames`): the setpoint, 20-50 a second; the rest is decode_datagram's.
+_FAST_INBOUND = {SET_POSITION_TARGET_LOCAL_NED.msg_id: SET_POSITION_TARGET_LOCAL_NED}
+
 # Telemetry streams whose rate SET_MESSAGE_INTERVAL may change.
 STREAM_IDS = {
     "local_position_hz": mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
@@ -201,6 +219,10 @@ def setpoint_axes(type_mask: int) -> tuple[bool, bool, bool, bool] | None:
     return pos_xy, vel_xy, pos_z, vel_z
 
 
+#: setpoint_axes of a type_mask, remembered (at most 65536 masks; a stream sends one).
+_axes_of = functools.cache(setpoint_axes)
+
+
 def base_mode_flags(mode: Px4Mode, armed: bool) -> int:
     """HEARTBEAT.base_mode as PX4 reports it: CUSTOM_MODE and STABILIZE always, MANUAL_INPUT
     in the RC modes, AUTO and GUIDED in the AUTO modes (not in OFFBOARD), SAFETY_ARMED
@@ -216,7 +238,10 @@ def base_mode_flags(mode: Px4Mode, armed: bool) -> int:
 
 
 def _finite(*values: float) -> bool:
-    return all(isinstance(v, int | float) and math.isfinite(v) for v in values)
+    for v in values:  # a loop, not all(<generator>): a setpoint checks this 20-50 times a s
+        if not isinstance(v, (int, float)) or not math.isfinite(v):  # noqa: UP038 (faster)
+            return False
+    return True
 
 
 def _as_int(value: float) -> int | None:
@@ -576,6 +601,15 @@ class VehicleModel:
         # fleet can pass over its vehicles between their messages; never later than the
         # truth (a due time moved earlier sets it back to -inf).
         self._next_emit = -math.inf
+        self._start = (float(config.start[0]), float(config.start[1]))
+        self._fields_of = {
+            LOCAL_POSITION_NED.msg_id: self._local_position_fields,
+            ATTITUDE.msg_id: self._attitude_fields,
+            HEARTBEAT.msg_id: self._heartbeat_fields,
+            SYS_STATUS.msg_id: self._sys_status_fields,
+            EXTENDED_SYS_STATE.msg_id: self._extended_sys_state_fields,
+            GLOBAL_POSITION_INT.msg_id: self._global_position_fields,
+        }
         self._apply_flight()
 
     def _spread(self, period_s: float) -> float:
@@ -646,10 +680,17 @@ class VehicleModel:
 
     def tick(self, now: float) -> list[Any]:
         """Advance to `now`; return due heartbeats, telemetry and state-change messages."""
+        events, due = self.tick_due(now)
+        return events + [self.telemetry(msg_id) for msg_id in due]
+
+    def tick_due(self, now: float) -> tuple[list[Any], list[int]]:
+        """`tick`, its messages in two parts: the state-change messages, then the ids of
+        the heartbeat and streams due (in `tick`'s order), for the caller to read now
+        (`telemetry` / `telemetry_fields`) and frame as it likes."""
         self._advance(now)
         self._update_flight()
-        self._emit_due(now)
-        return self._drain()
+        due = self._due_streams(now)
+        return self._drain(), due
 
     def handle(self, msg: Any, now: float, source: tuple[int, int] = (255, 0)) -> list[Any]:
         """Process one decoded message from (system, component) `source` at sim time `now`."""
@@ -815,6 +856,17 @@ class VehicleModel:
         physics.max_xy_velocity[row] = p["MPC_XY_VEL_MAX"]
         physics.loss_timeout[row] = p["COM_OF_LOSS_T"]
 
+    def _apply_offboard_setpoint(self) -> None:
+        """What a new OFFBOARD setpoint changes of what `_apply_flight` writes in OFFBOARD
+        (the rest of the row follows the mode and the parameters): the velocity, the
+        horizontal position target, the altitude target and the vertical velocity."""
+        vn, ve, pn, pe, z_target, vz_sp = self._offboard_sp
+        physics, row = self._physics, self._row
+        setpoint, pos_target = physics.setpoint, physics.pos_target
+        setpoint[row, 0], setpoint[row, 1] = vn, ve
+        pos_target[row, 0], pos_target[row, 1] = pn, pe
+        physics.z_target[row], physics.vz_setpoint[row] = z_target, vz_sp
+
     # -- state changes ------------------------------------------------------------
 
     def _switch(self, mode: Px4Mode, *, keep_hold_z: bool = False) -> None:
@@ -898,9 +950,11 @@ class VehicleModel:
 
     # -- telemetry ----------------------------------------------------------------
 
-    def _emit_due(self, now: float) -> None:
+    def _due_streams(self, now: float) -> list[int]:
+        """The ids of the heartbeat and streams due at `now`, their next due times moved on."""
+        due_ids = []
         if now >= self._next_heartbeat:
-            self._outbox.append(self.heartbeat())
+            due_ids.append(mavlink.MAVLINK_MSG_ID_HEARTBEAT)
             due = self._next_heartbeat + HEARTBEAT_PERIOD_S
             self._next_heartbeat = due if due > now else now + HEARTBEAT_PERIOD_S
         next_emit = self._next_heartbeat
@@ -909,25 +963,25 @@ class VehicleModel:
                 continue
             due = self._next_due.get(msg_id, self.t0)
             if now >= due:
-                self._outbox.append(self.telemetry(msg_id))
+                due_ids.append(msg_id)
                 due += interval
                 due = self._next_due[msg_id] = due if due > now else now + interval
-            next_emit = min(next_emit, due)
+            if due < next_emit:
+                next_emit = due
         self._next_emit = next_emit
+        return due_ids
 
     def heartbeat(self) -> Any:
-        if self.armed:
+        return mavlink.MAVLink_heartbeat_message(*self._heartbeat_fields())
+
+    def _heartbeat_fields(self) -> tuple:
+        armed, mode = self.armed, self._mode
+        if armed:
             status = mavlink.MAV_STATE_CRITICAL if self._failsafe else mavlink.MAV_STATE_ACTIVE
         else:  # PX4: UNINIT until its pre-arm checks pass
             status = mavlink.MAV_STATE_STANDBY if self.prearm_ok() else mavlink.MAV_STATE_UNINIT
-        return mavlink.MAVLink_heartbeat_message(
-            mavlink.MAV_TYPE_QUADROTOR,
-            mavlink.MAV_AUTOPILOT_PX4,
-            base_mode_flags(self.mode, self.armed),
-            self.mode.custom_mode,
-            status,
-            3,
-        )
+        return (mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4,
+                base_mode_flags(mode, armed), mode.custom_mode, status, 3)
 
     def _kinematics(self) -> tuple[float, float, float, float]:
         """(north, east, vn, ve): world position m and ground velocity m/s, as float32 can
@@ -937,56 +991,72 @@ class VehicleModel:
         vn, ve = physics.ground_v[row].tolist()
         return _f32(north), _f32(east), _f32(vn), _f32(ve)
 
+    def telemetry_fields(self, msg_id: int) -> tuple | None:
+        """The current fields (declaration order, as pymavlink's constructor takes them)
+        of a streamed kind of `TELEMETRY_KINDS` (its FrameKind packs them), else None.
+
+        A fleet reads about 50 of these a second per vehicle: each reads only what it
+        carries, with no message object built."""
+        fields_of = self._fields_of.get(msg_id)
+        return None if fields_of is None else fields_of()
+
+    def _local_position_fields(self) -> tuple:
+        physics, row = self._physics, self._row
+        north, east = physics.x[row].tolist()
+        vn, ve = physics.ground_v[row].tolist()
+        z, vz = physics.z[row].item(), physics.vz[row].item()
+        n0, e0 = self._start
+        if (abs(north) + abs(east) + abs(n0) + abs(e0) + abs(vn) + abs(ve) + abs(z)
+                + abs(vz) < _FLOAT32_MAX):
+            # All finite, and each value and difference inside float32's range: what
+            # _f32 would leave them (one test instead of nine calls).
+            return (self.time_boot_ms(), north - n0, east - e0, z, vn, ve, vz)
+        north, east, vn, ve = _f32(north), _f32(east), _f32(vn), _f32(ve)
+        return (self.time_boot_ms(), _f32(north - n0), _f32(east - e0), _f32(z), vn, ve,
+                _f32(vz))
+
+    def _attitude_fields(self) -> tuple:
+        return (self.time_boot_ms(), 0.0, 0.0, _f32(self.yaw), 0.0, 0.0, _f32(self.yaw_rate))
+
+    def _sys_status_fields(self) -> tuple:
+        sensors = (
+            mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
+            | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+            | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG
+            | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+            | mavlink.MAV_SYS_STATUS_SENSOR_GPS
+        )
+        # PX4 sets the pre-arm bit in health only, and only while it could arm.
+        health = sensors | (mavlink.MAV_SYS_STATUS_PREARM_CHECK if self.prearm_ok() else 0)
+        errors = _clamp_int(self.counters["malformed"], 0, 65535)
+        # voltage UINT16_MAX, current -1, remaining -1: no battery is simulated; the
+        # three extension fields (extended sensor bitmaps) 0, as pymavlink's default.
+        return (sensors, sensors, health, 0, 65535, -1, -1, 0, errors, 0, 0, 0, 0, 0, 0, 0)
+
+    def _extended_sys_state_fields(self) -> tuple:
+        return (mavlink.MAV_VTOL_STATE_MC, self.landed_state)
+
+    def _global_position_fields(self) -> tuple:
+        north, east, vn, ve = self._kinematics()
+        z, vz = self.z, self.vz
+        lat, lon, alt = self.geodetic(north, east, -z)
+        return (
+            self.time_boot_ms(),
+            _clamp_int(lat * 1e7, -900_000_000, 900_000_000),
+            _clamp_int(lon * 1e7, -1_800_000_000, 1_800_000_000),
+            _clamp_int(alt * 1000.0, -(2**31), 2**31 - 1),
+            _clamp_int(-z * 1000.0, -(2**31), 2**31 - 1),
+            _clamp_int(vn * 100.0, -32768, 32767),
+            _clamp_int(ve * 100.0, -32768, 32767),
+            _clamp_int(vz * 100.0, -32768, 32767),
+            _clamp_int(math.degrees(self.yaw) % 360.0 * 100.0, 0, 35999),
+        )
+
     def telemetry(self, msg_id: int) -> Any:
         """The current value of a producible message, or None."""
-        # The streamed kinds first, each reading only what it carries: a fleet builds
-        # about 50 of these a second per vehicle.
-        if msg_id == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
-            north, east, vn, ve = self._kinematics()
-            n0, e0 = self.config.start
-            return mavlink.MAVLink_local_position_ned_message(
-                self.time_boot_ms(), _f32(north - n0), _f32(east - e0), _f32(self.z), vn, ve,
-                _f32(self.vz))
-        if msg_id == mavlink.MAVLINK_MSG_ID_ATTITUDE:
-            return mavlink.MAVLink_attitude_message(
-                self.time_boot_ms(), 0.0, 0.0, _f32(self.yaw), 0.0, 0.0, _f32(self.yaw_rate)
-            )
-        if msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
-            return self.heartbeat()
-        if msg_id == mavlink.MAVLINK_MSG_ID_SYS_STATUS:
-            sensors = (
-                mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
-                | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
-                | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG
-                | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
-                | mavlink.MAV_SYS_STATUS_SENSOR_GPS
-            )
-            # PX4 sets the pre-arm bit in health only, and only while it could arm.
-            health = sensors | (mavlink.MAV_SYS_STATUS_PREARM_CHECK if self.prearm_ok() else 0)
-            errors = _clamp_int(self.counters["malformed"], 0, 65535)
-            # voltage UINT16_MAX, current -1, remaining -1: no battery is simulated.
-            return mavlink.MAVLink_sys_status_message(
-                sensors, sensors, health, 0, 65535, -1, -1, 0, errors, 0, 0, 0, 0
-            )
-        if msg_id == mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
-            return mavlink.MAVLink_extended_sys_state_message(
-                mavlink.MAV_VTOL_STATE_MC, self.landed_state)
-        if msg_id == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
-            north, east, vn, ve = self._kinematics()
-            ms = self.time_boot_ms()
-            lat, lon, alt = self.geodetic(north, east, -self.z)
-            hdg = _clamp_int(math.degrees(self.yaw) % 360.0 * 100.0, 0, 35999)
-            return mavlink.MAVLink_global_position_int_message(
-                ms,
-                _clamp_int(lat * 1e7, -900_000_000, 900_000_000),
-                _clamp_int(lon * 1e7, -1_800_000_000, 1_800_000_000),
-                _clamp_int(alt * 1000.0, -(2**31), 2**31 - 1),
-                _clamp_int(-self.z * 1000.0, -(2**31), 2**31 - 1),
-                _clamp_int(vn * 100.0, -32768, 32767),
-                _clamp_int(ve * 100.0, -32768, 32767),
-                _clamp_int(self.vz * 100.0, -32768, 32767),
-                hdg,
-            )
+        fields_of = self._fields_of.get(msg_id)
+        if fields_of is not None:
+            return TELEMETRY_KINDS[msg_id].cls(*fields_of())
         if msg_id == mavlink.MAVLINK_MSG_ID_HOME_POSITION:
             n0, e0 = self.config.start
             lat, lon, alt = self.geodetic(n0, e0, 0.0)
@@ -1026,55 +1096,71 @@ class VehicleModel:
 
     # -- message handlers -----------------------------------------------------------
 
+    def handle_setpoint(self, fields: tuple, now: float,
+                        source: tuple[int, int] = (255, 0)) -> list[Any]:
+        """`handle` for a SET_POSITION_TARGET_LOCAL_NED given by its fields (declaration
+        order, as ``codec.read_frames`` reads them), without a message object."""
+        self._advance(now)
+        self._update_flight()
+        self._setpoint(fields, now)
+        return self._drain()
+
     def _on_setpoint(self, msg: Any, now: float, source: tuple[int, int]) -> None:
-        if msg.target_system != self.sysid:
-            self.counters["setpoint_not_for_us"] += 1
+        self._setpoint(SET_POSITION_TARGET_LOCAL_NED.values(msg), now)
+
+    def _setpoint(self, fields: tuple, now: float) -> None:
+        """A SET_POSITION_TARGET_LOCAL_NED's fields (declaration order): checked, counted
+        by the reason it is dropped, or flown (see `setpoint_axes`)."""
+        (_, target_system, _, frame, mask, x, y, z, vx, vy, vz, _, _, _, yaw,
+         yaw_rate) = fields
+        counters = self.counters
+        if target_system != self.sysid:
+            counters["setpoint_not_for_us"] += 1
             return
-        frame, mask = msg.coordinate_frame, msg.type_mask
         if frame not in _WORLD_FRAMES and frame not in _BODY_FRAMES:
-            self.counters["setpoint_bad_frame"] += 1
+            counters["setpoint_bad_frame"] += 1
             return
-        axes = setpoint_axes(mask)
+        axes = _axes_of(mask) if type(mask) is int else setpoint_axes(mask)
         if axes is None:
-            self.counters["setpoint_bad_type_mask"] += 1
+            counters["setpoint_bad_type_mask"] += 1
             return
         pos_xy, vel_xy, pos_z, vel_z = axes
         if (pos_xy or pos_z) and frame != mavlink.MAV_FRAME_LOCAL_NED:
-            self.counters["setpoint_bad_frame"] += 1  # positions only in the local frame
+            counters["setpoint_bad_frame"] += 1  # positions only in the local frame
             return
-        used = [v for v, on in ((msg.x, pos_xy), (msg.y, pos_xy), (msg.z, pos_z),
-                                (msg.vx, vel_xy), (msg.vy, vel_xy), (msg.vz, vel_z)) if on]
-        if not _finite(*used):
-            self.counters["setpoint_nonfinite"] += 1
+        if not ((not pos_xy or _finite(x, y)) and (not pos_z or _finite(z))
+                and (not vel_xy or _finite(vx, vy)) and (not vel_z or _finite(vz))):
+            counters["setpoint_nonfinite"] += 1
             return
-        vn, ve = (float(msg.vx), float(msg.vy)) if vel_xy else (0.0, 0.0)
-        vz = float(msg.vz) if vel_z else 0.0
+        vn, ve = (float(vx), float(vy)) if vel_xy else (0.0, 0.0)
+        vz = float(vz) if vel_z else 0.0
         if math.hypot(vn, ve) > _ABSURD_VELOCITY or abs(vz) > _ABSURD_VELOCITY or (
-                pos_xy and max(abs(msg.x), abs(msg.y)) > _ABSURD_DISTANCE) or (
-                pos_z and abs(msg.z) > _ABSURD_DISTANCE):
-            self.counters["setpoint_absurd"] += 1
+                pos_xy and max(abs(x), abs(y)) > _ABSURD_DISTANCE) or (
+                pos_z and abs(z) > _ABSURD_DISTANCE):
+            counters["setpoint_absurd"] += 1
             return
+        physics, row = self._physics, self._row
         if frame in _BODY_FRAMES:
             c, s = math.cos(self.yaw), math.sin(self.yaw)
             vn, ve = c * vn - s * ve, s * vn + c * ve
-        vn, ve, clamped = clamp_xy_velocity(vn, ve, self.max_xy_velocity)
+        vn, ve, clamped = clamp_xy_velocity(vn, ve, physics.max_xy_velocity[row].item())
         if clamped:
-            self.counters["setpoint_clamped"] += 1
-        n0, e0 = self.config.start  # local frame -> world frame
-        pn, pe = (float(msg.x) + n0, float(msg.y) + e0) if pos_xy else (math.nan, math.nan)
+            counters["setpoint_clamped"] += 1
+        n0, e0 = self._start  # local frame -> world frame
+        pn, pe = (float(x) + n0, float(y) + e0) if pos_xy else (math.nan, math.nan)
         # z in the local frame is z in the world frame: both are 0 on the ground.
-        self._offboard_sp = (vn, ve, pn, pe, min(float(msg.z), 0.0) if pos_z else math.nan, vz)
-        if self.mode == PX4_OFFBOARD:
-            self._apply_flight()
-        self._yaw_setpoint = None
-        self._yaw_rate_setpoint = 0.0
-        if not mask & _YAW_IGNORE and _finite(msg.yaw):
-            self._yaw_setpoint = _wrap_pi(float(msg.yaw))
-        elif not mask & _YAW_RATE_IGNORE and _finite(msg.yaw_rate):
-            rate = float(msg.yaw_rate)
-            self._yaw_rate_setpoint = min(max(rate, -_MAX_YAW_RATE), _MAX_YAW_RATE)
-        self.last_setpoint_t = now
-        self.counters["setpoints"] += 1
+        self._offboard_sp = (vn, ve, pn, pe, min(float(z), 0.0) if pos_z else math.nan, vz)
+        if self._mode == PX4_OFFBOARD:
+            self._apply_offboard_setpoint()
+        yaw_sp, yaw_rate_sp = math.nan, 0.0
+        if not mask & _YAW_IGNORE and _finite(yaw):
+            yaw_sp = _wrap_pi(float(yaw))
+        elif not mask & _YAW_RATE_IGNORE and _finite(yaw_rate):
+            yaw_rate_sp = min(max(float(yaw_rate), -_MAX_YAW_RATE), _MAX_YAW_RATE)
+        physics.yaw_setpoint[row] = yaw_sp
+        physics.yaw_rate_setpoint[row] = yaw_rate_sp
+        physics.last_setpoint_t[row] = now
+        counters["setpoints"] += 1
 
     def _addressed_to_us(self, target_system: int, target_component: int) -> bool:
         return target_system in (0, self.sysid) and target_component in (0, AUTOPILOT_COMPONENT)
@@ -1399,8 +1485,22 @@ class VehicleEndpoint:
         restore_signing_state(self._mav, state)
 
     def tick(self, now: float) -> list[bytes]:
-        """Advance the model to sim time `now`; the packets it wants sent."""
-        return self._pack(self.model.tick(now))
+        """Advance the model to sim time `now`; the packets it wants sent (the same frames
+        as packing `model.tick(now)`'s messages; the streams without message objects)."""
+        model = self.model
+        events, due = model.tick_due(now)
+        frames = self._pack(events) if events else []
+        mav = self._mav
+        for msg_id in due:
+            kind = TELEMETRY_KINDS.get(msg_id)
+            if kind is None:
+                frames += self._pack([model.telemetry(msg_id)])
+                continue
+            try:
+                frames.append(pack_fields(mav, kind, model.telemetry_fields(msg_id)))
+            except (struct_error, ValueError, TypeError) as err:
+                self._encode_error(kind.name, err)
+        return frames
 
     def due(self, now: float) -> bool:
         """False if tick(now) would send nothing (see VehicleModel.due)."""
@@ -1410,6 +1510,18 @@ class VehicleEndpoint:
         """Handle one datagram received at sim time `now`."""
         counters = self.model.counters
         counters["datagrams"] += 1
+        fast = read_frames(self._mav, data, _FAST_INBOUND)
+        if fast is not None:  # setpoints that pass every check: no message objects
+            model = self.model
+            replies: list[Any] = []
+            for frame in fast[0]:
+                try:
+                    replies += model.handle_setpoint(frame.fields, now,
+                                                     (frame.src_system, frame.src_component))
+                except (ValueError, TypeError, OverflowError, AttributeError) as err:
+                    counters["handler_errors"] += 1  # as for a decoded message, below
+                    log.warning("vehicle %d: dropped %s: %s", model.sysid, frame.kind.name, err)
+            return Inbound(self._pack(replies), True)
         msgs, dropped = decode_datagram(self._mav, data)
         counters.update(dropped)
         if dropped["malformed"]:
@@ -1430,7 +1542,7 @@ class VehicleEndpoint:
                     n,
                     reasons,
                 )
-        replies: list[Any] = []
+        replies = []
         for msg in msgs:
             source = (msg.get_srcSystem(), msg.get_srcComponent())
             try:
@@ -1454,11 +1566,12 @@ class VehicleEndpoint:
                 else:
                     mav.file.write(frame)
             except (struct_error, ValueError, TypeError) as err:
-                self.model.counters["encode_errors"] += 1
-                log.warning(
-                    "vehicle %d: could not encode %s: %s", self.model.sysid, msg.get_type(), err
-                )
+                self._encode_error(msg.get_type(), err)
         return self._mav.file.take()
+
+    def _encode_error(self, kind: str, err: Exception) -> None:
+        self.model.counters["encode_errors"] += 1
+        log.warning("vehicle %d: could not encode %s: %s", self.model.sysid, kind, err)
 
 
 __all__ = [
@@ -1481,6 +1594,7 @@ __all__ = [
     "RC_MODES",
     "STREAM_IDS",
     "TAKEOFF_DETECT_M",
+    "TELEMETRY_KINDS",
     "Inbound",
     "Param",
     "StreamRates",
