@@ -87,6 +87,10 @@ def _cmd_bench(ns: argparse.Namespace) -> int:
         from swarm.bench.soak import main as soak_main
 
         return soak_main(ns.rest)
+    if ns.suite == "chaos":
+        from swarm.bench.chaos import main as chaos_main
+
+        return chaos_main(ns.rest)
     if ns.suite == "search":
         from swarm.bench.search import main_search
 
@@ -132,7 +136,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("scenarios", help="list the built-in scenarios")
     p.set_defaults(func=_cmd_scenarios)
     p = sub.add_parser(
-        "bench", help="benchmarks: core (default), search, system, scale, soak",
+        "bench", help="benchmarks: core (default), search, system, scale, soak, chaos",
         description="core: plume step time per filament at 100/1000/10000 filaments, sample "
         "throughput, simulator agent-steps/s at 4/64/1024 agents, a vehicle fleet's MAVLink "
         "work per sim second (1 and 64 vehicles, no sockets), an agent tick's parts hot and "
@@ -141,12 +145,15 @@ def build_parser() -> argparse.ArgumentParser:
         "system: Zenoh latency, control-loop jitter, CPU/memory per process, largest swarm "
         "(`swarm bench system --help`). scale: a swarm of processes (default 64 agents) "
         "against the batch simulator on the same scenario (`swarm bench scale --help`). "
-        "soak: each process's memory over a long secure launch (`swarm bench soak --help`).")
-    p.add_argument("suite", nargs="?", choices=["core", "search", "system", "scale", "soak"],
+        "soak: each process's memory over a long secure launch (`swarm bench soak --help`). "
+        "chaos: a secure launch under a seeded schedule of kills and stops of its members "
+        "(`swarm bench chaos --help`).")
+    p.add_argument("suite", nargs="?",
+                   choices=["core", "search", "system", "scale", "soak", "chaos"],
                    default="core",
                    help="which benchmark (default core)")
     p.add_argument("rest", nargs=argparse.REMAINDER,
-                   help="options of the search, system, scale or soak suite")
+                   help="options of the search, system, scale, soak or chaos suite")
     p.set_defaults(func=_cmd_bench)
     for name, help_text in PROCESS_COMMANDS.items():
         sub.add_parser(name, help=help_text + f" (see `swarm {name} --help`)", add_help=False)
