@@ -14,6 +14,14 @@ the one held is ``swarm.net.admission.Admission``'s rule (``out_of_order``,
 liveliness token is re-declared (a restart) is forgotten, so its seq may start
 again from 0.
 
+An agent's neighbour states and its neighbours' liveliness are *pulled*: a
+transport that can (zenoh) holds them in a ring per subscription until the agent's
+loop reads them (``latest_states``, ``alive_members``, at its tick), and admits them
+there, on the loop's thread: no thread is woken per sample, and the state the tick
+uses is as old as it would have been (the tick read the newest one either way).
+Liveliness is taken in before states, so a neighbour's restart is known before its
+new seq 0 is judged.
+
 Zenoh facts respected here (docs/architecture.md, "Zenoh facts the code relies on"):
 callbacks run on zenoh's threads, so they only decode, validate and store, and
 never raise; subscribers are undeclared before the session closes; multicast
@@ -64,8 +72,10 @@ class _Handle(Protocol):
 
 
 _RawCallback = Callable[..., None]
-"""(key, payload) for a put, (key, None) for a delete; a timed subscription adds a third
-argument, the put's wall time (UNIX s) from the sample's timestamp, or None."""
+"""(key, payload) for a put, (key, None) for a delete; a timed subscription may add two
+arguments (zenoh does while ``latency_clock`` is set): the put's wall time (UNIX s)
+from the sample's timestamp, and the sample's arrival at the receiving session (UNIX
+s, the receive stamp its put asked zenoh for), each None where unknown."""
 _QueryHandler = Callable[["bytes | None"], "tuple[bool, bytes]"]
 """query payload -> (ok, reply payload); not ok sends an error reply."""
 
@@ -117,7 +127,8 @@ class _Held(Generic[_M]):
 class Transport(ABC):
     """What an agent (or the plume server, a recorder, the launcher) needs from the network.
 
-    Thread-safe: receive callbacks run on the transport's threads and only store.
+    Thread-safe: receive callbacks run on the transport's threads, or for pulled
+    subscriptions on the reader's (module docstring), and only store.
     All times passed in (``now``, stamps) are sim seconds; ``staleness_s`` too.
     """
 
@@ -145,32 +156,54 @@ class Transport(ABC):
         self._received: collections.Counter[str] = collections.Counter()
         self._warned: set[str] = set()
         self._query_seq = itertools.count()
-        # Optional latency accounting: set `latency_clock` to the sim clock's now()
-        # and each accepted neighbour state records now - stamp (sim s).
+        # Optional latency accounting of accepted neighbour states; set `latency_clock`
+        # to the sim clock's now(). A pulled state (module docstring) is accepted when
+        # the reader takes it in at its tick, so both "accepted" figures below include
+        # its wait in the ring until that tick (up to one control period).
         self.latency_clock: Callable[[], float] | None = None
+        # now - stamp at acceptance (sim s): the state's age when the tick takes it.
         self.state_latencies: collections.deque[float] = collections.deque(maxlen=100_000)
-        # ... and, where the transport stamps its puts, time.time() - the put's time (wall
-        # s): the network's share alone, without the sender's tick work before the put.
+        # Where the transport stamps its puts, put -> accepted (wall s): time.time() at
+        # acceptance - the put's time; the sender's tick work before its put left out.
         self.put_latencies: collections.deque[float] = collections.deque(maxlen=100_000)
+        # ... and where the receiving session also stamped the sample's arrival, put ->
+        # arrived (wall s): the network's share alone, without the wait for the tick.
+        self.arrival_latencies: collections.deque[float] = collections.deque(maxlen=100_000)
 
     # -- raw hooks, implemented by each transport ----------------------------------------
 
     @abstractmethod
     def _raw_put(self, key: str, data: bytes) -> None: ...
 
+    def _raw_put_state(self, key: str, data: bytes) -> None:
+        """Put an agent's state (a transport may stamp it for the receivers' latency
+        accounting)."""
+        self._raw_put(key, data)
+
     @abstractmethod
     def _raw_subscribe(self, key_expr: str, callback: _RawCallback,
-                       timed: bool = False, batch_s: float | None = None) -> _Handle:
-        """batch_s: the callback may run up to this late, for many samples at once (a
-        transport that has no cheaper way delivers each at once)."""
+                       timed: bool = False, batch_s: float | None = None,
+                       pulled: bool = False) -> _Handle:
+        """batch_s: the callback may run up to this late, for many samples at once;
+        pulled: it runs from ``_pump``, on the reader's thread, for every sample held
+        since the last pump (a transport that has no cheaper way delivers each at once,
+        on its own thread, for either)."""
 
     @abstractmethod
     def _raw_token(self, key: str) -> _Handle: ...
 
     @abstractmethod
     def _raw_alive_subscribe(
-        self, key_expr: str, callback: Callable[[str, bool], None]
-    ) -> _Handle: ...
+        self, key_expr: str, callback: Callable[[str, bool], None], pulled: bool = False
+    ) -> _Handle:
+        """callback(key, alive) per token change, present tokens first; pulled: as for
+        ``_raw_subscribe``."""
+
+    def _pump(self) -> None:
+        """Run the callbacks of pulled subscriptions for what they hold, liveliness first,
+        on this thread; every reader of pulled data calls it first. A transport that
+        delivers each sample at once has nothing to do."""
+        return None
 
     @abstractmethod
     def _raw_queryable(self, key_expr: str, handler: _QueryHandler) -> _Handle: ...
@@ -314,19 +347,20 @@ class Transport(ABC):
     def publish_state(self, state: AgentState) -> None:
         """Put ``state`` on ``{swarm}/agent/{agent_id}/state``."""
         self._check_open()
-        self._raw_put(self.keys.state(state.agent_id), encode(state))
+        self._raw_put_state(self.keys.state(state.agent_id), encode(state))
 
     def publish_state_payload(self, agent_id: int, payload: bytes) -> None:
         """Put an encoded state (``messages.encode_state``, whose checks it passed) on
         ``{swarm}/agent/{agent_id}/state``: the control loop's path, no model built."""
         self._check_open()
-        self._raw_put(self.keys.state(agent_id), payload)
+        self._raw_put_state(self.keys.state(agent_id), payload)
 
     def subscribe_states(self, agent_ids: Iterable[int]) -> None:
         """Hear exactly these agents (the in-neighbours, a_ij > 0); replaces the previous set.
 
         One subscriber per neighbour key, so non-neighbours' states never reach this
-        process. States of agents no longer subscribed are forgotten.
+        process; it and the neighbour's liveliness subscriber are pulled (taken in by
+        ``latest_states``). States of agents no longer subscribed are forgotten.
         """
         self._check_open()
         wanted = {KeySpace._id(i) for i in agent_ids}
@@ -344,9 +378,10 @@ class Transport(ABC):
         for i in sorted(new):
             handle = self._keep(
                 self._raw_subscribe(self.keys.state(i), self._guarded("state", self._on_state),
-                                    timed=True)
+                                    timed=True, pulled=True)
             )
-            alive = self._keep(self._raw_alive_subscribe(self.keys.alive_agent(i), on_alive))
+            alive = self._keep(self._raw_alive_subscribe(self.keys.alive_agent(i), on_alive,
+                                                         pulled=True))
             with self._lock:
                 self._state_subs[i] = handle
                 self._alive_subs[i] = alive
@@ -359,7 +394,8 @@ class Transport(ABC):
             with self._lock:
                 self._states.pop(agent_id, None)
 
-    def _on_state(self, key: str, data: bytes | None, sent_wall: float | None = None) -> None:
+    def _on_state(self, key: str, data: bytes | None, sent_wall: float | None = None,
+                  arrived_wall: float | None = None) -> None:
         msg = self._accept(AgentState, key, data)
         if msg is None:
             return
@@ -375,14 +411,20 @@ class Transport(ABC):
                     self.state_latencies.append(self.latency_clock() - msg.stamp)
                     if sent_wall is not None:
                         self.put_latencies.append(time.time() - sent_wall)
+                        if arrived_wall is not None:
+                            self.arrival_latencies.append(arrived_wall - sent_wall)
         if reason is not None:
             self._drop(reason, f"{key}: seq {msg.seq} stamp {msg.stamp}")
 
     def latest_states(self, now: float, staleness_s: float) -> dict[int, AgentState]:
         """Latest state of each subscribed agent whose stamp is within ``staleness_s`` of
         ``now`` (sim s); older ones are left out (a hung process keeps its liveliness token
-        for the whole lease, so staleness is what protects the controller)."""
+        for the whole lease, so staleness is what protects the controller).
+
+        The states (and neighbours' liveliness changes) received since the last call are
+        taken in first, on this thread: a control loop calls this once per tick."""
         check_staleness(staleness_s)
+        self._pump()
         with self._lock:
             return {
                 i: held.msg
@@ -398,7 +440,8 @@ class Transport(ABC):
         self._raw_put(self.keys.sensor(reading.agent_id), encode(reading))
 
     def subscribe_sensor(self, agent_id: int) -> None:
-        """Receive this agent's own sensor readings (replaces a previous sensor subscription)."""
+        """Receive this agent's own sensor readings (replaces a previous sensor subscription);
+        pulled: ``latest_sensor`` takes them in."""
         self._check_open()
         key = self.keys.sensor(agent_id)
         with self._lock:
@@ -407,7 +450,8 @@ class Transport(ABC):
             self._sensor_agent = agent_id
         if old is not None:
             self._release(old)
-        handle = self._keep(self._raw_subscribe(key, self._guarded("sensor", self._on_sensor)))
+        handle = self._keep(self._raw_subscribe(key, self._guarded("sensor", self._on_sensor),
+                                                pulled=True))
         with self._lock:
             self._sensor_sub = handle
 
@@ -427,7 +471,9 @@ class Transport(ABC):
             self._drop(reason, f"{key}: seq {msg.seq} stamp {msg.stamp}")
 
     def latest_sensor(self) -> SensorReading | None:
-        """The newest sensor reading received, or None before the first."""
+        """The newest sensor reading received (those that arrived since the last call taken
+        in first), or None before the first."""
+        self._pump()
         with self._lock:
             return None if self._sensor is None else self._sensor.msg
 
@@ -454,7 +500,9 @@ class Transport(ABC):
         wanted = {KeySpace._id(i) for i in agent_ids}
         on_alive = self._guarded("alive", self._on_alive)
         for i in sorted(wanted - set(self._watched)):
-            handle = self._keep(self._raw_alive_subscribe(self.keys.alive_agent(i), on_alive))
+            # Pulled: alive_members (at the loop's tick) takes the changes in.
+            handle = self._keep(self._raw_alive_subscribe(self.keys.alive_agent(i), on_alive,
+                                                          pulled=True))
             with self._lock:
                 self._watched[i] = handle
 
@@ -479,7 +527,9 @@ class Transport(ABC):
                 self._alive_keys.discard(key)
 
     def alive_members(self) -> set[int]:
-        """Ids of the agents whose liveliness token is currently seen (own included)."""
+        """Ids of the agents whose liveliness token is currently seen (own included);
+        the pulled liveliness changes are taken in first."""
+        self._pump()
         with self._lock:
             keys = list(self._alive_keys)
         ids = set()
@@ -492,6 +542,7 @@ class Transport(ABC):
 
     def alive_roles(self) -> set[str]:
         """Roles (e.g. "plume") whose liveliness token is currently seen."""
+        self._pump()
         prefix = f"{self.keys.swarm}/alive/"
         with self._lock:
             keys = list(self._alive_keys)
@@ -755,13 +806,16 @@ class InMemoryTransport(Transport):
         self.bus.put(key, data)
 
     def _raw_subscribe(self, key_expr: str, callback: _RawCallback,
-                       timed: bool = False, batch_s: float | None = None) -> _Handle:
-        return self.bus.subscribe(key_expr, callback)  # untimed: the bus has no clock
+                       timed: bool = False, batch_s: float | None = None,
+                       pulled: bool = False) -> _Handle:
+        # Untimed (the bus has no clock), and every sample delivered at once, pulled or not.
+        return self.bus.subscribe(key_expr, callback)
 
     def _raw_token(self, key: str) -> _Handle:
         return self.bus.declare_token(key)
 
-    def _raw_alive_subscribe(self, key_expr: str, callback: Callable[[str, bool], None]) -> _Handle:
+    def _raw_alive_subscribe(self, key_expr: str, callback: Callable[[str, bool], None],
+                             pulled: bool = False) -> _Handle:
         return self.bus.subscribe_alive(key_expr, callback)
 
     def _raw_queryable(self, key_expr: str, handler: _QueryHandler) -> _Handle:

@@ -1,6 +1,14 @@
 """The Zenoh transport: ``Transport`` on a real Zenoh session (a shell module).
 
 This module and ``swarm.net.router`` are the only ones that import zenoh.
+
+A pulled subscription (``swarm.net.transport``: an agent's neighbour states, their
+liveliness, its sensor readings) is a subscriber on a zenoh ``RingChannel``, emptied
+with ``try_recv`` by the reader's own thread when it reads (``ZenohTransport._pump``):
+zenoh-python runs a callback subscriber on a Python thread of its own, woken and
+taking the GIL for each sample: about twice the CPU per received state of a 50 Hz
+agent that takes them at its tick.
+
 Zenoh facts respected here (docs/architecture.md, "Zenoh facts the code relies on"):
 callbacks run on threads zenoh starts, so they only decode, validate and store,
 and never raise; subscribers are undeclared before the session closes; multicast
@@ -52,6 +60,40 @@ def put_wall_time(stamp: zenoh.Timestamp | None) -> float | None:
         return stamp.get_time().timestamp()
     except (ValueError, OverflowError, OSError, zenoh.ZError):  # a peer's odd clock
         return None
+
+
+def _receive_instrumentation() -> Any:
+    """What a put passes so that the session receiving it stamps the sample's arrival (a
+    RECEIVE record in its timestamp stack, zenoh >= 1.10, unstable there), or None
+    where this zenoh has no such instrumentation."""
+    builder = getattr(zenoh, "TimestampInstrumentationBuilder", None)
+    if builder is None:
+        return None
+    try:
+        return builder().set_receive(True).build()
+    except (zenoh.ZError, AttributeError, TypeError):  # an API that changed shape
+        return None
+
+
+#: The RECEIVE instrumentation of every state put (None: this zenoh cannot ask for it).
+RECEIVE_STAMP = _receive_instrumentation()
+_RECEIVE = getattr(getattr(zenoh, "InterceptionPoint", None), "RECEIVE", None)
+
+
+def arrival_wall_time(sample: zenoh.Sample) -> float | None:
+    """When the sample reached this session (UNIX s): the last RECEIVE record of its
+    timestamp stack (a router on the way records one too), or None (not asked for by
+    its put, or unreadable)."""
+    stack = getattr(sample, "timestamp_stack", None)
+    if stack is None:
+        return None
+    try:
+        for record in reversed(stack.records):
+            if record.point == _RECEIVE and not record.is_custom:
+                return put_wall_time(record.timestamp())
+    except (zenoh.ZError, AttributeError):
+        return None
+    return None
 
 
 #: zenoh's receiving runtimes handed over to its app thread (by default rx runs on two
@@ -146,6 +188,35 @@ class _ZenohToken:
 
     def undeclare(self) -> None:
         self._token.undeclare()
+
+
+#: Samples a pulled subscription's ring holds between two reads: the newest are kept, so
+#: a reader that did not read for longer (an agent taking off) finds its neighbours'
+#: newest states, those before them superseded unseen (not counted: only the newest
+#: matters to it), and its first read stays short (16 states a neighbour, ~0.2 ms). At
+#: 50 Hz it is 0.3 s of a neighbour's states; a token's history is one change.
+PULL_RING_CAPACITY = 16
+
+
+class _Pulled:
+    """One pulled subscription: its zenoh subscriber (a RingChannel), what to run on each
+    sample, and the table of the transport's pulled subscriptions it is in."""
+
+    def __init__(self, subscriber: Any, on_sample: Callable[[zenoh.Sample], None],
+                 key_expr: str, table: list[_Pulled], lock: threading.RLock) -> None:
+        self.subscriber = subscriber
+        self.on_sample = on_sample
+        self.key_expr = key_expr
+        self._table = table
+        self._lock = lock
+
+    def undeclare(self) -> None:
+        # Under the pump's lock: a pump under way on another thread ends first, and no
+        # later one calls try_recv on an undeclared subscriber.
+        with self._lock:
+            if self in self._table:
+                self._table.remove(self)
+        self.subscriber.undeclare()
 
 
 #: Samples a batched subscription's ring holds for its drainer; beyond, the oldest are
@@ -327,6 +398,11 @@ class ZenohTransport(Transport):
         self._express = express
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._drainer: _Drainer | None = None  # started by the first batched subscription
+        # Pulled subscriptions, liveliness apart and emptied first (a restart is known
+        # before its states are judged); the lock is held while they are emptied.
+        self._pump_lock = threading.RLock()
+        self._pulled_alive: list[_Pulled] = []
+        self._pulled_data: list[_Pulled] = []
         self._owns_session = session is None
         if session is None:
             session = open_session(
@@ -374,17 +450,37 @@ class ZenohTransport(Transport):
         except zenoh.ZError as err:
             raise LinkError(f"put on {key} failed: {zerror_text(err)}") from None
 
+    def _raw_put_state(self, key: str, data: bytes) -> None:
+        """A state's put also asks each session receiving it to stamp its arrival
+        (``arrival_wall_time``): a receiver that takes it in at its tick can still tell
+        the network's share of its age."""
+        if RECEIVE_STAMP is None:
+            self._raw_put(key, data)
+            return
+        try:
+            self._publisher(key).put(data, timestamp=self._session.new_timestamp(),
+                                     timestamp_instrumentation=RECEIVE_STAMP)
+        except zenoh.ZError as err:
+            raise LinkError(f"put on {key} failed: {zerror_text(err)}") from None
+
     def _raw_subscribe(self, key_expr: str, callback: _RawCallback,
-                       timed: bool = False, batch_s: float | None = None) -> _Handle:
+                       timed: bool = False, batch_s: float | None = None,
+                       pulled: bool = False) -> _Handle:
         def on_sample(sample: zenoh.Sample) -> None:
             if sample.kind == zenoh.SampleKind.DELETE:
                 callback(str(sample.key_expr), None)
-            elif timed:
+            elif timed and self.latency_clock is not None:
+                # The stamps are read only while latencies are measured (6 us a sample).
                 callback(str(sample.key_expr), sample.payload.to_bytes(),
-                         put_wall_time(sample.timestamp))
+                         put_wall_time(sample.timestamp), arrival_wall_time(sample))
             else:
                 callback(str(sample.key_expr), sample.payload.to_bytes())
 
+        if pulled:
+            return self._declare_pulled(
+                lambda: self._session.declare_subscriber(
+                    key_expr, zenoh.handlers.RingChannel(PULL_RING_CAPACITY)),
+                on_sample, key_expr, self._pulled_data, "subscribe to")
         try:
             if batch_s is None:
                 return self._session.declare_subscriber(key_expr, on_sample)
@@ -403,6 +499,44 @@ class ZenohTransport(Transport):
             raise LinkError(f"{type(self).__name__} is closed")
         return _BatchedSubscriber(ring, drainer, drainer.add(ring, batch_s))
 
+    def _declare_pulled(self, declare: Callable[[], Any],
+                        on_sample: Callable[[zenoh.Sample], None], key_expr: str,
+                        table: list[_Pulled], what: str) -> _Pulled:
+        try:
+            subscriber = declare()
+        except zenoh.ZError as err:
+            raise LinkError(f"cannot {what} {key_expr}: {zerror_text(err)}") from None
+        pulled = _Pulled(subscriber, on_sample, key_expr, table, self._pump_lock)
+        with self._pump_lock:
+            table.append(pulled)
+        return pulled
+
+    def _pump(self) -> None:
+        """Run what every pulled subscription holds through its callback, liveliness
+        first, each ring at most one ring's worth (all it held when its turn came: a
+        publisher that outpaces the reader cannot keep it reading)."""
+        with self._pump_lock:
+            if self._closed:
+                return
+            for pulled in (*self._pulled_alive, *self._pulled_data):
+                self._empty(pulled)
+
+    def _empty(self, pulled: _Pulled) -> None:
+        taken = 0
+        while taken < PULL_RING_CAPACITY:
+            try:
+                sample = pulled.subscriber.try_recv()
+            except zenoh.ZError as err:
+                self._drop("callback_error", f"{pulled.key_expr}: {zerror_text(err)}")
+                return
+            if sample is None:
+                return
+            taken += 1
+            try:
+                pulled.on_sample(sample)
+            except Exception as err:  # noqa: BLE001 (one bad sample, not the reader)
+                self._drop("callback_error", f"{pulled.key_expr}: {err!r}")
+
     def flush(self) -> None:
         """Deliver now what batched subscriptions hold (e.g. before a recorder's last
         look): what arrived up to this call is delivered when it returns."""
@@ -418,10 +552,16 @@ class ZenohTransport(Transport):
         except zenoh.ZError as err:
             raise LinkError(f"cannot declare liveliness token {key}: {zerror_text(err)}") from None
 
-    def _raw_alive_subscribe(self, key_expr: str, callback: Callable[[str, bool], None]) -> _Handle:
+    def _raw_alive_subscribe(self, key_expr: str, callback: Callable[[str, bool], None],
+                             pulled: bool = False) -> _Handle:
         def on_sample(sample: zenoh.Sample) -> None:
             callback(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
 
+        if pulled:
+            return self._declare_pulled(
+                lambda: self._session.liveliness().declare_subscriber(
+                    key_expr, zenoh.handlers.RingChannel(PULL_RING_CAPACITY), history=True),
+                on_sample, key_expr, self._pulled_alive, "subscribe to liveliness")
         try:
             return self._session.liveliness().declare_subscriber(key_expr, on_sample, history=True)
         except zenoh.ZError as err:
@@ -495,9 +635,12 @@ class ZenohTransport(Transport):
 __all__ = [
     "BATCH_RING_CAPACITY",
     "LEAN_RUNTIME",
+    "PULL_RING_CAPACITY",
+    "RECEIVE_STAMP",
     "RECONNECT",
     "ZENOH_DEFAULT_PORT",
     "ZenohTransport",
+    "arrival_wall_time",
     "open_session",
     "prefer_lean_runtime",
     "put_wall_time",

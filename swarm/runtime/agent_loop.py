@@ -150,12 +150,14 @@ class AgentLoopStats:
         return self.first_overrun_times + list(self.latest_overrun_times)
 
     def report(self, control_hz: float, time_scale: float, state_latencies=(),
-               put_latencies=()) -> dict[str, Any]:
+               put_latencies=(), arrival_latencies=()) -> dict[str, Any]:
         """The stats as JSON-ready numbers (``swarm bench system`` reads them).
 
-        state_latencies: sim s from a neighbour's stamp to its acceptance here;
-        put_latencies: wall s from a neighbour's put to its acceptance (the network's and
-        this receiver's share). Latencies are given in ms of wall time."""
+        state_latencies: sim s from a neighbour's stamp to its acceptance here, at the tick
+        that takes it in (``Transport.latest_states``); put_latencies: wall s from its put
+        to that acceptance (the network's share and the wait for the tick);
+        arrival_latencies: wall s from its put to its arrival in this process's session
+        (the network's share alone). Latencies are given in ms of wall time."""
         import resource
 
         wall_end = time.monotonic() if self.wall_end is None else self.wall_end
@@ -163,6 +165,7 @@ class AgentLoopStats:
         wall = wall_end - self.wall_start
         lat = np.asarray(state_latencies, float) / time_scale * 1e3
         put = np.asarray(put_latencies, float) * 1e3
+        arrival = np.asarray(arrival_latencies, float) * 1e3
         ticks = self.lateness.count
         stats: dict[str, Any] = {
             "control_hz_sim": control_hz,
@@ -182,6 +185,10 @@ class AgentLoopStats:
             "neighbour_messages": int(lat.size),
             "put_latency_ms_p50": float(np.percentile(put, 50)) if put.size else None,
             "put_latency_ms_p99": float(np.percentile(put, 99)) if put.size else None,
+            "arrival_latency_ms_p50":
+                float(np.percentile(arrival, 50)) if arrival.size else None,
+            "arrival_latency_ms_p99":
+                float(np.percentile(arrival, 99)) if arrival.size else None,
             "publish_lag_ms_p50": self.publish_lag.percentile(50) / time_scale * 1e3,
             "publish_lag_ms_p99": self.publish_lag.percentile(99) / time_scale * 1e3,
         }
@@ -609,7 +616,8 @@ class AgentLoop:
         """The loop's stats with the transport's latencies (see AgentLoopStats.report)."""
         report = self.stats.report(self.sc.rates.control_hz, self.clock.time_scale,
                                    list(self.transport.state_latencies),
-                                   list(self.transport.put_latencies))
+                                   list(self.transport.put_latencies),
+                                   list(self.transport.arrival_latencies))
         report.update({"on_end": self.options.on_end,
                        "landed_and_disarmed": self.flight.landed_and_disarmed,
                        "flight_failed": self.flight_failed})

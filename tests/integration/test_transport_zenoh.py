@@ -28,7 +28,7 @@ from swarm.core.errors import LinkError, MessageError
 from swarm.net.messages import AgentState, SensorReading, encode
 from swarm.net.netconfig import NetworkConfig
 from swarm.net.router import READY_PREFIX, run_router
-from swarm.net.zenoh_transport import ZenohTransport, to_zenoh_config
+from swarm.net.zenoh_transport import RECEIVE_STAMP, ZenohTransport, to_zenoh_config
 
 pytestmark = pytest.mark.integration
 
@@ -414,6 +414,60 @@ def _put_until_seen(a: ZenohTransport, seen: list[int], n: int, gap_s: float = 0
         assert wait_until(lambda s=seq: seen[-1] == s, DEADLINE_S), f"{seq} not in {seen}"
         if gap_s:
             time.sleep(gap_s)
+
+
+def test_an_agents_subscriptions_start_no_thread_and_states_wait_until_read(client_config):
+    """An agent's subscriptions (three neighbours' states and liveliness, two members
+    watched, its sensor) start no thread; the states put wait in zenoh's rings until
+    latest_states reads them, and are judged then, in order, on the reader's thread. Of
+    their latencies, put -> accepted includes that wait and put -> arrived does not."""
+    with ZenohTransport(client_config) as a, \
+            ZenohTransport(client_config, watch_all_alive=False) as b:
+        seen = _heard_by(a, b)  # a callback subscriber: its thread is counted before
+        threads = threading.active_count()
+        b.subscribe_states([2, 3, 4])
+        b.watch_alive([5, 6])
+        b.subscribe_sensor(2)
+        assert threading.active_count() == threads
+        judged: list[threading.Thread] = []
+        b.sim_clock = lambda: judged.append(threading.current_thread()) or 10.0
+        b.latency_clock = lambda: 1.0
+        _put_until_seen(a, seen, 5)
+        assert judged == []  # in b's ring, not yet admitted
+        assert b.latest_states(0.0, math.inf)[2].seq == 4
+        assert judged == [threading.current_thread()] * 5
+        assert b.dropped == {}
+        assert list(b.state_latencies) == pytest.approx([1.0 - s * 0.02 for s in range(5)])
+        assert len(b.put_latencies) == 5
+        if RECEIVE_STAMP is not None:  # zenoh >= 1.10 stamps the arrival
+            pairs = list(zip(b.arrival_latencies, b.put_latencies, strict=True))
+            assert all(0.0 <= arrived < accepted for arrived, accepted in pairs), pairs
+        with ZenohTransport(client_config) as member:
+            member.declare_alive(5)
+            assert wait_until(lambda: b.alive_members() == {5}, DEADLINE_S)
+        assert wait_until(lambda: b.alive_members() == set(), DEADLINE_S)
+
+
+def test_a_restart_waiting_in_the_rings_with_the_new_states_is_taken_in_first(client_config):
+    """A neighbour's token withdrawn and declared again, then its seq 0, all waiting in
+    the reader's rings: the restart is taken in first, so seq 0 replaces the seq 29 held
+    (not dropped as out of order; reset_after_s is a minute here)."""
+    with ZenohTransport(client_config) as a, \
+            ZenohTransport(client_config, reset_after_s=60.0) as b, \
+            ZenohTransport(client_config) as watcher:
+        a.declare_alive(2)
+        seen = _heard_by(a, b)
+        b.subscribe_states([2])
+        _put_until_seen(a, seen, 30)
+        assert b.latest_states(0.0, math.inf)[2].seq == 29
+        a.withdraw_alive(2)
+        assert wait_until(lambda: 2 not in watcher.alive_members(), DEADLINE_S)
+        a.declare_alive(2)
+        assert wait_until(lambda: 2 in watcher.alive_members(), DEADLINE_S)
+        a.publish_state(make_state(2, 0))
+        assert wait_until(lambda: seen[-1] == 0, DEADLINE_S)
+        assert b.latest_states(0.0, math.inf) == {2: make_state(2, 0)}
+        assert b.dropped == {}
 
 
 def test_closing_a_batched_subscription_delivers_what_its_ring_holds(client_config):
