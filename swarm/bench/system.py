@@ -34,7 +34,8 @@ FLEET_SIZE. Its figures:
 then the largest swarm kept at rate (every agent at 98 % of its rate and the median
 agent's p99 jitter within 2x the bare loop's p99 + 1 ms, in the same run; swarms launched
 whole, as `swarm launch` does), and a verdict against issue 26's targets. CPU is the
-fraction of one core from /proc, between 2 s after t = 0 and 1 s before the end.
+fraction of one core from /proc (each thread's run time, ns), between 2 s after t = 0 and
+1 s before the end.
 Prints figures; asserts nothing.
 """
 
@@ -100,9 +101,32 @@ def bench_scenario(n: int, control_hz: float):
     })
 
 
+def process_cpu_s(pid: int) -> float | None:
+    """CPU s process pid has run so far, to the nanosecond: the sum of its threads' run
+    times (/proc/PID/task/*/schedstat). /proc/PID/stat counts in 10 ms ticks, which over
+    a steady state of 5 s is +-0.2 % of a core, the size of the differences measured
+    here. A thread running as it is read is booked up to its last scheduler tick (a
+    process asleep, as these are 95 % of the time, is exact); a thread that ends in
+    between takes its time with it (none of ours does in the steady state). Falls back
+    on /proc/PID/stat where schedstat is not kept; None: gone."""
+    total, seen = 0, False
+    try:
+        tasks = os.listdir(f"/proc/{pid}/task")
+    except OSError:
+        return None
+    for tid in tasks:
+        try:
+            with open(f"/proc/{pid}/task/{tid}/schedstat") as fh:
+                total += int(fh.read().split()[0])
+            seen = True
+        except (OSError, ValueError, IndexError):
+            continue  # the thread ended meanwhile
+    return total * 1e-9 if seen else cpu_seconds(pid)
+
+
 def _proc_cpu_rss(pid: int) -> tuple[float, float]:
     """(CPU seconds, RSS MB) of a live process (NaN for one gone)."""
-    cpu, rss = cpu_seconds(pid), rss_kb(pid)
+    cpu, rss = process_cpu_s(pid), rss_kb(pid)
     return (float("nan") if cpu is None else cpu,
             float("nan") if rss is None else rss / 1024.0)
 
@@ -217,7 +241,7 @@ def run_swarm(n: int, control_hz: float, duration_s: float, work: Path,
     """
     plan = swarm_plan(n, control_hz, duration_s, work, vehicles, fleet_of)
     group = ProcessGroup(plan.logs)
-    result: dict = {"agents": n, "control_hz": control_hz}
+    result: dict = {"agents": n, "control_hz": control_hz, "duration_s": duration_s}
     # The launch's own delay: every member's start-up, then the vehicles' take-off, so
     # that t = 0 finds the agents on station in OFFBOARD (the steady state measured).
     startup_s = plan.startup_delay_s
@@ -617,6 +641,7 @@ def _setpoint_driver(scenario: str, port_base: int, ids: str, epoch: float,
              for aid in wanted}
     driver = SetpointDriver(sc, links)
     flying: list[int] | None = None  # those in the air at the steady state's end
+    all_aloft_s: float | None = None  # sim s when the last one entered OFFBOARD
     period = 1.0 / sc.rates.control_hz
     with StopOnSignals() as stop:
         for link in links.values():
@@ -628,6 +653,8 @@ def _setpoint_driver(scenario: str, port_base: int, ids: str, epoch: float,
             while not stop.is_set() and t_next < duration_s:
                 clock.sleep_until(t_next)
                 driver.tick(clock.now())
+                if all_aloft_s is None and len(driver.aloft) == len(wanted):
+                    all_aloft_s = clock.now()
                 if flying is None and clock.now() >= steady_window(duration_s)[1]:
                     flying = driver.flying()
                 # On schedule, as an agent's ticks; after a stall, from now (no burst).
@@ -636,7 +663,7 @@ def _setpoint_driver(scenario: str, port_base: int, ids: str, epoch: float,
             for link in links.values():
                 link.close()
     Path(out).write_text(json.dumps({
-        "vehicles": len(wanted), "aloft": len(driver.aloft),
+        "vehicles": len(wanted), "aloft": len(driver.aloft), "all_aloft_at_s": all_aloft_s,
         "flying_at_steady_end": None if flying is None else len(flying),
         "setpoints": driver.setpoints, "failed": {str(a): e for a, e in driver.failed.items()}}))
     return 0
@@ -791,6 +818,12 @@ def _print_vehicle(r: dict) -> None:
              f"driver at {r['control_hz']:g} Hz, {drv.get('flying_at_steady_end')} of these in "
              "the air in OFFBOARD at the end" if drv else f"{r['agents']} flown by the agents")
     physics = _steady(r, "floor_loop_physics")
+    late = drv.get("all_aloft_at_s")
+    if drv and (late is None or late > steady_window(r["duration_s"])[0]):
+        failed = drv.get("failed") or {}
+        print(f"   (the driver's vehicles were not all in OFFBOARD by the steady state: "
+              f"{drv.get('aloft')}/{drv.get('vehicles')} by t = {late}"
+              f"{'; ' + next(iter(failed.values())) if failed else ''})", flush=True)
     print(f"2. vehicle: {_pct(r['vehicle_cpu_fraction'])} of a core, its share of the fleet of "
           f"{n} ({flown}): the fleet process {_pct(r['fleet_cpu_fraction'])} / {n}", flush=True)
     print(f"   floor: a bare loop at the physics rate {_pct(physics)} / {n} = "
@@ -981,8 +1014,8 @@ if __name__ == "__main__":
     sys.exit(main())
 
 
-__all__ = ["FLOORS", "NODE_AGENTS", "NODE_FLOORS", "SEARCH_FLOORS",
-           "SetpointDriver", "agent_floor_fraction", "bench_scenario", "driver_member",
-           "floor_figures", "floor_members", "kept_at_rate", "main", "ping_pong",
-           "print_system_bench", "raw_ping", "run_swarm", "steady_window", "swarm_figures",
+__all__ = ["FLOORS", "NODE_AGENTS", "NODE_FLOORS", "SEARCH_FLOORS", "SetpointDriver",
+           "agent_floor_fraction", "bench_scenario", "driver_member", "floor_figures",
+           "floor_members", "kept_at_rate", "main", "ping_pong", "print_system_bench",
+           "process_cpu_s", "raw_ping", "run_swarm", "steady_window", "swarm_figures",
            "swarm_plan", "tick_logic", "verdict"]

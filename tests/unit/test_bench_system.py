@@ -192,3 +192,32 @@ def test_the_driver_takes_a_vehicle_up_and_keeps_it_flying_in_offboard():
     after = link.latest_local_position()
     assert flight.altitude_of(after.down) == pytest.approx(sc.vehicle.altitude_of(aid), abs=0.5)
     assert abs(after.north - before.north) + abs(after.east - before.east) > 0.5  # it moved
+
+
+def test_a_process_cpu_counts_a_thread_that_ran_a_few_ms_to_well_under_a_proc_tick():
+    import os
+
+    burnt, done, release = [], threading.Event(), threading.Event()
+
+    def burn():  # about 4 ms, then the thread sleeps (alive): its run time is booked
+        c = time.thread_time()
+        while time.thread_time() - c < 0.004:
+            pass
+        burnt.append(time.thread_time() - c)
+        done.set()
+        release.wait(10.0)
+
+    worker = threading.Thread(target=burn)
+    # Each read just after a sleep: a thread's time is booked when it is switched out,
+    # so the reading thread's own is then up to date too.
+    time.sleep(0.01)
+    before = system.process_cpu_s(os.getpid())
+    worker.start()
+    done.wait(10.0)
+    time.sleep(0.01)  # the worker is asleep in release.wait
+    after = system.process_cpu_s(os.getpid())
+    release.set()
+    worker.join()
+    # /proc/PID/stat would read 0 or 10 ms; the main thread's own few 100 us come on top.
+    assert burnt[0] - 5e-4 <= after - before <= burnt[0] + 3e-3
+    assert system.process_cpu_s(2**22 + 7) is None  # above the kernel's pid_max: never a pid
