@@ -1,11 +1,12 @@
 """`swarm credentials`: make a swarm's credentials (CA, certificates, ACL, MAVLink keys).
 
-``swarm credentials make --scenario S --out DIR`` writes what ``swarm launch``
-makes for itself on every run (``swarm.net.credentials`` for the layout), plus
-one MAVLink 2 signing key per vehicle (``vehicle-{i}.key.hex``, mode 0600), for
-deployments and the compose swarm. ``swarm credentials issue --out DIR --name
-agent-7`` adds one member's certificate from the same CA (a member that joins;
-the router's ACL must name it too, so re-make the ACL with the new graph).
+``swarm credentials make --scenario S --out DIR [--routers K]`` writes what
+``swarm launch [--routers K]`` makes for itself on every run
+(``swarm.net.credentials`` for the layout), plus one MAVLink 2 signing key per
+vehicle (``vehicle-{i}.key.hex``, mode 0600), for deployments and the compose swarm.
+``swarm credentials issue --out DIR --name agent-7`` adds one member's certificate
+from the same CA (a member that joins; the routers' ACL must name it too, so re-make
+the ACL with the new graph).
 Nothing secret is ever printed or put on a command line.
 """
 
@@ -51,16 +52,19 @@ def acl_adjacency(sc: Scenario) -> np.ndarray:
 
 def make_swarm_credentials(sc: Scenario, directory: Path, swarm: str = "swarm",
                            router_hosts: Sequence[str] = DEFAULT_ROUTER_HOSTS,
-                           days: int = 30) -> Path:
+                           days: int = 30, routers: int = 1) -> Path:
     """Every credential of scenario sc's swarm in directory (fresh CA, certificates, the
-    ACL from sc's graph, a signing key per vehicle). Returns directory.
+    ACL from sc's graph, a signing key per vehicle). Returns directory. routers: how
+    many routers mesh (a certificate each, ``router``, ``router-2`` ..., every one let
+    relay to the others by the ACL).
 
     Under the ranked graph policy the ACL grants every edge the policy can produce
     (each agent may read the state and liveliness of every lower id): the graph it
     flies changes with membership, the router's rules cannot."""
     ids = list(range(1, sc.n_agents + 1))
-    acl = access_control(swarm, acl_adjacency(sc), ids)
-    make_credentials(Path(directory), ids, acl, router_hosts=router_hosts, days=days)
+    acl = access_control(swarm, acl_adjacency(sc), ids, routers=routers)
+    make_credentials(Path(directory), ids, acl, router_hosts=router_hosts, days=days,
+                     routers=routers)
     for i in ids:
         write_signing_key(vehicle_key_file(directory, i), new_signing_key())
     return Path(directory)
@@ -68,8 +72,9 @@ def make_swarm_credentials(sc: Scenario, directory: Path, swarm: str = "swarm",
 
 def build_parser(prog: str = "swarm credentials") -> argparse.ArgumentParser:
     p = shell.OneLineParser(prog=prog, description=(
-        "Make a swarm's credentials: a fresh CA, one certificate per process (router, "
-        "launcher, plume-server, viewer, agent-N), the router's access control generated "
+        "Make a swarm's credentials: a fresh CA, one certificate per process (router "
+        "and, with --routers K, router-2 ... router-K; launcher, plume-server, viewer, "
+        "agent-N), the router's access control generated "
         "from the scenario's graph, and a MAVLink signing key per vehicle. Private files "
         "are mode 0600. Exit 0 when written, 2 on bad input."))
     sub = p.add_subparsers(dest="action", required=True)
@@ -83,6 +88,8 @@ def build_parser(prog: str = "swarm credentials") -> argparse.ArgumentParser:
                       help="a name or address clients use for the router (repeatable; "
                       f"default {', '.join(DEFAULT_ROUTER_HOSTS)})")
     make.add_argument("--days", type=int, default=30, help="validity, days (default 30)")
+    make.add_argument("--routers", type=int, default=1, metavar="K",
+                      help="routers of a mesh to certify (router, router-2 ...; default 1)")
     make.add_argument("--force", action="store_true", help="overwrite an existing set")
     issue = sub.add_parser("issue", help="add one member's certificate from DIR's CA")
     issue.add_argument("--out", required=True, type=Path, metavar="DIR")
@@ -97,6 +104,8 @@ def _run(ns: argparse.Namespace, stop: object) -> int:
 
     if ns.days < 1:
         raise ConfigError(f"--days: must be >= 1, got {ns.days}")
+    if ns.action == "make" and ns.routers < 1:
+        raise ConfigError(f"--routers: must be >= 1, got {ns.routers}")
     if ns.action == "issue":
         issue_member(ns.out, ns.name, ns.days)
         print(f"issued {ns.name} in {ns.out}")
@@ -105,8 +114,9 @@ def _run(ns: argparse.Namespace, stop: object) -> int:
         raise ConfigError(f"--out: {ns.out} already holds credentials (--force replaces them)")
     sc = load_scenario(ns.scenario)
     make_swarm_credentials(sc, ns.out, ns.swarm, ns.router_host or DEFAULT_ROUTER_HOSTS,
-                           ns.days)
-    print(f"wrote credentials for {sc.name} ({sc.n_agents} agents) in {ns.out}")
+                           ns.days, routers=ns.routers)
+    meshed = f", {ns.routers} routers" if ns.routers > 1 else ""
+    print(f"wrote credentials for {sc.name} ({sc.n_agents} agents{meshed}) in {ns.out}")
     return 0
 
 

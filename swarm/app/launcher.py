@@ -43,6 +43,7 @@ import os
 import sys
 import threading
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Literal
 
@@ -186,6 +187,7 @@ class LaunchPlan:
     agent_duration_s: float | None = None
     px4: Path | None = None
     px4_first: int = 0
+    mesh_ports: tuple[int, ...] = ()
 
     @property
     def px4_instances(self) -> list[Px4Instance]:
@@ -197,8 +199,15 @@ class LaunchPlan:
 
     @property
     def endpoint(self) -> str:
-        """The router's Zenoh endpoint (TLS unless insecure), on this host."""
-        return f"{'tcp' if self.credentials is None else 'tls'}/127.0.0.1:{self.router_port}"
+        """The (first) router's Zenoh endpoint (TLS unless insecure), on this host."""
+        return self.endpoints[0]
+
+    @property
+    def endpoints(self) -> list[str]:
+        """Every router's endpoint, the first's first: router_port, then mesh_ports (a
+        mesh of redundant routers, ``swarm.net.router``)."""
+        scheme = "tcp" if self.credentials is None else "tls"
+        return [f"{scheme}/127.0.0.1:{p}" for p in (self.router_port, *self.mesh_ports)]
 
     def _credential_args(self) -> list[str]:
         return [] if self.credentials is None else ["--credentials", str(self.credentials)]
@@ -216,12 +225,37 @@ class LaunchPlan:
     def _clock(self, epoch: float) -> list[str]:
         return ["--epoch", repr(epoch), "--time-scale", repr(self.time_scale)]
 
-    def _network(self) -> list[str]:
-        return ["--mode", "client", "--connect", self.endpoint, *self._credential_args()]
+    def _network(self, k: int = 0) -> list[str]:
+        """A client's network options: every router, from the (k mod routers)-th on, so
+        that the members spread over a mesh and each turns to the next when its own dies."""
+        eps = self.endpoints
+        rotated = eps[k % len(eps):] + eps[:k % len(eps)]
+        connect = [a for ep in rotated for a in ("--connect", ep)]
+        return ["--mode", "client", *connect, *self._credential_args()]
 
     def router(self) -> Member:
-        return Member("router", (*SWARM_COMMAND, "router", "--listen", self.endpoint,
-                                 *(self._credential_args() or ["--insecure"])))
+        """The first router (the only one without a mesh)."""
+        return self.router_members()[0]
+
+    def router_members(self) -> list[Member]:
+        """Every router: router, router2 ...; the k-th listens on its own endpoint,
+        connects to the ones before it, presents its own certificate (router-k) and, in
+        a mesh, announces MESH_LEASE_MS."""
+        from swarm.net.acl import router_name
+        from swarm.net.netconfig import MESH_LEASE_MS
+
+        eps = self.endpoints
+        members = []
+        for k, ep in enumerate(eps, start=1):
+            args = [*SWARM_COMMAND, "router", "--listen", ep,
+                    *(a for before in eps[:k - 1] for a in ("--connect", before)),
+                    *(self._credential_args() or ["--insecure"])]
+            if self.credentials is not None and k > 1:
+                args += ["--identity", router_name(k)]
+            if len(eps) > 1:
+                args += ["--lease-ms", str(MESH_LEASE_MS)]
+            members.append(Member("router" if k == 1 else f"router{k}", tuple(args)))
+        return members
 
     def plume_server(self, epoch: float) -> Member | None:
         """The plume server of a plume scenario (None in fixed mode)."""
@@ -263,7 +297,7 @@ class LaunchPlan:
             *SWARM_COMMAND, "agent", "--id", str(aid), "--scenario", str(self.scenario_file),
             "--port-base", str(self.port_base), *mavlink,
             "--stats-file", str(self.logs / f"agent{aid}.json"), *self._signing(aid),
-            *self._network(), *self._clock(epoch), *duration), self.agent_nice)
+            *self._network(aid - 1), *self._clock(epoch), *duration), self.agent_nice)
 
     def agent_members(self, epoch: float) -> list[Member]:
         return [self.agent(aid, epoch) for aid in self.present]
@@ -276,12 +310,14 @@ class LaunchPlan:
         cred = None if self.credentials is None else str(Path(self.credentials).resolve())
         scenario = str(self.scenario_file)
         return {
-            "endpoint": self.endpoint, "epoch": epoch, "time_scale": self.time_scale,
+            "endpoint": self.endpoint, "endpoints": self.endpoints,
+            "epoch": epoch, "time_scale": self.time_scale,
             "port_base": self.port_base, "scenario": scenario, "credentials": cred,
             "absent": list(self.absent), "vehicles": self.vehicles,
             "agent_command": [
                 "swarm", "agent", "--id", "N", "--scenario", scenario, "--port-base",
-                str(self.port_base), "--mode", "client", "--connect", self.endpoint,
+                str(self.port_base), "--mode", "client",
+                *(a for ep in self.endpoints for a in ("--connect", ep)),
                 *(["--credentials", cred] if cred else []),
                 *(["--signing-key-file", str(vehicle_key_file(cred, "N"))]
                   if cred and self.vehicles != "px4" else []),
@@ -303,16 +339,20 @@ def takeoff_allowance_s(sc: Scenario) -> float:
 
 def plan_launch(opts: LaunchOptions, sc: Scenario, out_dir: Path, *, router_port: int,
                 port_base: int, credentials: Path | None, cpus: int = 1,
-                agent_duration_s: float | None = None, px4: Path | None = None
-                ) -> LaunchPlan:
+                agent_duration_s: float | None = None, px4: Path | None = None,
+                mesh_ports: Sequence[int] = ()) -> LaunchPlan:
     """The plan of a launch of sc (the scenario opts names, as loaded) into out_dir, on
     ports and credentials already chosen (``prepare_launch`` chooses them). Pure: it
     starts, opens and writes nothing. ConfigError names a bad --absent.
 
     px4: the runnable PX4 SITL build of a `--vehicles px4` launch (``px4_sitl.
     runnable_copy``); its port base is PX4's own, 14540 + opts.px4_instance, whatever
-    port_base says, and its start-up delay has room for PX4's boot besides the take-off."""
+    port_base says, and its start-up delay has room for PX4's boot besides the take-off.
+    mesh_ports: the TCP ports of routers 2 .. opts.routers (ConfigError if not as many)."""
     away = absent_ids(opts.absent, sc.n_agents)
+    if len(mesh_ports) != opts.routers - 1:
+        raise ConfigError(f"--routers {opts.routers}: {len(mesh_ports)} ports for the other "
+                          f"routers, {opts.routers - 1} needed")
     out_dir = Path(out_dir)
     extra = {}
     if opts.vehicles == "px4":
@@ -331,7 +371,7 @@ def plan_launch(opts: LaunchOptions, sc: Scenario, out_dir: Path, *, router_port
         startup_delay_s=(startup_delay_s(sc.n_agents, cpus)
                          + takeoff_allowance_s(sc) / opts.time_scale
                          + (PX4_BOOT_S if opts.vehicles == "px4" else 0.0)),
-        agent_duration_s=agent_duration_s, **extra)
+        agent_duration_s=agent_duration_s, mesh_ports=tuple(mesh_ports), **extra)
 
 
 def prepare_launch(opts: LaunchOptions, out_dir: Path) -> LaunchPlan:
@@ -360,12 +400,12 @@ def prepare_launch(opts: LaunchOptions, out_dir: Path) -> LaunchPlan:
                     "anyone on this host's network can read and steer the swarm")
         cred = None
     else:
-        cred = make_swarm_credentials(sc, out_dir / "credentials")
+        cred = make_swarm_credentials(sc, out_dir / "credentials", routers=opts.routers)
     port_base = (px4_sitl.OFFBOARD_PORT + opts.px4_instance if px4 is not None
                  else opts.port_base or free_udp_base(sc.n_agents))
     plan = plan_launch(opts, sc, out_dir, router_port=opts.router_port or free_tcp_port(),
                        port_base=port_base, credentials=cred, cpus=os.cpu_count() or 1,
-                       px4=px4)
+                       px4=px4, mesh_ports=[free_tcp_port() for _ in range(opts.routers - 1)])
     # Every member reads the scenario the launcher loaded (resized, durations
     # overridden), so they cannot disagree with it.
     plan.scenario_file.write_text(scenario_to_toml(sc))
@@ -394,10 +434,11 @@ def start_swarm(plan: LaunchPlan, group: ProcessGroup, wire, stop: threading.Eve
     sim t = 0). env: added to every member's environment but the router's."""
     from swarm.app.scenarios import scenario_to_toml
 
-    router = plan.router()
-    start_members(group, [router])
-    wait_for_router(plan.endpoint, 15.0, group.procs[router.name],
-                    plan.logs / f"{router.name}.log", plan.credentials, stop=stop)
+    routers = plan.router_members()
+    start_members(group, routers)
+    for router, endpoint in zip(routers, plan.endpoints, strict=True):
+        wait_for_router(endpoint, 15.0, group.procs[router.name],
+                        plan.logs / f"{router.name}.log", plan.credentials, stop=stop)
     epoch = time.time() + plan.startup_delay_s
     wire.event("start", -plan.startup_delay_s * plan.time_scale,
                scenario_toml=scenario_to_toml(plan.scenario), epoch=epoch,
@@ -559,7 +600,7 @@ def run_launch(opts: LaunchOptions, out_dir: Path, *, stop_event: threading.Even
     sc = plan.scenario
     try:
         epoch = start_swarm(plan, group, wire, stop, extra_env)
-        network = NetworkConfig(mode="client", connect=[plan.endpoint], swarm="swarm",
+        network = NetworkConfig(mode="client", connect=plan.endpoints, swarm="swarm",
                                 credentials=plan.credentials)
         with ZenohTransport(network, identity=LAUNCHER) as tr:
             tr.declare_alive_role("recorder")
@@ -690,6 +731,9 @@ class LaunchOptions(FrozenConfig):
                                      "duration, sim s")
     router_port: int | None = Field(None, ge=1, le=65535, description="TCP port of the router "
                                     "(default: a free one)", json_schema_extra={"metavar": "P"})
+    routers: int = Field(1, ge=1, le=8, description="routers meshed with each other (each "
+                         "member is given them all and stays connected through the loss of "
+                         "any one; the others on free ports)", json_schema_extra={"metavar": "K"})
     port_base: int | None = Field(None, ge=1, le=65535 - 295, description="MAVLink port base "
                                   "(default: a free range; PX4 SITL uses 14540)",
                                   json_schema_extra={"metavar": "P"})

@@ -31,11 +31,12 @@ def build_parser(prog: str | None = None) -> tuple[argparse.ArgumentParser, list
             f"Listens on {DEFAULT_TLS_LISTEN[0]} with --credentials (mutual TLS and the "
             f"swarm's access control), on {DEFAULT_LISTEN[0]} with --insecure, unless "
             "--listen or a --cfg file says otherwise; "
-            "--connect joins other sites' routers. Prints 'zenoh router listening on ...' "
+            "--connect joins other routers (other sites', or the others of a mesh, each "
+            "with its own --identity router-K certificate). Prints 'zenoh router listening on ...' "
             "once open. Exit 0 on a signal, 1 if it cannot open, 2 on bad arguments."
         ),
     )
-    specs = shell.add_model_options(parser, NetworkConfig, skip=("mode", "swarm", "identity"))
+    specs = shell.add_model_options(parser, NetworkConfig, skip=("mode", "swarm"))
     parser.add_argument("--insecure", action="store_true",
                         help="run without --credentials: any process that reaches the router "
                         "may join, read and write everything (logged as a warning)")
@@ -60,7 +61,8 @@ def _serve(config: NetworkConfig, stop: threading.Event) -> int:
         log.warning("--insecure: no authentication; anyone who reaches this router may read "
                     "and write every key")
     run_router(listen, stop, connect=config.connect, config_file=config.config_file,
-               multicast_scouting=config.scouting_multicast, credentials=config.credentials)
+               multicast_scouting=config.scouting_multicast, credentials=config.credentials,
+               identity=config.identity, lease_ms=config.lease_ms)
     return 0
 
 

@@ -12,7 +12,10 @@ Who may do what, on the router(s) (subjects are certificate common names, see
 - ``launcher`` reads everything under ``{s}`` and puts only
   ``{s}/launcher/command`` (and its liveliness tokens);
 - ``viewer`` reads everything under ``{s}``, puts nothing;
-- ``router`` (every site router) relays everything (router-to-router links).
+- ``router`` (every router: ``router`` and, in a mesh of several, ``router-2``,
+  ``router-3`` ...; ``router_names``) relays everything on the links routers open
+  to each other. Only those links: a member's own rules are enforced by the router
+  it is connected to, whichever of the mesh that is, so the graph holds on every one.
 
 Everything else is denied (``default_permission: deny``), so a session with a
 valid certificate but an unknown name can open and do nothing. The graph is thus
@@ -30,6 +33,21 @@ ROUTER_PREFIX = "router"
 LAUNCHER = "launcher"
 PLUME_SERVER = "plume-server"
 VIEWER = "viewer"
+
+
+def router_name(k: int) -> str:
+    """The certificate common name (and credential file stem) of the mesh's k-th router
+    (1-based): ``router`` for the first (a single router's name), ``router-{k}`` after."""
+    if k < 1:
+        raise ValueError(f"router number must be >= 1, got {k}")
+    return ROUTER_PREFIX if k == 1 else f"{ROUTER_PREFIX}-{k}"
+
+
+def router_names(routers: int) -> list[str]:
+    """The names of a mesh of routers routers (>= 1), the first first."""
+    if routers < 1:
+        raise ValueError(f"routers: must be >= 1, got {routers}")
+    return [router_name(k) for k in range(1, routers + 1)]
 
 
 def agent_name(agent_id: int) -> str:
@@ -92,11 +110,13 @@ def _writer_rules(prefix: str, writes: list[str], tokens: list[str]) -> list[dic
 
 
 def access_control(swarm: str, adjacency: np.ndarray,
-                   agent_ids: Sequence[int] | None = None) -> dict:
-    """The ``access_control`` section of the router's zenoh config, as a dict.
+                   agent_ids: Sequence[int] | None = None, routers: int = 1) -> dict:
+    """The ``access_control`` section of the routers' zenoh config, as a dict (the same
+    for every router of a mesh).
 
     swarm: the key prefix; adjacency (N, N): a_ij > 0 when agent i hears agent j
-    (1-based ids are row numbers); agent_ids: the ids to grant (default 1..N).
+    (1-based ids are row numbers); agent_ids: the ids to grant (default 1..N);
+    routers: how many routers mesh (``router_names``), each let relay to the others.
     """
     n = np.asarray(adjacency).shape[0]
     ids = list(range(1, n + 1)) if agent_ids is None else list(agent_ids)
@@ -138,7 +158,7 @@ def access_control(swarm: str, adjacency: np.ndarray,
                         [f"{s}/alive/launcher", f"{s}/alive/recorder"]) + readers)
     viewer = [dict(r, id=r["id"].replace(LAUNCHER, VIEWER)) for r in readers]
     grant(VIEWER, [VIEWER], viewer)
-    grant(ROUTER_PREFIX, [ROUTER_PREFIX], [
+    grant(ROUTER_PREFIX, router_names(routers), [
         _rule("routers relay", ["ingress", "egress"], _ALL_MESSAGES, ["**"])])
     return {"enabled": True, "default_permission": "deny", "rules": rules,
             "subjects": subjects, "policies": policies}
@@ -156,4 +176,6 @@ __all__ = [
     "access_control",
     "agent_name",
     "in_neighbours",
+    "router_name",
+    "router_names",
 ]

@@ -7,14 +7,16 @@ each ``swarm launch``):
 - ``ca.pem`` the swarm's CA certificate (public; every process trusts only it),
   ``ca.key`` its key (keep it to add members later; a process never needs it);
 - ``{name}.pem`` / ``{name}.key`` one certificate and key per process, the
-  certificate's common name being its ACL subject (``swarm.net.acl``): ``router``,
-  ``agent-{i}``, ``plume-server``, ``launcher``, ``viewer``;
-- ``acl.json5`` the router's ``access_control`` section, generated from the
-  scenario's graph (``swarm.net.acl.access_control``).
+  certificate's common name being its ACL subject (``swarm.net.acl``): ``router``
+  (and ``router-2`` ... for a mesh of several routers), ``agent-{i}``,
+  ``plume-server``, ``launcher``, ``viewer``;
+- ``acl.json5`` the routers' ``access_control`` section, generated from the
+  scenario's graph (``swarm.net.acl.access_control``), the same for every router.
 
-Certificates are ECDSA P-256, valid ``days`` days. The router's carries the host
-names and addresses clients connect to (``router_hosts``), which the clients
-check (TLS name verification stays on).
+Certificates are ECDSA P-256, valid ``days`` days. A router's carries the host
+names and addresses clients and the other routers connect to (``router_hosts``,
+plus its own name: compose's ``router-2`` service), which they check (TLS name
+verification stays on).
 """
 
 from __future__ import annotations
@@ -34,7 +36,7 @@ from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
 from swarm.core.errors import ConfigError
-from swarm.net.acl import LAUNCHER, PLUME_SERVER, ROUTER_PREFIX, VIEWER, agent_name
+from swarm.net.acl import LAUNCHER, PLUME_SERVER, VIEWER, agent_name, router_names
 
 CA_CERT, CA_KEY, ACL_FILE = "ca.pem", "ca.key", "acl.json5"
 DEFAULT_ROUTER_HOSTS = ("localhost", "127.0.0.1", "router")
@@ -127,9 +129,16 @@ class Authority:
         return cert.public_bytes(serialization.Encoding.PEM), _pem_key(key)
 
 
-def member_names(agent_ids: Iterable[int]) -> list[str]:
-    """Every process name a swarm of agent_ids needs credentials for (router first)."""
-    return [ROUTER_PREFIX, LAUNCHER, PLUME_SERVER, VIEWER] + [agent_name(i) for i in agent_ids]
+def member_names(agent_ids: Iterable[int], routers: int = 1) -> list[str]:
+    """Every process name a swarm of agent_ids needs credentials for (routers first)."""
+    return [*router_names(routers), LAUNCHER, PLUME_SERVER, VIEWER,
+            *(agent_name(i) for i in agent_ids)]
+
+
+def router_hosts_of(name: str, router_hosts: Sequence[str]) -> list[str]:
+    """The names and addresses router name's certificate answers to: router_hosts and
+    name itself (the host name of a router service called so), each once."""
+    return list(dict.fromkeys([*router_hosts, name]))
 
 
 def issue_member(directory: Path, name: str, days: int = 30,
@@ -148,20 +157,25 @@ def make_credentials(
     *,
     router_hosts: Sequence[str] = DEFAULT_ROUTER_HOSTS,
     days: int = 30,
+    routers: int = 1,
 ) -> Path:
     """Write a fresh CA, every member's certificate and key, and acl.json5 into directory.
 
-    agent_ids: the agents' ids; access_control: ``swarm.net.acl.access_control(...)``.
-    Returns directory. Raises ConfigError if it cannot be written.
+    agent_ids: the agents' ids; access_control: ``swarm.net.acl.access_control(...)``
+    (for a mesh, made with the same routers); routers: how many router certificates
+    (``router``, ``router-2`` ...). Returns directory. Raises ConfigError if it cannot
+    be written.
     """
+    routing = router_names(routers)
     try:
         directory.mkdir(parents=True, exist_ok=True)
         os.chmod(directory, 0o700)
         ca = Authority.new("odor-swarm CA", days)
         (directory / CA_CERT).write_bytes(ca.cert.public_bytes(serialization.Encoding.PEM))
         write_private(directory / CA_KEY, _pem_key(ca.key))
-        for name in member_names(agent_ids):
-            cert, key = ca.issue(name, days, router_hosts if name == ROUTER_PREFIX else ())
+        for name in member_names(agent_ids, routers):
+            hosts = router_hosts_of(name, router_hosts) if name in routing else ()
+            cert, key = ca.issue(name, days, hosts)
             (directory / f"{name}.pem").write_bytes(cert)
             write_private(directory / f"{name}.key", key)
         write_private(directory / ACL_FILE, json.dumps(access_control, indent=1).encode())
@@ -203,5 +217,6 @@ __all__ = [
     "load_access_control",
     "make_credentials",
     "member_names",
+    "router_hosts_of",
     "write_private",
 ]

@@ -12,6 +12,21 @@ from swarm.net.keys import SWARM_NAME
 
 _ENDPOINT = re.compile(r"^[a-z][a-z0-9+-]*/\S+$")
 
+#: Lease of a mesh's routers, ms: a member (or another router) that hears nothing on
+#: its link to a router for this long drops it and turns to the next router it was
+#: given. zenoh's default is 10 s; a router killed outright is seen at once anyway (its
+#: host closes its sockets), this bounds a frozen one (SIGSTOP, a hung host). Its cost:
+#: a keep-alive every lease/4 on each idle link, and a router whose threads get no CPU
+#: for this long is dropped by everyone (they move to another router; a gap of tens of
+#: ms).
+MESH_LEASE_MS = 500
+
+#: How long a member given several routers waits for one to answer an open, ms, before
+#: it tries the next (zenoh's default is 10 s): a frozen router accepts the TCP
+#: connection and never answers, and members try their routers in order. An open
+#: takes 2-10 ms here on a loaded host, TLS included.
+FAILOVER_OPEN_TIMEOUT_MS = 300
+
 
 class NetworkConfig(BaseModel):
     """How a process joins the Zenoh network.
@@ -29,6 +44,12 @@ class NetworkConfig(BaseModel):
         and every endpoint must be ``tls/...``; a router also loads ``acl.json5``.
     identity: whose certificate to present; each process knows its own (agent i:
         ``agent-{i}``), so set it only to act as another member (e.g. ``viewer``).
+    lease_ms: the lease this process announces on its links, ms (None: zenoh's 10 s):
+        whoever hears nothing from it for that long drops the link (a mesh's routers:
+        ``MESH_LEASE_MS``).
+
+    A client given several connect endpoints (a mesh of routers) holds one link, to
+    the first that answers, and on losing it turns to the others in order.
     """
 
     model_config = ConfigDict(frozen=True, extra="forbid")
@@ -57,6 +78,10 @@ class NetworkConfig(BaseModel):
         None, pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$",
         description="certificate name to present from --credentials (default: this "
         "process's own, e.g. agent-3)", json_schema_extra={"metavar": "NAME"})
+    lease_ms: int | None = Field(
+        None, ge=100, le=3_600_000, description="lease of this process's links, ms: who "
+        "hears nothing from it for that long drops it (default: zenoh's, 10000)",
+        json_schema_extra={"metavar": "MS"})
 
     @model_validator(mode="before")
     @classmethod
@@ -81,6 +106,18 @@ class NetworkConfig(BaseModel):
                         "every endpoint is TLS (e.g. tls/127.0.0.1:7447)")
         return self
 
+    def link_settings(self) -> list[tuple[str, str, int]]:
+        """(field, zenoh config key, value) of the link timing this config asks for, on
+        top of the endpoints: its lease, and for a client given several endpoints (and
+        no config file of its own) the open timeout after which it tries the next."""
+        items: list[tuple[str, str, int]] = []
+        if self.lease_ms is not None:
+            items.append(("lease_ms", "transport/link/tx/lease", self.lease_ms))
+        if self.mode == "client" and len(self.connect) > 1 and self.config_file is None:
+            items.append(("connect", "transport/unicast/open_timeout",
+                          FAILOVER_OPEN_TIMEOUT_MS))
+        return items
+
     @field_validator("connect", "listen")
     @classmethod
     def _endpoints(cls, value: list[str]) -> list[str]:
@@ -102,4 +139,4 @@ class NetworkConfig(BaseModel):
         return value
 
 
-__all__ = ["NetworkConfig"]
+__all__ = ["FAILOVER_OPEN_TIMEOUT_MS", "MESH_LEASE_MS", "NetworkConfig"]

@@ -7,6 +7,16 @@ with multicast scouting off unless ``--multicast-scouting``. Agents, vehicles
 and the plume server connect to it explicitly (``--connect tcp/HOST:7447``);
 routers of other sites connect to each other with ``--connect``.
 
+A mesh of redundant routers (``swarm launch --routers 2``, compose's ``router`` and
+``router-2``): each router listens on its own endpoint and the k-th connects to the k - 1
+before it (one link per pair; the connecting end retries it for as long as the
+other is down, and a restarted router opens its own links at its start), each
+presents its own certificate (``--identity router-2``) and enforces the same ACL, and
+each member is given every router's endpoint: it holds a link to the first that
+answers and, when that router dies, opens one to the next. A mesh's routers
+announce a short lease (``MESH_LEASE_MS``) so a frozen one is dropped as surely as
+a dead one.
+
 With ``credentials`` (a ``swarm credentials make`` directory) it listens on
 ``tls/`` endpoints only, requires every session to present a certificate of the
 swarm's CA (mutual TLS) and enforces the directory's ``acl.json5`` (who may put
@@ -57,6 +67,8 @@ def run_router(
     config_file: str | Path | None = None,
     multicast_scouting: bool = False,
     credentials: str | Path | None = None,
+    identity: str | None = None,
+    lease_ms: int | None = None,
     out: IO[str] | None = None,
 ) -> None:
     """Run a zenoh router until ``stop_event`` is set (forever if None).
@@ -65,7 +77,9 @@ def run_router(
         or to zenoh's router default when there is none.
     connect: other routers to connect to (multi-site).
     config_file: zenoh JSON5 config; the arguments above override it.
-    credentials: credentials directory: mutual TLS as ``router`` and its access control.
+    credentials: credentials directory: mutual TLS as identity (default ``router``,
+        the first of a mesh; ``router-2`` ... the others) and its access control.
+    lease_ms: the lease it announces, ms (None: zenoh's 10 s; a mesh's: MESH_LEASE_MS).
     out: where the ready line goes (default stdout), flushed.
     Raises ConfigError for a bad endpoint or file, LinkError if the router cannot open.
     """
@@ -77,6 +91,8 @@ def run_router(
             scouting_multicast=multicast_scouting,
             config_file=config_file,
             credentials=credentials,
+            identity=identity,
+            lease_ms=lease_ms,
         )
     except ValidationError as err:
         raise ConfigError(format_validation_error(err, "router")) from None
