@@ -166,6 +166,7 @@ def to_zenoh_config(cfg: NetworkConfig, identity: str | None = None) -> zenoh.Co
     items.append(("scouting_multicast", "scouting/multicast/enabled", cfg.scouting_multicast))
     if cfg.config_file is None:
         items.append(("connect", "connect/retry", RECONNECT))
+    items.extend(cfg.link_settings())  # lease; a mesh's failover (swarm.net.netconfig)
     if cfg.credentials is not None:
         items.append(("credentials", "transport/link/tls", tls_section(cfg, identity)))
         if cfg.mode == "router":
