@@ -160,10 +160,10 @@ class Viewer:
             tr.close()
 
 
-def _wait_for(path: Path, thread: threading.Thread, timeout_s: float) -> bool:
+def _wait_for(path: Path, proc: subprocess.Popen, timeout_s: float) -> bool:
     deadline = time.monotonic() + timeout_s
     while not path.exists():
-        if not thread.is_alive() or time.monotonic() > deadline:
+        if proc.poll() is not None or time.monotonic() > deadline:
             return False
         time.sleep(0.2)
     return True
@@ -172,47 +172,40 @@ def _wait_for(path: Path, thread: threading.Thread, timeout_s: float) -> bool:
 def chaos(minutes: float, seed: int, out: Path, *, routers: int = 1,
           scenario: str = SCENARIO, loss: str | None = None, quiet_s: float = QUIET_S
           ) -> dict:
-    """Run the chaos benchmark into out (run/: the launch's run directory); returns its
-    figures (also written to out/chaos.json). loss: None to run the loss bursts (this
-    process must already be in a namespace of its own, ``own_network_namespace``), or
-    why they are skipped."""
-    from swarm.app.launcher import launch
+    """Run the chaos benchmark into out (run/: the launch's run directory, launch.log:
+    its output); returns its figures (also written to out/chaos.json). loss: None to run
+    the loss bursts (this process must already be in a namespace of its own,
+    ``own_network_namespace``), or why they are skipped."""
+    from swarm.app.processes import ProcessGroup
 
-    try:  # orphans of a member (its own children) come back to this process: counted
+    try:  # orphans of the launch (a member outliving it) come back to this process
         _libc().prctl(_PR_SET_CHILD_SUBREAPER, 1, 0, 0, 0)
     except (OSError, AttributeError):
         pass
     out.mkdir(parents=True, exist_ok=True)
     duration = minutes * 60.0
-    stop = threading.Event()
-    result: dict = {}
-    options = {} if routers == 1 else {"routers": routers}
-
-    def run() -> None:
-        try:
-            result["summary"] = launch(scenario, out / "run", 1.0, duration, stop_event=stop,
-                                       progress_every_s=30.0, **options)
-        except BaseException as err:  # noqa: BLE001 (told in the figures, not lost)
-            result["error"] = f"{type(err).__name__}: {err}"
-
-    me = os.getpid()
-    thread = threading.Thread(target=run, name="launch", daemon=True)
-    thread.start()
+    # `swarm launch` as an operator runs it, in a process of its own: its memory is its
+    # own, not the viewer's, and its members are its children (the supervisor's).
+    group = ProcessGroup(out)
+    launcher = group.start("launch", [
+        "-m", "swarm", "launch", scenario, "--out", str(out / "run"), "--time-scale", "1",
+        "--duration", repr(duration), *([] if routers == 1 else ["--routers", str(routers)])])
     rss: dict[str, list[tuple[float, int]]] = {}
     viewer = None
     epoch, arrivals, bursts = time.time(), {}, []
     applied: list[dict] = []
     loss_on: list[list[str]] | None = None
     try:
-        if not _wait_for(out / "run" / "launch.json", thread, 120.0):
-            raise RuntimeError(f"the launch did not start: {result.get('error', 'timeout')}")
+        if not _wait_for(out / "run" / "launch.json", launcher, 120.0):
+            raise RuntimeError(f"the launch did not start (exit {launcher.poll()}; see "
+                               f"{out}/launch.log)")
         join = json.loads((out / "run" / "launch.json").read_text())
         epoch = float(join["epoch"])
         credentials = Path(join["credentials"]) if join.get("credentials") else None
         viewer = Viewer(_endpoints(join), credentials)
-        while time.time() < epoch and thread.is_alive():
+        while time.time() < epoch and launcher.poll() is None:
             time.sleep(0.2)
-        members = sorted(n for n in members_now(me) if _is_member(n))
+        members = sorted(n for n in members_now(launcher.pid) if _is_member(n))
         faults = fault_schedule(seed, members, duration, start_s=SETTLE_S, quiet_s=quiet_s)
         bursts = ([] if loss is not None else
                   loss_schedule(seed, duration, faults, start_s=SETTLE_S, quiet_s=quiet_s))
@@ -228,12 +221,11 @@ def chaos(minutes: float, seed: int, out: Path, *, routers: int = 1,
             key=lambda e: (e[0], e[1]))
         resumes: list[tuple[float, int, str]] = []  # (when, pid, name) to SIGCONT
         next_rss = 0.0
-        while thread.is_alive():
+        while launcher.poll() is None:
             now = time.time()
-            if now >= next_rss:
+            if next_rss <= now <= epoch + duration:  # the mission's, not the landing's
                 next_rss = now + RSS_EVERY_S
-                for name, pid in {"launcher+viewer (this process)": me,
-                                  **members_now(me)}.items():
+                for name, pid in {"launcher": launcher.pid, **members_now(launcher.pid)}.items():
                     kb = rss_kb(pid)
                     if kb is not None:
                         rss.setdefault(f"{name} [{pid}]", []).append((now, kb))
@@ -243,7 +235,7 @@ def chaos(minutes: float, seed: int, out: Path, *, routers: int = 1,
             while events and events[0][0] <= now:
                 _, order, what = events.pop(0)
                 if isinstance(what, Fault):
-                    applied.append(_strike(what, me, epoch, resumes))
+                    applied.append(_strike(what, launcher.pid, epoch, resumes))
                 elif order == 1:
                     loss_on = _loss_rules(loss_port, what.probability)
                     _iptables("-A", loss_on)
@@ -258,12 +250,21 @@ def chaos(minutes: float, seed: int, out: Path, *, routers: int = 1,
     finally:
         if loss_on is not None:
             _iptables("-D", loss_on)
-        stop.set()
-        thread.join(timeout=300.0)
+        try:  # the launch ends by itself (its landing takes tens of seconds)
+            launcher.wait(timeout=300.0)
+        except subprocess.TimeoutExpired:
+            pass
+        group.stop(["launch"], timeout_s=120.0)  # SIGINT (then SIGKILL) if it did not
         if viewer is not None:
             arrivals = viewer.snapshot()
             viewer.close()
-    figures = _figures(result, applied, rss, arrivals, me, epoch,
+    try:
+        summary = json.loads((out / "run" / "summary.json").read_text())
+    except (OSError, ValueError):
+        summary = {}
+    error = (None if summary else
+             f"no summary: the launch exited {launcher.returncode} (see {out}/launch.log)")
+    figures = _figures(summary, error, applied, rss, arrivals, os.getpid(), epoch,
                        duration, routers, loss, bursts)
     (out / "chaos.json").write_text(json.dumps(figures, indent=1, default=str) + "\n")
     return figures
@@ -277,9 +278,9 @@ def _signal(pid: int, sig: int) -> bool:
         return False
 
 
-def _strike(fault: Fault, me: int, epoch: float, resumes: list) -> dict:
+def _strike(fault: Fault, launcher: int, epoch: float, resumes: list) -> dict:
     """Send fault's signal to its member (if it runs now); what was done."""
-    pid = members_now(me).get(fault.target)
+    pid = members_now(launcher).get(fault.target)
     now = time.time()
     done = {"at_s": round(now - epoch, 2), "at_unix_s": now, "target": fault.target,
             "kind": fault.kind, "pause_s": fault.pause_s, "pid": pid}
@@ -295,10 +296,9 @@ def _strike(fault: Fault, me: int, epoch: float, resumes: list) -> dict:
     return done
 
 
-def _figures(result: dict, applied: list[dict], rss: dict, arrivals: dict, me: int,
-             epoch: float, duration: float, routers: int, loss: str | None,
-             bursts: list[LossBurst]) -> dict:
-    summary = result.get("summary") or {}
+def _figures(summary: dict, error: str | None, applied: list[dict], rss: dict,
+             arrivals: dict, me: int, epoch: float, duration: float, routers: int,
+             loss: str | None, bursts: list[LossBurst]) -> dict:
     deaths = summary.get("deaths", [])
     kills = [(a["target"], a["at_unix_s"]) for a in applied
              if a["kind"] == "kill" and "skipped" not in a]
@@ -312,7 +312,7 @@ def _figures(result: dict, applied: list[dict], rss: dict, arrivals: dict, me: i
                       located=summary.get("located") if summary else None, rss=rss,
                       arrivals=arrivals, routers=routers)
     return {
-        "error": result.get("error"), "routers": routers,
+        "error": error, "routers": routers,
         "loss_bursts": ("skipped: " + loss) if loss is not None else
                        [{"at_s": b.at_s, "duration_s": b.duration_s,
                          "probability": b.probability} for b in bursts],
