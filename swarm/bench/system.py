@@ -27,16 +27,16 @@ FLEET_SIZE. Its figures:
    sleep and wake-up;
 5. neighbour-state latency between agent processes over Zenoh (p50, p99: the age of a
    neighbour's state when the receiving agent's transport accepts it), split into the
-   sender's tick work before its put and put -> accepted, beside raw zenoh puts heard
-   by a process that sleeps between them, and a raw zenoh-python ping-pong (both ends
-   hot); control-loop jitter beside the bare loop's;
+   sender's tick work before its put, put -> arrived in the receiver's session (the
+   network's share) and the state's wait there for the receiver's tick, beside raw zenoh
+   puts heard by a process that sleeps between them, and a raw zenoh-python ping-pong
+   (both ends hot); control-loop jitter beside the bare loop's;
 
 then the largest swarm kept at rate (every agent at 98 % of its rate and the median
 agent's p99 jitter within 2x the bare loop's p99 + 1 ms, in the same run; swarms launched
 whole, as `swarm launch` does), and a verdict against issue 26's targets. CPU is the
 fraction of one core from /proc (each thread's run time, ns), between 2 s after t = 0 and
-1 s before the end.
-Prints figures; asserts nothing.
+1 s before the end. Prints figures; asserts nothing.
 """
 
 from __future__ import annotations
@@ -302,6 +302,7 @@ def swarm_figures(stats: dict[int, dict], duration_s: float, control_hz: float,
     flown = [s for s in ss if s["ticks"] >= 0.5 * duration_s * control_hz]
     lat = [s for s in ss if s["neighbour_latency_ms_p50"] is not None]
     put = [s for s in ss if s.get("put_latency_ms_p50") is not None]
+    arrived = [s for s in ss if s.get("arrival_latency_ms_p50") is not None]
     agent_cpu = {aid: cpu.get(f"agent{aid}", float("nan")) for aid in stats}
     # Accepted neighbour states a second of its ticking (its latencies count them).
     states_per_s = {aid: s.get("neighbour_messages", 0) * s["achieved_hz_wall"] / s["ticks"]
@@ -338,6 +339,12 @@ def swarm_figures(stats: dict[int, dict], duration_s: float, control_hz: float,
         "put_latency_ms_p50": float(np.median([s["put_latency_ms_p50"] for s in put]))
         if put else None,
         "put_latency_ms_p99": float(max(s["put_latency_ms_p99"] for s in put)) if put else None,
+        # ... of which the network's: put -> arrived in the receiver's session (the rest
+        # is the state's wait there for the receiver's tick).
+        "arrival_latency_ms_p50": float(np.median([s["arrival_latency_ms_p50"]
+                                                   for s in arrived])) if arrived else None,
+        "arrival_latency_ms_p99": float(max(s["arrival_latency_ms_p99"] for s in arrived))
+        if arrived else None,
         "agent_cpu_by_id": {str(a): c for a, c in agent_cpu.items()},
         "in_neighbours_by_id": {str(a): in_neighbours.get(a, 0) for a in stats},
         "states_per_s_by_id": {str(a): r for a, r in states_per_s.items()},
@@ -862,17 +869,19 @@ def _print_logic(r: dict) -> None:
 def _print_latency(r: dict) -> None:
     """Block 5: neighbour-state latency and loop jitter."""
     ping, cold, loop = (r.get(k) or {} for k in ("raw_ping", "floor_listener", "floor_loop"))
-    age, put = r["latency_ms_p50"], r["put_latency_ms_p50"]
+    age, put, net = r["latency_ms_p50"], r["put_latency_ms_p50"], r.get("arrival_latency_ms_p50")
     print(f"5. neighbour-state age (tick -> accepted) p50 {_ms(age)}, p99 "
           f"{_ms(r['latency_ms_p99'])} = the sender's tick work before its put "
           f"{r['publish_lag_ms_p50']:.2f} ms + put -> accepted p50 {_ms(put)}, p99 "
-          f"{_ms(r['put_latency_ms_p99'])}", flush=True)
+          f"{_ms(r['put_latency_ms_p99'])}, of which the network's (put -> arrived) p50 "
+          f"{_ms(net)}, p99 {_ms(r.get('arrival_latency_ms_p99'))} and the rest the wait for "
+          "the receiver's tick", flush=True)
     print(f"   floors: raw zenoh one way at {r['control_hz']:g} Hz between sleeping processes "
           f"p50 {_ms(cold.get('p50_ms'))}, p99 {_ms(cold.get('p99_ms'))}; raw ping-pong (both "
           f"ends hot) one way p50 {_ms(ping.get('p50_ms'))}, p99 {_ms(ping.get('p99_ms'))}",
           flush=True)
-    print(f"   -> put -> accepted p50 {_ratio(put, cold.get('p50_ms'))} the sleeping floor, "
-          f"{_ratio(put, ping.get('p50_ms'))} the ping; loop jitter p99: agents median "
+    print(f"   -> put -> arrived p50 {_ratio(net, cold.get('p50_ms'))} the sleeping floor, "
+          f"{_ratio(net, ping.get('p50_ms'))} the ping; loop jitter p99: agents median "
           f"{r['jitter_ms_p99_median']:.2f} ms, worst {r['jitter_ms_p99_worst']:.2f} ms, bare "
           f"loop {loop.get('jitter_ms_p99', float('nan')):.2f} ms", flush=True)
 

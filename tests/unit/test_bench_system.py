@@ -82,7 +82,9 @@ def _stats(ticks=400, hz=50.0, messages=0):
             "neighbour_latency_ms_p99": 2.0 if messages else None,
             "put_latency_ms_p50": 0.8 if messages else None,
             "put_latency_ms_p99": 1.5 if messages else None,
-            "publish_lag_ms_p50": 0.3, "max_rss_mb": 60.0}
+            "publish_lag_ms_p50": 0.3, "max_rss_mb": 60.0,
+            **({"arrival_latency_ms_p50": 0.5, "arrival_latency_ms_p99": 0.9} if messages
+               else {})}
 
 
 def test_the_node_is_the_hearing_agents_cpu_and_the_fleets_cpu_over_its_vehicles():
@@ -100,6 +102,12 @@ def test_the_node_is_the_hearing_agents_cpu_and_the_fleets_cpu_over_its_vehicles
     # (mean of the hearing - the deaf one) / the 50 states a second more.
     assert r["state_us_from_agents"] == pytest.approx((0.032 - 0.020) / 50.0 * 1e6)
     assert r["agents_flown"] == 4 and r["fleet_vehicles"] == 32
+    # put -> arrived from the agents that heard one (a stats file without it: None).
+    assert (r["arrival_latency_ms_p50"], r["arrival_latency_ms_p99"]) == (0.5, 0.9)
+    for s in stats.values():
+        s.pop("arrival_latency_ms_p50", None)
+    assert system.swarm_figures(stats, 8.0, 50.0, cpu, rss, 32, {1: 0, 2: 1, 3: 1, 4: 1})[
+        "arrival_latency_ms_p50"] is None
 
 
 def test_the_verdict_holds_each_figure_to_issue_26s_target():
