@@ -796,60 +796,56 @@ def _ids(ids: Sequence) -> str:
 
 def _print_agent(r: dict) -> None:
     """Block 1: the agent's CPU beside its floors."""
-    hz = r["control_hz"]
-    hears = r["in_neighbours_by_id"]
+    hz, hears, cpu = r["control_hz"], r["in_neighbours_by_id"], r["agent_cpu_by_id"]
     hearing = [a for a, k in hears.items() if 1 <= k <= 3]
-    deaf = [a for a, k in hears.items() if k == 0]
-    cpu = r["agent_cpu_by_id"]
-    others = "; ".join(f"{_ids([a])} (no in-neighbour) {_pct(cpu[a])}" for a in deaf)
+    deaf = "".join(f"; {_ids([a])}, none: {_pct(cpu[a])}" for a, k in hears.items() if k == 0)
     print(f"1. agent at {hz:g} Hz: {_pct(r['agent_cpu_fraction_hearing'])} of a core (mean of "
-          f"{_ids(hearing)}, 1-3 in-neighbours{'' if not others else '; ' + others})",
-          flush=True)
+          f"{_ids(hearing)}: 1-3 in-neighbours{deaf})", flush=True)
     loop, session, put, logic = (_steady(r, k) for k in
                                  ("floor_loop", "floor_session", "floor_put", "floor_logic"))
     rates = [r["states_per_s_by_id"][a] for a in hearing]
-    rate = float(np.mean(rates)) if rates else 0.0
-    print(f"   floors: bare loop at {hz:g} Hz {_pct(loop)}; + an idle Zenoh session "
-          f"{_pct(session)}; + one put a tick {_pct(put)}; the tick logic alone at the rate "
-          f"{_pct(logic)}", flush=True)
-    print(f"   -> its floor = one put + (tick logic - bare loop) + {rate:.0f} states/s x "
-          f"{_us(r['state_us'])} = {_pct(r['agent_floor_fraction'])}; the agent is "
+    print(f"   floors: bare loop {_pct(loop)}; with an idle Zenoh session {_pct(session)}; with "
+          f"one put a tick too {_pct(put)}; the tick logic alone {_pct(logic)}", flush=True)
+    print(f"   -> its floor = put + (logic - bare loop) + "
+          f"{float(np.mean(rates)) if rates else 0.0:.0f} states/s x {_us(r['state_us'])} = "
+          f"{_pct(r['agent_floor_fraction'])}; the agent "
           f"{_ratio(r['agent_cpu_fraction_hearing'], r['agent_floor_fraction'])} it (the rest: "
-          "its MAVLink I/O and the loop's own work)", flush=True)
+          "its MAVLink I/O, the loop's own work)", flush=True)
 
 
 def _print_vehicle(r: dict) -> None:
     """Block 2: the vehicle's share of its fleet, and the node."""
     drv, n = r.get("driver") or {}, r["fleet_vehicles"]
-    flown = (f"{r['agents']} flown by the agents, {drv.get('vehicles', 0)} by the setpoint "
-             f"driver at {r['control_hz']:g} Hz, {drv.get('flying_at_steady_end')} of these in "
-             "the air in OFFBOARD at the end" if drv else f"{r['agents']} flown by the agents")
-    physics = _steady(r, "floor_loop_physics")
+    driven = (f"; {drv.get('vehicles', 0)} by the setpoint driver at {r['control_hz']:g} Hz, "
+              f"{drv.get('flying_at_steady_end')}/{drv.get('vehicles', 0)} in the air in "
+              "OFFBOARD at the end" if drv else "")
+    print(f"2. vehicle: {_pct(r['vehicle_cpu_fraction'])} of a core = the fleet process "
+          f"{_pct(r['fleet_cpu_fraction'])} / {n} vehicles ({r['agents']} flown by agents"
+          f"{driven})", flush=True)
     late = drv.get("all_aloft_at_s")
     if drv and (late is None or late > steady_window(r["duration_s"])[0]):
         failed = drv.get("failed") or {}
         print(f"   (the driver's vehicles were not all in OFFBOARD by the steady state: "
               f"{drv.get('aloft')}/{drv.get('vehicles')} by t = {late}"
               f"{'; ' + next(iter(failed.values())) if failed else ''})", flush=True)
-    print(f"2. vehicle: {_pct(r['vehicle_cpu_fraction'])} of a core, its share of the fleet of "
-          f"{n} ({flown}): the fleet process {_pct(r['fleet_cpu_fraction'])} / {n}", flush=True)
+    physics = _steady(r, "floor_loop_physics")
     print(f"   floor: a bare loop at the physics rate {_pct(physics)} / {n} = "
           f"{_pct(None if physics is None else physics / n)}", flush=True)
     print(f"   -> node = agent + vehicle = {_pct(r['agent_cpu_fraction_hearing'])} + "
-          f"{_pct(r['vehicle_cpu_fraction'])} = {_pct(r['node_cpu_fraction'])}; router "
-          f"{_pct(r['router_cpu_fraction'])} (for {r['agents']} agents)", flush=True)
+          f"{_pct(r['vehicle_cpu_fraction'])} = {_pct(r['node_cpu_fraction'])} (router "
+          f"{_pct(r['router_cpu_fraction'])} for {r['agents']} agents)", flush=True)
 
 
 def _print_states(r: dict) -> None:
     """Block 3: the CPU per received neighbour state."""
     rx = r.get("floor_rx") or {}
-    print(f"3. a received neighbour state: {_us(r['state_us'])} of CPU (our transport "
-          f"receiving {rx.get('received_per_s_steady') or 0:.0f} states/s, read at each "
+    print(f"3. a received neighbour state: {_us(r['state_us'])} of CPU (our transport, "
+          f"{rx.get('received_per_s_steady') or 0:.0f} states/s read at each "
           f"{r['control_hz']:g} Hz tick, less its twin that hears none)", flush=True)
-    print(f"   floor: raw zenoh, ring channels drained at the tick, {_us(r['state_us_raw'])} "
-          f"({_ratio(r['state_us'], r['state_us_raw'])} it); cross-check from the agents "
-          f"(those that hear one less the one that hears none, one pair of processes: "
-          f"noisy) {_us(r['state_us_from_agents'])}", flush=True)
+    print(f"   floor: raw zenoh rings drained at the tick {_us(r['state_us_raw'])} (ours "
+          f"{_ratio(r['state_us'], r['state_us_raw'])} it); cross-check, the agents "
+          f"themselves (hearing one less hearing none; noisy): "
+          f"{_us(r['state_us_from_agents'])}", flush=True)
 
 
 def _print_logic(r: dict) -> None:
@@ -857,13 +853,12 @@ def _print_logic(r: dict) -> None:
     logic, loop = r.get("floor_logic") or {}, r.get("floor_loop") or {}
     cold, hot = logic.get("us_per_tick_at_rate"), logic.get("us_per_tick_back_to_back")
     wake = (loop.get("cpu_fraction") or 0.0) / r["control_hz"] * 1e6
-    print(f"4. tick logic (control step, state encoded, a neighbour's state decoded, setpoint "
-          f"packed; no I/O) at {r['control_hz']:g} Hz between sleeps: {_us(cold)} a tick",
+    print(f"4. tick logic at {r['control_hz']:g} Hz between sleeps: {_us(cold)} a tick "
+          "(control step, state encoded, a neighbour's state decoded, setpoint packed; no I/O)",
           flush=True)
-    print(f"   floors: the same back to back {_us(hot)} ({_ratio(cold, hot)} it, the cold "
-          f"caches' price); the bare loop's sleep and wake-up {_us(wake)} a tick (left out "
-          f"above: the logic's loop, with it, {_us(logic.get('us_per_loop_tick_at_rate'))})",
-          flush=True)
+    print(f"   floors: back to back {_us(hot)} ({_ratio(cold, hot)}: the cold caches' price); "
+          f"the bare loop's sleep and wake-up {_us(wake)} a tick, left out (with it: "
+          f"{_us(logic.get('us_per_loop_tick_at_rate'))})", flush=True)
 
 
 def _print_latency(r: dict) -> None:
@@ -871,11 +866,12 @@ def _print_latency(r: dict) -> None:
     ping, cold, loop = (r.get(k) or {} for k in ("raw_ping", "floor_listener", "floor_loop"))
     age, put, net = r["latency_ms_p50"], r["put_latency_ms_p50"], r.get("arrival_latency_ms_p50")
     print(f"5. neighbour-state age (tick -> accepted) p50 {_ms(age)}, p99 "
-          f"{_ms(r['latency_ms_p99'])} = the sender's tick work before its put "
-          f"{r['publish_lag_ms_p50']:.2f} ms + put -> accepted p50 {_ms(put)}, p99 "
-          f"{_ms(r['put_latency_ms_p99'])}, of which the network's (put -> arrived) p50 "
-          f"{_ms(net)}, p99 {_ms(r.get('arrival_latency_ms_p99'))} and the rest the wait for "
-          "the receiver's tick", flush=True)
+          f"{_ms(r['latency_ms_p99'])}: the sender's work before its put p50 "
+          f"{r['publish_lag_ms_p50']:.2f} ms, then put -> accepted p50 {_ms(put)}, p99 "
+          f"{_ms(r['put_latency_ms_p99'])}", flush=True)
+    print(f"   of which the network (put -> arrived) p50 {_ms(net)}, p99 "
+          f"{_ms(r.get('arrival_latency_ms_p99'))}, the rest the wait for the receiver's tick",
+          flush=True)
     print(f"   floors: raw zenoh one way at {r['control_hz']:g} Hz between sleeping processes "
           f"p50 {_ms(cold.get('p50_ms'))}, p99 {_ms(cold.get('p99_ms'))}; raw ping-pong (both "
           f"ends hot) one way p50 {_ms(ping.get('p50_ms'))}, p99 {_ms(ping.get('p99_ms'))}",
