@@ -15,6 +15,10 @@ per change, naming the direction and against whom:
 - every sender heard (two or more) off the same way by about the same amount:
   this receiver's own clock is off (by minus that amount);
 - otherwise each sender that is off is named with its offset.
+
+Senders are agents (their states) and the launcher (sender 0: its clock beacon, a
+``LauncherCommand`` "clock" once a second from its start, so that a member hears
+of its own clock before the first state flies).
 """
 
 from __future__ import annotations
@@ -27,6 +31,8 @@ from statistics import median
 SKEW_TOLERANCE_S = 0.5
 #: Offsets within this of each other (sim s) are "about the same amount".
 SAME_SKEW_S = 0.25
+#: The sender id of the launcher's clock beacon (``LauncherCommand`` "clock").
+LAUNCHER_SENDER = 0
 
 
 @dataclass
@@ -73,7 +79,7 @@ class ClockSkew:
             return (f"this host's clock is {_how(own)} the swarm's: every sender heard "
                     f"({_ids(offsets)}) is {abs(own):.2f} s {'ahead' if own < 0 else 'behind'}"
                     f" of it (tolerance {self.tolerance_s:g} s; check NTP on this host)")
-        return "; ".join(f"agent {s}'s clock is {_how(d)} this one's by {abs(d):.2f} s"
+        return "; ".join(f"{_who(s)}'s clock is {_how(d)} this one's by {abs(d):.2f} s"
                          for s, d in off.items()) + (
             f" (tolerance {self.tolerance_s:g} s; check NTP on that host)")
 
@@ -93,8 +99,12 @@ def _how(offset: float) -> str:
     return "ahead of" if offset > 0 else "behind"
 
 
+def _who(sender: int) -> str:
+    return "the launcher" if sender == LAUNCHER_SENDER else f"agent {sender}"
+
+
 def _ids(offsets: dict[int, float]) -> str:
-    return "agents " + ", ".join(str(s) for s in offsets)
+    return ", ".join(_who(s) for s in offsets)
 
 
-__all__ = ["SAME_SKEW_S", "SKEW_TOLERANCE_S", "ClockSkew"]
+__all__ = ["LAUNCHER_SENDER", "SAME_SKEW_S", "SKEW_TOLERANCE_S", "ClockSkew"]

@@ -47,9 +47,11 @@ from pydantic import ValidationError
 from swarm.core.config import format_validation_error
 from swarm.core.errors import ConfigError, LinkError, MessageError
 from swarm.net.admission import Admission
+from swarm.net.clock_skew import LAUNCHER_SENDER, ClockSkew
 from swarm.net.keys import KeySpace, key_expr_matches
 from swarm.net.messages import (
     AgentState,
+    LauncherCommand,
     Message,
     SampleReply,
     SampleRequest,
@@ -169,6 +171,12 @@ class Transport(ABC):
         # ... and where the receiving session also stamped the sample's arrival, put ->
         # arrived (wall s): the network's share alone, without the wait for the tick.
         self.arrival_latencies: collections.deque[float] = collections.deque(maxlen=100_000)
+        # Whose clock is off, from every state received (dropped ones too: a state 3 s
+        # ahead is dropped as a forgery, and is the evidence) and the launcher's clock
+        # beacon (``watch_clock``); with sim_clock set. A change of its verdict is given
+        # to on_clock_report (a line to log), else logged here.
+        self.clock_skew = ClockSkew()
+        self.on_clock_report: Callable[[str], None] | None = None
 
     # -- raw hooks, implemented by each transport ----------------------------------------
 
@@ -403,6 +411,7 @@ class Transport(ABC):
         with self._lock:
             if msg.agent_id not in self._state_ids:
                 return  # unsubscribed while in flight
+            line = self._observe_clock(msg.agent_id, msg.stamp)
             reason = self._verdict(msg, self._states.get(msg.agent_id), now)
             if reason is None:
                 self._states[msg.agent_id] = _Held(msg, now)
@@ -413,8 +422,40 @@ class Transport(ABC):
                         self.put_latencies.append(time.time() - sent_wall)
                         if arrived_wall is not None:
                             self.arrival_latencies.append(arrived_wall - sent_wall)
+        if line is not None:
+            self._say_clock(line)
         if reason is not None:
             self._drop(reason, f"{key}: seq {msg.seq} stamp {msg.stamp}")
+
+    # -- clocks --------------------------------------------------------------------------
+
+    def _observe_clock(self, sender: int, stamp: float) -> str | None:
+        """Note sender's stamp against this clock (under the lock); the clock verdict's
+        line when it changed."""
+        if self.sim_clock is None:
+            return None
+        self.clock_skew.observe(sender, stamp, self.sim_clock())
+        return self.clock_skew.report()
+
+    def _say_clock(self, line: str) -> None:
+        if self.on_clock_report is not None:
+            self.on_clock_report(line)
+        else:
+            _log.warning("clock: %s", line)
+
+    def watch_clock(self) -> None:
+        """Hear the launcher's clock beacon (``LauncherCommand`` "clock", once a second):
+        a member whose host's clock is off says so before the first state flies."""
+
+        def on_command(msg: LauncherCommand) -> None:
+            if msg.command != "clock":
+                return
+            with self._lock:
+                line = self._observe_clock(LAUNCHER_SENDER, msg.stamp)
+            if line is not None:
+                self._say_clock(line)
+
+        self.subscribe(self.keys.command(), LauncherCommand, on_command, maxlen=16)
 
     def latest_states(self, now: float, staleness_s: float) -> dict[int, AgentState]:
         """Latest state of each subscribed agent whose stamp is within ``staleness_s`` of

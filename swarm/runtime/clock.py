@@ -5,12 +5,44 @@ and a time scale: sim_t = (time.time() - epoch) * time_scale. With scale 1.0
 sim time is real time (real vehicles); a faster scale runs a simulated swarm
 faster than real time, which shortens every period measured in wall seconds
 (heartbeats, staleness, offboard-loss timeout are all defined in sim seconds).
+
+Across hosts the epoch means the same instant only as far as the hosts' clocks
+agree (NTP's job). ``SWARM_CLOCK_OFFSET_S`` (seconds, default 0) makes this process
+read its wall clock that much ahead (negative: behind): a host whose clock is off,
+for tests and drills of clock skew (``swarm.net.clock_skew`` says who is off). It
+is read once, at import; a value that is not a finite number is refused at once.
 """
 
 from __future__ import annotations
 
+import math
+import os
 import time
 from dataclasses import dataclass
+
+from swarm.core.errors import ConfigError
+
+
+def _offset_from_env() -> float:
+    text = os.environ.get("SWARM_CLOCK_OFFSET_S", "").strip()
+    if not text:
+        return 0.0
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not math.isfinite(value):
+        raise ConfigError(f"SWARM_CLOCK_OFFSET_S: a number of seconds, got {text!r}")
+    return value
+
+
+#: s this process's wall clock reads ahead of the host's (SWARM_CLOCK_OFFSET_S).
+WALL_OFFSET_S = _offset_from_env()
+
+
+def wall_time() -> float:
+    """UNIX time, s, as this process's clock reads it (the host's + WALL_OFFSET_S)."""
+    return time.time() + WALL_OFFSET_S
 
 
 @dataclass(frozen=True)
@@ -21,11 +53,11 @@ class SimClock:
     @classmethod
     def starting_now(cls, time_scale: float = 1.0, delay_s: float = 0.0) -> SimClock:
         """A clock whose t = 0 is delay_s wall seconds from now."""
-        return cls(epoch=time.time() + delay_s, time_scale=time_scale)
+        return cls(epoch=wall_time() + delay_s, time_scale=time_scale)
 
     def now(self) -> float:
         """Sim time, seconds (negative before the epoch)."""
-        return (time.time() - self.epoch) * self.time_scale
+        return (wall_time() - self.epoch) * self.time_scale
 
     def wall_seconds(self, sim_seconds: float) -> float:
         """How many wall seconds a sim interval lasts."""
@@ -38,4 +70,4 @@ class SimClock:
             time.sleep(remaining)
 
 
-__all__ = ["SimClock"]
+__all__ = ["WALL_OFFSET_S", "SimClock", "wall_time"]

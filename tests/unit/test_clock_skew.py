@@ -24,7 +24,7 @@ def test_every_sender_ahead_by_the_same_amount_means_this_host_is_behind():
     _feed(skew, {1: 3.0, 2: 3.05, 4: 2.98})
     line = skew.report()
     assert line.startswith("this host's clock is behind the swarm's")
-    assert "agents 1, 2, 4" in line and "3.00 s ahead of it" in line
+    assert "(agent 1, agent 2, agent 4)" in line and "3.00 s ahead of it" in line
     assert skew.report() is None  # said once
 
 
@@ -52,3 +52,12 @@ def test_too_few_states_are_not_judged_and_a_recovery_is_said():
     assert skew.report() == "clocks back within tolerance"
     skew.forget(1)
     assert skew.offsets() == {}
+
+
+def test_the_launcher_beacon_counts_as_a_sender_and_is_named():
+    skew = ClockSkew()
+    _feed(skew, {0: -3.0})
+    assert skew.report().startswith("the launcher's clock is behind this one's by 3.00 s")
+    _feed(skew, {2: -3.0})
+    assert skew.report().startswith("this host's clock is ahead of the swarm's: every "
+                                    "sender heard (the launcher, agent 2) is 3.00 s behind")
