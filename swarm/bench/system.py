@@ -291,6 +291,12 @@ def run_swarm(n: int, control_hz: float, duration_s: float, work: Path,
     return result
 
 
+def _mean(values) -> float | None:
+    """The mean of the finite values (None: none; a process gone reads NaN)."""
+    finite = [float(v) for v in values if v is not None and math.isfinite(v)]
+    return sum(finite) / len(finite) if finite else None
+
+
 def swarm_figures(stats: dict[int, dict], duration_s: float, control_hz: float,
                   cpu: dict[str, float], rss: dict[str, float], n_vehicles: int,
                   in_neighbours: dict[int, int]) -> dict:
@@ -309,17 +315,20 @@ def swarm_figures(stats: dict[int, dict], duration_s: float, control_hz: float,
                     if s["ticks"] else 0.0 for aid, s in stats.items()}
     hearing = [aid for aid in stats if 1 <= in_neighbours.get(aid, 0) <= 3]
     deaf = [aid for aid in stats if in_neighbours.get(aid, 0) == 0]
-    agent_mean = float(np.nanmean(list(agent_cpu.values())))
-    agent_hearing = float(np.nanmean([agent_cpu[a] for a in hearing])) if hearing else None
+    agent_mean = _mean(agent_cpu.values())
+    agent_hearing = _mean(agent_cpu[a] for a in hearing)
     fleets = [k for k in cpu if k.startswith("vehicle")]
-    vehicle_cpu = float(np.nansum([cpu[k] for k in fleets])) / n_vehicles
+    # Every fleet process's, or none (one gone in the steady state reads NaN).
+    fleet_cpu = (sum(cpu[k] for k in fleets) if fleets
+                 and all(math.isfinite(cpu[k]) for k in fleets) else None)
+    vehicle_cpu = None if fleet_cpu is None else fleet_cpu / n_vehicles
     node_agent = agent_mean if agent_hearing is None else agent_hearing
     cross = None
-    if hearing and deaf:
+    deaf_cpu = _mean(agent_cpu[a] for a in deaf)
+    if agent_hearing is not None and deaf_cpu is not None:
         extra = (np.mean([states_per_s[a] for a in hearing])
                  - np.mean([states_per_s[a] for a in deaf]))
         if extra > 0:
-            deaf_cpu = float(np.nanmean([agent_cpu[a] for a in deaf]))
             cross = (agent_hearing - deaf_cpu) / extra * 1e6
     return {
         "agents_flown": len(flown),
@@ -352,10 +361,11 @@ def swarm_figures(stats: dict[int, dict], duration_s: float, control_hz: float,
         "agent_cpu_fraction_hearing": agent_hearing,  # the agents with 1-3 in-neighbours
         "agent_rss_mb": float(np.mean([s["max_rss_mb"] for s in ss])),
         "fleet_vehicles": n_vehicles,
-        "fleet_cpu_fraction": float(np.nansum([cpu[k] for k in fleets])),
+        "fleet_cpu_fraction": fleet_cpu,
         "vehicle_cpu_fraction": vehicle_cpu,  # per vehicle: its share of its process
-        "vehicle_rss_mb": float(np.nanmean([rss[k] for k in fleets])) if fleets else None,
-        "node_cpu_fraction": node_agent + vehicle_cpu,
+        "vehicle_rss_mb": _mean(rss.get(k) for k in fleets),
+        "node_cpu_fraction": None if None in (node_agent, vehicle_cpu)
+        else node_agent + vehicle_cpu,
         "state_us_from_agents": cross,
         "router_cpu_fraction": cpu.get("router", float("nan")),
     }

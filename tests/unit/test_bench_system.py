@@ -229,3 +229,36 @@ def test_a_process_cpu_counts_a_thread_that_ran_a_few_ms_to_well_under_a_proc_ti
     # /proc/PID/stat would read 0 or 10 ms; the main thread's own few 100 us come on top.
     assert burnt[0] - 5e-4 <= after - before <= burnt[0] + 3e-3
     assert system.process_cpu_s(2**22 + 7) is None  # above the kernel's pid_max: never a pid
+
+
+def _node_row(floors: bool):
+    stats = {1: _stats(), 2: _stats(messages=400)}
+    cpu = {"agent1": 0.02, "agent2": 0.03, "vehicles": 0.32}
+    row = {"agents": 2, "control_hz": 50.0, "duration_s": 8.0,
+           **system.swarm_figures(stats, 8.0, 50.0, cpu, {}, 32, {1: 0, 2: 1})}
+    names = ["floor_loop", "floor_loop_physics", "floor_session", "floor_put", "floor_rx",
+             "floor_rx_raw", "floor_logic", "floor_listener", "raw_ping", "driver"]
+    row.update(dict.fromkeys(names))
+    if floors:
+        row.update(_row(), floor_loop_physics={"cpu_fraction_steady": 0.016},
+                   floor_session={"cpu_fraction_steady": 0.004},
+                   driver={"vehicles": 30, "aloft": 30, "all_aloft_at_s": -3.0,
+                           "flying_at_steady_end": 30, "failed": {}})
+        row["floor_logic"].update(us_per_tick_at_rate=150.0, us_per_tick_back_to_back=20.0,
+                                  us_per_loop_tick_at_rate=220.0)
+    return {**row, **system.floor_figures(row)}
+
+
+def test_every_block_prints_its_figures_and_a_missing_floor_as_n_a(capsys):
+    blocks = (system._print_agent, system._print_vehicle, system._print_states,
+              system._print_logic, system._print_latency)
+    for block in blocks:
+        block(_node_row(floors=True))
+    out = capsys.readouterr().out
+    assert "the fleet process 32.00 % / 32 vehicles" in out
+    assert "30/30 in the air in OFFBOARD" in out and "not all in OFFBOARD" not in out
+    assert "75 us of CPU" in out and "150 us a tick" in out
+    for block in blocks:  # no floor wrote anything, no driver: said, not raised
+        block(_node_row(floors=False))
+    out = capsys.readouterr().out
+    assert "n/a" in out and "4. tick logic at 50 Hz between sleeps: n/a" in out
