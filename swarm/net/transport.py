@@ -343,9 +343,12 @@ class Transport(ABC):
 
         return run
 
-    def _verdict(self, new: Message, held: _Held[Any] | None, now: float) -> str | None:
-        """None to keep new in place of held, else the drop reason (Admission)."""
-        sim_now = None if self.sim_clock is None else self.sim_clock()
+    def _verdict(self, new: Message, held: _Held[Any] | None, now: float,
+                 sim_now: float | None = None) -> str | None:
+        """None to keep new in place of held, else the drop reason (Admission). sim_now:
+        this clock's sim time, if the caller read it already."""
+        if sim_now is None and self.sim_clock is not None:
+            sim_now = self.sim_clock()
         return self.admission.verdict(
             new.seq, new.stamp, None if held is None else (held.msg.seq, now - held.received_at),
             sim_now)
@@ -411,8 +414,9 @@ class Transport(ABC):
         with self._lock:
             if msg.agent_id not in self._state_ids:
                 return  # unsubscribed while in flight
-            line = self._observe_clock(msg.agent_id, msg.stamp)
-            reason = self._verdict(msg, self._states.get(msg.agent_id), now)
+            sim_now = None if self.sim_clock is None else self.sim_clock()
+            line = self._observe_clock(msg.agent_id, msg.stamp, sim_now)
+            reason = self._verdict(msg, self._states.get(msg.agent_id), now, sim_now)
             if reason is None:
                 self._states[msg.agent_id] = _Held(msg, now)
                 self._received["state"] += 1
@@ -429,12 +433,12 @@ class Transport(ABC):
 
     # -- clocks --------------------------------------------------------------------------
 
-    def _observe_clock(self, sender: int, stamp: float) -> str | None:
-        """Note sender's stamp against this clock (under the lock); the clock verdict's
-        line when it changed."""
-        if self.sim_clock is None:
+    def _observe_clock(self, sender: int, stamp: float, sim_now: float | None) -> str | None:
+        """Note sender's stamp against this clock's sim_now (under the lock; None: no
+        clock); the clock verdict's line when it changed."""
+        if sim_now is None:
             return None
-        self.clock_skew.observe(sender, stamp, self.sim_clock())
+        self.clock_skew.observe(sender, stamp, sim_now)
         return self.clock_skew.report()
 
     def _say_clock(self, line: str) -> None:
@@ -450,8 +454,9 @@ class Transport(ABC):
         def on_command(msg: LauncherCommand) -> None:
             if msg.command != "clock":
                 return
+            sim_now = None if self.sim_clock is None else self.sim_clock()
             with self._lock:
-                line = self._observe_clock(LAUNCHER_SENDER, msg.stamp)
+                line = self._observe_clock(LAUNCHER_SENDER, msg.stamp, sim_now)
             if line is not None:
                 self._say_clock(line)
 

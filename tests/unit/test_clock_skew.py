@@ -61,3 +61,46 @@ def test_the_launcher_beacon_counts_as_a_sender_and_is_named():
     _feed(skew, {2: -3.0})
     assert skew.report().startswith("this host's clock is ahead of the swarm's: every "
                                     "sender heard (the launcher, agent 2) is 3.00 s behind")
+
+
+def _state(seq: int, stamp: float):
+    from swarm.net.messages import AgentState
+
+    return AgentState(sender=2, agent_id=2, seq=seq, stamp=stamp, position=[0.0, 0.0],
+                      velocity=[0.0, 0.0], reference=[0.0, 0.0], tracking_error=[0.0, 0.0])
+
+
+def test_a_transport_says_whose_clock_is_off_from_states_it_drops_as_forgeries():
+    from swarm.net.transport import InMemoryBus, InMemoryTransport
+
+    bus = InMemoryBus()
+    receiver, sender = InMemoryTransport(bus), InMemoryTransport(bus)
+    now = [10.0]
+    receiver.sim_clock = lambda: now[0]
+    said: list[str] = []
+    receiver.on_clock_report = said.append
+    receiver.subscribe_states([2])
+    for seq in range(8):  # agent 2's clock 3 s ahead: every state from "the future"
+        now[0] = 10.0 + 0.02 * seq
+        sender.publish_state(_state(seq, now[0] + 3.0))
+    assert receiver.latest_states(now[0], 1.0) == {}
+    assert receiver.dropped.get("future_stamp") == 8
+    assert said == ["agent 2's clock is ahead of this one's by 3.00 s (tolerance 0.5 s; "
+                    "check NTP on that host)"]
+
+
+def test_the_launcher_clock_beacon_tells_a_member_before_any_state():
+    from swarm.net.messages import LauncherCommand
+    from swarm.net.transport import InMemoryBus, InMemoryTransport
+
+    bus = InMemoryBus()
+    member, launcher = InMemoryTransport(bus), InMemoryTransport(bus)
+    member.sim_clock = lambda: -12.0  # this member's clock: 3 s behind the launcher's
+    said: list[str] = []
+    member.on_clock_report = said.append
+    member.watch_clock()
+    for seq in range(6):
+        launcher.put(launcher.keys.command(),
+                     LauncherCommand(sender=0, seq=seq, stamp=-9.0, command="clock"))
+    assert len(said) == 1 and said[0].startswith(
+        "the launcher's clock is ahead of this one's by 3.00 s")
