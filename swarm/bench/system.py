@@ -381,7 +381,8 @@ def floor_figures(row: dict) -> dict:
     """What the floors of a run say together: the CPU per received state by our transport
     and by raw zenoh (each less the put floor, its twin without subscriptions), us; the
     tick logic's cost beyond the bare loop's (fraction); the agent's floor (fraction: one
-    put + that + the states an agent that hears one accepts a second at our cost)."""
+    put + that + the states a hearing agent accepts a second at our cost; the state the
+    tick logic decodes is counted in both, a few us a tick)."""
     put, loop, logic = (_steady(row, k) for k in ("floor_put", "floor_loop", "floor_logic"))
     per_state = {}
     for key, name in (("state_us", "floor_rx"), ("state_us_raw", "floor_rx_raw")):
