@@ -25,6 +25,8 @@ from collections import Counter, deque
 from collections.abc import Callable, Sequence
 from typing import Protocol
 
+import numpy as np
+
 from swarm.core.errors import ConfigError, LinkError
 from swarm.core.schedule import STALL_WALL_S
 from swarm.mavlink.physics import FleetPhysics
@@ -362,6 +364,8 @@ class Fleet:
         self._poll = poll
         self.wait_s = min(clock.wall_seconds(physics.dt), MAX_WAIT_S)  # wall s
         self._by_socket = {port.sock: port for port in self.ports}
+        # Each port's row of physics.next_emit, in port order (see send_due).
+        self._rows = np.array([port.endpoint.model._row for port in self.ports], dtype=int)
         self._socks = list(self._by_socket)
         # Wall s when the sockets were last looked at, and up to when a deaf spell has
         # been held already (a spell is held once, however many steps follow it).
@@ -413,10 +417,12 @@ class Fleet:
 
     def send_due(self, now: float) -> None:
         """Telemetry and heartbeats of the vehicles that have some due at sim time now
-        (most steps have nothing due for most vehicles: only those that do are called)."""
-        for port in self.ports:
-            if port.endpoint.due(now):
-                port.send(port.endpoint.tick(now))
+        (most steps have nothing due for most vehicles: only those that do are called,
+        found by one comparison over physics.next_emit, not by asking each vehicle)."""
+        ports = self.ports
+        for index in np.flatnonzero(self.physics.next_emit[self._rows] <= now).tolist():
+            port = ports[index]
+            port.send(port.endpoint.tick(now))
 
     def save_signing_states(self) -> None:
         """Every SAVE_EVERY_STEPS physics steps, each saver saves if its period is up."""

@@ -73,13 +73,16 @@ class FleetPhysics:
     and land_fast m/s: a landing descends at land_fast above land_alt1, at vz_setpoint
     below land_alt2, linear between; touchdown_t s, when the row last reached the
     ground (NaN while airborne).
+    next_emit (N,) s: the earliest sim time the row's owner has something to send (its
+    `VehicleModel._next_emit`; -inf: at once), so a fleet finds the vehicles with
+    telemetry due in one comparison instead of asking each.
     """
 
     _FLOAT_ROWS = ("hold_gain", "max_xy_velocity", "max_accel", "loss_timeout",
                    "last_setpoint_t", "yaw", "yaw_rate", "yaw_setpoint", "yaw_rate_setpoint",
                    "hold_speed", "z", "vz", "z_target", "vz_setpoint", "up_limit",
                    "dn_limit", "acc_up", "acc_dn", "ramp_s", "ramp_elapsed", "land_alt1",
-                   "land_alt2", "land_fast", "touchdown_t")
+                   "land_alt2", "land_fast", "touchdown_t", "next_emit")
     _PAIR_ROWS = ("x", "v", "ground_v", "setpoint", "hold", "pos_target")
 
     def __init__(self, dynamics_config: DynamicsConfig, physics_hz: float, t0: float) -> None:
@@ -145,6 +148,7 @@ class FleetPhysics:
         self.ramp_s[row] = 3.0  # PX4 MPC_TKO_RAMP_T
         self.land_alt1[row] = self.land_alt2[row] = np.inf
         self.touchdown_t[row] = self.t0  # boots on the ground
+        self.next_emit[row] = -np.inf
         return row
 
     def advance(self, now: float) -> None:
@@ -202,6 +206,7 @@ class FleetPhysics:
         lost = self.offboard & self.armed & (ts - self.last_setpoint_t > self.loss_timeout)
         for row in np.flatnonzero(lost):
             self.owners[row]._offboard_lost(ts)
+            self.next_emit[row] = -np.inf  # what it queued (the failsafe's words) is due
 
     def _refresh_flags(self) -> None:
         """Facts that hold for every step until a row's state changes (read once, not per

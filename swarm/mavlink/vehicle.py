@@ -552,6 +552,10 @@ class VehicleModel:
     z_target = Row("z_target")
     vz_setpoint = Row("vz_setpoint")
     touchdown_t = Row("touchdown_t")
+    # The earliest time tick() has anything to send (a stream or heartbeat due), so a
+    # fleet can pass over its vehicles between their messages; never later than the
+    # truth (a due time moved earlier sets it back to -inf).
+    _next_emit = Row("next_emit")
 
     def __init__(self, config: VehicleConfig, t0: float,
                  physics: FleetPhysics | None = None) -> None:
@@ -597,9 +601,6 @@ class VehicleModel:
             if interval is not None:
                 self._next_due[msg_id] = self._spread(interval)
         self._next_heartbeat = self._spread(HEARTBEAT_PERIOD_S)
-        # The earliest time tick() has anything to send (a stream or heartbeat due), so a
-        # fleet can pass over its vehicles between their messages; never later than the
-        # truth (a due time moved earlier sets it back to -inf).
         self._next_emit = -math.inf
         self._start = (float(config.start[0]), float(config.start[1]))
         self._fields_of = {

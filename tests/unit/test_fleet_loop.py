@@ -287,6 +287,42 @@ def test_telemetry_goes_only_to_vehicles_that_have_some_due():
                 for m in decode_datagram(new_codec(255, 190), data)[0]} == {vid}
 
 
+def test_every_vehicle_its_endpoint_calls_due_is_ticked_and_no_other():
+    """The fleet finds the due vehicles by one comparison over the physics rows: it
+    ticks exactly those whose endpoint says they are due, streams, heartbeats and the
+    messages an offboard loss queues between two steps alike."""
+    fake = FakeTime()
+    fleet, stream = offboard(fake)
+    ticked: list[int] = []
+    for port in fleet.ports:
+        endpoint = port.endpoint
+
+        def tick(now: float, endpoint=endpoint, real=endpoint.tick) -> list[bytes]:
+            ticked.append(endpoint.model.sysid)
+            return real(now)
+
+        endpoint.tick = tick  # type: ignore[method-assign]
+    real_send_due = fleet.send_due
+
+    def send_due(now: float) -> None:
+        expected = [p.agent_id for p in fleet.ports if p.endpoint.due(now)]
+        ticked.clear()
+        real_send_due(now)
+        assert ticked == expected, now
+
+    fleet.send_due = send_due  # type: ignore[method-assign]
+    run_for(fleet, fake, 1.0)
+    stream.on = False  # the program stops: COM_OF_LOSS_T later, the failsafe speaks
+    port = fleet.ports[0]
+    port.sock.sent.clear()
+    run_for(fleet, fake, LOSS_S + 0.2,
+            until=lambda: port.endpoint.counters["offboard_loss"] > 0)
+    assert port.endpoint.counters["offboard_loss"] == 1
+    texts = [m.text for data, _ in port.sock.sent for m in decode_datagram(
+        new_codec(255, 190), data)[0] if m.get_type() == "STATUSTEXT"]
+    assert "Failsafe activated" in texts  # sent at the step of the loss, not a stream's
+
+
 def test_a_fixed_ground_station_gets_telemetry_beside_the_target():
     gcs = ("192.0.2.7", 14550)
     fake = FakeTime()
