@@ -188,12 +188,15 @@ class PlumeTruth(_FromServer, kw_only=True):
 
 
 class LauncherCommand(_FromServer, kw_only=True):
-    """Start or stop a launch; ``start`` carries the shared clock."""
+    """Start or stop a launch; ``start`` carries the shared clock. ``clock`` is the
+    launcher's clock beacon, once a second: its stamp is the launcher's sim time when
+    put, so that every member can tell how far its own clock is off
+    (``swarm.net.clock_skew``)."""
 
     kind: ClassVar[str] = "command"
     max_bytes: ClassVar[int] = 1024
 
-    command: Literal["start", "stop"]
+    command: Literal["start", "stop", "clock"]
     epoch: Annotated[Finite | None, Meta(description="UNIX time, s, at sim t = 0")] = None
     time_scale: Annotated[Annotated[float, Meta(gt=0.0, le=_MAX)] | None, Meta(
         description="sim seconds per wall second")] = None
@@ -306,7 +309,7 @@ def _plain(value: Any) -> Any:
 def _build(kind: type[_M], fields: dict[str, Any]) -> _M:
     """``fields`` (without the schema_version) checked into a ``kind``, or MessageError
     naming the first bad field."""
-    fields = {"schema_version": SCHEMA_VERSION, **fields}
+    fields = {"schema_version": SCHEMA_VERSION, **fields}  # a given one is checked too
     try:
         return msgspec.convert(fields, kind)
     except msgspec.ValidationError:
@@ -355,8 +358,9 @@ def encode_state(
     never a payload a receiver would drop. (The keywords are AgentState's fields in
     its order, a test holds them to it.)
     """
-    msg = _build(AgentState, {
-        "sender": sender, "seq": seq, "stamp": stamp, "agent_id": agent_id,
+    fields = {
+        "schema_version": SCHEMA_VERSION, "sender": sender, "seq": seq, "stamp": stamp,
+        "agent_id": agent_id,
         "position": position, "velocity": velocity, "reference": reference,
         "tracking_error": tracking_error, "jacobi_term": jacobi_term,
         "best_position": best_position, "best_value": best_value,
@@ -365,7 +369,11 @@ def encode_state(
         "last_detection_time": last_detection_time, "mode": mode,
         "concentration": concentration, "sampled_at": sampled_at, "detected": detected,
         "eps": eps, "s": s, "altitude": altitude,
-    })
+    }
+    try:
+        msg = msgspec.convert(fields, AgentState)
+    except (msgspec.ValidationError, _Refused):
+        msg = _build(AgentState, fields)  # numpy values, or a refusal said in words
     return encode(msg)
 
 
@@ -411,11 +419,15 @@ def decode(
         msg = _DECODERS[kind].decode(payload)
     except _NOT_VALID:
         pass
-    else:
-        if ((key_sender is None or msg.sender == key_sender)
-                and (key_agent_id is None or getattr(msg, "agent_id", key_agent_id)
-                     == key_agent_id)):
-            return msg
+    else:  # a valid message: only the key's checks are left (in _decode_checked's order)
+        if key_sender is not None and msg.sender != key_sender:
+            raise _error(kind, "spoofed",
+                         f"sender: {msg.sender} does not match id {key_sender} in the key")
+        agent_id = getattr(msg, "agent_id", key_agent_id)
+        if key_agent_id is not None and agent_id != key_agent_id:
+            raise _error(kind, "agent_id_mismatch",
+                         f"agent_id: {agent_id} does not match id {key_agent_id} in the key")
+        return msg
     return _decode_checked(kind, payload, key_sender, key_agent_id)
 
 

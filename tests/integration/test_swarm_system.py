@@ -18,7 +18,7 @@ from swarm.app.scenarios import load_scenario, scenario_to_toml
 from swarm.core import controller, dynamics
 from swarm.mavlink.codec import new_codec
 from swarm.mavlink.px4 import decode_px4_custom_mode
-from swarm.net.messages import AgentState
+from swarm.net.messages import AgentState, encode
 from swarm.net.netconfig import NetworkConfig
 from swarm.net.zenoh_transport import ZenohTransport, to_zenoh_config
 from swarm.runtime.clock import SimClock
@@ -322,7 +322,7 @@ def test_garbage_on_every_agent_key_is_dropped_and_counted(procs):
     swarm = Swarm(procs, "plume-consensus", [1])
     log = StateLog()
     state_key, sensor_key = "swarm/agent/3/state", "swarm/agent/1/sensor"
-    valid = _fake_state(3, 0, 0.0, [0.0, 0.0], [0.0, 0.0]).model_dump(mode="json")
+    valid = json.loads(encode(_fake_state(3, 0, 0.0, [0.0, 0.0], [0.0, 0.0])))
     bad_payloads = [
         b"\xff\xfe not json",
         json.dumps({**valid, "position": [float("nan"), 0.0]}).encode(),
