@@ -111,3 +111,41 @@ def test_a_common_saturation_is_refused_over_processes_naming_the_field():
     sc = sc.model_copy(update={"gains": sc.gains.model_copy(update={"saturation": "common"})})
     with pytest.raises(ConfigError, match="gains.saturation: 'common'"):
         agent_logic.agent_context(sc, 1)
+
+
+@pytest.mark.parametrize("method", ["paper-consensus", "moth"])
+def test_a_control_tick_runs_in_python_floats_without_numpy_or_dataclass_copies(method):
+    # The tick's cost in an agent process is the code it touches with cold caches: the
+    # control step and the state's fields call nothing in numpy, pydantic or dataclasses
+    # (the profiler sees every Python function and builtin called), and what they hand
+    # on is Python floats (a numpy scalar would have come from a ufunc it cannot see).
+    import sys
+
+    sc = load_scenario("plume-consensus")
+    sc = sc.model_copy(update={"method": sc.method.model_copy(update={"name": method})})
+    peer = agent_logic.initial_memory(sc, 2, np.array([20.0, 1.0]))
+    peer, _ = agent_logic.control_step(sc, 2, peer, 0.5, (20.0, 1.0), {})
+    heard = {2: agent_logic.state_message(sc, 2, peer, 3, 0.5, (20.0, 1.0))}
+    memory = agent_logic.initial_memory(sc, 3, np.array([22.0, 2.0]))
+    assert memory.context.neighbour_ids == (2,)  # agent 3 hears agent 2
+    touched: set[str] = set()
+
+    def profile(frame, event, arg):
+        if event == "call":
+            touched.add(frame.f_code.co_filename)
+        elif event == "c_call":
+            touched.add(f"{getattr(arg, '__module__', None)}.{arg.__qualname__}")
+
+    sys.setprofile(profile)
+    try:
+        memory, out = agent_logic.control_step(sc, 3, memory, 0.52, (22.0, 2.0), heard)
+        fields = agent_logic.state_fields(sc, 3, memory, 4, 0.52, (22.0, 2.0))
+    finally:
+        sys.setprofile(None)
+    slow = sorted(m for m in touched if any(w in m for w in ("numpy", "pydantic", "dataclasses")))
+    assert not slow, slow
+    floats = [out.ux, out.uy, out.eps_x, out.eps_y, out.s_x, out.s_y, out.v_x, out.v_y]
+    floats += [*fields["position"], *fields["velocity"], *fields["tracking_error"],
+               *fields["jacobi_term"], *fields["eps"], *fields["s"], *fields["reference"]]
+    assert all(type(v) is float for v in floats), [type(v) for v in floats]
+    assert abs(out.ux) + abs(out.uy) > 0.0
