@@ -447,17 +447,19 @@ def tick_logic(sc, agent_id: int):
     decoding and the sockets are left out, so this is a lower bound on the tick.
     """
     from swarm.mavlink.codec import new_codec, pack_velocity_setpoint
+    from swarm.mavlink.px4 import TYPE_MASK_VELOCITY_XY_POSITION_Z
     from swarm.net import messages
     from swarm.runtime import agent_logic
 
     rng = np.random.default_rng(0)
     ctx = agent_logic.agent_context(sc, agent_id)
     heard = ctx.heard_ids[0] if ctx.heard_ids else agent_id
-    position, other = np.array([1.0, 2.0]), np.array([3.0, 1.0])
-    memory = agent_logic.initial_memory(sc, agent_id, position, rng)
-    peer = agent_logic.initial_memory(sc, heard, other, rng)
+    # The loop's own kinds: the position is the frame's two floats, the altitude one.
+    position, other, altitude = (1.0, 2.0), (3.0, 1.0), 5.0
+    memory = agent_logic.initial_memory(sc, agent_id, np.array(position), rng)
+    peer = agent_logic.initial_memory(sc, heard, np.array(other), rng)
     peer, _ = agent_logic.control_step(sc, heard, peer, 0.1, other, {})
-    payload = agent_logic.state_payload(sc, heard, peer, 1, 0.1, other)
+    payload = agent_logic.state_payload(sc, heard, peer, 1, 0.1, other, altitude=altitude)
     neighbours = {heard: messages.decode(messages.AgentState, payload, key_sender=heard)}
     mav = new_codec(255, 190)
     seq = [0]
@@ -465,10 +467,12 @@ def tick_logic(sc, agent_id: int):
     def tick() -> tuple:
         state = messages.decode(messages.AgentState, payload, key_sender=heard)
         mem, out = agent_logic.control_step(sc, agent_id, memory, 0.2, position, neighbours)
-        agent_logic.state_payload(sc, agent_id, mem, seq[0], 0.2, position)
+        agent_logic.state_payload(sc, agent_id, mem, seq[0], 0.2, position, altitude=altitude)
         seq[0] += 1
-        return state, pack_velocity_setpoint(mav, seq[0], 1, 1, 1, 3527, float(out.u[0, 0]),
-                                              float(out.u[0, 1]), 0.0)
+        # As Flight.setpoint sends it: the velocity at a held altitude (m NED).
+        return state, pack_velocity_setpoint(mav, seq[0], 1, 1, 1,
+                                             TYPE_MASK_VELOCITY_XY_POSITION_Z, out.ux, out.uy,
+                                             0.0, -altitude)
 
     return tick
 

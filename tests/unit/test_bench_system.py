@@ -28,9 +28,10 @@ def test_the_tick_logic_decodes_a_neighbour_and_packs_the_controllers_command():
     assert not dropped and [m.get_type() for m in msgs] == ["SET_POSITION_TARGET_LOCAL_NED"]
     # The command the controller computed for agent 2 from that neighbour, not zeros.
     memory = agent_logic.initial_memory(sc, 2, [1.0, 2.0])
-    _, out = agent_logic.control_step(sc, 2, memory, 0.2, [1.0, 2.0], {heard[0]: state})
-    assert (msgs[0].vx, msgs[0].vy) == pytest.approx(tuple(out.u[0]), rel=1e-6)
+    _, out = agent_logic.control_step(sc, 2, memory, 0.2, (1.0, 2.0), {heard[0]: state})
+    assert (msgs[0].vx, msgs[0].vy) == pytest.approx((out.ux, out.uy), rel=1e-6)
     assert abs(msgs[0].vx) + abs(msgs[0].vy) > 0.0
+    assert msgs[0].z == -5.0  # at the held altitude, as the agent's setpoints fly
 
 
 def test_the_logic_floor_writes_its_ticks_and_each_cost(tmp_path):
