@@ -73,6 +73,8 @@ from swarm.app.rundir import offsets_of, run_result, write_run
 from swarm.core.config import FrozenConfig, Scenario, evaluation_target, format_validation_error
 from swarm.core.errors import ConfigError, SwarmError
 from swarm.net.messages import AgentState, PlumeTruth
+from swarm.runtime.clock import SimClock
+from swarm.runtime.clock_beacon import ClockBeacon
 from swarm.sim.simulator import RunResult
 
 log = logging.getLogger("swarm.launch")
@@ -493,6 +495,10 @@ def fly(plan: LaunchPlan, epoch: float, tr, recorder: Recorder, wire,
             last_print = time.monotonic()
             print(progress_line(sim_t, sc, sorted(tr.alive_members()), recorder.latest(),
                                 offsets, target), flush=True)
+            with wire.lock:
+                clock_line = wire.clock_skew.report()
+            if clock_line is not None:
+                log.warning("clock: %s", clock_line)
         time.sleep(0.05)
     return False
 
@@ -525,9 +531,13 @@ def land(tr, wire, recorder: Recorder, supervisor: Supervisor, group: ProcessGro
 
 
 def summary_extras(plan: LaunchPlan, flight: Flight, exit_codes: dict, loops: dict,
-                   deaths: list[dict], restart: str, wall_s: float) -> dict:
+                   deaths: list[dict], restart: str, wall_s: float,
+                   clock_offsets: dict[int, float] | None = None,
+                   clock_verdict: str | None = None) -> dict:
     """The summary fields of a launch beyond the run's metrics: exit codes, states
-    recorded, the agents' loop statistics (loops: agent_loop_stats), deaths."""
+    recorded, the agents' loop statistics (loops: agent_loop_stats), deaths, and the
+    agents' clock offsets against the launcher's (sim s) with the verdict on them."""
+    clock_offsets = clock_offsets or {}
     return {
         "shell": "processes", "time_scale": plan.time_scale, "exit_codes": exit_codes,
         "states_recorded": {str(i): len(v) for i, v in flight.states.items()},
@@ -548,6 +558,10 @@ def summary_extras(plan: LaunchPlan, flight: Flight, exit_codes: dict, loops: di
         "secure": plan.credentials is not None, "restart_policy": restart,
         "deaths": public_deaths(deaths),
         "dead_at_end": flight.dead_at_end,
+        # Each agent's clock against the launcher's (sim s, + ahead), from its states'
+        # stamps at receipt; "clock" says who is off beyond the tolerance, if any.
+        "clock_offsets_s": {str(i): round(d, 3) for i, d in clock_offsets.items()},
+        "clock": clock_verdict,
     }
 
 
@@ -604,6 +618,9 @@ def run_launch(opts: LaunchOptions, out_dir: Path, *, stop_event: threading.Even
                                 credentials=plan.credentials)
         with ZenohTransport(network, identity=LAUNCHER) as tr:
             tr.declare_alive_role("recorder")
+            clock = SimClock(epoch, plan.time_scale)
+            wire.sim_clock = clock.now
+            beacon = ClockBeacon(tr, clock).start()  # every member checks its clock on it
             subscribe_recording(tr, wire)
             # Ready when every member holds its liveliness token (agents declare theirs
             # once their vehicle answers); a late one is reported, not fatal.
@@ -621,6 +638,7 @@ def run_launch(opts: LaunchOptions, out_dir: Path, *, stop_event: threading.Even
             reached_end = fly(plan, epoch, tr, recorder, wire, supervisor, stop,
                               progress_every_s)
             flight = land(tr, wire, recorder, supervisor, group, reached_end)
+            beacon.stop()
     except BaseException:
         wire.close()  # what was recorded stays readable
         raise
@@ -628,7 +646,8 @@ def run_launch(opts: LaunchOptions, out_dir: Path, *, stop_event: threading.Even
         group.stop_all()
     extras = summary_extras(plan, flight, dict(group.exit_codes),
                             agent_loop_stats(plan.logs, sc.n_agents), supervisor.deaths,
-                            opts.restart, time.monotonic() - t_wall0)
+                            opts.restart, time.monotonic() - t_wall0,
+                            wire.clock_skew.offsets(), wire.clock_skew.verdict())
     return finish(plan, out_dir, flight, extras, wire, supervisor.deaths,
                   (time.time() - epoch) * plan.time_scale)
 

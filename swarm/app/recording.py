@@ -49,6 +49,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from swarm.core.errors import ConfigError
+from swarm.net.clock_skew import ClockSkew
 from swarm.net.messages import (
     AgentState,
     LauncherCommand,
@@ -376,6 +377,10 @@ class SwarmRecorder:
         self.counts: dict[str, int] = {topic: 0 for topic in CHANNELS}
         self.sink_errors = 0
         self.closed_sinks: list[Sink] = []
+        # Every agent's clock against this recorder's: set sim_clock (the launch's sim
+        # clock) once it is known; states are recorded whatever their stamps.
+        self.sim_clock = None
+        self.clock_skew = ClockSkew()
         self.heard_after_freeze = 0
         self._frozen = False
         self._last_view = 0.0
@@ -426,6 +431,8 @@ class SwarmRecorder:
                         _ns(msg.stamp))
             if self.rows is not None:
                 self.rows.on_state(msg)
+            if self.sim_clock is not None:
+                self.clock_skew.observe(msg.agent_id, msg.stamp, self.sim_clock())
             self.latest[msg.agent_id] = msg
             if log_ns / 1e9 - self._last_view < POSE_PERIOD_S:
                 return

@@ -67,6 +67,8 @@ def summary_lines(summary: dict, out: Path, figures: bool) -> list[str]:
           if summary.get("failed_at_s") else []),
         *([f"  recording                       {summary['recording']}"]
           if summary.get("recording") else []),
+        *([f"  clocks                          {summary['clock']}"]
+          if summary.get("clock") else []),
     ]
 
 

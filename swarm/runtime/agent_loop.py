@@ -294,6 +294,11 @@ class AgentLoop:
         first (the vehicle was never armed)."""
         aid = self.agent_id
         self.transport.sim_clock = self.clock.now  # states stamped in the future are dropped
+        # Whose clock is off (this host's, or a neighbour's), said once per change: from
+        # the launcher's beacon at once, from the neighbours' states once they fly.
+        self.transport.on_clock_report = lambda line: log.warning("agent %d: clock: %s",
+                                                                   aid, line)
+        self.transport.watch_clock()
         self.transport.declare_alive(aid)
         if self.ranked:  # the graph re-forms from who is alive among the lower ids
             self.transport.watch_alive(agent_logic.candidate_ids(self.sc, aid))

@@ -209,6 +209,11 @@ class PlumeLoop:
         """Hold the plume's liveliness token and hear every agent's state."""
         self.tr.declare_alive_role("plume")
         self.tr.subscribe(self.tr.keys.all_states(), AgentState, self.positions.on_state)
+        # Its clock against the launcher's beacon: a plume server on a host whose clock
+        # is off says so (its readings would be stamped off by as much).
+        self.tr.sim_clock = self.clock.now
+        self.tr.on_clock_report = lambda line: _log.warning("plume server: clock: %s", line)
+        self.tr.watch_clock()
 
     def _start_serving(self) -> None:
         if not self.serving:
