@@ -309,6 +309,7 @@ def swarm_figures(stats: dict[int, dict], duration_s: float, control_hz: float,
     lat = [s for s in ss if s["neighbour_latency_ms_p50"] is not None]
     put = [s for s in ss if s.get("put_latency_ms_p50") is not None]
     arrived = [s for s in ss if s.get("arrival_latency_ms_p50") is not None]
+    aged = [s for s in ss if s.get("position_age_ms_p50") is not None]
     agent_cpu = {aid: cpu.get(f"agent{aid}", float("nan")) for aid in stats}
     # Accepted neighbour states a second of its ticking (its latencies count them).
     states_per_s = {aid: s.get("neighbour_messages", 0) * s["achieved_hz_wall"] / s["ticks"]
@@ -354,6 +355,11 @@ def swarm_figures(stats: dict[int, dict], duration_s: float, control_hz: float,
                                                    for s in arrived])) if arrived else None,
         "arrival_latency_ms_p99": float(max(s["arrival_latency_ms_p99"] for s in arrived))
         if arrived else None,
+        # How old the position each tick flew on was: a fleet behind its rate shows here.
+        "position_age_ms_p50": float(np.median([s["position_age_ms_p50"] for s in aged]))
+        if aged else None,
+        "position_age_ms_p99": float(max(s["position_age_ms_p99"] for s in aged))
+        if aged else None,
         "agent_cpu_by_id": {str(a): c for a, c in agent_cpu.items()},
         "in_neighbours_by_id": {str(a): in_neighbours.get(a, 0) for a in stats},
         "states_per_s_by_id": {str(a): r for a, r in states_per_s.items()},
@@ -845,7 +851,9 @@ def _print_vehicle(r: dict) -> None:
               f"{'; ' + next(iter(failed.values())) if failed else ''})", flush=True)
     physics = _steady(r, "floor_loop_physics")
     print(f"   floor: a bare loop at the physics rate {_pct(physics)} / {n} = "
-          f"{_pct(None if physics is None else physics / n)}", flush=True)
+          f"{_pct(None if physics is None else physics / n)}; the fleet kept up: the agents' "
+          f"positions were p50 {_ms(r.get('position_age_ms_p50'))}, p99 "
+          f"{_ms(r.get('position_age_ms_p99'))} old at their ticks", flush=True)
     print(f"   -> node = agent + vehicle = {_pct(r['agent_cpu_fraction_hearing'])} + "
           f"{_pct(r['vehicle_cpu_fraction'])} = {_pct(r['node_cpu_fraction'])} (router "
           f"{_pct(r['router_cpu_fraction'])} for {r['agents']} agents)", flush=True)

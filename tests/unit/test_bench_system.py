@@ -84,6 +84,7 @@ def _stats(ticks=400, hz=50.0, messages=0):
             "put_latency_ms_p50": 0.8 if messages else None,
             "put_latency_ms_p99": 1.5 if messages else None,
             "publish_lag_ms_p50": 0.3, "max_rss_mb": 60.0,
+            "position_age_ms_p50": 10.0 + messages / 100, "position_age_ms_p99": 30.0,
             **({"arrival_latency_ms_p50": 0.5, "arrival_latency_ms_p99": 0.9} if messages
                else {})}
 
@@ -103,6 +104,7 @@ def test_the_node_is_the_hearing_agents_cpu_and_the_fleets_cpu_over_its_vehicles
     # (mean of the hearing - the deaf one) / the 50 states a second more.
     assert r["state_us_from_agents"] == pytest.approx((0.032 - 0.020) / 50.0 * 1e6)
     assert r["agents_flown"] == 4 and r["fleet_vehicles"] == 32
+    assert (r["position_age_ms_p50"], r["position_age_ms_p99"]) == (14.0, 30.0)
     # put -> arrived from the agents that heard one (a stats file without it: None).
     assert (r["arrival_latency_ms_p50"], r["arrival_latency_ms_p99"]) == (0.5, 0.9)
     for s in stats.values():
