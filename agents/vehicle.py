@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import re
 import sys
 import threading
 import time
@@ -19,7 +18,7 @@ from collections.abc import Sequence
 
 from swarm.app import shell
 from swarm.core.errors import ConfigError
-from swarm.mavlink.fleet import check_fleet, open_fleet, per_vehicle_options
+from swarm.mavlink.fleet import check_fleet, fleet_options, open_fleet, scenario_options
 from swarm.mavlink.signing_keys import refuse_key_on_argv, signing_key_from
 from swarm.mavlink.vehicle import VehicleConfig
 from swarm.runtime.clock import SimClock
@@ -93,22 +92,8 @@ def _from_scenario(data: dict, ns: argparse.Namespace) -> dict:
     if name is not None:
         from swarm.app.scenarios import load_scenario
 
-        scenario = load_scenario(name)
-        agent_id = data.get("agent_id", 1)
-        try:
-            index = int(agent_id) - 1
-        except ValueError:
-            index = -1  # the model names the bad --id
-        if 0 <= index < scenario.n_agents:
-            data.setdefault("start", tuple(scenario.initial_positions[index]))
-        elif index >= 0:
-            raise ConfigError(f"--id {agent_id}: scenario {name!r} has {scenario.n_agents} "
-                              "agents")
-        data["dynamics"] = {**scenario.dynamics.model_dump(), **data.get("dynamics", {})}
-        # The world frame the start is in is the scenario's, as the agents place it.
-        data.setdefault("origin", tuple(scenario.world.origin))
-    key = signing_key_from(data.get("signing_key_file"))
-    if key is not None:
+        data = scenario_options(data, load_scenario(name), name)
+    if (key := signing_key_from(data.get("signing_key_file"))) is not None:
         data["signing_key"] = key.hex()
     return data
 
@@ -130,17 +115,13 @@ def parse_ids(text: str) -> list[int]:
 def fleet_configs_from_args(
     argv: Sequence[str] | None = None,
 ) -> tuple[list[VehicleConfig], argparse.Namespace]:
-    """Parse argv into one validated VehicleConfig per id of --id (see `parse_ids`;
-    several ids: ``swarm.mavlink.fleet.per_vehicle_options``)."""
+    """Parse argv into one validated VehicleConfig per id of --id (see `parse_ids` and
+    ``swarm.mavlink.fleet.fleet_options``)."""
     parser, specs = build_parser()
     ns = parser.parse_args(argv)
-    data = shell.options_data(ns, specs)
-    raw_id = str(data.get("agent_id", "1"))
-    if "," not in raw_id and not re.fullmatch(r"\s*\d+\s*-\s*\d+\s*", raw_id):
-        return [_validated(data, ns, specs, parser)], ns  # one id: the model checks it
     flags = {spec.path[0]: spec.flag for spec in specs if len(spec.path) == 1}
-    return [_validated(one, ns, specs, parser)
-            for one in per_vehicle_options(data, parse_ids(raw_id), flags)], ns
+    return [_validated(one, ns, specs, parser) for one in fleet_options(
+        shell.options_data(ns, specs), flags, parse_ids)], ns
 
 
 def _validated(data: dict, ns: argparse.Namespace, specs: Sequence[shell.OptionSpec],

@@ -17,13 +17,14 @@ from __future__ import annotations
 
 import logging
 import math
+import re
 import select
 import socket
 import threading
 import time
 from collections import Counter, deque
 from collections.abc import Callable, Sequence
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -539,6 +540,37 @@ def per_vehicle_options(options: dict, ids: Sequence[int],
     return out
 
 
+def fleet_options(options: dict, flags: dict[str, str],
+                  parse_ids: Callable[[str], list[int]]) -> list[dict]:
+    """The raw options of each vehicle options' --id names: one id, options as they are
+    (the config judges the id); a list "1,3" or a range "1-64" (parse_ids reads it),
+    one per id by `per_vehicle_options`."""
+    raw_id = str(options.get("agent_id", "1"))
+    if "," not in raw_id and not re.fullmatch(r"\s*\d+\s*-\s*\d+\s*", raw_id):
+        return [options]
+    return per_vehicle_options(options, parse_ids(raw_id), flags)
+
+
+def scenario_options(data: dict, scenario: Any, name: str) -> dict:
+    """One vehicle's raw options filled from a loaded scenario `name` (options win): its
+    dynamics, the vehicle's start (the scenario's initial position of agent id data's
+    agent_id, default 1) and the world origin the start is in, as the agents place it.
+    Raises ConfigError if the scenario has no such agent."""
+    data = dict(data)
+    agent_id = data.get("agent_id", 1)
+    try:
+        index = int(agent_id) - 1
+    except ValueError:
+        index = -1  # the model names the bad --id
+    if 0 <= index < scenario.n_agents:
+        data.setdefault("start", tuple(scenario.initial_positions[index]))
+    elif index >= 0:
+        raise ConfigError(f"--id {agent_id}: scenario {name!r} has {scenario.n_agents} agents")
+    data["dynamics"] = {**scenario.dynamics.model_dump(), **data.get("dynamics", {})}
+    data.setdefault("origin", tuple(scenario.world.origin))
+    return data
+
+
 def resolve_udp(address: Address) -> Address:
     """(host, port) with host resolved to an IPv4 address; LinkError if it cannot be."""
     host, port = address
@@ -615,11 +647,13 @@ __all__ = [
     "StateWriter",
     "VehiclePort",
     "check_fleet",
+    "fleet_options",
     "open_fleet",
     "open_udp_port",
     "pack_datagrams",
     "per_vehicle_options",
     "resolve_udp",
+    "scenario_options",
     "select_readable",
     "signing_saver",
 ]

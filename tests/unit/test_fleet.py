@@ -164,6 +164,23 @@ def test_resizing_refuses_more_agents_than_mavlink_has_ids():
         with_agents(load_scenario("scale-consensus"), 256)
 
 
+def test_a_scenario_gives_each_vehicle_its_start_dynamics_and_origin_options_winning():
+    scenario = load_scenario("paper-consensus")
+    configs, _ = fleet_configs_from_args(["--id", "1-3", "--scenario", "paper-consensus",
+                                          "--velocity-lag", "0.3"])
+    for config in configs:
+        assert config.start == tuple(scenario.initial_positions[config.agent_id - 1])
+        assert config.origin == tuple(scenario.world.origin)
+        assert config.dynamics.velocity_lag_s == 0.3  # the option, not the scenario's
+        assert config.dynamics.drift == scenario.dynamics.drift
+    one, _ = fleet_configs_from_args(["--id", "2", "--scenario", "paper-consensus",
+                                      "--start", "7", "8"])
+    assert [c.start for c in one] == [(7.0, 8.0)]
+    with pytest.raises(ConfigError, match=f"--id 99: scenario 'paper-consensus' has "
+                                          f"{scenario.n_agents} agents"):
+        fleet_configs_from_args(["--id", "99", "--scenario", "paper-consensus"])
+
+
 def test_ports_keep_px4s_convention_and_never_collide_up_to_255_vehicles():
     from swarm.mavlink.px4 import px4_sitl_ports
 
