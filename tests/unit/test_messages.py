@@ -25,6 +25,7 @@ from swarm.net.messages import (
     decode,
     drop_reason,
     encode,
+    json_schema,
 )
 from swarm.net.netconfig import NetworkConfig
 from swarm.net.transport import InMemoryBus, InMemoryTransport
@@ -86,26 +87,49 @@ def reject(kind, payload: bytes | dict, key_sender=None, **kw) -> MessageError:
 # --------------------------------------------------------------------------- messages
 
 
-@pytest.mark.parametrize(
-    "msg",
-    [
-        make_state(),
-        make_state(best_position=None, neighbourhood_best_position=None, last_detection_time=None),
-        make_reading(),
-        PlumeTruth(
-            sender=0, seq=3, stamp=9.0, source=[0, 0], filaments=[[1, 2], [3, 4]], wind=[1, 0]
-        ),
-        LauncherCommand(sender=0, seq=0, stamp=0.0, command="start", epoch=1.7e9, time_scale=2.0),
-        LauncherCommand(sender=0, seq=1, stamp=5.0, command="stop"),
-        SampleRequest(sender=3, seq=0, stamp=1.0, points=[[0, 0], [1, 1]]),
-        SampleReply(sender=0, seq=0, stamp=1.0, concentrations=[0.0, 0.5]),
-    ],
-    ids=lambda m: type(m).__name__,
-)
+SAMPLES = [
+    make_state(),
+    make_state(best_position=None, neighbourhood_best_position=None, last_detection_time=None),
+    make_reading(),
+    PlumeTruth(
+        sender=0, seq=3, stamp=9.0, source=[0, 0], filaments=[[1, 2], [3, 4]], wind=[1, 0]
+    ),
+    LauncherCommand(sender=0, seq=0, stamp=0.0, command="start", epoch=1.7e9, time_scale=2.0),
+    LauncherCommand(sender=0, seq=1, stamp=5.0, command="stop"),
+    SampleRequest(sender=3, seq=0, stamp=1.0, points=[[0, 0], [1, 1]]),
+    SampleReply(sender=0, seq=0, stamp=1.0, concentrations=[0.0, 0.5]),
+]
+
+
+@pytest.mark.parametrize("msg", SAMPLES, ids=lambda m: type(m).__name__)
 def test_roundtrip(msg):
     data = encode(msg)
     assert b" " not in data  # compact JSON
     assert decode(type(msg), data, msg.sender) == msg
+
+
+@pytest.mark.parametrize("msg", SAMPLES, ids=lambda m: type(m).__name__)
+def test_the_recorded_json_schema_takes_the_wire_and_states_its_limits(msg):
+    jsonschema = pytest.importorskip("jsonschema")
+    schema = json_schema(type(msg), f"swarm.{type(msg).__name__}")
+    jsonschema.Draft202012Validator.check_schema(schema)
+    assert schema["title"] == f"swarm.{type(msg).__name__}" and "$ref" not in schema
+    assert schema["description"].startswith(type(msg).__doc__.split("\n")[0][:20])
+    jsonschema.validate(wire(msg), schema)
+    for bad in ({"colour": "red"}, {"seq": -1}, {"sender": True}, {"schema_version": 2}):
+        with pytest.raises(jsonschema.ValidationError):
+            jsonschema.validate(wire(msg) | bad, schema)
+
+
+def test_the_state_schema_says_each_fields_type_and_range():
+    state = json_schema(AgentState)["properties"]
+    assert state["position"] == {"description": "m, [n, e]", "type": "array", "minItems": 2,
+                                 "maxItems": 2, "items": {"type": "number"},
+                                 "title": "Position"}
+    assert state["concentration"]["minimum"] == 0.0 and "maximum" not in state["concentration"]
+    assert state["mode"]["type"] == "string" and "surge" in state["mode"]["enum"]
+    assert state["schema_version"] == {"enum": [1], "type": "integer",
+                                       "title": "Schema Version"}
 
 
 def test_numpy_and_tuples_are_accepted_when_building():
