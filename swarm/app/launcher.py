@@ -632,8 +632,10 @@ def run_launch(opts: LaunchOptions, out_dir: Path, *, stop_event: threading.Even
                 log.warning("%s; going on", err)
             vehicles = "PX4 SITL instances" if plan.vehicles == "px4" else "vehicles"
             print(f"launching {sc.name}: {sc.n_agents} agents + {vehicles}"
-                  f"{' + plume server' if sc.mode == 'plume' else ''} + router at "
-                  f"{plan.endpoint}; time scale {plan.time_scale:g}; logs in {plan.logs}/",
+                  f"{' + plume server' if sc.mode == 'plume' else ''} + "
+                  f"{'router' if len(plan.endpoints) == 1 else f'{len(plan.endpoints)} routers'}"
+                  f" at {', '.join(plan.endpoints)}; time scale {plan.time_scale:g}; "
+                  f"logs in {plan.logs}/",
                   flush=True)
             reached_end = fly(plan, epoch, tr, recorder, wire, supervisor, stop,
                               progress_every_s)
