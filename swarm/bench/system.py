@@ -851,9 +851,10 @@ def _print_vehicle(r: dict) -> None:
               f"{'; ' + next(iter(failed.values())) if failed else ''})", flush=True)
     physics = _steady(r, "floor_loop_physics")
     print(f"   floor: a bare loop at the physics rate {_pct(physics)} / {n} = "
-          f"{_pct(None if physics is None else physics / n)}; the fleet kept up: the agents' "
-          f"positions were p50 {_ms(r.get('position_age_ms_p50'))}, p99 "
-          f"{_ms(r.get('position_age_ms_p99'))} old at their ticks", flush=True)
+          f"{_pct(None if physics is None else physics / n)}; the positions the agents flew "
+          f"on were p50 {_ms(r.get('position_age_ms_p50'))}, p99 "
+          f"{_ms(r.get('position_age_ms_p99'))} old (30 Hz telemetry: about 33 ms at most "
+          "while the fleet keeps its rate)", flush=True)
     print(f"   -> node = agent + vehicle = {_pct(r['agent_cpu_fraction_hearing'])} + "
           f"{_pct(r['vehicle_cpu_fraction'])} = {_pct(r['node_cpu_fraction'])} (router "
           f"{_pct(r['router_cpu_fraction'])} for {r['agents']} agents)", flush=True)
