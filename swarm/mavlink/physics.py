@@ -221,6 +221,9 @@ class FleetPhysics:
         # that lands and climbs again within one advance's steps keeps its ramp done).
         self._ramping = bool(np.count_nonzero(self.ramp_elapsed < SPOOLUP_S + self.ramp_s))
         self._touchdown_clear = not np.count_nonzero(~np.isnan(self.touchdown_t))
+        if n and self._all_armed and self._all_offboard:  # a fleet in flight: no mask
+            self._next_loss = float((self.last_setpoint_t + self.loss_timeout).min())
+            return
         flying = self.offboard & self.armed
         if np.count_nonzero(flying):
             self._next_loss = float(np.min(np.where(
