@@ -606,7 +606,7 @@ class SetpointDriver:
     no more: each one taken up through the agent's own steps (``Flight``: ready, arm,
     take-off, OFFBOARD), then a velocity setpoint each tick at the held altitude (a slow
     circle) and its telemetry read, so that the fleet's every vehicle is in the air,
-    streaming and taking setpoints. links: {vehicle id: an unopened ``VehicleLink``}."""
+    streaming and taking setpoints. links: {vehicle id: its open ``VehicleLink``}."""
 
     def __init__(self, sc, links: dict, heartbeat_timeout_s: float = 30.0) -> None:
         from swarm.core.geodesy import Geodetic
