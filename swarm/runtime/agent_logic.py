@@ -329,9 +329,19 @@ def control_step(
     position: Any,
     neighbours: dict[int, AgentState],
 ) -> tuple[AgentMemory, agent_law.Command]:
-    """The command: sliding-mode (local or distributed form) from fresh neighbour states,
-    or the waypoint follower for follower policies. position: (2,) m (floats, a tuple
-    or an array); the law's constants (gains, drift model) are the memory's context's.
+    """The command (``control_tick``) and the memory that carries it (last_output, and its
+    Jacobi term to publish): what ``state_message`` / ``state_payload`` then publish."""
+    out = control_tick(memory, t, position, neighbours)
+    return _ticked(memory, out, (out.v_x, out.v_y)), out
+
+
+def control_tick(memory: AgentMemory, t: float, position: Any,
+                 neighbours: dict[int, AgentState]) -> agent_law.Command:
+    """The command at sim t: sliding-mode (local or distributed form) from the fresh
+    in-neighbours' states, or the waypoint follower for follower policies. position:
+    (2,) m (floats, a tuple or an array); the law's constants (gains, drift model) are
+    the memory's context's, which the tick leaves unchanged (an agent's own previous
+    v_i is never used): publish its command with ``tick_payload``.
 
     Python floats from the position to the command (``swarm.core.agent_law``): a tick
     reads a received state's e_j and v_j as they came, and touches no numpy."""
@@ -345,8 +355,7 @@ def control_step(
     fx, fy = law.drift(px, py, t)
     if not ctx.sliding:
         ux, uy = agent_law.follow(law, px, py, rx, ry, memory.cruise, fx, fy)
-        out = agent_law.Command(ux, uy, ex, ey, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, False)
-        return _ticked(memory, out, memory.jacobi_term), out
+        return agent_law.Command(ux, uy, ex, ey, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, False)
     # Missing neighbours (stale or gone) count as on target: they add nothing.
     ax = ay = bx = by = 0.0
     for j, a in ctx.row:
@@ -357,8 +366,7 @@ def control_step(
             ay += a * e[1]
             bx += a * v[0]
             by += a * v[1]
-    out = agent_law.sliding(law, ctx.h_ii, ex, ey, ax, ay, bx, by, fx, fy)
-    return _ticked(memory, out, (out.v_x, out.v_y)), out
+    return agent_law.sliding(law, ctx.h_ii, ex, ey, ax, ay, bx, by, fx, fy)
 
 
 def _known(position: np.ndarray | None, value: np.ndarray | None) -> tuple[list | None, float]:
@@ -424,10 +432,25 @@ def state_payload(
     scenario: Scenario, agent_id: int, memory: AgentMemory, seq: int, t: float,
     position: Any, mode_override: str | None = None, altitude: float = 0.0,
 ) -> bytes:
-    """The wire bytes of `state_message` (same checks), without building the model:
-    what the agent process puts each tick."""
+    """The wire bytes of `state_message` (same checks), without building the model."""
     return encode_state(**_fields(agent_id, memory, seq, t, position, mode_override,
                                   altitude))
+
+
+def tick_payload(agent_id: int, memory: AgentMemory, out: agent_law.Command, seq: int,
+                 t: float, position: Any, altitude: float = 0.0) -> bytes:
+    """What the agent process puts each tick: the bytes of ``state_payload`` for the
+    memory that ``control_step`` would have returned with ``out`` (``control_tick``'s
+    command at sim t, position (2,) m), without that memory. altitude: m above home."""
+    px, py = position
+    px, py = float(px), float(py)
+    rx, ry = memory.reference_xy
+    ox, oy = memory.context.offset_xy
+    return encode_state(
+        **memory.told, sender=agent_id, seq=seq, stamp=t, agent_id=agent_id,
+        position=[px, py], velocity=[out.ux, out.uy],
+        tracking_error=[px - rx - ox, py - ry - oy], jacobi_term=[out.v_x, out.v_y],
+        eps=[out.eps_x, out.eps_y], s=[out.s_x, out.s_y], altitude=max(0.0, float(altitude)))
 
 
 __all__ = [
@@ -437,6 +460,7 @@ __all__ = [
     "require_flyable",
     "candidate_ids",
     "control_step",
+    "control_tick",
     "graph_of",
     "heard_from",
     "in_neighbour_ids",
@@ -447,5 +471,6 @@ __all__ = [
     "state_fields",
     "state_message",
     "state_payload",
+    "tick_payload",
     "tracking_error",
 ]

@@ -343,9 +343,8 @@ class AgentLoop:
         """Run the control tick's pure steps once, results dropped, so that their first
         run (lazy imports, first calls) is not the first tick in OFFBOARD. Neither step
         draws on the planning rng: the flight is the same with or without this."""
-        warm, _ = agent_logic.control_step(self.sc, self.agent_id, self.memory, 0.0,
-                                           position, {})
-        agent_logic.state_payload(self.sc, self.agent_id, warm, 0, 0.0, position)
+        out = agent_logic.control_tick(self.memory, 0.0, position, {})
+        agent_logic.tick_payload(self.agent_id, self.memory, out, 0, 0.0, position)
 
     def arm_and_take_offboard(self, stop: StopFlag) -> bool:
         """Arm, take off to the agent's altitude, then enter OFFBOARD holding it, unless
@@ -558,15 +557,14 @@ class AgentLoop:
     def control(self, t: float, position: tuple[float, float], neighbours: dict,
                 altitude: float = 0.0) -> None:
         """The controller's step; the state (with the altitude above home, m) published,
-        then the setpoint sent."""
-        self.memory, out = agent_logic.control_step(self.sc, self.agent_id, self.memory, t,
-                                                    position, neighbours)
+        then the setpoint sent. The memory is left as it is: a tick changes only what it
+        publishes (``agent_logic.control_tick``)."""
+        out = agent_logic.control_tick(self.memory, t, position, neighbours)
         # The state first: its out-neighbours' next ticks wait on it, the vehicle's 200 Hz
         # physics does not notice the tens of microseconds.
         self.transport.publish_state_payload(
-            self.agent_id,
-            agent_logic.state_payload(self.sc, self.agent_id, self.memory, self.seq, t,
-                                      position, altitude=altitude))
+            self.agent_id, agent_logic.tick_payload(self.agent_id, self.memory, out, self.seq,
+                                                    t, position, altitude))
         self.stats.publish_lag.add(self.clock.now() - t)
         self.flight.setpoint(out.ux, out.uy)
         self.seq += 1

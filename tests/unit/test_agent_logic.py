@@ -149,3 +149,28 @@ def test_a_control_tick_runs_in_python_floats_without_numpy_or_dataclass_copies(
                *fields["jacobi_term"], *fields["eps"], *fields["s"], *fields["reference"]]
     assert all(type(v) is float for v in floats), [type(v) for v in floats]
     assert abs(out.ux) + abs(out.uy) > 0.0
+
+
+@pytest.mark.parametrize("method", ["paper-consensus+", "moth"])
+def test_the_tick_publishes_the_bytes_the_stepped_memory_would(method):
+    # The loop flies control_tick and publishes with tick_payload, leaving its memory as
+    # it is; the state on the wire is byte for byte the one the memory control_step
+    # returns publishes (after a sensing step that set a reference, a mode and bests).
+    sc = load_scenario("plume-consensus+")
+    sc = sc.model_copy(update={"method": sc.method.model_copy(update={"name": method})})
+    rng = np.random.default_rng(4)
+    peer = agent_logic.initial_memory(sc, 2, np.array([20.0, 1.0]))
+    peer, _ = agent_logic.control_step(sc, 2, peer, 0.5, (20.0, 1.0), {})
+    heard = {2: agent_logic.state_message(sc, 2, peer, 3, 0.5, (20.0, 1.0))}
+    memory = agent_logic.initial_memory(sc, 3, np.array([22.0, 2.0]))
+    memory = agent_logic.sensing_step(sc, 3, memory, 0.5, (22.0, 2.0),
+                                      (0.2, True, np.array([1.0, 0.3])), heard, rng)
+    out = agent_logic.control_tick(memory, 0.52, (22.5, 2.25), heard)
+    stepped, same = agent_logic.control_step(sc, 3, memory, 0.52, (22.5, 2.25), heard)
+    assert (same.ux, same.uy, same.v_x, same.v_y) == (out.ux, out.uy, out.v_x, out.v_y)
+    payload = agent_logic.tick_payload(3, memory, out, 9, 0.52, (22.5, 2.25), altitude=4.5)
+    assert payload == agent_logic.state_payload(sc, 3, stepped, 9, 0.52, (22.5, 2.25),
+                                                altitude=4.5)
+    msg = agent_logic.state_message(sc, 3, stepped, 9, 0.52, (22.5, 2.25))
+    assert msg.mode == "surge" and msg.concentration == 0.2 and msg.velocity == [out.ux, out.uy]
+    assert memory.last_output is None  # the tick left the memory as it was
