@@ -56,6 +56,7 @@ SETTLE_S = 10.0
 #: restarted on the ground has flown back to the source, before the summary.
 QUIET_S = 45.0
 RSS_EVERY_S = 5.0  # wall s between RSS samples
+VIEWER_TIMEOUT_S = 30.0  # wall s the viewer waits for a router to take its session
 _CLONE_NEWNET = 0x40000000  # linux/sched.h
 _PR_SET_CHILD_SUBREAPER = 36  # linux/prctl.h
 
@@ -139,13 +140,31 @@ class Viewer:
         self.arrivals: dict[int, list[float]] = {}
         self._lock = threading.Lock()
         self._transports = []
-        for ep in endpoints:
-            tr = ZenohTransport(NetworkConfig(mode="client", connect=[ep],
-                                              credentials=credentials),
-                                identity=VIEWER if credentials else None,
-                                watch_all_alive=False)
-            tr.subscribe(tr.keys.all_states(), AgentState, self._on, maxlen=1)
-            self._transports.append(tr)
+        try:
+            for ep in endpoints:
+                network = NetworkConfig(mode="client", connect=[ep], credentials=credentials)
+                tr = self._open(lambda n=network: ZenohTransport(
+                    n, identity=VIEWER if credentials else None, watch_all_alive=False))
+                self._transports.append(tr)
+                tr.subscribe(tr.keys.all_states(), AgentState, self._on, maxlen=1)
+        except BaseException:
+            self.close()
+            raise
+
+    @staticmethod
+    def _open(opener, timeout_s: float = VIEWER_TIMEOUT_S):
+        """opener() until it opens: the launch.json of a launch is written once its first
+        router takes sessions, and the others may still be starting."""
+        from swarm.core.errors import LinkError
+
+        deadline = time.monotonic() + timeout_s
+        while True:
+            try:
+                return opener()
+            except LinkError:
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.5)
 
     def _on(self, msg) -> None:
         with self._lock:
@@ -169,7 +188,7 @@ def _wait_for(path: Path, proc: subprocess.Popen, timeout_s: float) -> bool:
     return True
 
 
-def chaos(minutes: float, seed: int, out: Path, *, routers: int = 1,
+def chaos(minutes: float, seed: int, out: Path, *, routers: int = 2,
           scenario: str = SCENARIO, loss: str | None = None, quiet_s: float = QUIET_S
           ) -> dict:
     """Run the chaos benchmark into out (run/: the launch's run directory, launch.log:
@@ -194,6 +213,7 @@ def chaos(minutes: float, seed: int, out: Path, *, routers: int = 1,
     viewer = None
     epoch, arrivals, bursts = time.time(), {}, []
     applied: list[dict] = []
+    resumes: list[tuple[float, int, str]] = []  # (when, pid, name) to SIGCONT
     loss_on: list[list[str]] | None = None
     try:
         if not _wait_for(out / "run" / "launch.json", launcher, 120.0):
@@ -219,7 +239,6 @@ def chaos(minutes: float, seed: int, out: Path, *, routers: int = 1,
             + [(epoch + b.at_s, 1, b) for b in bursts]
             + [(epoch + b.at_s + b.duration_s, 2, b) for b in bursts],
             key=lambda e: (e[0], e[1]))
-        resumes: list[tuple[float, int, str]] = []  # (when, pid, name) to SIGCONT
         next_rss = 0.0
         while launcher.poll() is None:
             now = time.time()
@@ -247,6 +266,11 @@ def chaos(minutes: float, seed: int, out: Path, *, routers: int = 1,
             time.sleep(0.05)
         for _, pid, _ in resumes:  # never leave a member stopped
             _signal(pid, signal.SIGCONT)
+    except BaseException:  # Ctrl-C or a failure here: the swarm lands now, not at its end
+        for _, pid, _ in resumes:
+            _signal(pid, signal.SIGCONT)
+        group.interrupt(["launch"])
+        raise
     finally:
         if loss_on is not None:
             _iptables("-D", loss_on)
@@ -303,6 +327,12 @@ def _figures(summary: dict, error: str | None, applied: list[dict], rss: dict,
     kills = [(a["target"], a["at_unix_s"]) for a in applied
              if a["kind"] == "kill" and "skipped" not in a]
     matched, unexplained = match_deaths(kills, deaths)
+    for (_, at), d, a in zip(kills, matched, [a for a in applied if a["kind"] == "kill"
+                                              and "skipped" not in a], strict=True):
+        if d is not None:
+            a["death_seen_after_s"] = round(d["at_unix_s"] - at, 2)
+            back = d.get("restarted_at_unix_s")
+            a["restarted_after_s"] = None if back is None else round(back - at, 2)
     leaked = [f"{member_name(pid) or ' '.join(argv[:4])} [{pid}]"
               for pid, (argv, _) in child_processes(me).items() if rss_kb(pid) is not None]
     # The landing begins at the mission's end: its states are not the mission's.
@@ -328,7 +358,8 @@ def _figures(summary: dict, error: str | None, applied: list[dict], rss: dict,
         "located": summary.get("located"), "dead_at_end": summary.get("dead_at_end"),
         "leaked": leaked,
         "rss_kb": {name: {"start": s[0][1], "end": s[-1][1],
-                          "growth_after_first_minute": rss_growth(s)}
+                          "growth_after_first_minute": rss_growth(s),
+                          "series": [[round(t - epoch, 1), kb] for t, kb in s]}
                    for name, s in sorted(rss.items())},
         "verdicts": [{"name": v.name, "ok": v.ok, "detail": v.detail} for v in checks],
     }
@@ -337,6 +368,13 @@ def _figures(summary: dict, error: str | None, applied: list[dict], rss: dict,
 def print_figures(fig: dict) -> None:
     if fig["error"]:
         print(f"launch error: {fig['error']}")
+    kills = [a for a in fig["faults"] if a["kind"] == "kill" and "skipped" not in a]
+    if kills:
+        print("\nkills (wall s after the kill):")
+        print(tabulate([[a["at_s"], a["target"], a.get("death_seen_after_s"),
+                         a.get("restarted_after_s")] for a in kills],
+                       headers=["t s", "member", "death seen", "restarted"],
+                       tablefmt="github"))
     print(f"\nfaults: {fig['kills']} kills, {fig['stops']} stops; deaths {fig['deaths']}, "
           f"restarts {fig['restarts']}; routers {fig['routers']}")
     if fig["deaths_not_from_a_kill"]:
@@ -370,7 +408,8 @@ def main(argv: list[str] | None = None) -> int:
                                 description=__doc__.split("\n\n")[1].replace("\n", " "))
     p.add_argument("--minutes", type=float, default=5.0, help="mission length, wall minutes")
     p.add_argument("--seed", type=int, default=0, help="seed of the fault schedule")
-    p.add_argument("--routers", type=int, default=1, help="routers of the launch (default 1)")
+    p.add_argument("--routers", type=int, default=2,
+                   help="routers of the launch, meshed (default 2: a router's loss is survived)")
     p.add_argument("--scenario", default=SCENARIO, help=f"default {SCENARIO}")
     p.add_argument("--no-loss", action="store_true", help="skip the packet-loss bursts")
     p.add_argument("--quiet-s", type=float, default=QUIET_S,
