@@ -546,7 +546,6 @@ class VehicleModel:
     max_xy_velocity = Row("max_xy_velocity")  # settable: MPC_XY_VEL_MAX, m/s
     yaw = Row("yaw")
     yaw_rate = Row("yaw_rate")
-    _yaw_rate_setpoint = Row("yaw_rate_setpoint")
     z = Row("z")
     vz = Row("vz")
     z_target = Row("z_target")
@@ -656,15 +655,6 @@ class VehicleModel:
         self._max_xy_accel = value
         limits = [a for a in (self.config.dynamics.vehicle_max_accel, value) if a]
         self._physics.max_accel[self._row] = min(limits) if limits else np.inf
-
-    @property
-    def _yaw_setpoint(self) -> float | None:
-        value = self._physics.yaw_setpoint[self._row]
-        return None if math.isnan(value) else float(value)
-
-    @_yaw_setpoint.setter
-    def _yaw_setpoint(self, value: float | None) -> None:
-        self._physics.yaw_setpoint[self._row] = np.nan if value is None else value
 
     def time_boot_ms(self) -> int:
         """Sim milliseconds since the launch epoch (sim t = 0), clamped at 0, uint32-wrapped.
