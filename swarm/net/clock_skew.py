@@ -17,7 +17,7 @@ per change, naming the direction and against whom:
 - otherwise each sender that is off is named with its offset.
 
 Senders are agents (their states) and the launcher (sender 0: its clock beacon, a
-``LauncherCommand`` "clock" once a second from its start, so that a member hears
+``LauncherCommand`` "clock" twice a second from its start, so that a member hears
 of its own clock before the first state flies).
 """
 
@@ -45,7 +45,7 @@ class ClockSkew:
 
     tolerance_s: float = SKEW_TOLERANCE_S
     window: int = 25
-    min_samples: int = 5  # states of a sender before its offset is judged
+    min_samples: int = 3  # states (or beacons) of a sender before its offset is judged
     _samples: dict[int, deque[float]] = field(default_factory=dict)
     _reported: str | None = None
 

@@ -189,7 +189,7 @@ class PlumeTruth(_FromServer, kw_only=True):
 
 class LauncherCommand(_FromServer, kw_only=True):
     """Start or stop a launch; ``start`` carries the shared clock. ``clock`` is the
-    launcher's clock beacon, once a second: its stamp is the launcher's sim time when
+    launcher's clock beacon, twice a second: its stamp is the launcher's sim time when
     put, so that every member can tell how far its own clock is off
     (``swarm.net.clock_skew``)."""
 

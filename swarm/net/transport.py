@@ -154,6 +154,7 @@ class Transport(ABC):
         self._alive_keys: set[str] = set()
         self._watched: dict[int, _Handle] = {}  # watch_alive's subscriptions by agent id
         self._tokens: dict[str, _Handle] = {}
+        self._key_ids: dict[str, tuple[int | None, int | None]] = {}  # keys.expected_ids
         self._dropped: collections.Counter[str] = collections.Counter()
         self._received: collections.Counter[str] = collections.Counter()
         self._warned: set[str] = set()
@@ -322,7 +323,12 @@ class Transport(ABC):
         if data is None:
             self._drop("delete", f"delete sample on {key}")
             return None
-        key_sender, key_agent_id = self.keys.expected_ids(key)
+        ids = self._key_ids.get(key)
+        if ids is None:  # parsed once a key: a state's keys are its few neighbours'
+            ids = self.keys.expected_ids(key)
+            if len(self._key_ids) < 4096:  # a wildcard subscriber's keys are unbounded
+                self._key_ids[key] = ids
+        key_sender, key_agent_id = ids
         try:
             return decode(kind, data, key_sender, key_agent_id=key_agent_id)
         except MessageError as err:
@@ -448,7 +454,7 @@ class Transport(ABC):
             _log.warning("clock: %s", line)
 
     def watch_clock(self) -> None:
-        """Hear the launcher's clock beacon (``LauncherCommand`` "clock", once a second):
+        """Hear the launcher's clock beacon (``LauncherCommand`` "clock", twice a second):
         a member whose host's clock is off says so before the first state flies."""
 
         def on_command(msg: LauncherCommand) -> None:

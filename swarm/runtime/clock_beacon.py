@@ -1,4 +1,4 @@
-"""The launcher's clock beacon: its sim time on ``{swarm}/launcher/command``, once a second.
+"""The launcher's clock beacon: its sim time on ``{swarm}/launcher/command``, twice a second.
 
 Every member compares the beacon's stamp with its own clock (``Transport.watch_clock``,
 ``swarm.net.clock_skew``), so a member on a host whose clock is off says so within
@@ -16,7 +16,7 @@ from swarm.runtime.clock import SimClock
 
 log = logging.getLogger("swarm.launcher")
 
-BEACON_PERIOD_S = 1.0  # wall s between beacons
+BEACON_PERIOD_S = 0.5  # wall s between beacons: a skewed member knows within ~2 s
 
 
 class ClockBeacon:

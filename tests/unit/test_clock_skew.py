@@ -44,9 +44,9 @@ def test_a_single_neighbour_off_is_named_not_this_host():
 
 def test_too_few_states_are_not_judged_and_a_recovery_is_said():
     skew = ClockSkew()
-    _feed(skew, {1: 3.0}, n=4)
-    assert skew.verdict() is None
     _feed(skew, {1: 3.0}, n=2)
+    assert skew.verdict() is None
+    _feed(skew, {1: 3.0}, n=1)
     assert skew.report() is not None
     _feed(skew, {1: 0.0}, n=25)  # the window forgets the old offsets
     assert skew.report() == "clocks back within tolerance"
