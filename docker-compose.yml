@@ -1,8 +1,8 @@
-# The swarm in containers (docs/architecture.md, "Containers"): one Zenoh
-# router, one plume server, and for each graph node one simulated vehicle and
-# one agent. Every built-in scenario has 4 agents, hence vehicle1..4 and
-# agent1..4; Compose gives replicas no index, so each service sets its own
-# AGENT_ID.
+# The swarm in containers (docs/architecture.md, "Containers"): two meshed
+# Zenoh routers (router, router-2), one plume server, and for each graph node
+# one simulated vehicle and one agent. Every built-in scenario has 4 agents,
+# hence vehicle1..4 and agent1..4; Compose gives replicas no index, so each
+# service sets its own AGENT_ID.
 #
 #   docker compose build
 #   SWARM_EPOCH=$(date +%s) docker compose up
@@ -33,6 +33,7 @@
 #                built-ins do.
 #   ROUTER_PORT  the router's TCP port (default 7447, zenohd's); also published
 #                on the host's 127.0.0.1 so tools there can connect to the swarm.
+#   ROUTER2_PORT router-2's TCP port (default 7448), published the same way.
 #   PORT_BASE    MAVLink port base (default 14540, PX4 SITL's): agent i binds
 #                PORT_BASE+i-1, vehicle i listens on PORT_BASE+40+i-1.
 #   FOXGLOVE_PORT  the recorder's live Foxglove WebSocket (default 8765, the
@@ -59,10 +60,16 @@
 # read-only. So each `up` gets new credentials; a container restarted by its
 # restart policy keeps the set it started with.
 #
-# Zenoh: every process is a client connecting explicitly to the router service
-# over mutual TLS, presenting its own certificate (agent-N, plume-server; the
-# router checks the name against its ACL); multicast scouting stays off, the
-# package default. MAVLink: every link is signed with its vehicle's key (from the
+# Zenoh: every process is a client connecting explicitly to the routers over
+# mutual TLS, presenting its own certificate (agent-N, plume-server; the router
+# checks the name against its ACL); multicast scouting stays off, the package
+# default. The two routers are a mesh (swarm.net.router): router-2 connects to
+# router, each presents its own certificate (router, router-2) and enforces the
+# same ACL, and every member is given both: it holds a link to the first that
+# answers and turns to the other when that one dies (a gap of tens of ms), so the
+# loss of either router stops no member. Their lease, 500 ms
+# (swarm.net.netconfig.MESH_LEASE_MS), lets members drop a frozen router about
+# as fast. MAVLink: every link is signed with its vehicle's key (from the
 # key file, never argv); each vehicle keeps its signing timestamps in the
 # `vehicle-state` volume, so a frame captured before a vehicle restart is a replay
 # after it. Each agent sends to its vehicle by service name (host names are
@@ -82,6 +89,7 @@ x-swarm-env: &swarm-env
   TIME_SCALE: ${TIME_SCALE:-1}
   SCENARIO: ${SCENARIO:-plume-consensus+}
   ROUTER_PORT: ${ROUTER_PORT:-7447}
+  ROUTER2_PORT: ${ROUTER2_PORT:-7448}
   PORT_BASE: ${PORT_BASE:-14540}
   FOXGLOVE_PORT: ${FOXGLOVE_PORT:-8765}
   # Where the `creds` volume is mounted; the processes read it as --credentials.
@@ -103,7 +111,7 @@ x-service: &service
     - runs:/app/runs
     - creds:/app/creds:ro
 
-# Zenoh health: the process holds its liveliness token on the router, asked
+# Zenoh health: the process holds its liveliness token on the routers, asked
 # from a short-lived client session over mutual TLS with the read-only `viewer`
 # certificate (the ACL lets it query liveliness, and put nothing). Python's
 # argument is the token's key (with {VAR} taken from the environment); the key
@@ -116,7 +124,8 @@ x-zenoh-alive-code: &zenoh-alive-code |
   creds = os.environ["SWARM_CREDENTIALS"]
   conf = zenoh.Config()
   conf.insert_json5("mode", json.dumps("client"))
-  conf.insert_json5("connect/endpoints", json.dumps(["tls/router:" + os.environ["ROUTER_PORT"]]))
+  conf.insert_json5("connect/endpoints", json.dumps(["tls/router:" + os.environ["ROUTER_PORT"],
+                                                    "tls/router-2:" + os.environ["ROUTER2_PORT"]]))
   conf.insert_json5("scouting/multicast/enabled", "false")
   conf.insert_json5("transport/link/tls", json.dumps({
       "root_ca_certificate": creds + "/ca.pem", "enable_mtls": True,
@@ -176,7 +185,8 @@ x-agent: &agent
     - >-
       : "$${SWARM_EPOCH:?set SWARM_EPOCH to the UNIX time of sim t = 0, e.g. \$$(date +%s)}";
       exec swarm agent --id "$${AGENT_ID}" --scenario "$${SCENARIO}"
-      --mode client --connect "tls/router:$${ROUTER_PORT}" --credentials "$${SWARM_CREDENTIALS}"
+      --mode client --connect "tls/router:$${ROUTER_PORT}" --connect "tls/router-2:$${ROUTER2_PORT}"
+      --credentials "$${SWARM_CREDENTIALS}"
       --port-base "$${PORT_BASE}" --vehicle "vehicle$${AGENT_ID}:$$((PORT_BASE + 40 + AGENT_ID - 1))"
       --signing-key-file "$${SWARM_CREDENTIALS}/vehicle-$${AGENT_ID}.key.hex"
       --epoch "$${SWARM_EPOCH}" --time-scale "$${TIME_SCALE}"
@@ -191,17 +201,21 @@ x-credentials-made: &credentials-made
   credentials:
     condition: service_completed_successfully
 
-x-agent-depends: &agent-depends
-  <<: *credentials-made
+x-routers-up: &routers-up
   router:
     condition: service_healthy
+  router-2:
+    condition: service_healthy
+
+x-agent-depends: &agent-depends
+  <<: [*credentials-made, *routers-up]
   plume:
     condition: service_started
 
 services:
-  # One-shot: exits 0 once the set is written (the others wait for that). The
-  # router's certificate names `router` (its service name), localhost and
-  # 127.0.0.1 (the published port, for tools on the host).
+  # One-shot: exits 0 once the set is written (the others wait for that). Each
+  # router's certificate names its service (`router`, `router-2`), localhost and
+  # 127.0.0.1 (the published ports, for tools on the host).
   credentials:
     <<: *service
     environment:
@@ -211,7 +225,7 @@ services:
       - -c
       - >-
         exec swarm credentials make --scenario "$${SCENARIO}" --out "$${SWARM_CREDENTIALS}"
-        --router-host router --router-host localhost --router-host 127.0.0.1 --force
+        --routers 2 --router-host router --router-host localhost --router-host 127.0.0.1 --force
     volumes:
       - creds:/app/creds
     restart: "no"
@@ -223,7 +237,9 @@ services:
     command:
       - sh
       - -c
-      - exec swarm router --credentials "$${SWARM_CREDENTIALS}" --listen "tls/0.0.0.0:$${ROUTER_PORT}"
+      - >-
+        exec swarm router --credentials "$${SWARM_CREDENTIALS}" --listen "tls/0.0.0.0:$${ROUTER_PORT}"
+        --lease-ms 500
     depends_on:
       <<: *credentials-made
     ports:
@@ -240,6 +256,34 @@ services:
       start_period: 20s
     restart: on-failure
 
+  # The mesh's second router: it connects to the first (and retries for as long as
+  # that one is down, and opens it again when it restarts itself).
+  router-2:
+    <<: *service
+    environment:
+      <<: *swarm-env
+    command:
+      - sh
+      - -c
+      - >-
+        exec swarm router --credentials "$${SWARM_CREDENTIALS}" --identity router-2
+        --listen "tls/0.0.0.0:$${ROUTER2_PORT}" --connect "tls/router:$${ROUTER_PORT}" --lease-ms 500
+    depends_on:
+      <<: *credentials-made
+    ports:
+      - "127.0.0.1:${ROUTER2_PORT:-7448}:${ROUTER2_PORT:-7448}"
+    healthcheck:
+      test:
+        - CMD
+        - python
+        - -c
+        - import os, socket; socket.create_connection(("127.0.0.1", int(os.environ["ROUTER2_PORT"])), timeout=2).close()
+      interval: 2s
+      timeout: 3s
+      retries: 5
+      start_period: 20s
+    restart: on-failure
+
   plume:
     <<: *service
     environment:
@@ -250,12 +294,11 @@ services:
       - >-
         : "$${SWARM_EPOCH:?set SWARM_EPOCH to the UNIX time of sim t = 0, e.g. \$$(date +%s)}";
         exec swarm plume-server --scenario "$${SCENARIO}"
-        --mode client --connect "tls/router:$${ROUTER_PORT}" --credentials "$${SWARM_CREDENTIALS}"
+        --mode client --connect "tls/router:$${ROUTER_PORT}" --connect "tls/router-2:$${ROUTER2_PORT}"
+        --credentials "$${SWARM_CREDENTIALS}"
         --epoch "$${SWARM_EPOCH}" --time-scale "$${TIME_SCALE}"
     depends_on:
-      <<: *credentials-made
-      router:
-        condition: service_healthy
+      <<: [*credentials-made, *routers-up]
     healthcheck:
       <<: *zenoh-health
       test: [CMD, python, -c, *zenoh-alive-code, "swarm/alive/plume"]
@@ -271,15 +314,14 @@ services:
       - -c
       - >-
         : "$${SWARM_EPOCH:?set SWARM_EPOCH to the UNIX time of sim t = 0, e.g. \$$(date +%s)}";
-        exec swarm view --connect "tls/router:$${ROUTER_PORT}" --credentials "$${SWARM_CREDENTIALS}"
+        exec swarm view --connect "tls/router:$${ROUTER_PORT}" --connect "tls/router-2:$${ROUTER2_PORT}"
+        --credentials "$${SWARM_CREDENTIALS}"
         --scenario "$${SCENARIO}" --epoch "$${SWARM_EPOCH}" --time-scale "$${TIME_SCALE}"
         --foxglove "0.0.0.0:$${FOXGLOVE_PORT}" --record "/app/runs/compose-$${SWARM_EPOCH}"
     ports:
       - "127.0.0.1:${FOXGLOVE_PORT:-8765}:${FOXGLOVE_PORT:-8765}"
     depends_on:
-      <<: *credentials-made
-      router:
-        condition: service_healthy
+      <<: [*credentials-made, *routers-up]
     # Healthy once its Foxglove WebSocket listens.
     healthcheck:
       test:

@@ -24,8 +24,10 @@ MESH_LEASE_MS = 500
 #: How long a member given several routers waits for one to answer an open, ms, before
 #: it tries the next (zenoh's default is 10 s): a frozen router accepts the TCP
 #: connection and never answers, and members try their routers in order. An open
-#: takes 2-10 ms here on a loaded host, TLS included.
-FAILOVER_OPEN_TIMEOUT_MS = 300
+#: takes 2-10 ms on a loaded host, TLS included, but a process just started among
+#: many others (compose's healthchecks, all at once) missed 300 ms, and a member
+#: that opens no router exits.
+FAILOVER_OPEN_TIMEOUT_MS = 1000
 
 
 class NetworkConfig(BaseModel):

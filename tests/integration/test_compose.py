@@ -56,7 +56,7 @@ from swarm.app.launcher import free_udp_base
 from swarm.app.scenarios import load_scenario
 from swarm.net.keys import KeySpace
 from swarm.net.messages import AgentState
-from swarm.net.netconfig import NetworkConfig
+from swarm.net.netconfig import MESH_LEASE_MS, NetworkConfig
 from swarm.net.router import READY_PREFIX
 from swarm.net.zenoh_transport import ZenohTransport
 
@@ -86,7 +86,7 @@ _INTERPOLATION = re.compile(
 # them: one machine can hold them all because agent i and vehicle i use
 # PORT_BASE+i-1 and PORT_BASE+40+i-1 (PX4 SITL's per-instance ports).
 _SERVICE_HOST = re.compile(
-    r"(?<![\w.$-])(?:router|plume|(?:agent|vehicle)(?:\d+|\$\{AGENT_ID\}|\$AGENT_ID))(?=:)"
+    r"(?<![\w.$-])(?:router(?:-\d+)?|plume|(?:agent|vehicle)(?:\d+|\$\{AGENT_ID\}|\$AGENT_ID))(?=:)"
 )
 # Every host the commands name, to prove no service name escaped the mapping above.
 _HOST_IN_COMMAND = re.compile(
@@ -304,9 +304,9 @@ class LocalCompose:
                 elif condition == "service_completed_successfully":
                     self.wait_completed(dep, HEALTHY_TIMEOUT_S)
             self.start(name)
-            if name == "router":
-                ok = wait_until(lambda: READY_PREFIX in self.log("router"), HEALTHY_TIMEOUT_S)
-                assert ok, f"router never said it was listening\n{self.tail('router')}"
+            if name.startswith("router"):
+                ok = wait_until(lambda n=name: READY_PREFIX in self.log(n), HEALTHY_TIMEOUT_S)
+                assert ok, f"{name} never said it was listening\n{self.tail(name)}"
 
     def exited(self) -> dict[str, int]:
         """Services that stopped (one-shots that completed with 0 do not count)."""
@@ -365,12 +365,13 @@ class LatestStates:
 
 
 def _variables(router_port: int, port_base: int, epoch: float,
-               foxglove_port: int = 8765) -> dict[str, str]:
+               foxglove_port: int = 8765, router2_port: int = 7448) -> dict[str, str]:
     """What a user would export before `docker compose up`; SCENARIO keeps the file's default."""
     return {
         "SWARM_EPOCH": f"{epoch:.3f}",
         "TIME_SCALE": f"{TIME_SCALE:g}",
         "ROUTER_PORT": str(router_port),
+        "ROUTER2_PORT": str(router2_port),
         "PORT_BASE": str(port_base),
         "FOXGLOVE_PORT": str(foxglove_port),
     }
@@ -387,7 +388,7 @@ EPOCH_CHECK = (': "${SWARM_EPOCH:?set SWARM_EPOCH to the UNIX time of sim t = 0,
 def _without_run_variables() -> dict[str, str]:
     """This process's environment minus the file's variables, as a shell would have it
     before `docker compose build`."""
-    names = {"SWARM_EPOCH", "TIME_SCALE", "SCENARIO", "ROUTER_PORT", "PORT_BASE",
+    names = {"SWARM_EPOCH", "TIME_SCALE", "SCENARIO", "ROUTER_PORT", "ROUTER2_PORT", "PORT_BASE",
              "FOXGLOVE_PORT", "SWARM_IMAGE"}
     return {k: v for k, v in os.environ.items() if k not in names}
 
@@ -486,7 +487,8 @@ def test_compose_file_layout():
     services = load_services(_variables(7447, 14540, 0.0))
     agents = sorted(n for n in services if re.fullmatch(r"agent\d+", n))
     vehicles = sorted(n for n in services if re.fullmatch(r"vehicle\d+", n))
-    assert set(services) == {"credentials", "router", "plume", "recorder", *agents, *vehicles}
+    assert set(services) == {"credentials", "router", "router-2", "plume", "recorder", *agents,
+                             *vehicles}
     sc = load_scenario(environment(services["agent1"])["SCENARIO"])
     assert agents == [f"agent{i}" for i in range(1, sc.n_agents + 1)]
     assert vehicles == [f"vehicle{i}" for i in range(1, sc.n_agents + 1)]
@@ -511,16 +513,28 @@ def test_compose_file_layout():
             continue
         assert dependencies(service)["credentials"] == "service_completed_successfully", name
         assert "creds:/app/creds:ro" in service["volumes"], name
+        # A mesh of two routers: router-2 connects to router, each with its own
+        # certificate and the mesh's lease; every member is given both.
         if name == "router":
             assert '--credentials "${SWARM_CREDENTIALS}"' in script
             assert '--listen "tls/0.0.0.0:${ROUTER_PORT}"' in script
+            assert "--connect" not in script and "--identity" not in script
+        if name == "router-2":
+            assert '--credentials "${SWARM_CREDENTIALS}" --identity router-2' in script
+            assert ('--listen "tls/0.0.0.0:${ROUTER2_PORT}" --connect "tls/router:${ROUTER_PORT}"'
+                    in script)
+        if name.startswith("router"):
+            assert f"--lease-ms {MESH_LEASE_MS}" in script, name
+            assert service["restart"] == "on-failure", name
+        both = '--connect "tls/router:${ROUTER_PORT}" --connect "tls/router-2:${ROUTER2_PORT}" '
         if name == "recorder":
-            assert ('swarm view --connect "tls/router:${ROUTER_PORT}" '
-                    '--credentials "${SWARM_CREDENTIALS}"') in script
+            assert f'swarm view {both}--credentials "${{SWARM_CREDENTIALS}}"' in script
             assert '--record "/app/runs/compose-${SWARM_EPOCH}"' in script
-        elif name != "router" and not name.startswith("vehicle"):
-            assert ('--mode client --connect "tls/router:${ROUTER_PORT}" '
-                    '--credentials "${SWARM_CREDENTIALS}"') in script, name
+        elif not name.startswith(("router", "vehicle")):
+            assert f'--mode client {both}--credentials "${{SWARM_CREDENTIALS}}"' in script, name
+        if name in ("plume", "recorder") or name.startswith("agent"):
+            deps = dependencies(service)
+            assert deps["router"] == deps["router-2"] == "service_healthy", name
         if name.startswith(("agent", "vehicle")):
             key = '--signing-key-file "${SWARM_CREDENTIALS}/vehicle-${AGENT_ID}.key.hex"'
             assert key in script, name
@@ -566,6 +580,14 @@ def test_credentials_service_writes_a_set_every_member_can_use(tmp_path):
     router = x509.load_pem_x509_certificate((creds / "router.pem").read_bytes())
     sans = router.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
     assert "router" in sans.get_values_for_type(x509.DNSName)  # the service name agents dial
+    # The mesh's second router: its own certificate, named for its service.
+    router2 = x509.load_pem_x509_certificate((creds / "router-2.pem").read_bytes())
+    assert router2.subject.rfc4514_string() == "CN=router-2"
+    sans = router2.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
+    assert "router-2" in sans.get_values_for_type(x509.DNSName)
+    acl = json.loads((creds / "acl.json5").read_text())
+    routers = {s["id"]: s for s in acl["subjects"]}["router"]["cert_common_names"]
+    assert routers == ["router", "router-2"]
 
 
 @pytest.mark.system
@@ -577,7 +599,8 @@ def test_compose_services_as_local_processes_converge(tmp_path):
     router_port = free_tcp_port()
     port_base = free_udp_base(sc.n_agents)
     epoch = time.time() + STARTUP_S
-    services = load_services(_variables(router_port, port_base, epoch, free_tcp_port()))
+    services = load_services(_variables(router_port, port_base, epoch, free_tcp_port(),
+                                        free_tcp_port()))
     target = np.array(sc.plume.source if sc.mode == "plume" else sc.reference, dtype=float)
     offsets = np.array(sc.offsets(), dtype=float)
     ids = list(range(1, sc.n_agents + 1))
@@ -634,7 +657,7 @@ def test_compose_services_as_local_processes_converge(tmp_path):
         # their vehicles), then vehicles and the plume server, then the router.
         codes: dict[str, int | None] = {}
         for group in (["recorder", *(f"agent{i}" for i in ids)], [f"vehicle{i}" for i in ids],
-                      ["plume"], ["router"]):
+                      ["plume"], ["router-2", "router"]):
             codes.update(compose.stop(group))
         bad = {n: c for n, c in codes.items() if c != 0}
         assert not bad, f"exit codes {bad}\n" + "\n".join(compose.tail(n) for n in bad)
