@@ -3,7 +3,8 @@
 No zenoh, pymavlink, socket, clock, thread, process or file: every function
 takes plain values (numpy arrays with shapes and units in its docstring) and
 returns new ones. ``graph`` (A, B, L, H = L + B), ``controller`` (sliding-mode
-consensus and formation, eq:usm), ``decision`` (x_l, x_g, q_i, psi_i, PSO),
+consensus and formation, eq:usm), ``agent_law`` (one agent's law per tick in
+Python floats), ``decision`` (x_l, x_g, q_i, psi_i, PSO),
 ``planning`` (surge / cast / search), ``dynamics`` (the paper's vehicle
 model), ``plume`` (filament plume, wind, sensors), ``metrics`` (run
 summaries), ``config`` (frozen pydantic scenario models), ``errors`` (the

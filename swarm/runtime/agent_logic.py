@@ -1,9 +1,14 @@
 """One agent's three layers, for the distributed runtime (pure: no I/O, no clock).
 
 The agent process calls `sensing_step` at each sensing instant t_k and
-`control_step` at each control tick with plain values: its position from
-telemetry, its latest sensor reading, and its fresh in-neighbours' published
-`AgentState`s. The policy is the scenario's [method] (``policy_of``): the very
+`control_tick` (then `tick_payload`) at each control tick with plain values: its
+position from telemetry, its latest sensor reading, and its fresh in-neighbours'
+published `AgentState`s. A control tick is Python floats from the position to the
+state's fields (``swarm.core.agent_law``): what changes only at sensing instants
+(the reference, the policy's published state) is taken from the memory as plain
+values made when it was; the policy's step, in numpy, runs at the sensing rate
+only. `control_step` / `state_payload` are the same with a memory that carries
+the command. The policy is the scenario's [method] (``policy_of``): the very
 policy objects the batch simulator flies, stepped here with N = 1, hearing what
 the in-neighbours' AgentState messages carry (``heard_from``). Sliding-mode
 policies are flown by the distributed sliding-mode controller, follower
