@@ -57,6 +57,11 @@ def put_wall_time(stamp: zenoh.Timestamp | None) -> float | None:
     if stamp is None:
         return None
     try:
+        # Its NTP64 counts from the UNIX epoch; a tenth of the time of a datetime.
+        return stamp.get_time_as_ntp64().as_secs_f64()
+    except AttributeError:  # a zenoh-python without them
+        pass
+    try:
         return stamp.get_time().timestamp()
     except (ValueError, OverflowError, OSError, zenoh.ZError):  # a peer's odd clock
         return None
@@ -78,22 +83,23 @@ def _receive_instrumentation() -> Any:
 #: The RECEIVE instrumentation of every state put (None: this zenoh cannot ask for it).
 RECEIVE_STAMP = _receive_instrumentation()
 _RECEIVE = getattr(getattr(zenoh, "InterceptionPoint", None), "RECEIVE", None)
+_DELETE = zenoh.SampleKind.DELETE
 
 
 def arrival_wall_time(sample: zenoh.Sample) -> float | None:
-    """When the sample reached this session (UNIX s): the last RECEIVE record of its
-    timestamp stack (a router on the way records one too), or None (not asked for by
-    its put, or unreadable)."""
+    """When the sample reached this session (UNIX s): the last record of its timestamp
+    stack, this session's RECEIVE (a router on the way records one before), or None
+    (not asked for by its put, or unreadable)."""
     stack = getattr(sample, "timestamp_stack", None)
     if stack is None:
         return None
     try:
-        for record in reversed(stack.records):
-            if record.point == _RECEIVE and not record.is_custom:
-                return put_wall_time(record.timestamp())
-    except (zenoh.ZError, AttributeError):
+        record = stack.records[-1]
+        if record.point != _RECEIVE or record.is_custom:
+            return None
+        return put_wall_time(record.timestamp())
+    except (zenoh.ZError, AttributeError, IndexError):
         return None
-    return None
 
 
 #: zenoh's receiving runtimes handed over to its app thread (by default rx runs on two
@@ -467,15 +473,19 @@ class ZenohTransport(Transport):
     def _raw_subscribe(self, key_expr: str, callback: _RawCallback,
                        timed: bool = False, batch_s: float | None = None,
                        pulled: bool = False) -> _Handle:
+        # A key without wildcards is every sample's key: not read back from each one.
+        fixed = None if "*" in key_expr else key_expr
+
         def on_sample(sample: zenoh.Sample) -> None:
-            if sample.kind == zenoh.SampleKind.DELETE:
-                callback(str(sample.key_expr), None)
+            key = fixed or str(sample.key_expr)
+            if sample.kind == _DELETE:
+                callback(key, None)
             elif timed and self.latency_clock is not None:
-                # The stamps are read only while latencies are measured (6 us a sample).
-                callback(str(sample.key_expr), sample.payload.to_bytes(),
-                         put_wall_time(sample.timestamp), arrival_wall_time(sample))
+                # The stamps are read only while latencies are measured (2 us a sample).
+                callback(key, sample.payload.to_bytes(), put_wall_time(sample.timestamp),
+                         arrival_wall_time(sample))
             else:
-                callback(str(sample.key_expr), sample.payload.to_bytes())
+                callback(key, sample.payload.to_bytes())
 
         if pulled:
             return self._declare_pulled(
