@@ -536,7 +536,7 @@ def summary_extras(plan: LaunchPlan, flight: Flight, exit_codes: dict, loops: di
                    clock_verdict: str | None = None) -> dict:
     """The summary fields of a launch beyond the run's metrics: exit codes, states
     recorded, the agents' loop statistics (loops: agent_loop_stats), deaths, and the
-    agents' clock offsets against the launcher's (sim s) with the verdict on them."""
+    agents' clock offsets against the launcher's (wall s) with the verdict on them."""
     clock_offsets = clock_offsets or {}
     return {
         "shell": "processes", "time_scale": plan.time_scale, "exit_codes": exit_codes,
@@ -558,7 +558,7 @@ def summary_extras(plan: LaunchPlan, flight: Flight, exit_codes: dict, loops: di
         "secure": plan.credentials is not None, "restart_policy": restart,
         "deaths": public_deaths(deaths),
         "dead_at_end": flight.dead_at_end,
-        # Each agent's clock against the launcher's (sim s, + ahead), from its states'
+        # Each agent's clock against the launcher's (wall s, + ahead), from its states'
         # stamps at receipt; "clock" says who is off beyond the tolerance, if any.
         "clock_offsets_s": {str(i): round(d, 3) for i, d in clock_offsets.items()},
         "clock": clock_verdict,
@@ -620,6 +620,7 @@ def run_launch(opts: LaunchOptions, out_dir: Path, *, stop_event: threading.Even
             tr.declare_alive_role("recorder")
             clock = SimClock(epoch, plan.time_scale)
             wire.sim_clock = clock.now
+            wire.clock_skew.time_scale = plan.time_scale
             beacon = ClockBeacon(tr, clock).start()  # every member checks its clock on it
             subscribe_recording(tr, wire)
             # Ready when every member holds its liveliness token (agents declare theirs
@@ -649,7 +650,7 @@ def run_launch(opts: LaunchOptions, out_dir: Path, *, stop_event: threading.Even
     extras = summary_extras(plan, flight, dict(group.exit_codes),
                             agent_loop_stats(plan.logs, sc.n_agents), supervisor.deaths,
                             opts.restart, time.monotonic() - t_wall0,
-                            wire.clock_skew.offsets(), wire.clock_skew.verdict())
+                            wire.clock_skew.wall_offsets(), wire.clock_skew.verdict())
     return finish(plan, out_dir, flight, extras, wire, supervisor.deaths,
                   (time.time() - epoch) * plan.time_scale)
 

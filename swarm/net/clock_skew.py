@@ -8,9 +8,10 @@ less the network's few milliseconds. The tolerance follows from the receivers'
 rules (``Admission.future_tolerance_s`` and the staleness, both 1 sim s by
 default): a sender more than 1 s ahead has every state dropped as a forgery, one
 more than 1 s behind has every state ignored as stale, and in between its states
-are used with an age error of the skew. So a skew beyond ``tolerance_s`` (0.5 s:
-half the margin, the rest being the network's and a tick's) is said aloud, once
-per change, naming the direction and against whom:
+are used with an age error of the skew. So a skew beyond ``tolerance_s`` (0.5 sim
+s: half the margin, the rest being the network's and a tick's; 0.5 / k wall s at
+time scale k, as a faster launch ages everything k times faster) is said aloud,
+in wall seconds, once per change, naming the direction and against whom:
 
 - every sender heard (two or more) off the same way by about the same amount:
   this receiver's own clock is off (by minus that amount);
@@ -29,7 +30,7 @@ from statistics import median
 
 #: Sim s of |stamp - now| beyond which a clock is reported off.
 SKEW_TOLERANCE_S = 0.5
-#: Offsets within this of each other (sim s) are "about the same amount".
+#: Offsets within this of each other (wall s) are "about the same amount".
 SAME_SKEW_S = 0.25
 #: The sender id of the launcher's clock beacon (``LauncherCommand`` "clock").
 LAUNCHER_SENDER = 0
@@ -43,7 +44,10 @@ class ClockSkew:
     ``observe`` takes every state received, those later dropped included (a state 3 s
     ahead is dropped as a forgery, and is the evidence); ``report`` says what changed."""
 
-    tolerance_s: float = SKEW_TOLERANCE_S
+    tolerance_s: float = SKEW_TOLERANCE_S  # sim s
+    #: Sim s per wall s of the launch: a clock's skew is said in wall s (the clock's own
+    #: error), judged in sim s (the receivers' rules are in sim s).
+    time_scale: float = 1.0
     window: int = 25
     min_samples: int = 3  # states (or beacons) of a sender before its offset is judged
     _samples: dict[int, deque[float]] = field(default_factory=dict)
@@ -65,10 +69,16 @@ class ClockSkew:
         return {s: median(v) for s, v in sorted(self._samples.items())
                 if len(v) >= self.min_samples}
 
+    def wall_offsets(self) -> dict[int, float]:
+        """sender -> median offset in wall s (the sender's clock error against this one)."""
+        return {s: d / self.time_scale for s, d in self.offsets().items()}
+
     def verdict(self) -> str | None:
-        """One line on the clocks that are off, or None when all are within tolerance."""
-        offsets = self.offsets()
-        off = {s: d for s, d in offsets.items() if abs(d) > self.tolerance_s}
+        """One line on the clocks that are off (amounts in wall s), or None when all are
+        within tolerance."""
+        tolerance = self.tolerance_s / self.time_scale
+        offsets = self.wall_offsets()
+        off = {s: d for s, d in offsets.items() if abs(d) > tolerance}
         if not off:
             return None
         values = list(offsets.values())
@@ -78,10 +88,10 @@ class ClockSkew:
             own = -median(values)
             return (f"this host's clock is {_how(own)} the swarm's: every sender heard "
                     f"({_ids(offsets)}) is {abs(own):.2f} s {'ahead' if own < 0 else 'behind'}"
-                    f" of it (tolerance {self.tolerance_s:g} s; check NTP on this host)")
+                    f" of it (tolerance {tolerance:g} s; check NTP on this host)")
         return "; ".join(f"{_who(s)}'s clock is {_how(d)} this one's by {abs(d):.2f} s"
                          for s, d in off.items()) + (
-            f" (tolerance {self.tolerance_s:g} s; check NTP on that host)")
+            f" (tolerance {tolerance:g} s; check NTP on that host)")
 
     def report(self) -> str | None:
         """The verdict when it changed since the last report (a clock back within

@@ -298,6 +298,7 @@ class AgentLoop:
         # the launcher's beacon at once, from the neighbours' states once they fly.
         self.transport.on_clock_report = lambda line: log.warning("agent %d: clock: %s",
                                                                    aid, line)
+        self.transport.clock_skew.time_scale = self.clock.time_scale
         self.transport.watch_clock()
         self.transport.declare_alive(aid)
         if self.ranked:  # the graph re-forms from who is alive among the lower ids

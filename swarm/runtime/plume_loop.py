@@ -213,6 +213,7 @@ class PlumeLoop:
         # is off says so (its readings would be stamped off by as much).
         self.tr.sim_clock = self.clock.now
         self.tr.on_clock_report = lambda line: _log.warning("plume server: clock: %s", line)
+        self.tr.clock_skew.time_scale = self.config.time_scale
         self.tr.watch_clock()
 
     def _start_serving(self) -> None:

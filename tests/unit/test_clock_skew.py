@@ -104,3 +104,14 @@ def test_the_launcher_clock_beacon_tells_a_member_before_any_state():
                      LauncherCommand(sender=0, seq=seq, stamp=-9.0, command="clock"))
     assert len(said) == 1 and said[0].startswith(
         "the launcher's clock is ahead of this one's by 3.00 s")
+
+
+def test_a_faster_launch_judges_in_sim_s_and_says_the_clock_error_in_wall_s():
+    skew = ClockSkew(time_scale=2.0)  # 3 s of wall clock is 6 sim s here
+    _feed(skew, {3: 6.0})
+    assert abs(skew.wall_offsets()[3] - 2.9985) < 1e-9
+    assert skew.report() == ("agent 3's clock is ahead of this one's by 3.00 s "
+                             "(tolerance 0.25 s; check NTP on that host)")
+    calm = ClockSkew(time_scale=2.0)
+    _feed(calm, {2: 0.4})  # 0.2 s of wall clock: within 0.5 sim s
+    assert calm.verdict() is None
