@@ -1,8 +1,9 @@
 """`swarm bench chaos`: a secure launch under a seeded schedule of faults (a benchmark).
 
 Runs ``swarm launch`` of plume-switching (credentials, ACL, signed MAVLink; real time,
-the supervisor's default ``--restart on-failure``) on a thread for ``--minutes`` of
-mission, and from 10 s after its t = 0 strikes one member every 10-30 s, as
+``--routers 2`` meshed, the supervisor's default ``--restart on-failure``) in a process
+of its own for ``--minutes`` of mission, and from 10 s after its t = 0 strikes one
+member every 10-30 s, as
 ``swarm.bench.chaos_plan.fault_schedule`` draws from ``--seed``: SIGKILL, or SIGSTOP and
 SIGCONT a few seconds later, of an agent, the vehicle fleet, the plume server or a
 router. A read-only viewer (the ``viewer`` identity) on each router notes when each
@@ -15,9 +16,11 @@ exit 1 when a done criterion fails (``chaos_plan.verdicts``).
 Loss bursts: run as root where network namespaces can be made, the benchmark moves
 itself into a network namespace of its own before anything starts (every member then
 talks over that namespace's loopback, apart from the host's), and drops 30 % of the
-packets to and from the last router's port (iptables statistic; no netem here) in
-4-8 s bursts. That is one router's link, not a link between two hosts: the launcher
-runs every member on one host. Elsewhere the bursts are skipped, and it says so.
+TCP packets to and from the last router's port (iptables statistic; no netem here) in
+4-8 s bursts: the sessions of the members on that router. That is one router's link,
+not a link between two hosts (the launcher runs every member on one host), and the
+routers' own mesh link, dialled to the first router's port, is spared. Elsewhere the
+bursts are skipped, and the figures say so.
 """
 
 from __future__ import annotations
