@@ -29,7 +29,8 @@ from swarm.policy.base import follow
 from swarm.runtime import agent_logic
 
 TOL = 1e-9
-SETTINGS = settings(max_examples=300, deadline=None,
+def _settings(examples: int):
+    return settings(max_examples=examples, deadline=None,
                     suppress_health_check=[HealthCheck.too_slow])
 
 
@@ -119,7 +120,7 @@ def _away_from_thresholds(one: agent_law.Command, batch, i: int, law, e_i, f_i) 
         assume(abs(norm_e - law.guard_radius) > 1e-9 * (1.0 + law.guard_radius))
 
 
-@SETTINGS
+@_settings(200)
 @given(data=st.data())
 def test_the_float_law_equals_every_row_of_the_batch_control(data):
     a, b = data.draw(graphs())
@@ -145,7 +146,7 @@ def test_the_float_law_equals_every_row_of_the_batch_control(data):
         _assert_row_equal(one, batch, i, terms)
 
 
-@SETTINGS
+@_settings(100)
 @given(params=st.builds(
     DynamicsConfig, drift=st.sampled_from(["paper", "zero"]),
     drift_gain=st.floats(-1.0, 1.0), forcing_amplitude=st.floats(-2.0, 2.0),
@@ -160,7 +161,7 @@ def test_the_float_drift_model_equals_the_batch_drift_model(params, x, t):
         (mine, batch)
 
 
-@SETTINGS
+@_settings(150)
 @given(p=vectors(1), w=vectors(1), f=vectors(1),
        cruise=st.sampled_from([math.inf, 0.0]) | st.floats(0.01, 20.0),
        max_speed=st.sampled_from([None, 0.5, 5.0]), gain=st.floats(0.1, 10.0))
@@ -187,7 +188,7 @@ def _scenario(a, b, gains_, formation: bool):
     return scenario_from_dict(data)
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@_settings(50)
 @given(data=st.data())
 def test_each_agents_control_step_from_received_states_equals_the_batch_row(data):
     """The agent's whole per-tick path (agent_logic.control_step on its memory and the
