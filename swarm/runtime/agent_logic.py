@@ -174,8 +174,10 @@ class AgentMemory:
 
     What changes only at a sensing instant (the reference, the policy's published
     decision state) is also kept as plain values, taken once at construction, so that a
-    control tick reads floats; a tick's new memory is a copy with its command
-    (``_ticked``), not a ``dataclasses.replace``.
+    control tick reads floats. ``control_step``'s new memory is a shallow copy with its
+    command (``_ticked``), not a ``dataclasses.replace``; the loop's ``control_tick``
+    makes none. ``told``'s lists are shared by every state built from this memory until
+    ``state_fields`` copies them: never mutate them.
     """
 
     context: AgentContext
