@@ -7,9 +7,10 @@ equivalent of a host that NTP lost):
 
 - agent 2 at +0.2 s: within tolerance, no state of anyone is dropped (agent 4 hears
   agent 2's states 0.2 s "from the future" and keeps them), no clock warning;
-- agent 3 at +3 s: it says that its host's clock is off, by how much and against whom,
-  within 5 s of its start (the launcher's clock beacon), and the launcher's summary
-  says agent 3's clock is off (and not agent 2's).
+- agent 3 at +3 s: it says that its clock is off, by how much and against whom,
+  within 5 s of joining the swarm (from the launcher's clock beacon, before any
+  state flies), and the launcher's summary says agent 3's clock is off (and not
+  agent 2's).
 """
 
 from __future__ import annotations
@@ -94,7 +95,11 @@ def test_a_clock_off_by_0_2_s_flies_as_before_and_one_off_by_3_s_is_said_at_once
     assert re.search(r"this host's clock is ahead of|the launcher's clock is behind this",
                      said[0]), said[0]
     assert re.search(r"by 2\.9\d s|by 3\.0\d s|3\.0\d s behind|2\.9\d s behind", said[0]), said
-    assert _log_time(said[0]) - started_at[3] <= 5.0, (said[0], started_at[3])
+    # From its joining the swarm (its first line, once its session is open): the
+    # process's own start-up before that is the machine's (8 s seen under load 9).
+    joined = _log_time(logs[3].splitlines()[0])
+    assert _log_time(said[0]) - joined <= 5.0, (said[0], logs[3].splitlines()[0])
+    assert _log_time(said[0]) - started_at[3] <= 30.0, (said[0], started_at[3])
     summary = json.loads((run / "summary.json").read_text())
     assert summary["clock"] is not None and "agent 3" in summary["clock"], summary["clock"]
     assert "agent 2" not in summary["clock"], summary["clock"]
