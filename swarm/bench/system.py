@@ -183,11 +183,16 @@ def driver_member(plan: LaunchPlan, epoch: float, duration_s: float) -> Member |
 
 
 def swarm_plan(n: int, control_hz: float, duration_s: float, work: Path,
-               vehicles: str = "fleet", fleet_of: int | None = None) -> LaunchPlan:
+               vehicles: str = "fleet", fleet_of: int | None = None, others: int = 0,
+               settle_s: float = 0.0) -> LaunchPlan:
     """The plan of a benchmark swarm in work: `swarm launch`'s members for n agents of
     ``bench_scenario(fleet_of or n, control_hz)`` (the agents past n absent: their
     vehicles are the setpoint driver's) in real time, insecure, agents at nice 0 that stop
-    by themselves after duration_s (the scenario written to work/scenario.toml)."""
+    by themselves after duration_s (the scenario written to work/scenario.toml).
+
+    Its start-up allowance is the launch's rule for the processes started (n agents, the
+    driver if any, and `others` more: the floors, the pong), the vehicles' take-off, and
+    settle_s wall s more for a loaded machine."""
     from swarm.app.scenarios import scenario_to_toml
 
     total = n if fleet_of is None else max(n, fleet_of)
@@ -199,11 +204,11 @@ def swarm_plan(n: int, control_hz: float, duration_s: float, work: Path,
     cpus = os.cpu_count() or 1
     plan = plan_launch(opts, sc, work, router_port=free_tcp_port(), port_base=free_udp_base(total),
                        credentials=None, cpus=cpus, agent_duration_s=duration_s)
-    if total > n:
-        # The launch's own allowance for the processes started: n agents and the driver
-        # (the launch's rule counts every agent of the scenario, most of them absent here).
-        plan = dataclasses.replace(plan, startup_delay_s=startup_delay_s(n + 1, cpus)
-                                   + takeoff_allowance_s(sc))
+    # The launch's rule counts every agent of the scenario (most of them absent here) and
+    # none of the bench's own processes, each of which costs a start-up as an agent does.
+    started = n + (1 if total > n else 0) + others
+    plan = dataclasses.replace(plan, startup_delay_s=startup_delay_s(started, cpus)
+                               + takeoff_allowance_s(sc) + settle_s)
     plan.logs.mkdir(exist_ok=True)
     plan.scenario_file.write_text(scenario_to_toml(sc))
     return plan
@@ -231,7 +236,8 @@ def steady_window(duration_s: float) -> tuple[float, float]:
 
 def run_swarm(n: int, control_hz: float, duration_s: float, work: Path,
               ping: bool = False, vehicles: str = "fleet",
-              floors: Sequence[str] = SEARCH_FLOORS, fleet_of: int | None = None) -> dict:
+              floors: Sequence[str] = SEARCH_FLOORS, fleet_of: int | None = None,
+              settle_s: float = 0.0) -> dict:
     """Router + vehicles + n agents (+ the setpoint driver of a fleet_of larger than n)
     for duration_s (real time); per-process figures.
 
@@ -239,7 +245,8 @@ def run_swarm(n: int, control_hz: float, duration_s: float, work: Path,
     floors named run beside the swarm, so they meet the same load; with ping, a raw
     zenoh ping-pong runs in the last second of the steady state.
     """
-    plan = swarm_plan(n, control_hz, duration_s, work, vehicles, fleet_of)
+    plan = swarm_plan(n, control_hz, duration_s, work, vehicles, fleet_of,
+                      others=len(floors) + (1 if ping else 0), settle_s=settle_s)
     group = ProcessGroup(plan.logs)
     result: dict = {"agents": n, "control_hz": control_hz, "duration_s": duration_s}
     # The launch's own delay: every member's start-up, then the vehicles' take-off, so
@@ -360,6 +367,7 @@ def swarm_figures(stats: dict[int, dict], duration_s: float, control_hz: float,
         if aged else None,
         "position_age_ms_p99": float(max(s["position_age_ms_p99"] for s in aged))
         if aged else None,
+        "ticks_by_id": {str(a): s["ticks"] for a, s in stats.items()},
         "agent_cpu_by_id": {str(a): c for a, c in agent_cpu.items()},
         "in_neighbours_by_id": {str(a): in_neighbours.get(a, 0) for a in stats},
         "states_per_s_by_id": {str(a): r for a, r in states_per_s.items()},
@@ -410,6 +418,34 @@ def agent_floor_fraction(r: dict) -> float | None:
     (``floor_figures``): one put a tick, the tick logic's cost beyond the bare loop's and
     its received states. An agent's MAVLink I/O and its vehicle come on top."""
     return floor_figures(r)["agent_floor_fraction"]
+
+
+def steady_faults(r: dict) -> list[str]:
+    """Why run r did not measure a steady state (empty: it did): an agent that did not
+    tick through the whole window (it started late: its take-off ran into the window),
+    a driven vehicle not in the air in OFFBOARD through it, a driver that wrote nothing."""
+    t0, _ = steady_window(r["duration_s"])
+    need = 0.97 * (r["duration_s"] - t0) * r["control_hz"]
+    faults = []
+    ticks = r.get("ticks_by_id") or {}
+    late = sorted((a for a, k in ticks.items() if k < need), key=int)
+    if late:
+        faults.append(f"{_ids(late)} ticked {min(ticks[a] for a in late)} times or fewer "
+                      f"where the window from t = {t0:g} s needs {need:.0f}: a take-off ran "
+                      "into it")
+    if "driver" in r:
+        drv = r["driver"]
+        if drv is None:
+            faults.append("the setpoint driver wrote no figures (see its log)")
+        elif drv.get("all_aloft_at_s") is None or drv["all_aloft_at_s"] > t0:
+            failed = drv.get("failed") or {}
+            faults.append(f"the driver had {drv.get('aloft')}/{drv.get('vehicles')} vehicles in "
+                          f"OFFBOARD by t = {drv.get('all_aloft_at_s')}, after t = {t0:g} s"
+                          f"{'; ' + next(iter(failed.values())) if failed else ''}")
+        elif drv.get("flying_at_steady_end") != drv.get("vehicles"):
+            faults.append(f"{drv.get('flying_at_steady_end')}/{drv.get('vehicles')} of the "
+                          "driver's vehicles were in the air in OFFBOARD at the window's end")
+    return faults
 
 
 def kept_at_rate(row: dict) -> bool:
@@ -843,12 +879,6 @@ def _print_vehicle(r: dict) -> None:
     print(f"2. vehicle: {_pct(r['vehicle_cpu_fraction'])} of a core = the fleet process "
           f"{_pct(r['fleet_cpu_fraction'])} / {n} vehicles ({r['agents']} flown by agents"
           f"{driven})", flush=True)
-    late = drv.get("all_aloft_at_s")
-    if drv and (late is None or late > steady_window(r["duration_s"])[0]):
-        failed = drv.get("failed") or {}
-        print(f"   (the driver's vehicles were not all in OFFBOARD by the steady state: "
-              f"{drv.get('aloft')}/{drv.get('vehicles')} by t = {late}"
-              f"{'; ' + next(iter(failed.values())) if failed else ''})", flush=True)
     physics = _steady(r, "floor_loop_physics")
     print(f"   floor: a bare loop at the physics rate {_pct(physics)} / {n} = "
           f"{_pct(None if physics is None else physics / n)}; the positions the agents flew "
@@ -908,7 +938,9 @@ def _print_latency(r: dict) -> None:
 
 def verdict(r: dict) -> list[tuple[str, float | None, float, bool | None]]:
     """Issue 26's three targets against per-node run r: (what, figure, target, met; None:
-    not measured), the figures in the targets' units (% of a core, us, us)."""
+    not measured, or not judged: the run measured no steady state, ``steady_faults``),
+    the figures in the targets' units (% of a core, us, us)."""
+    judged = not steady_faults(r)
     node = r.get("node_cpu_fraction")
     tick = (r.get("floor_logic") or {}).get("us_per_tick_at_rate")
     state = r.get("state_us")
@@ -917,12 +949,12 @@ def verdict(r: dict) -> list[tuple[str, float | None, float, bool | None]]:
              None if node is None else 100 * node, 100 * TARGET_NODE_FRACTION),
             (f"the agent's tick logic at {r['control_hz']:g} Hz, us", tick, TARGET_TICK_US),
             ("CPU per received neighbour state, us", state, TARGET_STATE_US)]
-    return [(what, x, target, None if x is None or not math.isfinite(x) else x <= target)
-            for what, x, target in rows]
+    return [(what, x, target, None if not judged or x is None or not math.isfinite(x)
+             else x <= target) for what, x, target in rows]
 
 
 def print_system_bench(duration_s: float = 15.0, sizes=(8, 16, 32, 48, 64),
-                       rate_hz: float = 20.0) -> list[dict]:
+                       rate_hz: float = 20.0, settle_s: float = 0.0) -> list[dict]:
     from swarm.bench.scale import machine_speed_s
 
     rows = []
@@ -938,8 +970,12 @@ def print_system_bench(duration_s: float = 15.0, sizes=(8, 16, 32, 48, 64),
               f"vehicles at 200 Hz physics, as `swarm launch` runs it; CPU from {t0:g} s to "
               f"{t1:g} s of the run, every floor beside it in the same run", flush=True)
         node = run_swarm(NODE_AGENTS, 50.0, duration_s, tmp / "node", ping=True,
-                         floors=NODE_FLOORS, fleet_of=FLEET_SIZE)
+                         floors=NODE_FLOORS, fleet_of=FLEET_SIZE, settle_s=settle_s)
+        node["steady_faults"] = steady_faults(node)
         rows.append(node)
+        for fault in node["steady_faults"]:
+            print(f"   NOT A STEADY STATE: {fault} (a loaded machine: --settle S waits S s "
+                  "more before t = 0)", flush=True)
         for block in (_print_agent, _print_vehicle, _print_states, _print_logic,
                       _print_latency):
             block(node)
@@ -948,7 +984,7 @@ def print_system_bench(duration_s: float = 15.0, sizes=(8, 16, 32, 48, 64),
               flush=True)
         largest = 0
         for n in sizes:
-            r = run_swarm(n, rate_hz, duration_s, tmp / f"ramp-{n}")
+            r = run_swarm(n, rate_hz, duration_s, tmp / f"ramp-{n}", settle_s=settle_s)
             rows.append(r)
             ok = kept_at_rate(r)
             loop = r["floor_loop"] or {}
@@ -970,8 +1006,9 @@ def print_system_bench(duration_s: float = 15.0, sizes=(8, 16, 32, 48, 64),
               flush=True)
     print(f"verdict against issue 26's targets (they ask a quiet machine: load average "
           f"{load:.2f} before, {os.getloadavg()[0]:.2f} after):", flush=True)
+    unjudged = "not judged (no steady state)" if node["steady_faults"] else "not measured"
     for what, x, target, met in verdict(node):
-        word = {True: "met", False: "not met", None: "not measured"}[met]
+        word = {True: "met", False: "not met", None: unjudged}[met]
         print(f"  {what}: {'n/a' if x is None else f'{x:.2f}'} (target <= {target:g}): {word}",
               flush=True)
     return rows
@@ -993,6 +1030,9 @@ def main(argv: list[str] | None = None) -> int:
                    "8,16,32,48,64)")
     p.add_argument("--rate", type=float, default=20.0,
                    help="control rate of the largest-swarm search, Hz (default 20)")
+    p.add_argument("--settle", type=float, default=0.0,
+                   help="wall s more before t = 0 than the launch's allowance, for a loaded "
+                   "machine whose take-offs run into the measured window (default 0)")
     p.add_argument("--json", help="also write the rows to this JSON file")
     p.add_argument("--pong", help=argparse.SUPPRESS)
     p.add_argument("--bare-loop", nargs=4, help=argparse.SUPPRESS)
@@ -1033,7 +1073,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"swarm bench system: error: --sizes: each in 1..255, got {ns.sizes!r}",
               file=sys.stderr)
         return 2
-    rows = print_system_bench(ns.duration, sizes, ns.rate)
+    if not 0.0 <= ns.settle <= 600.0:
+        print(f"swarm bench system: error: --settle: 0..600 s, got {ns.settle!r}",
+              file=sys.stderr)
+        return 2
+    rows = print_system_bench(ns.duration, sizes, ns.rate, ns.settle)
     if ns.json:
         Path(ns.json).write_text(json.dumps(rows, indent=2))
     return 0
@@ -1046,5 +1090,5 @@ if __name__ == "__main__":
 __all__ = ["FLOORS", "NODE_AGENTS", "NODE_FLOORS", "SEARCH_FLOORS", "SetpointDriver",
            "agent_floor_fraction", "bench_scenario", "driver_member", "floor_figures",
            "floor_members", "kept_at_rate", "main", "ping_pong", "print_system_bench",
-           "process_cpu_s", "raw_ping", "run_swarm", "steady_window", "swarm_figures",
-           "swarm_plan", "tick_logic", "verdict"]
+           "process_cpu_s", "raw_ping", "run_swarm", "steady_faults", "steady_window",
+           "swarm_figures", "swarm_plan", "tick_logic", "verdict"]

@@ -6,12 +6,19 @@ verdict) are the arithmetic they name."""
 from __future__ import annotations
 
 import json
+import os
 import threading
 import time
 
 import pytest
 
-from swarm.app.launcher import FLEET_SIZE, LaunchOptions, plan_launch
+from swarm.app.launcher import (
+    FLEET_SIZE,
+    LaunchOptions,
+    plan_launch,
+    startup_delay_s,
+    takeoff_allowance_s,
+)
 from swarm.bench import system
 from swarm.mavlink.codec import decode_datagram, new_codec
 from swarm.mavlink.fake import InMemoryVehicleLink
@@ -113,15 +120,44 @@ def test_the_node_is_the_hearing_agents_cpu_and_the_fleets_cpu_over_its_vehicles
         "arrival_latency_ms_p50"] is None
 
 
+def _steady_row(**over):
+    row = {"control_hz": 50.0, "duration_s": 8.0, "fleet_vehicles": 32,
+           "node_cpu_fraction": 0.031, "floor_logic": {"us_per_tick_at_rate": 150.0},
+           "state_us": 80.0, "ticks_by_id": {"1": 300, "2": 299},
+           "driver": {"vehicles": 28, "aloft": 28, "all_aloft_at_s": -1.0,
+                      "flying_at_steady_end": 28, "failed": {}}}
+    row.update(over)
+    return row
+
+
 def test_the_verdict_holds_each_figure_to_issue_26s_target():
-    row = {"control_hz": 50.0, "fleet_vehicles": 32, "node_cpu_fraction": 0.031,
-           "floor_logic": {"us_per_tick_at_rate": 150.0}, "state_us": 80.0}
+    row = _steady_row()
     (node, tick, state) = system.verdict(row)
     assert node[1:] == (pytest.approx(3.1), 3.0, False) and "fleet of 32" in node[0]
     assert tick[1:] == (150.0, 200.0, True)
     assert state[1:] == (80.0, 80.0, True)
     assert [v[3] for v in system.verdict({**row, "state_us": None, "floor_logic": None})] \
         == [False, None, None]
+
+
+def test_a_run_whose_take_offs_ran_into_its_window_is_not_judged():
+    assert system.steady_faults(_steady_row()) == []
+    # The window from t = 2 s of an 8 s run at 50 Hz needs 0.97 x 300 = 291 ticks.
+    late = _steady_row(ticks_by_id={"1": 300, "2": 250, "3": 120})
+    (fault,) = system.steady_faults(late)
+    assert "agents 2, 3 ticked 120 times or fewer" in fault and "291" in fault
+    assert [v[3] for v in system.verdict(late)] == [None, None, None]
+    driver = _steady_row()["driver"]
+    for bad, words in (({**driver, "all_aloft_at_s": 5.3}, "28/28 vehicles in OFFBOARD by t = 5.3"),
+                       ({**driver, "aloft": 27, "all_aloft_at_s": None,
+                         "failed": {"9": "arm: denied"}}, "arm: denied"),
+                       ({**driver, "flying_at_steady_end": 26}, "26/28"),
+                       (None, "wrote no figures")):
+        (fault,) = system.steady_faults(_steady_row(driver=bad))
+        assert words in fault
+    no_driver = _steady_row()
+    del no_driver["driver"]  # a swarm of its own size: nothing to drive
+    assert system.steady_faults(no_driver) == []
 
 
 def _plan(tmp_path, monkeypatch, fleet_of):
@@ -142,12 +178,18 @@ def test_the_per_node_run_is_a_launch_of_a_whole_fleet_with_the_other_vehicles_d
     driver = system.driver_member(plan, 1.8e9, 8.0)
     assert driver.args[3:6] == (str(plan.scenario_file), "20000",
                                 ",".join(map(str, range(5, FLEET_SIZE + 1))))
-    # Its start-up allowance is the launch's for the processes started, not for 32 agents.
+    # Its start-up allowance is the launch's rule for the processes it starts (4 agents,
+    # the driver and the others named), not for 32 agents, and the settling asked for.
+    cpus = os.cpu_count() or 1
+    take_off = takeoff_allowance_s(plan.scenario)
+    assert plan.startup_delay_s == pytest.approx(startup_delay_s(5, cpus) + take_off)
+    busier = system.swarm_plan(4, 50.0, 8.0, tmp_path / "busy", fleet_of=FLEET_SIZE, others=9,
+                               settle_s=4.0)
+    assert busier.startup_delay_s == pytest.approx(startup_delay_s(14, cpus) + take_off + 4.0)
     whole = plan_launch(LaunchOptions(scenario=str(plan.scenario_file), insecure=True),
                         plan.scenario, tmp_path, router_port=7447, port_base=20000,
-                        credentials=None, cpus=2)
-    assert plan.startup_delay_s < whole.startup_delay_s or whole.startup_delay_s == \
-        pytest.approx(plan.startup_delay_s)
+                        credentials=None, cpus=cpus)
+    assert plan.startup_delay_s < whole.startup_delay_s  # the launch of 32 agents waits more
     # A swarm of its own size has no driver.
     assert system.driver_member(_plan(tmp_path / "own", monkeypatch, None), 0.0, 8.0) is None
 
@@ -183,9 +225,11 @@ def test_each_process_of_the_run_gets_the_arguments_its_flag_takes(tmp_path, mon
     assert system.floor_members(plan, 0.0, 8.0, system.SEARCH_FLOORS)[0].name == "floor_loop"
 
 
-def test_a_run_too_short_for_its_steady_state_is_refused(capsys):
+def test_a_run_too_short_for_its_steady_state_or_a_bad_settling_is_refused(capsys):
     assert system.main(["--duration", "2"]) == 2
     assert "--duration" in capsys.readouterr().err
+    assert system.main(["--settle", "-1"]) == 2
+    assert "--settle" in capsys.readouterr().err
 
 
 def test_the_driver_takes_a_vehicle_up_and_keeps_it_flying_in_offboard():
@@ -206,8 +250,6 @@ def test_the_driver_takes_a_vehicle_up_and_keeps_it_flying_in_offboard():
 
 
 def test_a_process_cpu_counts_a_thread_that_ran_a_few_ms_to_well_under_a_proc_tick():
-    import os
-
     burnt, done, release = [], threading.Event(), threading.Event()
 
     def burn():  # about 4 ms, then the thread sleeps (alive): its run time is booked
