@@ -307,3 +307,23 @@ def test_every_block_prints_its_figures_and_a_missing_floor_as_n_a(capsys):
         block(_node_row(floors=False))
     out = capsys.readouterr().out
     assert "n/a" in out and "4. tick logic at 50 Hz between sleeps: n/a" in out
+
+
+def test_the_bench_prints_every_block_the_search_and_a_three_line_verdict(monkeypatch, capsys):
+    def run_swarm(n, hz, duration_s, work, **kw):
+        row = _node_row(floors=True)
+        row.update(agents=n, control_hz=hz, duration_s=duration_s,
+                   ticks_by_id={"1": 300, "2": 120 if kw.get("fleet_of") else 300})
+        row["floor_loop"].update(jitter_ms_p99=1.5)
+        return row
+
+    monkeypatch.setattr(system, "run_swarm", run_swarm)
+    rows = system.print_system_bench(8.0, sizes=(8,), rate_hz=20.0)
+    out = capsys.readouterr().out
+    assert len(rows) == 2 and rows[0]["steady_faults"]
+    assert "NOT A STEADY STATE: agent 2 ticked 120 times" in out
+    for n in range(1, 6):
+        assert f"\n{n}. " in out
+    assert "8 agents: rate min" in out and "largest swarm kept at 20 Hz on this machine" in out
+    verdict = out.split("verdict against issue 26's targets")[1].strip().splitlines()[1:]
+    assert len(verdict) == 3 and all("not judged (no steady state)" in v for v in verdict)
