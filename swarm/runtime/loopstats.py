@@ -8,7 +8,9 @@ memory is constant and its percentiles are exact to one bin.
 
 from __future__ import annotations
 
-import numpy as np
+import bisect
+import itertools
+import math
 
 
 class BoundedStats:
@@ -22,7 +24,10 @@ class BoundedStats:
         if not (bin_s > 0 and max_s > bin_s):
             raise ValueError(f"BoundedStats: need 0 < bin_s < max_s, got {bin_s!r}, {max_s!r}")
         self.bin_s = float(bin_s)
-        self.counts = np.zeros(int(np.ceil(max_s / bin_s)) + 1, dtype=np.int64)
+        # A list, not an array: add runs a few times per control tick, where a numpy
+        # scalar update costs several times a list's.
+        self.counts = [0] * (math.ceil(max_s / bin_s) + 1)
+        self._last = len(self.counts) - 1
         self.count = 0
         self.total = 0.0
         self.max = 0.0
@@ -31,18 +36,20 @@ class BoundedStats:
         """Count one sample, s. NaN samples are ignored."""
         if value != value:  # NaN
             return
-        v = max(float(value), 0.0)
-        self.counts[min(int(v / self.bin_s), self.counts.size - 1)] += 1
+        v = float(value) if value > 0.0 else 0.0
+        index = int(v / self.bin_s)
+        self.counts[index if index < self._last else self._last] += 1
         self.count += 1
         self.total += v
-        self.max = max(self.max, v)
+        if v > self.max:
+            self.max = v
 
     def percentile(self, q: float) -> float:
         """The q-th percentile (0..100), s: the upper edge of its bin (0 when empty)."""
         if self.count == 0:
             return 0.0
-        rank = max(1, int(np.ceil(q / 100.0 * self.count)))
-        index = int(np.searchsorted(np.cumsum(self.counts), rank))
+        rank = max(1, math.ceil(q / 100.0 * self.count))
+        index = bisect.bisect_left(list(itertools.accumulate(self.counts)), rank)
         return min((index + 1) * self.bin_s, self.max)
 
     @property

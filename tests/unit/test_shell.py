@@ -104,10 +104,10 @@ def test_bounded_stats_keep_constant_memory_and_exact_percentiles():
     rng = np.random.default_rng(1)
     samples = rng.exponential(0.004, 50_000)
     stats = BoundedStats(bin_s=1e-5, max_s=0.5)
-    size = stats.counts.nbytes
+    size = len(stats.counts)
     for v in samples:
         stats.add(v)
-    assert stats.counts.nbytes == size and stats.count == samples.size
+    assert len(stats.counts) == size and stats.count == samples.size
     for q in (50, 99):
         assert stats.percentile(q) == pytest.approx(np.percentile(samples, q), abs=2e-5)
     assert stats.max == pytest.approx(samples.max()) and stats.mean == pytest.approx(
