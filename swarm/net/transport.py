@@ -14,9 +14,10 @@ the one held is ``swarm.net.admission.Admission``'s rule (``out_of_order``,
 liveliness token is re-declared (a restart) is forgotten, so its seq may start
 again from 0.
 
-An agent's neighbour states and its neighbours' liveliness are *pulled*: a
-transport that can (zenoh) holds them in a ring per subscription until the agent's
-loop reads them (``latest_states``, ``alive_members``, at its tick), and admits them
+An agent's neighbour states, its neighbours' liveliness and its sensor readings are
+*pulled*: a transport that can (zenoh) holds them in a ring per subscription until the
+agent's loop reads them (``latest_states``, ``alive_members``, ``latest_sensor``, at its
+tick), and admits them
 there, on the loop's thread: no thread is woken per sample, and the state the tick
 uses is as old as it would have been (the tick read the newest one either way).
 Liveliness is taken in before states, so a neighbour's restart is known before its
