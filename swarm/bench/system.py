@@ -506,10 +506,10 @@ def tick_logic(sc, agent_id: int):
     mav = new_codec(255, 190)
     seq = [0]
 
-    def tick() -> tuple:
+    def tick() -> tuple:  # the calls AgentLoop.control makes
         state = messages.decode(messages.AgentState, payload, key_sender=heard)
-        mem, out = agent_logic.control_step(sc, agent_id, memory, 0.2, position, neighbours)
-        agent_logic.state_payload(sc, agent_id, mem, seq[0], 0.2, position, altitude=altitude)
+        out = agent_logic.control_tick(memory, 0.2, position, neighbours)
+        agent_logic.tick_payload(agent_id, memory, out, seq[0], 0.2, position, altitude)
         seq[0] += 1
         # As Flight.setpoint sends it: the velocity at a held altitude (m NED).
         return state, pack_velocity_setpoint(mav, seq[0], 1, 1, 1,
