@@ -230,9 +230,14 @@ def _kill_a_router_mid_flight(out: Path, port: int, result: dict, thread) -> Non
         t_kill = time.monotonic()
         # Restarted by the launcher's supervisor (1 s back-off; its log is appended), and
         # back in the mesh: a session on it hears every agent (all on router 2 by now).
+        # The session opens 1.5 s after the restarted router listens, once router 2 has
+        # opened their link again (it retries every 0.5 s at most): a session opened on
+        # it within ~0.1 s of that link's reopening heard nothing in 2 runs of 5 under
+        # load (zenoh 1.10), which this test does not claim to cover.
         log = out / "logs" / "router.log"
-        assert wait_until(lambda: log.read_text().count(READY_PREFIX) == 2
-                          and time.monotonic() > t_kill + 3.0, 30.0), log.read_text()[-1500:]
+        assert wait_until(lambda: log.read_text().count(READY_PREFIX) == 2, 30.0), (
+            log.read_text()[-1500:])
+        time.sleep(1.5)
         back: dict[int, int] = {}
         with _member([ep1], creds, VIEWER, watch_all_alive=False) as tr:
             tr.subscribe(tr.keys.all_states(), AgentState,
