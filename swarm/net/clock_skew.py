@@ -50,8 +50,13 @@ class ClockSkew:
     time_scale: float = 1.0
     window: int = 25
     min_samples: int = 3  # states (or beacons) of a sender before its offset is judged
+    #: Observations between two judgements (``report``): a state a tick per neighbour
+    #: must not pay for medians; a sender's first judgeable sample is judged at once.
+    check_every: int = 25
     _samples: dict[int, deque[float]] = field(default_factory=dict)
     _reported: str | None = None
+    _unjudged: int = 0
+    _due: bool = False
 
     def observe(self, sender: int, stamp: float, now: float) -> None:
         """A state of sender stamped stamp (its sim s) received at now (this clock's)."""
@@ -59,6 +64,9 @@ class ClockSkew:
         if samples is None:
             samples = self._samples[sender] = deque(maxlen=self.window)
         samples.append(stamp - now)
+        self._unjudged += 1
+        if self._unjudged >= self.check_every or len(samples) == self.min_samples:
+            self._due = True
 
     def forget(self, sender: int) -> None:
         """sender is gone (or restarted, maybe on a host with another clock)."""
@@ -95,7 +103,11 @@ class ClockSkew:
 
     def report(self) -> str | None:
         """The verdict when it changed since the last report (a clock back within
-        tolerance is said too), else None."""
+        tolerance is said too), else None. Judged every check_every observations (and
+        at a sender's min_samples-th), so a call per received state stays cheap."""
+        if not self._due:
+            return None
+        self._due, self._unjudged = False, 0
         verdict = self.verdict()
         if verdict == self._reported:
             return None
