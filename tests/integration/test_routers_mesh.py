@@ -231,9 +231,10 @@ def _kill_a_router_mid_flight(out: Path, port: int, result: dict, thread) -> Non
         # Restarted by the launcher's supervisor (1 s back-off; its log is appended), and
         # back in the mesh: a session on it hears every agent (all on router 2 by now).
         # The session opens 1.5 s after the restarted router listens, once router 2 has
-        # opened their link again (it retries every 0.5 s at most): a session opened on
-        # it within ~0.1 s of that link's reopening heard nothing in 2 runs of 5 under
-        # load (zenoh 1.10), which this test does not claim to cover.
+        # opened their link again (it retries every 0.5 s at most). Opened at once, ~0.1
+        # s before that link, it heard nothing for 15 s in 2 runs of 5 on a host loaded
+        # to 9 (the restart took 8.6 s); not reproduced since in 25 restarts, the
+        # session opened as soon as the router listened: an open question, not covered.
         log = out / "logs" / "router.log"
         assert wait_until(lambda: log.read_text().count(READY_PREFIX) == 2, 30.0), (
             log.read_text()[-1500:])
