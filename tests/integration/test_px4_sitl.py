@@ -198,8 +198,10 @@ def test_a_launch_of_four_agents_on_px4_reaches_the_source_and_lands_every_vehic
     n = _free_instances(4)
     out = tmp_path / "run"
     run = subprocess.run(
+        # 100 s of the scenario's 180: the swarm reaches the source in the first 60 s.
         [sys.executable, "-m", "swarm", "launch", "plume-consensus+", "--vehicles", "px4",
-         "--px4", str(build), "--px4-instance", str(n), "--out", str(out)],
+         "--px4", str(build), "--px4-instance", str(n), "--duration", "100",
+         "--out", str(out)],
         capture_output=True, text=True, timeout=450,
         env={**os.environ, "XDG_CACHE_HOME": str(tmp_path / "cache")})
     assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
