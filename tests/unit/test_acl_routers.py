@@ -123,3 +123,18 @@ def test_a_plan_of_two_routers_meshes_them_and_spreads_the_members(tmp_path):
     with pytest.raises(ConfigError, match="--routers 2: 0 ports for the other routers"):
         plan_launch(opts, sc, tmp_path / "run", router_port=47001, port_base=31000,
                     credentials=cred)
+
+
+def test_swarm_credentials_make_certifies_the_routers_it_is_told(tmp_path, capsys):
+    from swarm.app import credentials_cli
+
+    out = tmp_path / "c"
+    assert credentials_cli.main(["make", "--scenario", "plume-consensus", "--out", str(out),
+                                 "--routers", "0"]) == 2
+    assert "--routers: must be >= 1, got 0" in capsys.readouterr().err
+    assert not (out / "ca.pem").exists()
+    assert credentials_cli.main(["make", "--scenario", "plume-consensus", "--out", str(out),
+                                 "--routers", "2"]) == 0
+    assert "4 agents, 2 routers" in capsys.readouterr().out
+    assert (out / "router.pem").is_file() and (out / "router-2.pem").is_file()
+    assert not (out / "router-3.pem").exists()
