@@ -73,7 +73,7 @@ from swarm.app.rundir import offsets_of, run_result, write_run
 from swarm.core.config import FrozenConfig, Scenario, evaluation_target, format_validation_error
 from swarm.core.errors import ConfigError, SwarmError
 from swarm.net.messages import AgentState, PlumeTruth
-from swarm.runtime.clock import SimClock
+from swarm.runtime.clock import SimClock, wall_offset_s
 from swarm.runtime.clock_beacon import ClockBeacon
 from swarm.sim.simulator import RunResult
 
@@ -388,6 +388,7 @@ def prepare_launch(opts: LaunchOptions, out_dir: Path) -> LaunchPlan:
     sc = load_scenario(opts.scenario, agents=opts.agents, duration_s=opts.duration_s)
     require_flyable(sc)
     absent_ids(opts.absent, sc.n_agents)  # a bad --absent before a file is written
+    wall_offset_s()  # a bad SWARM_CLOCK_OFFSET_S (every member inherits it) too
     px4 = None
     if opts.vehicles == "px4":
         px4 = px4_sitl.runnable_copy(px4_sitl.find_build(opts.px4))

@@ -10,7 +10,8 @@ Across hosts the epoch means the same instant only as far as the hosts' clocks
 agree (NTP's job). ``SWARM_CLOCK_OFFSET_S`` (seconds, default 0) makes this process
 read its wall clock that much ahead (negative: behind): a host whose clock is off,
 for tests and drills of clock skew (``swarm.net.clock_skew`` says who is off). It
-is read once, at import; a value that is not a finite number is refused at once.
+is read once, at the first clock reading; a value that is not a finite number is
+refused then (ConfigError, one line from the process's shell).
 """
 
 from __future__ import annotations
@@ -36,13 +37,22 @@ def _offset_from_env() -> float:
     return value
 
 
-#: s this process's wall clock reads ahead of the host's (SWARM_CLOCK_OFFSET_S).
-WALL_OFFSET_S = _offset_from_env()
+_wall_offset_s: float | None = None  # read at the first clock reading
+
+
+def wall_offset_s() -> float:
+    """s this process's wall clock reads ahead of the host's (SWARM_CLOCK_OFFSET_S);
+    ConfigError naming it when it is not a finite number."""
+    global _wall_offset_s
+    if _wall_offset_s is None:
+        _wall_offset_s = _offset_from_env()
+    return _wall_offset_s
 
 
 def wall_time() -> float:
-    """UNIX time, s, as this process's clock reads it (the host's + WALL_OFFSET_S)."""
-    return time.time() + WALL_OFFSET_S
+    """UNIX time, s, as this process's clock reads it (the host's + wall_offset_s())."""
+    offset = _wall_offset_s if _wall_offset_s is not None else wall_offset_s()
+    return time.time() + offset
 
 
 @dataclass(frozen=True)
@@ -70,4 +80,4 @@ class SimClock:
             time.sleep(remaining)
 
 
-__all__ = ["WALL_OFFSET_S", "SimClock", "wall_time"]
+__all__ = ["SimClock", "wall_offset_s", "wall_time"]

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import pytest
+
 from swarm.net.clock_skew import ClockSkew
 
 
@@ -115,3 +117,24 @@ def test_a_faster_launch_judges_in_sim_s_and_says_the_clock_error_in_wall_s():
     calm = ClockSkew(time_scale=2.0)
     _feed(calm, {2: 0.4})  # 0.2 s of wall clock: within 0.5 sim s
     assert calm.verdict() is None
+
+
+@pytest.mark.parametrize("text, offset", [("", 0.0), ("3", 3.0), (" -0.25 ", -0.25)])
+def test_a_process_clock_offset_is_read_from_its_environment(monkeypatch, text, offset):
+    from swarm.runtime import clock
+
+    monkeypatch.setenv("SWARM_CLOCK_OFFSET_S", text)
+    monkeypatch.setattr(clock, "_wall_offset_s", None)
+    assert clock.wall_offset_s() == offset
+    assert abs(clock.wall_time() - clock.time.time() - offset) < 0.01
+
+
+@pytest.mark.parametrize("text", ["abc", "nan", "inf"])
+def test_a_bad_clock_offset_is_refused_naming_the_variable(monkeypatch, text):
+    from swarm.core.errors import ConfigError
+    from swarm.runtime import clock
+
+    monkeypatch.setenv("SWARM_CLOCK_OFFSET_S", text)
+    monkeypatch.setattr(clock, "_wall_offset_s", None)
+    with pytest.raises(ConfigError, match="SWARM_CLOCK_OFFSET_S"):
+        clock.wall_time()
