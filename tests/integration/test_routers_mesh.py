@@ -5,8 +5,9 @@ The routers are the plan's own (``LaunchPlan.router_members``: the commands `swa
 ``Supervisor``. Members are real sessions over TLS, each given both endpoints. A
 viewer on the surviving router measures the gap in one agent's 50 Hz states while
 the router its publisher is connected to is killed with -9 (then frozen with SIGSTOP);
-the killed router is restarted by the supervisor and rejoins the mesh. Then a whole
-`swarm launch --routers 2` flies through the kill -9 of a router.
+each killed router (the first, then the second, the end that opens their link) is
+restarted by the supervisor and rejoins the mesh. Then a whole `swarm launch
+--routers 2` flies through the kill -9 of a router.
 
 The scenario's graph is plume-consensus's: 3 hears 2; 1 and 4 hear 3; 2 hears no one.
 """
@@ -170,6 +171,18 @@ def test_states_cross_the_mesh_through_a_kill9_and_a_freeze_of_either_router(mes
                 finally:
                     os.kill(group.procs["router2"].pid, signal.SIGCONT)
                 stop_gap = at_back.largest_gap_since(t_stop)
+                # kill -9 of router 2, the end that opens the mesh's link: restarted, it
+                # opens it again, and a session on it hears agent 3 (on router 1 now).
+                _kill(group, "router2")
+                assert _supervise(supervisor, lambda: len(supervisor.deaths) == 2 and
+                                  supervisor.deaths[1]["restarted_at_s"] is not None), (
+                    supervisor.deaths)
+                wait_for_router(ep2, 20.0, group.procs["router2"], None, creds)
+                with _member([ep2], creds, VIEWER, watch_all_alive=False) as again:
+                    at_again = _Arrivals(again)
+                    assert wait_until(lambda: len(at_again.times) > 20, 10.0), (
+                        "the restarted router 2 never relayed router 1's states")
+                assert at_back.largest_gap_since(t_stop + 1.0) <= MAX_GAP_S
         finally:
             publisher.close()
         # The graph held on both routers all along: agent 2, who hears no one, had
@@ -180,7 +193,8 @@ def test_states_cross_the_mesh_through_a_kill9_and_a_freeze_of_either_router(mes
     assert kill_gap <= MAX_GAP_S, kill_gap
     # zenoh's own lease (10 s) and open timeout (10 s) would leave it 10-20 s.
     assert stop_gap <= 2.0, stop_gap
-    assert [d["process"] for d in supervisor.deaths] == ["router"], supervisor.deaths
+    assert [d["process"] for d in supervisor.deaths] == ["router", "router2"], (
+        supervisor.deaths)
 
 
 def test_a_launch_with_two_routers_flies_through_the_kill9_of_one(tmp_path):
