@@ -165,8 +165,11 @@ class InfotaxisParams(FrozenConfig):
     frequency (docs/benchmarks.md, "Infotaxis and cooperative baselines").
     """
 
-    domain_m: float = Field(80.0, gt=0.0, description="side of the square posterior grid, m")
-    upwind_offset_m: float = Field(25.0, description="the grid's centre lies this far upwind "
+    domain_m: float = Field(200.0, gt=0.0, description="side of the square posterior grid, "
+                            "m: 200 covers every source within 100 m of the first reading, the "
+                            "reach of paper-consensus+'s sweep (the sets draw sources within "
+                            "80 + 12 m of the starts)")
+    upwind_offset_m: float = Field(0.0, description="the grid's centre lies this far upwind "
                                    "of the agent's first reading, m")
     resolution_m: float = Field(2.0, gt=0.0, description="grid cell side, m")
     diffusivity: float = Field(0.2, gt=0.0, description="D, m^2/s: the effective crosswind "
@@ -176,7 +179,9 @@ class InfotaxisParams(FrozenConfig):
     sensor_radius_m: float = Field(0.5, gt=0.0, description="a, m: the rate is capped at |d| = a")
     false_alarm: float = Field(1e-3, gt=0.0, lt=1.0, description="floor on the detection "
                                "probability per sensing instant (model mismatch)")
-    speed: float = Field(3.0, gt=0.0, description="m/s, cruise; a move is speed * sensing_dt")
+    speed: float | None = Field(None, gt=0.0, description="m/s, cruise; a move is speed * "
+                                "sensing_dt (None: the scenario's gains.max_speed, the cap "
+                                "paper-consensus+ flies under)")
     directions: Literal[4, 8] = Field(4, description="moves besides staying: 4 (the paper's) "
                                       "or 8 directions")
     wind_tau_s: float = Field(10.0, gt=0.0, description="s, time constant of the mean wind")
@@ -190,8 +195,10 @@ class InfotaxisParams(FrozenConfig):
     likelihood_power: float = Field(0.2, gt=0.0, le=1.0, description="beta: the posterior "
                                     "takes l^beta (readings 1 / sensing_hz apart are "
                                     "correlated; beta ~ sensing interval / correlation time)")
-    prune: float = Field(1e-12, ge=0.0, lt=1.0, description="posterior cells below this "
-                         "fraction of the peak are dropped (cost follows the support)")
+    floor: float = Field(1e-12, ge=0.0, lt=1.0, description="posterior cells are held at "
+                         "no less than this fraction of the peak, never zeroed (a source once "
+                         "unlikely can recover); cells at the floor are left out of the moves' "
+                         "expected entropy only")
     entropy_tolerance: float = Field(1e-4, ge=0.0, description="nats: among moves this close "
                                      "to the least expected entropy, the one nearest the "
                                      "posterior mean (a collapsed posterior: go to it)")

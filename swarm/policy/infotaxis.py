@@ -4,8 +4,7 @@
 for searching without gradients", Nature 445, 406-409 (2007). Each agent holds
 a posterior P(r0) over the source position r0 on a square grid of side
 ``InfotaxisParams.domain_m`` (uniform prior), laid at its first reading with its
-centre upwind_offset_m upwind of the agent (the source is upwind of a searcher
-that starts downwind; a smaller grid is a cheaper step). At each
+centre upwind_offset_m upwind of the agent (0 by default: centred on it). At each
 sensing instant it
 
 1. updates its mean wind (an exponential average of its measured wind, time
@@ -15,8 +14,8 @@ sensing instant it
    p(det | r, r0) = eps + (p_max - eps) (1 - exp(-R(r | r0) dt)), R the paper's
    2-D advection-diffusion encounter rate in the mean wind
    (``log_encounter_rate``, parameters in ``InfotaxisParams``), raised to the
-   power beta = likelihood_power, and renormalises (cells below prune of the
-   peak are dropped);
+   power beta = likelihood_power, and renormalises (cells are held at no less
+   than floor times the peak, never zeroed);
 3. chooses among staying and 4 (or 8) moves of length speed * dt the one of
    least expected entropy after the move (the infotaxis criterion)
 
@@ -42,19 +41,38 @@ our agents are never told "found", and with the term on they stop where their
 own posterior piles up next to them.
 
 ``infotaxis-coop``: the same, with a shared likelihood: each agent also
-multiplies in the likelihood of each fresh in-neighbour's latest binary
+multiplies in the likelihood of each fresh neighbour's latest binary
 reading, taken where that neighbour published it was taken (Published.reading,
 reading_position, detected), as in J.-B. Masson, "Olfactory searches with
 limited space perception", PNAS 110(28), 11261-11266 (2013), and the
-multi-searcher infotaxis literature. Only in-neighbours of the directed graph
-are heard (``Heard``); a reading heard twice (an agent process hears the same
-AgentState at two instants) is counted once.
+multi-searcher infotaxis literature. The graph's in- and out-neighbours are
+heard (``hears_both_ways``, as paper-consensus+'s share_both_ways); a reading
+heard twice (an agent process hears the same AgentState at two instants) is
+counted once.
+
+What the baselines are given so the comparison with paper-consensus+ is fair
+(where it is not the method itself):
+
+- a belief that covers every source the bench sets can draw: the grid is 200 m
+  a side, centred on the first reading (``domain_m``, ``upwind_offset_m = 0``),
+  so it holds every source within 100 m of it, the reach of the variant's sweep
+  (the sets draw sources within 80 m of the group's centre, starts within 12 m
+  of it); an 80 m grid 25 m upwind missed the source for most far starts;
+- the same hearing as the variant (above; readings are not relayed further
+  than one hop);
+- the same speed cap: ``speed`` None flies at the scenario's gains.max_speed
+  (``swarm.policy.registry`` resolves it), 5 m/s in the sets, not 3;
+- no irreversible pruning: cells are floored (``floor``) instead of zeroed, so
+  an over-confident early posterior can recover the true source; the cells at
+  the floor are left out of the moves' expected entropy only (cost);
+- not yet: the model's D, tau and R are still the single-wind fit below, not
+  a fit over the development set's full ranges.
 
 The model parameters are the paper's (diffusivity D, particle lifetime tau,
 emission rate R, searcher size a) with values fitted to how often the filament
 plume's readings exceed the threshold (docs/benchmarks.md, "Infotaxis and
-cooperative baselines"). Cost per agent and sensing instant: O((M + 1 + K) G),
-G grid cells, M moves, K heard readings.
+cooperative baselines"). Cost per agent and sensing instant: O((1 + K) G + M G'),
+G grid cells (G' of them above the floor), M moves, K heard readings.
 
 No I/O, no clock; no randomness (the rng is not drawn from). Steps N agents at
 once or one alone (an agent process): every row is computed from its own
@@ -274,6 +292,9 @@ def infotaxis_step(state: InfotaxisState, obs: Observation, params: InfotaxisPar
     alpha = -math.expm1(-dt / params.wind_tau_s)
     wind = np.where(np.isnan(state.wind), obs.wind, state.wind + alpha * (obs.wind - state.wind))
     cells0 = cell_offsets(params)
+    if params.speed is None:
+        raise ValueError("infotaxis.speed: None (the scenario's max_speed) must be resolved "
+                         "before stepping (swarm.policy.registry.make_policy does)")
     moves = move_set(params.directions) * (params.speed * dt)
     posterior = state.posterior.copy()
     last = np.where(obs.detected, obs.t, state.last_detection_time)
@@ -295,33 +316,31 @@ def infotaxis_step(state: InfotaxisState, obs: Observation, params: InfotaxisPar
             sensors, outcomes = np.vstack([sensors, pos]), np.concatenate([outcomes, det])
             if det.any():
                 last[i] = obs.t if np.isnan(last[i]) else max(last[i], obs.t)
+        # The readings (own, heard) update every cell, those at the floor too: a source
+        # made unlikely by early readings recovers when later ones favour it.
+        _, hit, miss, _ = detection_likelihoods(params, wind[i], sensors, cells, dt)
         post = posterior[i]
-        live = np.flatnonzero(post)
-        cells = cells[live]
+        for k in range(sensors.shape[0]):
+            post = bayes_update(post, params.likelihood_power
+                                * (hit[k] if outcomes[k] else miss[k]))
+        post = np.maximum(post, params.floor * post.max())
+        post /= post.sum()
+        posterior[i] = post
+        # The moves are judged on the cells above the floor (together at most G * floor of
+        # the mass): the cost of the choice follows the posterior's support.
+        live = np.flatnonzero(post > params.floor * post.max() * (1.0 + 1e-9))
+        if live.size == 0:  # a uniform posterior with floor = 1: every cell counts
+            live = np.arange(post.size)
+        p_live = post[live] / post[live].sum()
         ends = x[i] + moves
-        # One evaluation for the readings (own, heard) and the moves' ends.
-        p_hit, hit, miss, dist = detection_likelihoods(
-            params, wind[i], np.vstack([sensors, ends]), cells, dt)
-        m = sensors.shape[0]
-        p_live = post[live]
-        for k in range(m):
-            p_live = bayes_update(p_live, params.likelihood_power
-                                  * (hit[k] if outcomes[k] else miss[k]))
-        # Sources below prune of the peak are dropped (they would need many contrary
-        # readings, each at most 1 / false_alarm, to matter again): the cost follows
-        # the posterior's support.
-        p_live = np.where(p_live >= params.prune * p_live.max(), p_live, 0.0)
-        p_live /= p_live.sum()
-        posterior[i] = 0.0
-        posterior[i, live] = p_live
-        found = (dist[m:] <= params.found_radius_m if params.found_radius_m > 0.0
-                 else np.zeros(dist[m:].shape, bool))
-        gain = expected_entropy(p_live, p_hit[m:], hit[m:], miss[m:], found,
-                                params.likelihood_power)
+        p_hit, hit, miss, dist = detection_likelihoods(params, wind[i], ends, cells[live], dt)
+        found = (dist <= params.found_radius_m if params.found_radius_m > 0.0
+                 else np.zeros(dist.shape, bool))
+        gain = expected_entropy(p_live, p_hit, hit, miss, found, params.likelihood_power)
         # Where no move is worth information (a collapsed posterior: infotaxis' search
         # has ended), go to the estimate: the move nearest the posterior mean among
         # those within entropy_tolerance of the best.
-        mean = p_live @ cells
+        mean = post @ cells
         near = np.linalg.norm(ends - mean, axis=-1)
         best = int(np.argmin(np.where(gain <= gain.min() + params.entropy_tolerance, near,
                                       np.inf)))
@@ -353,6 +372,12 @@ class InfotaxisPolicy:
     @property
     def name(self) -> str:
         return "infotaxis-coop" if self.cooperative else "infotaxis"
+
+    @property
+    def hears_both_ways(self) -> bool:
+        """The cooperative form hears its out-neighbours' readings too, as paper-consensus+
+        (share_both_ways) does: a tree's root would otherwise hear nobody."""
+        return self.cooperative
 
     def initial(self, start: np.ndarray, sensing_dt: float, rng: np.random.Generator,
                 members: Members | None = None) -> InfotaxisState:

@@ -8,7 +8,7 @@ parameters are the scenario's models (``swarm.core.methods``).
 from __future__ import annotations
 
 from swarm.core.config import Scenario
-from swarm.core.methods import MethodParams
+from swarm.core.methods import InfotaxisParams, MethodParams
 from swarm.policy.base import Policy
 from swarm.policy.baselines import baseline_policy
 from swarm.policy.cooperative import SurgeCastCoopPolicy
@@ -44,14 +44,25 @@ def make_policy(method: str, scenario: Scenario, params: MethodParams | None = N
         raise ValueError(f"graph.decision: 'pinned' is for the sliding-mode methods; "
                          f"{method!r} flies each agent on its own")
     if method in ("infotaxis", "infotaxis-coop"):
-        return InfotaxisPolicy(p.infotaxis, cooperative=method == "infotaxis-coop",
-                               follower=p.follower)
+        return InfotaxisPolicy(_infotaxis_params(p.infotaxis, scenario),
+                               cooperative=method == "infotaxis-coop", follower=p.follower)
     if method == "surge-cast-coop":
         return SurgeCastCoopPolicy(p.moth, p.surge_cast_coop, follower=p.follower)
     if method in BASELINE_METHODS:
         given = {"pso": p.pso, "moth": p.moth, "random-walk": p.random_walk}[method]
         return baseline_policy(method, given, p.follower, scenario.gains.max_speed)
     raise ValueError(f"method: unknown method {method!r} (known: {', '.join(METHODS)})")
+
+
+def _infotaxis_params(params: InfotaxisParams, scenario: Scenario) -> InfotaxisParams:
+    """params with speed None resolved to the scenario's gains.max_speed (the cap the
+    sliding-mode methods fly under); ValueError when neither is given."""
+    if params.speed is not None:
+        return params
+    if scenario.gains.max_speed is None:
+        raise ValueError("infotaxis.speed: None takes gains.max_speed, which is None too; "
+                         "give one of them")
+    return params.model_copy(update={"speed": scenario.gains.max_speed})
 
 
 def _decided(policy: Policy, scenario: Scenario) -> Policy:
