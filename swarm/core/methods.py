@@ -144,6 +144,12 @@ class PaperPlusParams(FrozenConfig):
         "directed graph. Fixes the agent that hears nobody (the paper's agent 2, the "
         "ranked graph's root) and so never learns of a plume the others found"
     )
+    relay_best: bool = Field(
+        False, description="an agent publishes the better of x_l and x_g (and its value), so "
+        "the best known position travels as far over the graph as the detection time "
+        "does; the paper's x_l alone travels one hop, and on 32-agent trees agents 3-6 "
+        "hops from the detecting ones cast for minutes about stale bests 25-30 m off"
+    )
 
 
 class InfotaxisParams(FrozenConfig):

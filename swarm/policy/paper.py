@@ -257,7 +257,20 @@ class PaperPlusPolicy:
         return state, Plan(reference, np.full(reference.shape[0], np.inf), modes)
 
     def published(self, state: PaperPlusState) -> Published:
-        return decision_published(state.decision)
+        """The paper's (x_l, g(x_l)), or with relay_best the better of x_l and x_g."""
+        out = decision_published(state.decision)
+        return relayed_best(out) if self.params.relay_best else out
+
+
+def relayed_best(p: Published) -> Published:
+    """p with best_position / best_value (N, 2) / (N,) the better of x_l and x_g per agent
+    (x_g where it is known and its value is higher; ties keep x_l)."""
+    xg, vg = p.neighbourhood_best_position, p.neighbourhood_best_value
+    if xg is None or vg is None:
+        return p
+    take = ~np.isnan(xg[:, 0]) & (vg > p.best_value)
+    return replace(p, best_position=np.where(take[:, None], xg, p.best_position),
+                   best_value=np.where(take, vg, p.best_value))
 
 
 __all__ = [
@@ -270,4 +283,5 @@ __all__ = [
     "paper_plan",
     "paper_plus_initial",
     "paper_plus_step",
+    "relayed_best",
 ]
