@@ -218,6 +218,7 @@ def chaos(minutes: float, seed: int, out: Path, *, routers: int = 2,
     applied: list[dict] = []
     resumes: list[tuple[float, int, str]] = []  # (when, pid, name) to SIGCONT
     loss_on: list[list[str]] | None = None
+    interrupted = None
     try:
         if not _wait_for(out / "run" / "launch.json", launcher, 120.0):
             raise RuntimeError(f"the launch did not start (exit {launcher.poll()}; see "
@@ -269,11 +270,13 @@ def chaos(minutes: float, seed: int, out: Path, *, routers: int = 2,
             time.sleep(0.05)
         for _, pid, _ in resumes:  # never leave a member stopped
             _signal(pid, signal.SIGCONT)
-    except BaseException:  # Ctrl-C or a failure here: the swarm lands now, not at its end
+    except BaseException as err:  # a stop or a failure here: the swarm lands now
         for _, pid, _ in resumes:
             _signal(pid, signal.SIGCONT)
         group.interrupt(["launch"])
-        raise
+        if not isinstance(err, KeyboardInterrupt):
+            raise
+        interrupted = f"interrupted ({err or 'SIGINT'}) at t = {time.time() - epoch:.0f} s"
     finally:
         if loss_on is not None:
             _iptables("-D", loss_on)
@@ -289,8 +292,8 @@ def chaos(minutes: float, seed: int, out: Path, *, routers: int = 2,
         summary = json.loads((out / "run" / "summary.json").read_text())
     except (OSError, ValueError):
         summary = {}
-    error = (None if summary else
-             f"no summary: the launch exited {launcher.returncode} (see {out}/launch.log)")
+    error = interrupted or (None if summary else f"no summary: the launch exited "
+                            f"{launcher.returncode} (see {out}/launch.log)")
     figures = _figures(summary, error, applied, rss, arrivals, os.getpid(), epoch,
                        duration, routers, loss, bursts)
     (out / "chaos.json").write_text(json.dumps(figures, indent=1, default=str) + "\n")
@@ -406,6 +409,10 @@ def print_figures(fig: dict) -> None:
         print(f"  [{mark}] {v['name']}: {v['detail']}")
 
 
+def _interrupted(signum, frame) -> None:
+    raise KeyboardInterrupt(signal.Signals(signum).name)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="swarm bench chaos",
                                 description=__doc__.split("\n\n")[1].replace("\n", " "))
@@ -427,6 +434,10 @@ def main(argv: list[str] | None = None) -> int:
                 "(a settle, one fault and the quiet end)")
     if ns.routers < 1:
         p.error("--routers: at least 1")
+    # Ctrl-C or SIGTERM: the launch lands and the figures so far are printed. SIGINT too
+    # where a shell started this in the background with it ignored.
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, _interrupted)
     loss = "--no-loss" if ns.no_loss else own_network_namespace()
     out = ns.out or Path(tempfile.mkdtemp(prefix="chaos-"))
     t0 = time.monotonic()
