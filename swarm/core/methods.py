@@ -167,21 +167,26 @@ class InfotaxisParams(FrozenConfig):
     D = diffusivity, tau = lifetime_s, a = sensor_radius_m, and a detection in a
     sensing interval dt with probability p = false_alarm + (saturation - false_alarm)
     (1 - exp(-R dt)); the posterior takes each likelihood to the power
-    likelihood_power. The defaults are fitted to the filament plume's detection
-    frequency (docs/benchmarks.md, "Infotaxis and cooperative baselines").
+    likelihood_power. D, tau and R are fitted (least squares, grid search) to the
+    filament plume's detection frequency at 70 points 2-60 m downwind and up to 15 m
+    crosswind of the source, over the first 40 draws of the development set
+    (``default``: wind 0.5-1 m/s, meander 0-20 deg, thresholds 0.002-0.005, its
+    noises), 150 s each: RMS 0.176 against 0.253 for the earlier single-wind fit
+    (D 0.2, tau 200, R 16).
     """
 
     domain_m: float = Field(200.0, gt=0.0, description="side of the square posterior grid, "
-                            "m: 200 covers every source within 100 m of the first reading, the "
-                            "reach of paper-consensus+'s sweep (the sets draw sources within "
-                            "80 + 12 m of the starts)")
-    upwind_offset_m: float = Field(0.0, description="the grid's centre lies this far upwind "
+                            "m: with upwind_offset_m = 30 it holds every source within 92 m "
+                            "upwind or crosswind of the first reading, whatever the wind's "
+                            "direction (the sets draw sources within 80 + 12 m of the starts, "
+                            "up to 90 deg off the downwind axis; the variant sweeps 100 m)")
+    upwind_offset_m: float = Field(30.0, description="the grid's centre lies this far upwind "
                                    "of the agent's first reading, m")
     resolution_m: float = Field(2.0, gt=0.0, description="grid cell side, m")
-    diffusivity: float = Field(0.2, gt=0.0, description="D, m^2/s: the effective crosswind "
+    diffusivity: float = Field(0.12, gt=0.0, description="D, m^2/s: the effective crosswind "
                                "spread of the time-averaged plume (meander included)")
-    lifetime_s: float = Field(200.0, gt=0.0, description="tau, s: V tau is the plume's length")
-    emission_rate: float = Field(16.0, gt=0.0, description="R, 1/s: scale of the encounter rate")
+    lifetime_s: float = Field(400.0, gt=0.0, description="tau, s: V tau is the plume's length")
+    emission_rate: float = Field(8.0, gt=0.0, description="R, 1/s: scale of the encounter rate")
     sensor_radius_m: float = Field(0.5, gt=0.0, description="a, m: the rate is capped at |d| = a")
     false_alarm: float = Field(1e-3, gt=0.0, lt=1.0, description="floor on the detection "
                                "probability per sensing instant (model mismatch)")

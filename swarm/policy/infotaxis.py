@@ -4,7 +4,7 @@
 for searching without gradients", Nature 445, 406-409 (2007). Each agent holds
 a posterior P(r0) over the source position r0 on a square grid of side
 ``InfotaxisParams.domain_m`` (uniform prior), laid at its first reading with its
-centre upwind_offset_m upwind of the agent (0 by default: centred on it). At each
+centre upwind_offset_m upwind of the agent. At each
 sensing instant it
 
 1. updates its mean wind (an exponential average of its measured wind, time
@@ -54,10 +54,14 @@ What the baselines are given so the comparison with paper-consensus+ is fair
 (where it is not the method itself):
 
 - a belief that covers every source the bench sets can draw: the grid is 200 m
-  a side, centred on the first reading (``domain_m``, ``upwind_offset_m = 0``),
-  so it holds every source within 100 m of it, the reach of the variant's sweep
-  (the sets draw sources within 80 m of the group's centre, starts within 12 m
-  of it); an 80 m grid 25 m upwind missed the source for most far starts;
+  a side, its centre 30 m upwind of the first reading (``domain_m``,
+  ``upwind_offset_m``), so it holds every source within 92 m upwind or
+  crosswind of it whatever the wind's direction to the grid (the sets draw
+  sources within 80 m of the group's centre, up to 90 deg off the downwind
+  axis, starts within 12 m of it; the variant sweeps 100 m); an 80 m grid 25 m
+  upwind missed the source for most far starts. (Centred on the reading, the
+  grid's downwind half drew one 16-agent development run 73 m off: a source
+  downwind of every reading is never ruled out.);
 - the same hearing as the variant (above; readings are not relayed further
   than one hop);
 - the same speed cap: ``speed`` None flies at the scenario's gains.max_speed
@@ -65,13 +69,14 @@ What the baselines are given so the comparison with paper-consensus+ is fair
 - no irreversible pruning: cells are floored (``floor``) instead of zeroed, so
   an over-confident early posterior can recover the true source; the cells at
   the floor are left out of the moves' expected entropy only (cost);
-- not yet: the model's D, tau and R are still the single-wind fit below, not
-  a fit over the development set's full ranges.
+- the model's D, tau and R fitted over the development set's draws (wind,
+  meander, thresholds, noise: ``InfotaxisParams``), not at one wind and
+  threshold; the held-out rough sets' meander (20-40 deg) lies outside them.
 
 The model parameters are the paper's (diffusivity D, particle lifetime tau,
 emission rate R, searcher size a) with values fitted to how often the filament
-plume's readings exceed the threshold (docs/benchmarks.md, "Infotaxis and
-cooperative baselines"). Cost per agent and sensing instant: O((1 + K) G + M G'),
+plume's readings exceed the threshold over the development set's draws
+(``InfotaxisParams``). Cost per agent and sensing instant: O((1 + K) G + M G'),
 G grid cells (G' of them above the floor), M moves, K heard readings.
 
 No I/O, no clock; no randomness (the rng is not drawn from). Steps N agents at

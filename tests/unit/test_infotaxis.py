@@ -26,8 +26,10 @@ from swarm.sim.simulator import simulate
 
 NORTH = np.array([1.0, 0.0])  # the wind blows toward north: upwind is south
 NEW = ("infotaxis", "infotaxis-coop", "surge-cast-coop")
-#: A small grid keeps the pure tests fast; the physics is the defaults'.
-SMALL = InfotaxisParams(domain_m=40.0, resolution_m=1.0, upwind_offset_m=10.0, speed=3.0)
+#: A small grid keeps the pure tests fast; the physics (D, tau, R) is the single-wind fit
+#: these tests were written for (the defaults are now fitted over the development set).
+SMALL = InfotaxisParams(domain_m=40.0, resolution_m=1.0, upwind_offset_m=10.0, speed=3.0,
+                        diffusivity=0.2, lifetime_s=200.0, emission_rate=16.0)
 
 
 def obs(t, x, detected, mask=None, published=None, readings=None, wind=NORTH, dt=0.25):

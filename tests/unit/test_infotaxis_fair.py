@@ -25,20 +25,25 @@ def obs(t, x, detected, wind=NORTH, dt=0.25):
                        offsets=np.zeros((n, 2)))
 
 
-def test_the_default_belief_holds_every_source_within_100_m_of_the_first_reading():
+@pytest.mark.parametrize("wind_deg", [0.0, 30.0, 45.0, 110.0, 225.0])
+def test_the_default_belief_holds_every_source_a_set_can_draw(wind_deg):
     policy = make_policy("infotaxis", load_scenario("plume-consensus"))
     start = np.array([[12.0, -7.0]])
+    a = np.radians(wind_deg)
+    wind = np.array([np.cos(a), np.sin(a)])  # toward where the air moves
     state = policy.initial(start, 0.25, np.random.default_rng(0))
-    state, _ = policy.step(state, obs(0.0, start, False), np.random.default_rng(0))
+    state, _ = policy.step(state, obs(0.0, start, False, wind=wind), np.random.default_rng(0))
     cells = cell_offsets(policy.params) + state.centre[0]
     half = policy.params.resolution_m / 2.0
-    # Far sources in every direction, crosswind and downwind too (a meandering first
-    # wind reading can point anywhere): each lies in a cell that still has mass.
-    for bearing in np.radians(np.arange(0.0, 360.0, 15.0)):
-        source = start[0] + 99.0 * np.array([np.cos(bearing), np.sin(bearing)])
-        inside = np.all(np.abs(cells - source) <= half + 1e-9, axis=1)
-        assert inside.any(), f"no cell holds a source at bearing {np.degrees(bearing):.0f}"
-        assert state.posterior[0, inside].max() > 0.0
+    # The sets draw sources up to 80 m from the group's centre (starts within 12 m of it),
+    # up to 90 deg off the downwind axis: upwind or crosswind of the agent, within 92 m.
+    for off in np.radians(np.arange(-90.0, 91.0, 10.0)):
+        for r in (10.0, 50.0, 92.0):
+            b = np.pi + a + off  # from the agent toward the source
+            source = start[0] + r * np.array([np.cos(b), np.sin(b)])
+            inside = np.all(np.abs(cells - source) <= half + 1e-9, axis=1)
+            assert inside.any(), f"no cell holds a source {r} m at {np.degrees(off):.0f} deg"
+            assert state.posterior[0, inside].max() > 0.0
 
 
 def test_a_cell_once_at_the_floor_recovers_when_readings_favour_it():
