@@ -256,7 +256,8 @@ class AgentLoop:
         self.flight = Flight(vehicle, Geodetic(*scenario.world.origin), FlightOptions(
             altitude_m=scenario.vehicle.altitude_of(agent_id), on_end=options.on_end,
             ready_timeout_s=options.ready_timeout_s, climb_timeout_s=options.climb_timeout_s,
-            landing_timeout_s=options.landing_timeout_s), agent_id)
+            landing_timeout_s=options.landing_timeout_s,
+            vehicle_loss_s=options.vehicle_loss_after_s(clock.time_scale)), agent_id)
         self.flight_failed: str | None = None  # the flight step that failed at the end
         self._stop: StopFlag | None = None
 

@@ -60,6 +60,10 @@ class FlightOptions:
     climb_timeout_s: float = 60.0  # take-off command to the altitude: PX4 SITL ~11 s for 5 m
     landing_timeout_s: float = 90.0  # land / RTL command to the autopilot's own disarm
     altitude_tolerance_m: float = 0.5  # the climb is done this close to the altitude, or above
+    #: Silence (the link's clock: sim s) that ends the wait for a landing: a vehicle gone
+    #: (its process killed, its link cut) cannot be seen to land, so the agent stops
+    #: waiting for it instead of for the whole landing timeout.
+    vehicle_loss_s: float = 3.0
 
 
 @dataclass(frozen=True)
@@ -219,15 +223,22 @@ class Flight:
         self._step(on_end, step)
         log.info("agent %d: %s", self.agent_id,
                  "landing" if on_end == "land" else "returning to launch")
-        if not vehicle.wait_until(self._down_and_disarmed, self.options.landing_timeout_s):
+        if not vehicle.wait_until(self._down_disarmed_or_gone, self.options.landing_timeout_s):
             raise FlightError(f"{on_end}: vehicle {self.agent_id} not landed and disarmed "
                               f"after {self.options.landing_timeout_s:g} s (mode "
                               f"{vehicle.mode}, armed {vehicle.armed}){self._last_text()}")
+        if not self._down_and_disarmed():
+            raise FlightError(f"{on_end}: vehicle {self.agent_id} went silent while coming "
+                              f"down (nothing heard for {vehicle.silence_s():.1f} s; mode "
+                              f"{vehicle.mode}, armed {vehicle.armed})")
         self.landed_and_disarmed = True
         log.info("agent %d: landed and disarmed", self.agent_id)
 
     def _down_and_disarmed(self) -> bool:
         return not self.vehicle.armed and self.vehicle.landed_state == _ON_GROUND
+
+    def _down_disarmed_or_gone(self) -> bool:
+        return self._down_and_disarmed() or self.vehicle.silence_s() > self.options.vehicle_loss_s
 
     def _step(self, name: str, action: Callable[[], None]) -> None:
         try:

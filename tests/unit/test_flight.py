@@ -142,3 +142,24 @@ def test_a_take_off_that_settles_above_its_altitude_is_done():
                     agent_id=3)
     assert flight.prepare(Never())
     assert flight.take_off(Never())
+
+
+def test_a_vehicle_gone_while_it_lands_ends_the_wait_at_its_loss_not_the_landing_timeout():
+    # Its process killed (say with its launcher) after the land command was acked: the
+    # agent cannot see it land, and says so after vehicle_loss_s, not 90 s.
+    flight, link = _flight(altitude_m=4.0, vehicle_loss_s=3.0, landing_timeout_s=90.0)
+    assert flight.prepare(Never()) and flight.take_off(Never())
+    flight.enter_offboard()
+    _fly_leg(flight, link, 0.0, 0.0, 1.0)
+    land = link.land
+
+    def land_then_vanish() -> None:
+        land()
+        link._deliver = lambda packets: None  # nothing heard from it again
+
+    link.land = land_then_vanish
+    started = link.now()
+    with pytest.raises(FlightError, match="land: vehicle 3 went silent while coming down"):
+        flight.end()
+    assert link.now() - started < 5.0
+    assert not flight.landed_and_disarmed
