@@ -1,4 +1,4 @@
-"""Chaos: a 5-minute `swarm bench chaos` run passes its done criteria but memory.
+"""Chaos: a 6-minute `swarm bench chaos` run passes its done criteria but memory.
 
 The benchmark (``swarm.bench.chaos``) launches plume-switching securely in real time
 with two routers and kills or stops one member every 10-30 s from a fixed seed. Its
@@ -8,7 +8,8 @@ a router kill's gap <= 1 s with no member restarted, and no process's memory gro
 asserted: the launcher keeps the run's state rows for the run directory (they grow
 with the run), and a router grows by tens of MB each time the other router dies and
 its members move over (zenoh's own tables). `swarm bench chaos --check` exits 1 on
-it. SWARM_CHAOS_MINUTES runs it shorter (at least 1.2) while developing; CI runs 5.
+it. The faults come in the first 260 s (12 of them, seed 1), then 100 s without one
+for the swarm to gather again. SWARM_CHAOS_MINUTES runs it shorter while developing.
 """
 
 from __future__ import annotations
@@ -22,8 +23,12 @@ import time
 
 import pytest
 
-MINUTES = float(os.environ.get("SWARM_CHAOS_MINUTES", "5"))
+MINUTES = float(os.environ.get("SWARM_CHAOS_MINUTES", "6"))
 SEED = 1  # kills each router, agents, the fleet and the plume server in 5 min
+#: s without a fault at the end: the last kill (the fleet's, then agent 4's, near 250 s)
+#: takes every agent through a new take-off before the swarm gathers again, which 45 s
+#: did not always see on a loaded machine.
+QUIET_S = min(100.0, max(45.0, MINUTES * 60.0 - 260.0))
 
 pytestmark = [pytest.mark.integration, pytest.mark.system,
               pytest.mark.timeout(int(MINUTES * 60 + 480))]
@@ -32,7 +37,7 @@ pytestmark = [pytest.mark.integration, pytest.mark.system,
 def test_chaos_run_passes_its_done_criteria(tmp_path):
     out = tmp_path / "chaos"
     cmd = [sys.executable, "-m", "swarm", "bench", "chaos", "--minutes", str(MINUTES),
-           "--seed", str(SEED), "--out", str(out)]
+           "--seed", str(SEED), "--quiet-s", str(QUIET_S), "--out", str(out)]
     t0 = time.monotonic()
     with open(tmp_path / "chaos.log", "w") as log:
         proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,
