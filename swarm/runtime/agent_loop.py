@@ -54,6 +54,11 @@ VEHICLE_LOSS_WALL_FLOOR_S = 3.0
 MAX_OVERRUN_TIMES = 16
 #: How often the dropped-message counters are looked at (and logged when they grew), sim s.
 DROP_REPORT_PERIOD_S = 5.0
+#: Sim s of telemetry silence that, followed within RESTART_WINDOW_S by a vehicle found
+#: disarmed, means it restarted (its process or its autopilot) faster than the loss
+#: timeout: a landing is seconds of descent heard all along, never a gap then the ground.
+RESTART_GAP_S = 0.5
+RESTART_WINDOW_S = 2.0
 #: A sensor reading older than this many sensing periods is not fresh.
 SENSOR_FRESH_PERIODS = 2.5
 
@@ -251,6 +256,7 @@ class AgentLoop:
         self.t_reclaim = -np.inf
         self.left_offboard = False
         self.grounded = False  # the vehicle was found landed and disarmed (said once)
+        self.t_vehicle_gap = -np.inf  # sim s of the last telemetry gap > RESTART_GAP_S
         self.vehicle_lost = False
         self.listening_since = self.t_last_tick = clock.now()
         self.flight = Flight(vehicle, Geodetic(*scenario.world.origin), FlightOptions(
@@ -425,11 +431,17 @@ class AgentLoop:
 
     def check_vehicle(self, t: float) -> bool:
         """Judge the vehicle lost (silent beyond loss_after_s while this process listened)
-        or back; on a change, log it and withdraw or re-declare liveliness. True: lost."""
+        or back; on a change, log it and withdraw or re-declare liveliness. True: lost.
+        A silence shorter than that but over RESTART_GAP_S is noted (t_vehicle_gap): a
+        vehicle restarted that fast comes back disarmed on the ground without being
+        judged lost (``reclaim_offboard`` tells it from a pilot's landing by that gap)."""
         if t - self.t_last_tick > self.stall_s:
             self.listening_since = t
         self.t_last_tick = t
-        lost = min(self.vehicle.silence_s(), t - self.listening_since) > self.loss_after_s
+        silence = min(self.vehicle.silence_s(), t - self.listening_since)
+        if silence > RESTART_GAP_S:
+            self.t_vehicle_gap = t
+        lost = silence > self.loss_after_s
         if lost != self.vehicle_lost:
             self.vehicle_lost = lost
             # Absent while the vehicle is: neighbours and the launcher see it go.
@@ -532,7 +544,15 @@ class AgentLoop:
         if not self.vehicle.armed:
             # Landed and disarmed by its failsafe or a pilot (PX4 then reports the mode
             # chosen before, OFFBOARD): a person's call to take it up again, not the
-            # agent's. A vehicle that restarted is taken up again (_vehicle_back).
+            # agent's. A vehicle that restarted is taken up again: judged lost and back
+            # (_vehicle_back), or found disarmed right after a gap in its telemetry that
+            # a landing, seconds of descent heard all along, never makes.
+            if (not self.grounded and self.options.reclaim_offboard
+                    and t - self.t_vehicle_gap <= RESTART_WINDOW_S):
+                log.warning("agent %d: vehicle disarmed on the ground right after a gap in "
+                            "its telemetry: it restarted; taking it up again", self.agent_id)
+                self.t_vehicle_gap = -np.inf
+                return self._take_off_again() or True
             if not self.grounded:
                 log.warning("agent %d: vehicle landed and disarmed (mode %s): not taking it "
                             "up again", self.agent_id, mode)

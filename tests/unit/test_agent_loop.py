@@ -189,6 +189,34 @@ def test_a_lost_vehicle_withdraws_the_agent_and_its_return_brings_it_back(caplog
     assert after[-1] - after[0] > 50  # and publishing again once it was back
 
 
+def test_a_vehicle_restarted_faster_than_the_loss_timeout_is_taken_up_again(caplog):
+    # Its process killed and restarted within 1 s (a supervisor's quick restart): never
+    # judged lost, it comes back disarmed on the ground. The gap in its telemetry tells
+    # that from a pilot's landing, and the agent flies the whole take-off again.
+    caplog.set_level(logging.INFO, logger="swarm.agent")
+    sc = _scenario("paper-consensus")
+    link = CuttableLink(2, start=tuple(sc.initial_positions[1]), t0=T0)
+    restarted: list[float] = []
+
+    def on_time(t: float) -> None:
+        link.cut = 3.0 <= t < 4.0
+        if t >= 4.0 and not restarted:
+            restarted.append(t)
+            link.close()
+            link.open()  # a new vehicle process: on the ground, disarmed
+
+    loop, _, clock = _loop(sc, 2, link=link, on_time=on_time,
+                           options=AgentLoopOptions(heartbeat_timeout_s=5.0,
+                                                    vehicle_timeout_s=3.0))
+    assert loop.run(StopAt(clock, 25.0)) is True
+    text = _messages(caplog)
+    assert not any("vehicle silent for" in m for m in text), text  # never judged lost
+    assert any("right after a gap in its telemetry: it restarted" in m for m in text), text
+    assert any("vehicle re-armed, taken off and in OFFBOARD" in m for m in text), text
+    assert not any("not taking it up again" in m for m in text), text
+    assert loop.flight.landed_and_disarmed  # and landed at the end as asked
+
+
 def test_a_vehicle_lost_at_exit_is_not_commanded_and_reported():
     sc = _scenario("paper-consensus")
     link = CuttableLink(2, start=tuple(sc.initial_positions[1]), t0=T0)
