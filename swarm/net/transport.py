@@ -43,9 +43,6 @@ from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any, Generic, Protocol, Self, TypeVar
 
-from pydantic import ValidationError
-
-from swarm.core.config import format_validation_error
 from swarm.core.errors import ConfigError, LinkError, MessageError
 from swarm.net.admission import Admission
 from swarm.net.clock_skew import LAUNCHER_SENDER, ClockSkew
@@ -722,15 +719,9 @@ class Transport(ABC):
         the request is invalid or the answer is an error or malformed.
         """
         self._check_open()
-        try:
-            request = SampleRequest(
-                sender=sender,
-                seq=next(self._query_seq),
-                stamp=stamp,
-                points=[list(p) for p in points],
-            )
-        except ValidationError as err:
-            raise MessageError(format_validation_error(err, "SampleRequest")) from None
+        # Building a message checks it: a bad request is a MessageError naming the field.
+        request = SampleRequest(sender=sender, seq=next(self._query_seq), stamp=stamp,
+                                points=[list(p) for p in points])
         replies = self._raw_get(self.keys.sample(), encode(request), timeout_s)
         if not replies:
             raise LinkError(
