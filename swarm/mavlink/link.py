@@ -962,12 +962,15 @@ class MavlinkVehicleLink(_LinkBase):
                 if now >= deadline:
                     return False
                 wake = deadline if keepalive is None else min(deadline, next_keepalive)
-                self._cond.wait(max(wake - now, 0.0))
+                # a predicate on time (silence_s) comes true with no message to wake us
+                self._cond.wait(min(max(wake - now, 0.0), _PREDICATE_RECHECK_S))
             if keepalive is not None and time.monotonic() >= next_keepalive:
                 next_keepalive += self.setpoint_period_s
                 keepalive()
 
 
+#: Wall s between two checks of a waited predicate when no message arrives.
+_PREDICATE_RECHECK_S = 0.25
 _READER_MAX_WAIT_S = 1.0  # the reader's longest select (close() wakes it at once)
 #: Wall s after the last pump() for which the reader leaves the socket to the pumping
 #: loop (several control periods, so a late tick does not hand it back).

@@ -25,7 +25,7 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Literal
 
 from pymavlink.dialects.v20 import common as mavlink
@@ -161,6 +161,7 @@ class Flight:
             return False
         if vehicle.mode not in ARMABLE_MODES:
             self._step("hold before arming", vehicle.hold)
+        self._hold_above_the_ground()
         self._step("arm", vehicle.arm)
         home = vehicle.home
         target = home.alt + self.options.altitude_m
@@ -176,6 +177,18 @@ class Flight:
                               f"{self.options.climb_timeout_s:g} s (mode {vehicle.mode})"
                               f"{self._last_text()}")
         return True
+
+    def _hold_above_the_ground(self) -> None:
+        """Hold the altitude above the ground the vehicle stands on as it arms, where PX4
+        sets its home. The home read while it booted can predate its estimator's settled
+        height (0.42 m off in SITL: PX4 held 4.56 m above its ground), and HOME_POSITION's
+        z wanders with the GPS by up to a metre, so the local z of the landed vehicle is
+        the ground."""
+        local = self.vehicle.latest_local_position()
+        if local is None or self.vehicle.landed_state != _ON_GROUND:
+            return
+        self.frame = replace(self.frame, home_down=local.down)
+        self.hold_down = self.frame.down_at(self.options.altitude_m)
 
     def _at_altitude(self) -> bool:
         # Above the altitude counts too: PX4 holds its take-off altitude AMSL, and its

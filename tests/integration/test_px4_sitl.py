@@ -75,7 +75,8 @@ class GcsWatch:
     def altitudes(self) -> list[tuple[float, float]]:
         """(wall s, m above the ground PX4 stood on before it armed)."""
         armed_at = next(t for t, _, armed in self.modes if armed)
-        ground = [d for t, _, _, d in self.local if t < armed_at]
+        # the last 2 s before it armed: its first samples predate the estimator's height
+        ground = [d for t, _, _, d in self.local if armed_at - 2.0 < t < armed_at]
         z0 = sorted(ground)[len(ground) // 2]
         return [(t, z0 - d) for t, _, _, d in self.local]
 
@@ -180,7 +181,8 @@ def test_one_agent_flies_one_px4_from_the_ground_through_offboard_to_its_disarm(
     assert moved > 10.0, f"the leg moved {moved:.1f} m in {leg[-1][0] - leg[0][0]:.1f} s"
     held = [alt for t, alt in altitudes if offboard[0] + 2.0 <= t <= offboard[-1]]
     mean = sum(held) / len(held)
-    # Held on average; PX4's estimate of its own height (SIH's simulated GPS and baro)
+    # Held on average (the agent holds it above the ground it armed on, not above the home
+    # PX4 sent at boot, 0.42 m off); PX4's estimate of its own height (SIH's simulated GPS and baro)
     # corrected itself by up to 1.2 m in a few seconds mid-leg in two runs of nine, and
     # its controller followed.
     assert abs(mean - ALTITUDE_M) < 0.3, (mean, min(held), max(held))

@@ -135,6 +135,36 @@ class ReadsHigh:
         return None if local is None else dataclasses.replace(local, down=local.down - self._over)
 
 
+class HomeReadEarly:
+    """The in-memory link, its home's local z read `off` m below the ground it stands on
+    (PX4's first HOME_POSITION, sent before its estimator settled its height)."""
+
+    def __init__(self, link: InMemoryVehicleLink, off: float) -> None:
+        self._link, self._off = link, off
+
+    def __getattr__(self, name):
+        return getattr(self._link, name)
+
+    @property
+    def home(self):
+        import dataclasses
+
+        home = self._link.home
+        return None if home is None else dataclasses.replace(home, down=home.down + self._off)
+
+
+def test_the_altitude_is_held_above_the_ground_the_vehicle_armed_on_not_an_early_home():
+    _, link = _flight()
+    flight = Flight(HomeReadEarly(link, 0.6), ORIGIN, FlightOptions(altitude_m=4.0),
+                    agent_id=3)
+    assert flight.prepare(Never())
+    ground = link.latest_local_position().down
+    assert flight.take_off(Never())
+    flight.enter_offboard()
+    _fly_leg(flight, link, 1.0, 0.0, 5.0)
+    assert ground - link.latest_local_position().down == pytest.approx(4.0, abs=0.2)
+
+
 def test_a_take_off_that_settles_above_its_altitude_is_done():
     _, link = _flight()
     # 1.5 m over: past the 0.5 m tolerance wherever in it the vehicle ends its climb.
