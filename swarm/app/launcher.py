@@ -63,6 +63,7 @@ from swarm.app.processes import (
 from swarm.app.px4_sitl import Px4Instance, plan_instances
 from swarm.app.recording import (
     McapSink,
+    STATE_ROWS_FILE,
     Recorder,
     SwarmRecorder,
     foxglove_sink,
@@ -528,7 +529,9 @@ def land(tr, wire, recorder: Recorder, supervisor: Supervisor, group: ProcessGro
     # The agents stop flying now, not once the rows are built: building them for 64
     # agents takes CPU they would overrun in.
     group.interrupt([name for name in group.procs if name.startswith("agent")])
-    return Flight(recorder.arrays(), recorder.truth, tr.dropped, dead_at_end, reached_end)
+    states = recorder.arrays()
+    recorder.discard()
+    return Flight(states, recorder.truth, tr.dropped, dead_at_end, reached_end)
 
 
 def summary_extras(plan: LaunchPlan, flight: Flight, exit_codes: dict, loops: dict,
@@ -590,7 +593,8 @@ def open_recording(plan: LaunchPlan, out_dir: Path, foxglove: str | None):
     sinks: list = [McapSink(Path(out_dir) / "run.mcap")]
     if foxglove is not None:
         sinks.append(foxglove_sink(foxglove))
-    recorder = Recorder()
+    # the rows wait on disk, not in memory, however long the run (gone at its end)
+    recorder = Recorder(spill=Path(out_dir) / STATE_ROWS_FILE)
     wire = SwarmRecorder(sinks, np.array(plan.scenario.graph.adjacency, float),
                          offsets_of(plan.scenario), rows=recorder)
     return wire, recorder

@@ -313,24 +313,48 @@ def state_row(msg: AgentState) -> tuple[float, ...]:
             msg.concentration, float(MODE_CODES.get(msg.mode, 0)), msg.altitude)
 
 
+#: The launcher's state rows while the run lasts (in the run directory, removed at its end).
+STATE_ROWS_FILE = ".state-rows.f64"
+
+
 class Recorder:
     """Keeps every AgentState heard on the wire as a compact row (callbacks only append).
 
-    Rows, not messages: a launch records every state of every agent (200 per
-    second for 4 agents at 50 Hz), and a pydantic message per state grew the
-    launcher by tens of MB a minute."""
+    Rows, not messages: a launch records every state of every agent (200 per second
+    for 4 agents at 50 Hz). A row is (agent id, *ROW_FIELDS) in float64 (120 B), kept
+    in blocks of BLOCK_ROWS; with spill (a file path) each full block is appended to
+    that file, so memory stays bounded however long the run (a tuple of Python floats
+    per state grew the launcher by 6 MB a minute)."""
 
-    def __init__(self) -> None:
+    BLOCK_ROWS = 4096
+
+    def __init__(self, spill: Path | None = None) -> None:
         self.lock = threading.Lock()
-        self.rows: dict[int, list[tuple[float, ...]]] = {}
         self.last: dict[int, AgentState] = {}
         self.truth: PlumeTruth | None = None
+        self.count = 0  # rows kept, spilled or not
+        self._spill = None if spill is None else Path(spill)
+        self._blocks: list[np.ndarray] = []  # full blocks kept in memory (no spill file)
+        self._block = np.empty((self.BLOCK_ROWS, 1 + len(ROW_FIELDS)))
+        self._used = 0
+        if self._spill is not None:
+            self._spill.write_bytes(b"")
 
     def on_state(self, msg: AgentState) -> None:
-        row = state_row(msg)
+        row = (float(msg.agent_id), *state_row(msg))
         with self.lock:
-            self.rows.setdefault(msg.agent_id, []).append(row)
+            self._block[self._used] = row
+            self._used += 1
+            self.count += 1
             self.last[msg.agent_id] = msg
+            if self._used == self.BLOCK_ROWS:
+                if self._spill is None:
+                    self._blocks.append(self._block)
+                else:
+                    with open(self._spill, "ab") as f:
+                        f.write(self._block.tobytes())
+                self._block = np.empty_like(self._block)
+                self._used = 0
 
     def on_truth(self, msg: PlumeTruth) -> None:
         self.truth = msg
@@ -339,14 +363,26 @@ class Recorder:
         with self.lock:
             return dict(self.last)
 
+    def discard(self) -> None:
+        """Remove the spill file (the rows are read by then); arrays() is empty after."""
+        with self.lock:
+            if self._spill is not None:
+                self._spill.unlink(missing_ok=True)
+                self._spill = None
+            self._blocks, self._used = [], 0
+
     def arrays(self) -> dict[int, np.ndarray]:
         """{agent id: (K, len(ROW_FIELDS)) rows sorted by stamp}."""
+        width = 1 + len(ROW_FIELDS)
         with self.lock:
-            items = {i: list(v) for i, v in self.rows.items() if v}
+            parts = [*self._blocks, self._block[:self._used].copy()]
+            if self._spill is not None:
+                parts.insert(0, np.fromfile(self._spill, dtype=float).reshape(-1, width))
+        every = np.concatenate(parts) if parts else np.empty((0, width))
         out = {}
-        for i, rows in items.items():
-            arr = np.array(rows, dtype=float)
-            out[i] = arr[np.argsort(arr[:, 0], kind="stable")]
+        for aid in np.unique(every[:, 0]).astype(int):
+            arr = every[every[:, 0] == aid, 1:]
+            out[int(aid)] = arr[np.argsort(arr[:, 0], kind="stable")]
         return out
 
 

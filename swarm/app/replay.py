@@ -43,7 +43,7 @@ def replay(recording: Path, out_dir: Path, figures: bool = True) -> dict:
     for states in rec.states.values():
         for msg in states:
             rows.on_state(msg)
-    if not rows.rows:
+    if not rows.count:
         raise ConfigError(f"RUN: {recording} holds no agent state")
     result = run_result(sc, rows.arrays(), rec.truth)
     if rec.end is not None:

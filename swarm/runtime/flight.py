@@ -41,6 +41,8 @@ ON_END_CHOICES: tuple[str, ...] = ("land", "rtl", "hold")
 #: OFFBOARD (with a setpoint stream). From any other, the agent switches to AUTO.LOITER.
 ARMABLE_MODES = ("AUTO.LOITER", "AUTO.TAKEOFF", "AUTO.READY")
 _ON_GROUND = mavlink.MAV_LANDED_STATE_ON_GROUND
+#: m: a landed vehicle's local z this close to its home's is its ground (PX4 SITL: 0.42 m)
+_GROUND_FROM_HOME_MAX_M = 2.0
 _IN_AIR = (mavlink.MAV_LANDED_STATE_IN_AIR, mavlink.MAV_LANDED_STATE_LANDING,
            mavlink.MAV_LANDED_STATE_TAKEOFF)
 
@@ -183,9 +185,11 @@ class Flight:
         sets its home. The home read while it booted can predate its estimator's settled
         height (0.42 m off in SITL: PX4 held 4.56 m above its ground), and HOME_POSITION's
         z wanders with the GPS by up to a metre, so the local z of the landed vehicle is
-        the ground."""
+        the ground. A local z far from the home is not (one still from before a restart
+        of the vehicle): the home stays."""
         local = self.vehicle.latest_local_position()
-        if local is None or self.vehicle.landed_state != _ON_GROUND:
+        if (local is None or self.vehicle.landed_state != _ON_GROUND
+                or abs(local.down - self.frame.home_down) > _GROUND_FROM_HOME_MAX_M):
             return
         self.frame = replace(self.frame, home_down=local.down)
         self.hold_down = self.frame.down_at(self.options.altitude_m)

@@ -1,4 +1,4 @@
-"""Chaos: a 6-minute `swarm bench chaos` run passes its done criteria but memory.
+"""Chaos: a 5-minute `swarm bench chaos` run passes its done criteria but memory.
 
 The benchmark (``swarm.bench.chaos``) launches plume-switching securely in real time
 with two routers and kills or stops one member every 10-30 s from a fixed seed. Its
@@ -8,8 +8,9 @@ a router kill's gap <= 1 s with no member restarted, and no process's memory gro
 asserted: the launcher keeps the run's state rows for the run directory (they grow
 with the run), and a router grows by tens of MB each time the other router dies and
 its members move over (zenoh's own tables). `swarm bench chaos --check` exits 1 on
-it. The faults come in the first 260 s (12 of them, seed 1), then 100 s without one
-for the swarm to gather again. SWARM_CHAOS_MINUTES runs it shorter while developing.
+it. The faults come in the first 200 s (seed 219: ten, among them kills of each router,
+an agent, the plume server and the fleet, the fleet's at 48 s), then at least 100 s
+without one for the swarm to gather again. SWARM_CHAOS_MINUTES runs it shorter while developing.
 """
 
 from __future__ import annotations
@@ -23,12 +24,11 @@ import time
 
 import pytest
 
-MINUTES = float(os.environ.get("SWARM_CHAOS_MINUTES", "6"))
-SEED = 1  # kills each router, agents, the fleet and the plume server in 5 min
-#: s without a fault at the end: the last kill (the fleet's, then agent 4's, near 250 s)
-#: takes every agent through a new take-off before the swarm gathers again, which 45 s
-#: did not always see on a loaded machine.
-QUIET_S = min(100.0, max(45.0, MINUTES * 60.0 - 260.0))
+MINUTES = float(os.environ.get("SWARM_CHAOS_MINUTES", "5"))
+SEED = 219  # kills each kind of member (router, agent, plume, fleet) within 200 s
+#: s without a fault at the end: a fleet kill takes every agent through a new take-off
+#: before the swarm gathers again, which 45 s did not always see on a loaded machine.
+QUIET_S = min(100.0, max(45.0, MINUTES * 60.0 - 200.0))
 
 pytestmark = [pytest.mark.integration, pytest.mark.system,
               pytest.mark.timeout(int(MINUTES * 60 + 480))]
@@ -64,4 +64,4 @@ def test_chaos_run_passes_its_done_criteria(tmp_path):
     assert len(judged) == len(fig["verdicts"]) - 1, fig["verdicts"]
     assert all(v["ok"] is not False for v in judged), judged
     router = next(v for v in judged if v["name"].startswith("router kill"))
-    assert router["ok"] is True, router  # seed 1 kills a router within the 5 minutes
+    assert router["ok"] is True, router  # seed 219 kills a router at 72 s

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from swarm.app.recording import Recorder
+from swarm.app.recording import ROW_FIELDS, Recorder
 from swarm.app.rundir import resample
 from swarm.net.messages import AgentState
 
@@ -30,3 +30,28 @@ def test_rows_resample_to_the_latest_state_before_each_time():
     assert out["u"][2, 0].tolist() == [0.5, 0.0] and out["s"][0, 1].tolist() == [0.3, 0.4]
     assert out["modes"][:, 0].tolist() == [2, 2, 1] and out["conc"][0, 1] == 0.25
     assert np.isnan(out["x"][:, 2]).all()  # agent 3 never heard
+
+
+def test_rows_past_a_block_wait_in_the_spill_file_and_read_back_whole(tmp_path):
+    spill = tmp_path / "rows.f64"
+    rec = Recorder(spill=spill)
+    n = Recorder.BLOCK_ROWS * 2 + 17  # two full blocks on disk, 17 rows in memory
+    for k in range(n):
+        rec.on_state(_state(1 + k % 3, k * 0.02, float(k)))
+    # each row: its agent id and ROW_FIELDS, float64
+    assert spill.stat().st_size == 2 * Recorder.BLOCK_ROWS * 8 * (1 + len(ROW_FIELDS))
+    assert rec._blocks == []  # nothing full is kept in memory
+    arrays = rec.arrays()
+    assert rec.count == n and sum(len(a) for a in arrays.values()) == n
+    assert arrays[2][:, 1].tolist() == [float(k) for k in range(1, n, 3)]
+    assert arrays[3][:, 0].tolist() == sorted(arrays[3][:, 0].tolist())
+    rec.discard()
+    assert not spill.exists() and rec.arrays() == {}
+
+
+def test_rows_without_a_spill_file_are_the_same_rows():
+    kept = Recorder()
+    for k in range(Recorder.BLOCK_ROWS + 5):
+        kept.on_state(_state(1, k * 0.02, float(k)))
+    assert len(kept.arrays()[1]) == Recorder.BLOCK_ROWS + 5
+    assert kept.arrays()[1][-1, 1] == float(Recorder.BLOCK_ROWS + 4)
