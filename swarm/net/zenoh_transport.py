@@ -205,9 +205,34 @@ class _ZenohToken:
 PULL_RING_CAPACITY = 16
 
 
+def _take_from_ring(ring: _Pulled | _Ring, limit: int,
+                    drop: Callable[[str, str], None]) -> int:
+    """Run up to limit samples that ring's subscriber holds through its on_sample, while
+    ring.open; a sample whose handling raises, or a failed read, is dropped and counted
+    (drop("callback_error", text)). Returns the samples taken."""
+    taken = 0
+    subscriber, on_sample = ring.subscriber, ring.on_sample
+    while ring.open and taken < limit:
+        try:
+            sample = subscriber.try_recv()
+        except zenoh.ZError as err:
+            drop("callback_error", f"{ring.key_expr}: {zerror_text(err)}")
+            return taken
+        if sample is None:
+            break
+        taken += 1
+        try:
+            on_sample(sample)
+        except Exception as err:  # noqa: BLE001 (one bad sample, not the reading thread)
+            drop("callback_error", f"{ring.key_expr}: {err!r}")
+    return taken
+
+
 class _Pulled:
     """One pulled subscription: its zenoh subscriber (a RingChannel), what to run on each
     sample, and the table of the transport's pulled subscriptions it is in."""
+
+    open = True  # read while declared (undeclare takes it out of the table first)
 
     def __init__(self, subscriber: Any, on_sample: Callable[[zenoh.Sample], None],
                  key_expr: str, table: list[_Pulled], lock: threading.RLock) -> None:
@@ -307,23 +332,10 @@ class _Drainer:
             self._local.ring = outer
 
     def _deliver(self, ring: _Ring) -> None:
-        taken = 0
         # At most a ring's worth per pass: all it held when the pass began (it holds no
         # more), and never a pass without end while its publishers outpace the delivery
         # (a flush before the recorder's last look waited for ever on a loaded host).
-        while ring.open and taken < BATCH_RING_CAPACITY:
-            try:
-                sample = ring.subscriber.try_recv()
-            except zenoh.ZError as err:
-                self._on_drop("callback_error", f"{ring.key_expr}: {zerror_text(err)}")
-                return
-            if sample is None:
-                break
-            taken += 1
-            try:
-                ring.on_sample(sample)
-            except Exception as err:  # noqa: BLE001 (one bad sample, not the thread)
-                self._on_drop("callback_error", f"{ring.key_expr}: {err!r}")
+        taken = _take_from_ring(ring, BATCH_RING_CAPACITY, self._on_drop)
         if taken >= BATCH_RING_CAPACITY:
             self._on_drop("ring_full", f"{ring.key_expr}: {taken} samples in one drain; "
                           "older ones may have been dropped")
@@ -533,20 +545,7 @@ class ZenohTransport(Transport):
                 self._empty(pulled)
 
     def _empty(self, pulled: _Pulled) -> None:
-        taken = 0
-        while taken < PULL_RING_CAPACITY:
-            try:
-                sample = pulled.subscriber.try_recv()
-            except zenoh.ZError as err:
-                self._drop("callback_error", f"{pulled.key_expr}: {zerror_text(err)}")
-                return
-            if sample is None:
-                return
-            taken += 1
-            try:
-                pulled.on_sample(sample)
-            except Exception as err:  # noqa: BLE001 (one bad sample, not the reader)
-                self._drop("callback_error", f"{pulled.key_expr}: {err!r}")
+        _take_from_ring(pulled, PULL_RING_CAPACITY, self._drop)
 
     def flush(self) -> None:
         """Deliver now what batched subscriptions hold (e.g. before a recorder's last
