@@ -41,9 +41,8 @@ def run_fleet(configs: Sequence[VehicleConfig], stop_event: threading.Event | No
     check_fleet(configs)
     stop = stop_event if stop_event is not None else threading.Event()
     if clock is None:
-        first = configs[0]
-        clock = SimClock(epoch=first.epoch if first.epoch is not None else time.time(),
-                         time_scale=first.time_scale)
+        epoch, scale = configs[0].epoch, configs[0].time_scale
+        clock = SimClock(epoch=time.time() if epoch is None else epoch, time_scale=scale)
     with open_fleet(configs, clock) as fleet:
         shell.freeze_startup_objects()
         fleet.run(stop)
@@ -105,10 +104,8 @@ def config_from_args(argv: Sequence[str] | None = None) -> VehicleConfig:
 
 
 def parse_ids(text: str) -> list[int]:
-    """`--id` as ids: "3", a range "1-64", or a list "1,3,5-8" (ascending, no repeats).
-
-    Raises ConfigError naming --id and the bad part (``shell.parse_id_list``).
-    """
+    """`--id` as ids: "3", "1-64" or "1,3,5-8" (ascending, no repeats); ConfigError names
+    --id and the bad part (``shell.parse_id_list``)."""
     return shell.parse_id_list(text, "--id")
 
 
