@@ -217,7 +217,6 @@ def chaos(minutes: float, seed: int, out: Path, *, routers: int = 2,
     epoch, arrivals, bursts = time.time(), {}, []
     applied: list[dict] = []
     resumes: list[tuple[float, int, str]] = []  # (when, pid, name) to SIGCONT
-    loss_on: list[list[str]] | None = None
     interrupted = None
     try:
         if not _wait_for(out / "run" / "launch.json", launcher, 120.0):
@@ -238,12 +237,58 @@ def chaos(minutes: float, seed: int, out: Path, *, routers: int = 2,
               f"{len(bursts)} loss bursts"
               + (f" on port {loss_port}" if loss is None else f" (skipped: {loss})"),
               flush=True)
-        events: list[tuple[float, int, object]] = sorted(
-            [(epoch + f.at_s, 0, f) for f in faults]
-            + [(epoch + b.at_s, 1, b) for b in bursts]
-            + [(epoch + b.at_s + b.duration_s, 2, b) for b in bursts],
-            key=lambda e: (e[0], e[1]))
-        next_rss = 0.0
+        _strike_until_the_end(launcher, epoch, duration, _timeline(epoch, faults, bursts),
+                              loss_port, rss, applied, resumes)
+        for _, pid, _ in resumes:  # never leave a member stopped
+            _signal(pid, signal.SIGCONT)
+    except BaseException as err:  # a stop or a failure here: the swarm lands now
+        for _, pid, _ in resumes:
+            _signal(pid, signal.SIGCONT)
+        group.interrupt(["launch"])
+        if not isinstance(err, KeyboardInterrupt):
+            raise
+        interrupted = f"interrupted ({err or 'SIGINT'}) at t = {time.time() - epoch:.0f} s"
+    finally:
+        try:  # the launch ends by itself (its landing takes tens of seconds)
+            launcher.wait(timeout=300.0)
+        except subprocess.TimeoutExpired:
+            pass
+        group.stop(["launch"], timeout_s=120.0)  # SIGINT (then SIGKILL) if it did not
+        if viewer is not None:
+            arrivals = viewer.snapshot()
+            viewer.close()
+    try:
+        summary = json.loads((out / "run" / "summary.json").read_text())
+    except (OSError, ValueError):
+        summary = {}
+    error = interrupted or (None if summary else f"no summary: the launch exited "
+                            f"{launcher.returncode} (see {out}/launch.log)")
+    figures = _figures(summary, error, applied, rss, arrivals, os.getpid(), epoch,
+                       duration, routers, loss, bursts)
+    (out / "chaos.json").write_text(json.dumps(figures, indent=1, default=str) + "\n")
+    return figures
+
+
+def _timeline(epoch: float, faults: list[Fault], bursts: list[LossBurst]
+              ) -> list[tuple[float, int, object]]:
+    """(UNIX s, order, what) in time order: a fault (0), a burst's start (1) and end (2)."""
+    return sorted([(epoch + f.at_s, 0, f) for f in faults]
+                  + [(epoch + b.at_s, 1, b) for b in bursts]
+                  + [(epoch + b.at_s + b.duration_s, 2, b) for b in bursts],
+                  key=lambda e: (e[0], e[1]))
+
+
+def _strike_until_the_end(launcher, epoch: float, duration: float,
+                          events: list[tuple[float, int, object]], loss_port: int,
+                          rss: dict[str, list[tuple[float, int]]], applied: list[dict],
+                          resumes: list[tuple[float, int, str]]) -> None:
+    """Until the launch exits: apply each event of the timeline when it is due (appending
+    what a fault did to applied, and the stopped members to resume to resumes), resume
+    stopped members when due, and sample every member's RSS each RSS_EVERY_S of the
+    mission into rss. A loss rule still on when this returns or raises is removed."""
+    loss_on: list[list[str]] | None = None
+    next_rss = 0.0
+    try:
         while launcher.poll() is None:
             now = time.time()
             if next_rss <= now <= epoch + duration:  # the mission's, not the landing's
@@ -268,36 +313,9 @@ def chaos(minutes: float, seed: int, out: Path, *, routers: int = 2,
                     _iptables("-D", loss_on)
                     loss_on = None
             time.sleep(0.05)
-        for _, pid, _ in resumes:  # never leave a member stopped
-            _signal(pid, signal.SIGCONT)
-    except BaseException as err:  # a stop or a failure here: the swarm lands now
-        for _, pid, _ in resumes:
-            _signal(pid, signal.SIGCONT)
-        group.interrupt(["launch"])
-        if not isinstance(err, KeyboardInterrupt):
-            raise
-        interrupted = f"interrupted ({err or 'SIGINT'}) at t = {time.time() - epoch:.0f} s"
     finally:
         if loss_on is not None:
             _iptables("-D", loss_on)
-        try:  # the launch ends by itself (its landing takes tens of seconds)
-            launcher.wait(timeout=300.0)
-        except subprocess.TimeoutExpired:
-            pass
-        group.stop(["launch"], timeout_s=120.0)  # SIGINT (then SIGKILL) if it did not
-        if viewer is not None:
-            arrivals = viewer.snapshot()
-            viewer.close()
-    try:
-        summary = json.loads((out / "run" / "summary.json").read_text())
-    except (OSError, ValueError):
-        summary = {}
-    error = interrupted or (None if summary else f"no summary: the launch exited "
-                            f"{launcher.returncode} (see {out}/launch.log)")
-    figures = _figures(summary, error, applied, rss, arrivals, os.getpid(), epoch,
-                       duration, routers, loss, bursts)
-    (out / "chaos.json").write_text(json.dumps(figures, indent=1, default=str) + "\n")
-    return figures
 
 
 def _signal(pid: int, sig: int) -> bool:

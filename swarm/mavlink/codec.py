@@ -318,6 +318,24 @@ class Frame(NamedTuple):
     fields: tuple
 
 
+def _signed_and_newer(signing: Any, data: bytes, start: int, end: int,
+                      pending: dict[tuple[int, int, int], int]) -> bool:
+    """Whether the signed frame data[start:end] carries the codec's signature and a
+    timestamp newer than its stream's last (pending: the streams' timestamps accepted
+    earlier in this datagram, which it joins)."""
+    if not hmac.compare_digest(_signature(signing, data[start:end - 6]), data[end - 6:end]):
+        return False
+    stream = (data[end - 13], data[start + 5], data[start + 6])
+    last = pending.get(stream)
+    if last is None:
+        last = signing.stream_timestamps.get(stream)
+    timestamp = int.from_bytes(data[end - 12:end - 6], "little")
+    if last is None or timestamp <= last:
+        return False
+    pending[stream] = timestamp
+    return True
+
+
 def read_frames(mav: Any, data: bytes, kinds: Mapping[int, FrameKind],
                 wanted: frozenset[int] | None = None) -> tuple[list[Frame], int] | None:
     """Datagram data read by precomputed structs when codec mav accepts every frame of it
@@ -374,18 +392,8 @@ def read_frames(mav: Any, data: bytes, kinds: Mapping[int, FrameKind],
         if _crc16(data[start + 1:crc_at] + kind.extra) != (data[crc_at]
                                                             | data[crc_at + 1] << 8):
             return None
-        if keyed:
-            if not hmac.compare_digest(_signature(signing, data[start:end - 6]),
-                                       data[end - 6:end]):
-                return None
-            stream = (data[end - 13], data[start + 5], data[start + 6])
-            last = pending.get(stream)
-            if last is None:
-                last = signing.stream_timestamps.get(stream)
-            timestamp = int.from_bytes(data[end - 12:end - 6], "little")
-            if last is None or timestamp <= last:
-                return None
-            pending[stream] = timestamp
+        if keyed and not _signed_and_newer(signing, data, start, end, pending):
+            return None
         payload_struct = kind.payload
         payload = data[start + 10:crc_at]
         if mlen != payload_struct.size:  # MAVLink 2 cut the trailing zeros; longer: extensions
