@@ -324,7 +324,9 @@ class LaunchPlan:
                 *(["--credentials", cred] if cred else []),
                 *(["--signing-key-file", str(vehicle_key_file(cred, "N"))]
                   if cred and self.vehicles != "px4" else []),
-                "--epoch", repr(epoch), "--time-scale", repr(self.time_scale)],
+                "--epoch", repr(epoch), "--time-scale", repr(self.time_scale),
+                # a member that joins ends its mission with the launch's, and lands
+                "--duration", repr(self.scenario.duration_s)],
         }
 
 

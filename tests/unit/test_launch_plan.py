@@ -112,6 +112,8 @@ def test_absent_agents_get_no_process_but_their_vehicles_do_and_the_join_info_sa
     assert command[command.index("--credentials") + 1] == str(cred.resolve())
     assert command[command.index("--signing-key-file") + 1] == str(
         cred.resolve() / "vehicle-N.key.hex")
+    # it ends with the launch (the launcher's own agents are stopped by the launcher)
+    assert float(command[command.index("--duration") + 1]) == plan.scenario.duration_s
     open_info = _plan(tmp_path, absent="3").join_info(0.0)
     assert open_info["credentials"] is None and "--credentials" not in open_info["agent_command"]
     with pytest.raises(ConfigError, match="--absent"):
