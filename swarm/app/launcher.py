@@ -62,8 +62,8 @@ from swarm.app.processes import (
 )
 from swarm.app.px4_sitl import Px4Instance, plan_instances
 from swarm.app.recording import (
-    McapSink,
     STATE_ROWS_FILE,
+    McapSink,
     Recorder,
     SwarmRecorder,
     foxglove_sink,
