@@ -147,17 +147,17 @@ def tls_section(cfg: NetworkConfig, identity: str | None) -> dict:
             "listen_certificate": str(cert), "listen_private_key": str(key)}
 
 
-#: A router without a config file of its own turns zenoh's shared memory off. With it on
-#: (zenoh's default), each member session on this host sends its messages over 3 kB
+#: Every session without a config file of its own turns zenoh's shared memory off. With
+#: it on (zenoh's default), each member session on this host sends its messages over 3 kB
 #: through a 16 MB /dev/shm pool of its own, which the router maps on the first such
 #: message and never unmaps, not even once the session is gone: each router failover (a
 #: mesh's kill -9) added 20 MB to the surviving router's RSS in `swarm bench chaos` (75
 #: -> 95 -> 130 -> 160 MB), 65-78 MB a failover with 7 sessions each sending 4 kB twice a
 #: second. Off, 6 such failovers left that router within 6.3 % of its start (73.7 -> 78.3
 #: MB, TLS), a `swarm launch --routers 2`'s survivor gains 1.5 MB a failover (not 20),
-#: and the sessions' pools are no longer made (a killed member's stayed in /dev/shm).
-#: Members then send the router plain bytes, as they do across hosts.
-ROUTER_SHARED_MEMORY = False
+#: and no session makes a pool (a killed member's stayed in /dev/shm, 16 MB each). The
+#: sessions then send plain bytes, as they do across hosts; our messages are small.
+SHARED_MEMORY = False
 
 
 def to_zenoh_config(cfg: NetworkConfig, identity: str | None = None) -> zenoh.Config:
@@ -186,8 +186,8 @@ def to_zenoh_config(cfg: NetworkConfig, identity: str | None = None) -> zenoh.Co
     if cfg.config_file is None:
         items.append(("connect", "connect/retry", RECONNECT))
     items.extend(cfg.link_settings())  # lease; a mesh's failover (swarm.net.netconfig)
-    if cfg.mode == "router" and cfg.config_file is None:
-        items.append(("mode", "transport/shared_memory/enabled", ROUTER_SHARED_MEMORY))
+    if cfg.config_file is None:
+        items.append(("shared memory", "transport/shared_memory/enabled", SHARED_MEMORY))
     if cfg.credentials is not None:
         items.append(("credentials", "transport/link/tls", tls_section(cfg, identity)))
         if cfg.mode == "router":

@@ -376,6 +376,10 @@ def test_network_flags():
     assert json.loads(conf.get_json("mode")) == "client"
     assert json.loads(conf.get_json("connect/endpoints")) == cfg.connect
     assert json.loads(conf.get_json("scouting/multicast/enabled")) is False
+    # no shared-memory pool: a router maps a session's and never lets it go
+    for mode in ("client", "router", "peer"):
+        conf = to_zenoh_config(cfg.model_copy(update={"mode": mode}))
+        assert json.loads(conf.get_json("transport/shared_memory/enabled")) is False, mode
     assert parse_network(["--multicast-scouting"]).scouting_multicast
     assert parse_network([]) == NetworkConfig()
 
