@@ -253,8 +253,10 @@ class FleetPhysics:
         vz_sp = self.vz_setpoint
         if self._any_landing:
             landing = np.isfinite(self.land_alt2)
-            span = np.maximum(self.land_alt1 - self.land_alt2, 1e-9)
-            frac = np.clip((-z - self.land_alt2) / span, 0.0, 1.0)
+            # rows not landing hold inf in both (inf - inf: a NaN and a RuntimeWarning)
+            low = np.where(landing, self.land_alt2, 0.0)
+            span = np.maximum(np.where(landing, self.land_alt1, 1.0) - low, 1e-9)
+            frac = np.clip((-z - low) / span, 0.0, 1.0)
             vz_sp = np.where(landing, vz_sp + (self.land_fast - vz_sp) * frac, vz_sp)
         target = self.z_target
         command = np.clip(np.where(np.isnan(target), vz_sp, Z_P * (target - z)),
