@@ -460,8 +460,8 @@ def kept_at_rate(row: dict) -> bool:
 
 def _bare_loop(hz: float, epoch: float, duration_s: float, out: str) -> int:
     """The jitter floor: a loop that only sleeps to its schedule, as an agent's does."""
+    from swarm.core.loopstats import BoundedStats
     from swarm.runtime.clock import SimClock
-    from swarm.runtime.loopstats import BoundedStats
 
     clock = SimClock(epoch=epoch)
     lateness = BoundedStats()

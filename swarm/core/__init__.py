@@ -7,6 +7,7 @@ consensus and formation, eq:usm), ``agent_law`` (one agent's law per tick in
 Python floats), ``decision`` (x_l, x_g, q_i, psi_i, PSO),
 ``planning`` (surge / cast / search), ``dynamics`` (the paper's vehicle
 model), ``plume`` (filament plume, wind, sensors), ``metrics`` (run
-summaries), ``config`` (frozen pydantic scenario models), ``errors`` (the
+summaries), ``loopstats`` (bounded statistics: count, mean, max, percentiles in
+constant memory), ``config`` (frozen pydantic scenario models), ``errors`` (the
 exception tree of the whole package).
 """

@@ -44,6 +44,7 @@ from dataclasses import dataclass
 from typing import Any, Generic, Protocol, Self, TypeVar
 
 from swarm.core.errors import ConfigError, LinkError, MessageError
+from swarm.core.loopstats import BoundedStats
 from swarm.net.admission import Admission
 from swarm.net.clock_skew import LAUNCHER_SENDER, ClockSkew
 from swarm.net.keys import KeySpace, key_expr_matches
@@ -58,6 +59,10 @@ from swarm.net.messages import (
     drop_reason,
     encode,
 )
+
+#: Resolution and range of the latency histograms, s (larger values count in the last bin).
+LATENCY_BIN_S = 1e-4
+LATENCY_MAX_S = 2.0
 
 _log = logging.getLogger(__name__)
 
@@ -162,14 +167,17 @@ class Transport(ABC):
         # the reader takes it in at its tick, so both "accepted" figures below include
         # its wait in the ring until that tick (up to one control period).
         self.latency_clock: Callable[[], float] | None = None
+        # Each in constant memory (a histogram of 0.1 ms bins to 2 s, the whole run's
+        # count, mean, max and percentiles): a deque of the last 100 000 of each grew an
+        # agent hearing three neighbours by 9.6 MB over its first 11 minutes.
         # now - stamp at acceptance (sim s): the state's age when the tick takes it.
-        self.state_latencies: collections.deque[float] = collections.deque(maxlen=100_000)
+        self.state_latencies = BoundedStats(bin_s=LATENCY_BIN_S, max_s=LATENCY_MAX_S)
         # Where the transport stamps its puts, put -> accepted (wall s): time.time() at
         # acceptance - the put's time; the sender's tick work before its put left out.
-        self.put_latencies: collections.deque[float] = collections.deque(maxlen=100_000)
+        self.put_latencies = BoundedStats(bin_s=LATENCY_BIN_S, max_s=LATENCY_MAX_S)
         # ... and where the receiving session also stamped the sample's arrival, put ->
         # arrived (wall s): the network's share alone, without the wait for the tick.
-        self.arrival_latencies: collections.deque[float] = collections.deque(maxlen=100_000)
+        self.arrival_latencies = BoundedStats(bin_s=LATENCY_BIN_S, max_s=LATENCY_MAX_S)
         # Whose clock is off, from every state received (dropped ones too: a state 3 s
         # ahead is dropped as a forgery, and is the evidence) and the launcher's clock
         # beacon (``watch_clock``); with sim_clock set. A change of its verdict is given
@@ -425,11 +433,11 @@ class Transport(ABC):
                 self._states[msg.agent_id] = _Held(msg, now)
                 self._received["state"] += 1
                 if self.latency_clock is not None:
-                    self.state_latencies.append(self.latency_clock() - msg.stamp)
+                    self.state_latencies.add(self.latency_clock() - msg.stamp)
                     if sent_wall is not None:
-                        self.put_latencies.append(time.time() - sent_wall)
+                        self.put_latencies.add(time.time() - sent_wall)
                         if arrived_wall is not None:
-                            self.arrival_latencies.append(arrived_wall - sent_wall)
+                            self.arrival_latencies.add(arrived_wall - sent_wall)
         if line is not None:
             self._say_clock(line)
         if reason is not None:

@@ -4,6 +4,6 @@
 transport, a vehicle link and a clock it is given), ``agent_config`` (the agent
 process's options), ``agent_logic`` (one agent's decision, planning and control
 with N = 1, fed plain values by the loop), ``plume_loop`` (the plume server's loop),
-``clock`` (the launch's shared sim clock), ``loopstats`` (bounded statistics of loop
-lateness).
+``clock`` (the launch's shared sim clock); bounded statistics of loop lateness are
+``swarm.core.loopstats``.
 """

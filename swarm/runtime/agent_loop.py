@@ -40,11 +40,11 @@ import numpy as np
 from swarm.core.config import Scenario
 from swarm.core.errors import LinkError, SwarmError
 from swarm.core.geodesy import Geodetic
+from swarm.core.loopstats import BoundedStats
 from swarm.core.membership import SilentMembers
 from swarm.core.schedule import STALL_WALL_S, next_tick, tick_phase
 from swarm.runtime import agent_logic
 from swarm.runtime.flight import Flight, FlightOptions, OnEnd
-from swarm.runtime.loopstats import BoundedStats
 
 #: The default vehicle-loss timeout is never shorter than this, wall s (MAVSDK's 3 s):
 #: on a busy 2-core host a simulated vehicle's telemetry pauses for over 1 s at times.
@@ -154,23 +154,27 @@ class AgentLoopStats:
         """Sim s of the first and the latest MAX_OVERRUN_TIMES overruns."""
         return self.first_overrun_times + list(self.latest_overrun_times)
 
-    def report(self, control_hz: float, time_scale: float, state_latencies=(),
-               put_latencies=(), arrival_latencies=()) -> dict[str, Any]:
+    def report(self, control_hz: float, time_scale: float,
+               state_latencies: BoundedStats | None = None,
+               put_latencies: BoundedStats | None = None,
+               arrival_latencies: BoundedStats | None = None) -> dict[str, Any]:
         """The stats as JSON-ready numbers (``swarm bench system`` reads them).
 
         state_latencies: sim s from a neighbour's stamp to its acceptance here, at the tick
         that takes it in (``Transport.latest_states``); put_latencies: wall s from its put
         to that acceptance (the network's share and the wait for the tick);
         arrival_latencies: wall s from its put to its arrival in this process's session
-        (the network's share alone). Latencies are given in ms of wall time."""
+        (the network's share alone); each the whole run's, in constant memory. Latencies
+        are given in ms of wall time (to the histograms' 0.1 ms)."""
         import resource
 
         wall_end = time.monotonic() if self.wall_end is None else self.wall_end
         cpu_end = time.process_time() if self.cpu_end is None else self.cpu_end
         wall = wall_end - self.wall_start
-        lat = np.asarray(state_latencies, float) / time_scale * 1e3
-        put = np.asarray(put_latencies, float) * 1e3
-        arrival = np.asarray(arrival_latencies, float) * 1e3
+        def ms(stats: BoundedStats | None, q: float, scale: float = 1.0) -> float | None:
+            return None if stats is None or not stats.count else stats.percentile(q) * scale
+
+        wall_ms = 1e3 / time_scale  # sim s -> wall ms
         ticks = self.lateness.count
         stats: dict[str, Any] = {
             "control_hz_sim": control_hz,
@@ -185,15 +189,13 @@ class AgentLoopStats:
             "overruns_after_end": self.overruns_after_end,
             "cpu_fraction": (cpu_end - self.cpu_start) / wall if wall > 0 else 0.0,
             "max_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
-            "neighbour_latency_ms_p50": float(np.percentile(lat, 50)) if lat.size else None,
-            "neighbour_latency_ms_p99": float(np.percentile(lat, 99)) if lat.size else None,
-            "neighbour_messages": int(lat.size),
-            "put_latency_ms_p50": float(np.percentile(put, 50)) if put.size else None,
-            "put_latency_ms_p99": float(np.percentile(put, 99)) if put.size else None,
-            "arrival_latency_ms_p50":
-                float(np.percentile(arrival, 50)) if arrival.size else None,
-            "arrival_latency_ms_p99":
-                float(np.percentile(arrival, 99)) if arrival.size else None,
+            "neighbour_latency_ms_p50": ms(state_latencies, 50, wall_ms),
+            "neighbour_latency_ms_p99": ms(state_latencies, 99, wall_ms),
+            "neighbour_messages": 0 if state_latencies is None else state_latencies.count,
+            "put_latency_ms_p50": ms(put_latencies, 50, 1e3),
+            "put_latency_ms_p99": ms(put_latencies, 99, 1e3),
+            "arrival_latency_ms_p50": ms(arrival_latencies, 50, 1e3),
+            "arrival_latency_ms_p99": ms(arrival_latencies, 99, 1e3),
             "publish_lag_ms_p50": self.publish_lag.percentile(50) / time_scale * 1e3,
             "publish_lag_ms_p99": self.publish_lag.percentile(99) / time_scale * 1e3,
         }
@@ -640,9 +642,9 @@ class AgentLoop:
     def stats_report(self) -> dict[str, Any]:
         """The loop's stats with the transport's latencies (see AgentLoopStats.report)."""
         report = self.stats.report(self.sc.rates.control_hz, self.clock.time_scale,
-                                   list(self.transport.state_latencies),
-                                   list(self.transport.put_latencies),
-                                   list(self.transport.arrival_latencies))
+                                   self.transport.state_latencies,
+                                   self.transport.put_latencies,
+                                   self.transport.arrival_latencies)
         report.update({"on_end": self.options.on_end,
                        "landed_and_disarmed": self.flight.landed_and_disarmed,
                        "flight_failed": self.flight_failed})

@@ -437,11 +437,15 @@ def test_an_agents_subscriptions_start_no_thread_and_states_wait_until_read(clie
         assert b.latest_states(0.0, math.inf)[2].seq == 4
         assert judged == [threading.current_thread()] * 5
         assert b.dropped == {}
-        assert list(b.state_latencies) == pytest.approx([1.0 - s * 0.02 for s in range(5)])
-        assert len(b.put_latencies) == 5
+        # 1.0 - stamp for stamps 0, 0.02 .. 0.08: mean 0.96, max 1.0
+        assert b.state_latencies.count == 5
+        assert b.state_latencies.mean == pytest.approx(0.96)
+        assert b.state_latencies.max == pytest.approx(1.0)
+        assert b.put_latencies.count == 5
         if RECEIVE_STAMP is not None:  # zenoh >= 1.10 stamps the arrival
-            pairs = list(zip(b.arrival_latencies, b.put_latencies, strict=True))
-            assert all(0.0 <= arrived < accepted for arrived, accepted in pairs), pairs
+            assert b.arrival_latencies.count == 5
+            # arrived before accepted: the network's share is part of put -> accepted
+            assert 0.0 <= b.arrival_latencies.max < b.put_latencies.max
         with ZenohTransport(client_config) as member:
             member.declare_alive(5)
             assert wait_until(lambda: b.alive_members() == {5}, DEADLINE_S)

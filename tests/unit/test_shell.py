@@ -14,7 +14,7 @@ from swarm.app import shell
 from swarm.app.launcher import main as launch_main
 from swarm.app.scenarios import load_scenario, scenario_to_toml
 from swarm.core.errors import ConfigError, GraphError, LinkError
-from swarm.runtime.loopstats import BoundedStats
+from swarm.core.loopstats import BoundedStats
 
 
 def parse_agent(argv, environ=None):

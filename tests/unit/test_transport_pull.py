@@ -142,7 +142,11 @@ def test_latencies_put_to_accepted_include_the_wait_and_put_to_arrived_does_not(
     reader.stamps[key] = (put_wall, put_wall + 0.001)  # 1 ms on the network
     sender.publish_state(state(seq=2, stamp=0.2))
     reader.latest_states(0.0, math.inf)
-    assert list(reader.state_latencies) == [pytest.approx(0.05), pytest.approx(0.05)]
+    # both states 0.05 s old at the read (to the histogram's 0.1 ms bin)
+    assert reader.state_latencies.count == 2
+    assert reader.state_latencies.max == pytest.approx(0.05)
+    assert reader.state_latencies.percentile(50) == pytest.approx(0.05, abs=1e-4)
     # The untimed first state has neither; the second waited ~0.5 s for the read.
-    assert len(reader.put_latencies) == 1 and reader.put_latencies[0] >= 0.5
-    assert list(reader.arrival_latencies) == [pytest.approx(0.001, abs=1e-6)]
+    assert reader.put_latencies.count == 1 and reader.put_latencies.max >= 0.5
+    assert reader.arrival_latencies.count == 1
+    assert reader.arrival_latencies.max == pytest.approx(0.001, abs=1e-6)
