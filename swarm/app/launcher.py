@@ -531,9 +531,7 @@ def land(tr, wire, recorder: Recorder, supervisor: Supervisor, group: ProcessGro
     # The agents stop flying now, not once the rows are built: building them for 64
     # agents takes CPU they would overrun in.
     group.interrupt([name for name in group.procs if name.startswith("agent")])
-    states = recorder.arrays()
-    recorder.discard()
-    return Flight(states, recorder.truth, tr.dropped, dead_at_end, reached_end)
+    return Flight(recorder.arrays(), recorder.truth, tr.dropped, dead_at_end, reached_end)
 
 
 def summary_extras(plan: LaunchPlan, flight: Flight, exit_codes: dict, loops: dict,
@@ -654,6 +652,9 @@ def run_launch(opts: LaunchOptions, out_dir: Path, *, stop_event: threading.Even
         raise
     finally:
         group.stop_all()
+        if recorder.spill_error is not None:
+            log.warning("state rows kept in memory from then on: %s", recorder.spill_error)
+        recorder.discard()  # its rows are in the flight by now, or the run failed
     extras = summary_extras(plan, flight, dict(group.exit_codes),
                             agent_loop_stats(plan.logs, sc.n_agents), supervisor.deaths,
                             opts.restart, time.monotonic() - t_wall0,

@@ -302,7 +302,8 @@ class FoxgloveSink:
 #: AgentState.mode as the small integer a state row keeps (hold flies as idle: 0).
 MODE_CODES = {"idle": 0, "surge": 1, "cast": 2, "search": 3, "hold": 0}
 
-#: Columns of a recorded state row (Recorder.rows): sim s, m, m, m, m, m/s, -, code.
+#: Columns of a recorded state row (Recorder.arrays()): stamp sim s; position, reference,
+#: eps, s m; velocity m/s; concentration; the mode's code; altitude m.
 ROW_FIELDS = ("stamp", "x_n", "x_e", "ref_n", "ref_e", "eps_n", "eps_e", "s_n", "s_e",
               "u_n", "u_e", "concentration", "mode", "altitude")
 
@@ -333,12 +334,17 @@ class Recorder:
         self.last: dict[int, AgentState] = {}
         self.truth: PlumeTruth | None = None
         self.count = 0  # rows kept, spilled or not
+        self.spill_error: str | None = None  # why rows stopped going to the file
         self._spill = None if spill is None else Path(spill)
-        self._blocks: list[np.ndarray] = []  # full blocks kept in memory (no spill file)
+        self._file_rows = 0  # rows written whole to the spill file
+        self._blocks: list[np.ndarray] = []  # full blocks kept in memory
         self._block = np.empty((self.BLOCK_ROWS, 1 + len(ROW_FIELDS)))
         self._used = 0
         if self._spill is not None:
-            self._spill.write_bytes(b"")
+            try:
+                self._spill.write_bytes(b"")
+            except OSError as err:
+                self.spill_error = f"{self._spill}: {err}"
 
     def on_state(self, msg: AgentState) -> None:
         row = (float(msg.agent_id), *state_row(msg))
@@ -348,13 +354,23 @@ class Recorder:
             self.count += 1
             self.last[msg.agent_id] = msg
             if self._used == self.BLOCK_ROWS:
-                if self._spill is None:
-                    self._blocks.append(self._block)
-                else:
-                    with open(self._spill, "ab") as f:
-                        f.write(self._block.tobytes())
+                self._put_away(self._block)
                 self._block = np.empty_like(self._block)
                 self._used = 0
+
+    def _put_away(self, block: np.ndarray) -> None:
+        """A full block to the spill file, or kept in memory without one, and from the
+        first write that fails (a full disk must not lose the rows, nor stop the states'
+        other handling; ``spill_error`` says why)."""
+        if self._spill is not None and self.spill_error is None:
+            try:
+                with open(self._spill, "ab") as f:
+                    f.write(block.tobytes())
+                self._file_rows += len(block)
+                return
+            except OSError as err:
+                self.spill_error = f"{self._spill}: {err}"
+        self._blocks.append(block)
 
     def on_truth(self, msg: PlumeTruth) -> None:
         self.truth = msg
@@ -364,12 +380,25 @@ class Recorder:
             return dict(self.last)
 
     def discard(self) -> None:
-        """Remove the spill file (the rows are read by then); arrays() is empty after."""
+        """Remove the spill file (the rows are read by then); arrays() is empty and count
+        0 after. Safe to call more than once."""
         with self.lock:
             if self._spill is not None:
                 self._spill.unlink(missing_ok=True)
                 self._spill = None
-            self._blocks, self._used = [], 0
+            self._blocks, self._used, self.count = [], 0, 0
+
+    def _read_spill(self, width: int) -> np.ndarray:
+        """The rows written whole to the spill file, (K, width) (a block whose write
+        failed part-way is in memory, not read twice)."""
+        if not self._file_rows:
+            return np.empty((0, width))
+        try:
+            flat = np.fromfile(self._spill, dtype=float, count=self._file_rows * width)
+        except OSError as err:  # removed under the run: those rows are gone, not the rest
+            self.spill_error = f"{self._spill}: {err}"
+            return np.empty((0, width))
+        return flat[:flat.size // width * width].reshape(-1, width)
 
     def arrays(self) -> dict[int, np.ndarray]:
         """{agent id: (K, len(ROW_FIELDS)) rows sorted by stamp}."""
@@ -377,8 +406,8 @@ class Recorder:
         with self.lock:
             parts = [*self._blocks, self._block[:self._used].copy()]
             if self._spill is not None:
-                parts.insert(0, np.fromfile(self._spill, dtype=float).reshape(-1, width))
-        every = np.concatenate(parts) if parts else np.empty((0, width))
+                parts.insert(0, self._read_spill(width))
+        every = np.concatenate(parts)
         out = {}
         for aid in np.unique(every[:, 0]).astype(int):
             arr = every[every[:, 0] == aid, 1:]

@@ -247,7 +247,7 @@ class _Pulled:
     """One pulled subscription: its zenoh subscriber (a RingChannel), what to run on each
     sample, and the table of the transport's pulled subscriptions it is in."""
 
-    open = True  # read while declared (undeclare takes it out of the table first)
+    open = True  # read while declared (undeclare closes it, under the pump's lock)
 
     def __init__(self, subscriber: Any, on_sample: Callable[[zenoh.Sample], None],
                  key_expr: str, table: list[_Pulled], lock: threading.RLock) -> None:
@@ -263,6 +263,7 @@ class _Pulled:
         with self._lock:
             if self in self._table:
                 self._table.remove(self)
+            self.open = False  # a pass under way (its own callback undeclaring) stops
         self.subscriber.undeclare()
 
 

@@ -165,8 +165,10 @@ class Flight:
             self._step("hold before arming", vehicle.hold)
         self._hold_above_the_ground()
         self._step("arm", vehicle.arm)
+        # AMSL of the ground it armed on (PX4's take-off altitude is AMSL), from the home
+        # and the home's height over that ground in the local frame
         home = vehicle.home
-        target = home.alt + self.options.altitude_m
+        target = home.alt + (home.down - self.frame.home_down) + self.options.altitude_m
         self._step("takeoff", lambda: vehicle.takeoff(target))
         log.info("agent %d: armed, taking off to %.1f m", self.agent_id,
                  self.options.altitude_m)

@@ -77,6 +77,7 @@ class GcsWatch:
         armed_at = next(t for t, _, armed in self.modes if armed)
         # the last 2 s before it armed: its first samples predate the estimator's height
         ground = [d for t, _, _, d in self.local if armed_at - 2.0 < t < armed_at]
+        assert ground, "no LOCAL_POSITION_NED from PX4 in the 2 s before it armed"
         z0 = sorted(ground)[len(ground) // 2]
         return [(t, z0 - d) for t, _, _, d in self.local]
 

@@ -136,8 +136,9 @@ class ReadsHigh:
 
 
 class HomeReadEarly:
-    """The in-memory link, its home's local z read `off` m below the ground it stands on
-    (PX4's first HOME_POSITION, sent before its estimator settled its height)."""
+    """The in-memory link, its home read `off` m below the ground it stands on, in its
+    local z and its AMSL altitude alike (PX4's first HOME_POSITION, sent before its
+    estimator settled its height)."""
 
     def __init__(self, link: InMemoryVehicleLink, off: float) -> None:
         self._link, self._off = link, off
@@ -150,19 +151,31 @@ class HomeReadEarly:
         import dataclasses
 
         home = self._link.home
-        return None if home is None else dataclasses.replace(home, down=home.down + self._off)
+        return None if home is None else dataclasses.replace(
+            home, down=home.down + self._off, alt=home.alt - self._off)
 
 
-def test_the_altitude_is_held_above_the_ground_the_vehicle_armed_on_not_an_early_home():
+@pytest.mark.parametrize("off", [0.6, 1.5])
+def test_the_altitude_is_held_above_the_ground_the_vehicle_armed_on_not_an_early_home(off):
     _, link = _flight()
-    flight = Flight(HomeReadEarly(link, 0.6), ORIGIN, FlightOptions(altitude_m=4.0),
-                    agent_id=3)
+    flight = Flight(HomeReadEarly(link, off), ORIGIN,
+                    FlightOptions(altitude_m=4.0, climb_timeout_s=30.0), agent_id=3)
     assert flight.prepare(Never())
     ground = link.latest_local_position().down
-    assert flight.take_off(Never())
+    assert flight.take_off(Never())  # the climb reaches it (its target AMSL is the ground's)
     flight.enter_offboard()
     _fly_leg(flight, link, 1.0, 0.0, 5.0)
     assert ground - link.latest_local_position().down == pytest.approx(4.0, abs=0.2)
+
+
+def test_a_local_z_far_from_the_home_is_not_taken_for_the_ground():
+    # a position still from before the vehicle restarted (it was flying at 5 m)
+    _, link = _flight()
+    flight = Flight(ReadsHigh(link, 5.0), ORIGIN, FlightOptions(altitude_m=4.0), agent_id=3)
+    assert flight.prepare(Never())
+    home_hold = flight.hold_down
+    flight._hold_above_the_ground()
+    assert flight.hold_down == home_hold == link.home.down - 4.0
 
 
 def test_a_take_off_that_settles_above_its_altitude_is_done():

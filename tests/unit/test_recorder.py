@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from swarm.app.recording import ROW_FIELDS, Recorder
 from swarm.app.rundir import resample
@@ -40,7 +41,6 @@ def test_rows_past_a_block_wait_in_the_spill_file_and_read_back_whole(tmp_path):
         rec.on_state(_state(1 + k % 3, k * 0.02, float(k)))
     # each row: its agent id and ROW_FIELDS, float64
     assert spill.stat().st_size == 2 * Recorder.BLOCK_ROWS * 8 * (1 + len(ROW_FIELDS))
-    assert rec._blocks == []  # nothing full is kept in memory
     arrays = rec.arrays()
     assert rec.count == n and sum(len(a) for a in arrays.values()) == n
     assert arrays[2][:, 1].tolist() == [float(k) for k in range(1, n, 3)]
@@ -49,9 +49,26 @@ def test_rows_past_a_block_wait_in_the_spill_file_and_read_back_whole(tmp_path):
     assert not spill.exists() and rec.arrays() == {}
 
 
-def test_rows_without_a_spill_file_are_the_same_rows():
+def test_rows_across_a_block_without_a_spill_file_come_back_sorted_per_agent():
     kept = Recorder()
-    for k in range(Recorder.BLOCK_ROWS + 5):
-        kept.on_state(_state(1, k * 0.02, float(k)))
-    assert len(kept.arrays()[1]) == Recorder.BLOCK_ROWS + 5
-    assert kept.arrays()[1][-1, 1] == float(Recorder.BLOCK_ROWS + 4)
+    assert kept.arrays() == {}
+    n = Recorder.BLOCK_ROWS + 5
+    for k in range(n):  # two agents, each one's stamps out of order in pairs
+        kept.on_state(_state(1 + k % 2, (k ^ 2) * 0.02, float(k)))
+    arrays = kept.arrays()
+    assert sorted(arrays) == [1, 2] and len(arrays[1]) + len(arrays[2]) == n
+    for rows in arrays.values():
+        assert (np.diff(rows[:, 0]) > 0).all()
+
+
+def test_a_spill_file_that_cannot_be_written_keeps_the_rows_in_memory(tmp_path):
+    where = tmp_path / "gone"
+    where.mkdir()
+    rec = Recorder(spill=where / "rows.f64")
+    where.joinpath("rows.f64").unlink()
+    where.rmdir()  # the run directory removed under the launch: no write can succeed
+    n = Recorder.BLOCK_ROWS * 2 + 3
+    for k in range(n):
+        rec.on_state(_state(1, k * 0.02, float(k)))  # never raises into the transport
+    assert rec.spill_error is not None and "rows.f64" in rec.spill_error
+    assert len(rec.arrays()[1]) == n and rec.latest()[1].stamp == pytest.approx((n - 1) * 0.02)
