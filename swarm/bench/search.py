@@ -66,7 +66,7 @@ from swarm.core.configbase import FrozenConfig
 from swarm.core.errors import ConfigError, SwarmError
 from swarm.core.graph import spanning_tree_graph
 from swarm.core.methods import MethodConfig
-from swarm.core.metrics import SETTLE_WINDOW_S, stayed_within, summarize
+from swarm.core.metrics import SETTLE_WINDOW_S, estimate_summary, stayed_within, summarize
 from swarm.policy.registry import BaselineParams, make_policy
 from swarm.sim.simulator import RunResult, simulate
 
@@ -74,6 +74,7 @@ from swarm.sim.simulator import RunResult, simulate
 METHODS = (
     "paper-consensus",
     "paper-consensus+",
+    "paper-consensus+estimate",
     "paper-formation",
     "pso",
     "moth",
@@ -335,7 +336,7 @@ def method_scenario(method: str, sc: Scenario, bench: BenchSet) -> Scenario:
         return sc.model_copy(update={
             "formation_offsets": line_abreast(sc, bench.formation_spacing_m),
         })
-    if method == "paper-consensus+":
+    if method in ("paper-consensus+", "paper-consensus+estimate"):
         changes = {k: v for k, v in bench.variant.model_dump().items() if v is not None}
         gains = {k: changes.pop(k) for k in ("inverse", "saturation") if k in changes}
         update: dict[str, Any] = {}
@@ -356,6 +357,7 @@ def run_method(method: str, sc: Scenario, bench: BenchSet) -> RunResult:
 def run_metrics(result: RunResult) -> dict:
     """The benchmark's per-run numbers (see the module docstring); plain floats / bools.
     With dropout, every figure is over the agents that did not fail."""
+    estimated = _estimate_metrics(result)
     if not result.survivors.all():
         keep = result.survivors
         result = replace(result, positions=result.positions[:, keep],
@@ -388,7 +390,18 @@ def run_metrics(result: RunResult) -> dict:
                         >= SETTLE_WINDOW_S),
         "detected_fraction": float(detected.mean()),
         "any_agent_within_s": first_near,
+        **estimated,
     }
+
+
+def _estimate_metrics(result: RunResult) -> dict:
+    """The swarm's source estimate at the end (metrics.estimate_summary); Nones when no
+    estimate was kept."""
+    if result.estimate is None or result.estimate_radius is None:
+        return estimate_summary(result.times, np.zeros((result.times.size, 0, 2)),
+                                np.zeros((result.times.size, 0)), result.source)
+    return estimate_summary(result.times, result.estimate, result.estimate_radius,
+                            result.source, result.survivors)
 
 
 def scenario_meta(sc: Scenario) -> dict:
@@ -526,8 +539,24 @@ def aggregate(rows: Sequence[dict], methods: Sequence[str]) -> list[dict]:
             "any_agent_rate": (
                 sum(r["any_agent_within_s"] is not None for r in mine) / n if n else None
             ),
+            **_estimate_aggregate(mine),
         })
     return out
+
+
+def _estimate_aggregate(rows: Sequence[dict]) -> dict:
+    """Estimate error median / p90 m over the runs that declared one, and calibration:
+    the fraction of them whose credible region held the source."""
+    declared = [r for r in rows if r.get("estimate_error_m") is not None]
+    errors = [r["estimate_error_m"] for r in declared]
+    return {
+        "estimate_runs": len(declared),
+        "estimate_error_median_m": _quantile(errors, 50),
+        "estimate_error_p90_m": _quantile(errors, 90),
+        "estimate_coverage": (sum(bool(r["estimate_covers"]) for r in declared) / len(declared)
+                              if declared else None),
+        "credible_radius_median_m": _quantile([r["credible_radius_m"] for r in declared], 50),
+    }
 
 
 def aggregate_by(rows: Sequence[dict], methods: Sequence[str], key: str) -> dict[str, list[dict]]:
@@ -543,7 +572,8 @@ def _fmt(v: float | None, spec: str) -> str:
 TABLE_HEADERS = (
     "method", "runs", "success (95 % CI)", "time to locate median / p90 (s)",
     "final error median / p90 (m)", "path / agent (m)", "effort / agent ((m/s)^2 s)",
-    "false convergence", "one agent within R",
+    "false convergence", "one agent within R", "estimate error median / p90 (m)",
+    "95 % region holds source",
 )
 
 
@@ -559,6 +589,9 @@ def table_rows(summary: Sequence[dict]) -> list[list[str]]:
             f"{_fmt(s['final_error_median_m'], '.2f')} / {_fmt(s['final_error_p90_m'], '.2f')}",
             _fmt(s["path_length_median_m"], ".0f"), _fmt(s["control_effort_median"], ".0f"),
             _fmt(s["false_convergence_rate"], ".2f"), _fmt(s["any_agent_rate"], ".2f"),
+            f"{_fmt(s.get('estimate_error_median_m'), '.2f')} / "
+            f"{_fmt(s.get('estimate_error_p90_m'), '.2f')}",
+            _fmt(s.get("estimate_coverage"), ".2f"),
         ])
     return rows
 

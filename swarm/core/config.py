@@ -21,7 +21,7 @@ from swarm.core.configbase import NONE_WORD, FrozenConfig
 from swarm.core.errors import ConfigError
 from swarm.core.geodesy import check_geodetic
 from swarm.core.graph import Graph
-from swarm.core.methods import MethodConfig
+from swarm.core.methods import EstimateParams, MethodConfig
 
 Vec2 = Annotated[list[float], Field(min_length=2, max_length=2)]
 
@@ -250,6 +250,7 @@ class Scenario(FrozenConfig):
     success_radius_m: float = Field(2.0, gt=0.0)
     theta: float = Field(1e-3, gt=0.0, description="m, consensus accuracy (paper)")
     method: MethodConfig = MethodConfig()
+    estimate: EstimateParams = EstimateParams()
     dropout: DropoutConfig = DropoutConfig()
     world: WorldConfig = WorldConfig()
     vehicle: VehicleFlightConfig = VehicleFlightConfig()

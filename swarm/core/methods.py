@@ -9,13 +9,13 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import Field
+from pydantic import Field, field_validator
 
 from swarm.core.configbase import FrozenConfig
 
 #: Methods a scenario may fly: the paper's hierarchy, its variant, and the baselines.
-METHOD_NAMES = ("paper", "paper-consensus+", "pso", "moth", "random-walk", "infotaxis",
-                "infotaxis-coop", "surge-cast-coop")
+METHOD_NAMES = ("paper", "paper-consensus+", "paper-consensus+estimate", "pso", "moth",
+                "random-walk", "infotaxis", "infotaxis-coop", "surge-cast-coop")
 
 
 class FollowerParams(FrozenConfig):
@@ -152,6 +152,51 @@ class PaperPlusParams(FrozenConfig):
     )
 
 
+class EstimateParams(FrozenConfig):
+    """The source estimate every agent keeps (``swarm.policy.estimate``), whatever method
+    it flies: a particle posterior over the source position and the plume's strength.
+
+    The model is infotaxis' (``InfotaxisParams``: the time-averaged advection-diffusion
+    plume's encounter rate in the agent's mean measured wind, fitted to the filament
+    plume over the development set). The agents assume its diffusivity D, lifetime tau,
+    sensor size a, false-alarm floor and saturation; they learn the source position and
+    a multiplier m of the emission rate R (log-uniform prior over rate_range), which
+    folds in the unknown release rate and detection threshold.
+    """
+
+    enabled: bool = Field(True, description="keep and publish an estimate")
+    particles: int = Field(1500, ge=50, le=100_000, description="particles per agent")
+    update_hz: float = Field(1.0, gt=0.0, description="sim Hz: readings (own and heard) are "
+                             "weighed at this rate, the sensing instants between are skipped "
+                             "(readings a sensing interval apart are nearly the same)")
+    domain_m: float = Field(200.0, gt=0.0, description="m, side of the square uniform prior, "
+                            "laid at the agent's first reading")
+    upwind_offset_m: float = Field(30.0, description="m, the prior's centre lies this far "
+                                   "upwind of the first reading")
+    rate_range: tuple[float, float] = Field((0.25, 4.0), description="prior range of the "
+                                            "emission-rate multiplier m (log-uniform)")
+    likelihood_power: float = Field(0.5, gt=0.0, le=1.0, description="beta: each reading's "
+                                    "likelihood is taken to this power (readings 1 / update_hz "
+                                    "apart are still correlated; the model is not the plume)")
+    resample_below: float = Field(0.5, gt=0.0, le=1.0, description="resample when the "
+                                  "effective sample size falls below this fraction")
+    jitter: float = Field(0.25, ge=0.0, description="after resampling, particles move by "
+                          "a normal draw of this fraction of the posterior's spread")
+    min_jitter_m: float = Field(0.05, ge=0.0, description="m, and at least this much")
+    credible: float = Field(0.95, gt=0.0, lt=1.0, description="mass of the credible region")
+    wind_tau_s: float = Field(10.0, gt=0.0, description="s, time constant of the mean wind")
+    max_age_s: float = Field(5.0, gt=0.0, description="sim s: a declared estimate heard from "
+                             "a neighbour counts while its origin's stamp is this recent")
+
+    @field_validator("rate_range")
+    @classmethod
+    def _ordered(cls, value: tuple[float, float]) -> tuple[float, float]:
+        low, high = value
+        if not 0.0 < low <= high:
+            raise ValueError(f"need 0 < low <= high, got {list(value)}")
+        return value
+
+
 class InfotaxisParams(FrozenConfig):
     """Infotaxis (Vergassola, Villermaux & Shraiman 2007) and its cooperative form.
 
@@ -223,6 +268,21 @@ class SurgeCastCoopParams(FrozenConfig):
                             "ignored, s")
 
 
+class EstimateGatherParams(FrozenConfig):
+    """paper-consensus+estimate: paper-consensus+ searches; once an agent's declared source
+    estimate (``EstimateParams``) is sure enough, its reference is that estimate."""
+
+    engage_radius_m: float = Field(60.0, gt=0.0, description="m: an agent flies to its "
+                                   "declared estimate once its credible radius is below this")
+    release_radius_m: float = Field(90.0, gt=0.0, description="m: and back to the variant's "
+                                    "own reference if the radius grows past this")
+    probe_radius_m: float = Field(1.0, ge=0.0, description="m: agents take places on a "
+                                  "circle of this radius about the estimate (by index), so "
+                                  "their readings fall on both sides of it")
+    probe_count: int = Field(4, ge=1, description="places on the circle at least (a swarm "
+                             "of fewer agents leaves some empty)")
+
+
 class MethodParams(FrozenConfig):
     """Parameters of every method beyond the scenario's (a bench set's [baselines])."""
 
@@ -233,21 +293,25 @@ class MethodParams(FrozenConfig):
     paper_plus: PaperPlusParams = PaperPlusParams()
     infotaxis: InfotaxisParams = InfotaxisParams()
     surge_cast_coop: SurgeCastCoopParams = SurgeCastCoopParams()
+    estimate_gather: EstimateGatherParams = EstimateGatherParams()
 
 
 class MethodConfig(MethodParams):
     """A scenario's [method]: which one flies it, with every method's parameters."""
 
-    name: Literal["paper", "paper-consensus+", "pso", "moth", "random-walk", "infotaxis",
-                  "infotaxis-coop", "surge-cast-coop"] = Field(
+    name: Literal["paper", "paper-consensus+", "paper-consensus+estimate", "pso", "moth",
+                  "random-walk", "infotaxis", "infotaxis-coop", "surge-cast-coop"] = Field(
         "paper", description="paper: the paper's hierarchy, exactly; paper-consensus+: the "
-        "variant (PaperPlusParams); pso / moth / random-walk / infotaxis / infotaxis-coop / "
+        "variant (PaperPlusParams); paper-consensus+estimate: the variant, gathering on the "
+        "swarm's declared source estimate once it is sure (EstimateGatherParams); pso / moth / random-walk / infotaxis / infotaxis-coop / "
         "surge-cast-coop: the baselines (follower)")
 
 
 __all__ = [
     "METHOD_NAMES",
     "FollowerParams",
+    "EstimateGatherParams",
+    "EstimateParams",
     "InfotaxisParams",
     "MethodConfig",
     "MethodParams",

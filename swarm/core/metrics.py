@@ -9,7 +9,12 @@ like consensus):
 - time to locate: earliest t after which every ||x_i - o_i - source|| stays
   <= success radius to the end (first_time_all_within_radius_s: first entry);
 - control effort: integral of ||u_i||^2 dt per agent, (m/s)^2 s;
-- chattering: total variation of u per second, sum_k ||u_{k+1} - u_k|| / T.
+- chattering: total variation of u per second, sum_k ||u_{k+1} - u_k|| / T;
+- the swarm's source estimate at t: the declared estimate of least credible
+  radius among the (alive) agents (swarm.policy.estimate); its error is its
+  distance to the source, it covers the source when that distance is within
+  its credible radius; estimate time: earliest t after which its error stays
+  <= 1 m to the end.
 """
 
 from __future__ import annotations
@@ -78,8 +83,49 @@ def summarize(
     }
 
 
+#: The estimate has settled when its error stays within this, m (estimate_time_s).
+ESTIMATE_WITHIN_M = 1.0
+
+
+def swarm_estimates(estimate: np.ndarray, radius: np.ndarray,
+                    alive: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The swarm's estimate at each of T instants: (points (T, 2) m, radii (T,) m) from
+    the agents' declared ones, estimate (T, N, 2) and radius (T, N) (inf: none); alive
+    (N,) bool leaves out agents that failed. NaN / inf where nobody declares one."""
+    radius = np.where(np.isfinite(radius), radius, np.inf)
+    if alive is not None:
+        radius = np.where(np.asarray(alive, bool)[None, :], radius, np.inf)
+    if radius.shape[1] == 0:
+        return np.full((radius.shape[0], 2), np.nan), np.full(radius.shape[0], np.inf)
+    pick = np.argmin(radius, axis=1)
+    rows = np.arange(radius.shape[0])
+    best = radius[rows, pick]
+    points = np.where(np.isfinite(best)[:, None], estimate[rows, pick], np.nan)
+    return points, best
+
+
+def estimate_summary(times: np.ndarray, estimate: np.ndarray, radius: np.ndarray,
+                     source: np.ndarray, alive: np.ndarray | None = None) -> dict:
+    """The run's source-estimate figures: source_estimate [n, e] m (None: never one),
+    estimate_error_m, credible_radius_m, estimate_covers (the source within the radius),
+    all at the end, and estimate_time_s (ESTIMATE_WITHIN_M to the end; None if never)."""
+    points, radii = swarm_estimates(estimate, radius, alive)
+    if points.shape[0] == 0 or not np.isfinite(radii[-1]):
+        return {"source_estimate": None, "estimate_error_m": None, "credible_radius_m": None,
+                "estimate_covers": None, "estimate_time_s": None}
+    error = np.linalg.norm(points - np.asarray(source, float)[None, :], axis=-1)
+    within = np.where(np.isfinite(error), error <= ESTIMATE_WITHIN_M, False)
+    return {"source_estimate": [float(v) for v in points[-1]],
+            "estimate_error_m": float(error[-1]), "credible_radius_m": float(radii[-1]),
+            "estimate_covers": bool(error[-1] <= radii[-1]),
+            "estimate_time_s": settle_time(times, within)}
+
+
 __all__ = [
+    "ESTIMATE_WITHIN_M",
     "SETTLE_WINDOW_S",
+    "estimate_summary",
+    "swarm_estimates",
     "settle_time",
     "stayed_within",
     "summarize",

@@ -71,6 +71,18 @@ Vec2 = Annotated[list[Finite], Meta(min_length=2, max_length=2)]
 """[north, east]: two finite floats."""
 
 
+Covariance = Annotated[list[Finite], Meta(min_length=3, max_length=3)]
+"""[nn, ne, ee] of a symmetric 2 x 2 covariance, m^2."""
+
+
+def _check_covariance(cov: list[float]) -> None:
+    """A covariance must be positive semi-definite (within rounding)."""
+    nn, ne, ee = cov
+    if nn < 0.0 or ee < 0.0 or ne * ne > nn * ee * (1.0 + 1e-9) + 1e-12:
+        raise _Refused("invalid", f"estimate_covariance: {cov} is not a covariance "
+                       "(needs nn >= 0, ee >= 0, ne^2 <= nn ee)")
+
+
 class _Refused(Exception):  # noqa: N818 (internal: becomes a MessageError with its reason)
     """A __post_init__ check that failed; not a ValueError, so that msgspec passes it
     through unwrapped with its reason (the decoders turn it into MessageError)."""
@@ -153,11 +165,30 @@ class AgentState(Message, kw_only=True):
         default_factory=_zero2)
     altitude: Annotated[NonNegative, Meta(description="m above the vehicle's home (0 on "
                                           "the ground)")] = 0.0
+    estimate: Annotated[Vec2 | None, Meta(
+        description="m, the source position this agent declares (swarm.policy.estimate)")] \
+        = None
+    estimate_covariance: Annotated[Covariance | None, Meta(
+        description="m^2, [nn, ne, ee] of the declared estimate's posterior")] = None
+    credible_radius: Annotated[NonNegative | None, Meta(
+        description="m, radius about `estimate` holding 95 % of its posterior")] = None
+    estimate_origin: Annotated[Annotated[int, Meta(ge=1)] | None, Meta(
+        description="the agent whose own estimate `estimate` is")] = None
+    estimate_stamp: Annotated[Finite | None, Meta(
+        description="sim s, when the origin computed it")] = None
 
     def __post_init__(self) -> None:
         if self.agent_id != self.sender:
             raise _Refused("agent_id_mismatch", f"agent_id: {self.agent_id} does not match "
                            f"sender {self.sender} (an agent publishes only its own state)")
+        estimate = (self.estimate, self.estimate_covariance, self.credible_radius,
+                    self.estimate_origin, self.estimate_stamp)
+        if any(v is None for v in estimate) and any(v is not None for v in estimate):
+            raise _Refused("invalid", "estimate: estimate, estimate_covariance, "
+                           "credible_radius, estimate_origin and estimate_stamp come together "
+                           "or not at all")
+        if self.estimate_covariance is not None:
+            _check_covariance(self.estimate_covariance)
 
 
 class SensorReading(_FromServer, kw_only=True):
@@ -350,6 +381,8 @@ def encode_state(
     last_detection_time: float | None = None, mode: str = "idle",
     concentration: float = 0.0, sampled_at: Any = None, detected: bool = False,
     eps: Any = (0.0, 0.0), s: Any = (0.0, 0.0), altitude: float = 0.0,
+    estimate: Any = None, estimate_covariance: Any = None, credible_radius: float | None = None,
+    estimate_origin: int | None = None, estimate_stamp: float | None = None,
 ) -> bytes:
     """The wire bytes of ``AgentState(**fields)``: ``encode(AgentState(**fields))``.
 
@@ -369,6 +402,9 @@ def encode_state(
         "last_detection_time": last_detection_time, "mode": mode,
         "concentration": concentration, "sampled_at": sampled_at, "detected": detected,
         "eps": eps, "s": s, "altitude": altitude,
+        "estimate": estimate, "estimate_covariance": estimate_covariance,
+        "credible_radius": credible_radius, "estimate_origin": estimate_origin,
+        "estimate_stamp": estimate_stamp,
     }
     try:
         msg = msgspec.convert(fields, AgentState)

@@ -128,7 +128,9 @@ class Observation:
     policies; readings (N,) mass/m^3; detected (N,) bool; wind (N, 2) m/s
     measured (the direction the air moves toward); sensing_dt s; heard: the
     in-neighbours' published state from the previous sensing instant; offsets
-    (N, 2) m the formation offsets (the readings were taken at positions + offsets).
+    (N, 2) m the formation offsets (the readings were taken at positions + offsets);
+    estimate: each agent's declared source estimate after this instant's readings
+    (``swarm.policy.estimate.Declared``, field frame), None when none is kept.
     """
 
     t: float
@@ -139,6 +141,7 @@ class Observation:
     sensing_dt: float
     heard: Heard
     offsets: np.ndarray
+    estimate: Any = None
 
 
 @dataclass(frozen=True)

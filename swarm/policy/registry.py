@@ -12,13 +12,15 @@ from swarm.core.methods import InfotaxisParams, MethodParams
 from swarm.policy.base import Policy
 from swarm.policy.baselines import baseline_policy
 from swarm.policy.cooperative import SurgeCastCoopPolicy
+from swarm.policy.estimate_gather import EstimateGatherPolicy
 from swarm.policy.formation import FormationPolicy
 from swarm.policy.infotaxis import InfotaxisPolicy
 from swarm.policy.paper import PaperPlusPolicy, PaperPolicy
 
 #: Methods flown by the sliding-mode controller (the paper's and its variant), with the
 #: benchmark's names ("paper-formation" is the paper's method on formation offsets).
-COOPERATIVE_METHODS = ("paper-consensus", "paper-formation", "paper-consensus+")
+COOPERATIVE_METHODS = ("paper-consensus", "paper-formation", "paper-consensus+",
+                       "paper-consensus+estimate")
 #: Methods flown by the waypoint follower.
 BASELINE_METHODS = ("pso", "moth", "random-walk", "infotaxis", "infotaxis-coop",
                     "surge-cast-coop")
@@ -40,6 +42,9 @@ def make_policy(method: str, scenario: Scenario, params: MethodParams | None = N
                                     else method), scenario)
     if method == "paper-consensus+":
         return _decided(PaperPlusPolicy(scenario, p.paper_plus), scenario)
+    if method == "paper-consensus+estimate":
+        return _decided(EstimateGatherPolicy(PaperPlusPolicy(scenario, p.paper_plus),
+                                             p.estimate_gather), scenario)
     if scenario.graph.decision == "pinned" and method in BASELINE_METHODS:
         raise ValueError(f"graph.decision: 'pinned' is for the sliding-mode methods; "
                          f"{method!r} flies each agent on its own")

@@ -18,6 +18,7 @@ from swarm.core.config import Scenario, evaluation_target
 from swarm.core.graph import Graph, padded_in_neighbours
 from swarm.core.membership import both_ways
 from swarm.policy.base import Heard, Members, Observation, Policy, follow, hears_both_ways
+from swarm.policy.estimate import Declared, estimate_initial, estimate_step, heard_from
 from swarm.policy.registry import policy_of
 
 
@@ -51,6 +52,10 @@ class RunResult:
     #: (T, N) m above each vehicle's home, for a run flown by vehicles (over processes);
     #: None for the batch simulator, whose vehicles fly the paper's plane.
     altitude: np.ndarray | None = None
+    #: (T, N, 2) m each agent's declared source estimate and (T, N) m its credible radius
+    #: (NaN / inf before one; swarm.policy.estimate); None when no estimate was kept.
+    estimate: np.ndarray | None = None
+    estimate_radius: np.ndarray | None = None
 
     @property
     def survivors(self) -> np.ndarray:
@@ -174,12 +179,19 @@ class SeriesRecorder:
         self.t = np.zeros(size)
         self.c = np.zeros((size, n))
         self.m = np.zeros((size, n), dtype=np.int8)
+        self.estimate = np.full((size, n, 2), np.nan)
+        self.estimate_radius = np.full((size, n), np.inf)
+        self.has_estimate = False
         self.i = 0
 
-    def maybe_add(self, k: int, t: float, x, ref, eps, s, u, conc, modes) -> None:
+    def maybe_add(self, k: int, t: float, x, ref, eps, s, u, conc, modes,
+                  declared: Declared | None = None) -> None:
         if k % self.rec_every or self.i >= self.t.size:
             return
         i = self.i
+        if declared is not None:
+            self.estimate[i], self.estimate_radius[i] = declared.point, declared.radius
+            self.has_estimate = True
         self.t[i] = t
         for key, val in (("x", x), ("ref", ref), ("eps", eps), ("s", s), ("u", u)):
             self.vec[key][i] = val
@@ -191,7 +203,9 @@ class SeriesRecorder:
         return RunResult(
             times=self.t[:i], positions=self.vec["x"][:i], references=self.vec["ref"][:i],
             eps=self.vec["eps"][:i], s=self.vec["s"][:i], u=self.vec["u"][:i],
-            concentration=self.c[:i], modes=self.m[:i], **fields,
+            concentration=self.c[:i], modes=self.m[:i],
+            estimate=self.estimate[:i] if self.has_estimate else None,
+            estimate_radius=self.estimate_radius[:i] if self.has_estimate else None, **fields,
         )
 
 
@@ -263,6 +277,8 @@ def simulate(
         return graph.padded_in_neighbours()
 
     neighbour_index, neighbour_mask = heard_rows(g)
+    estimating = not fixed and sc.estimate.enabled
+    belief = estimate_initial(np.arange(n), sc.estimate, sc.seed) if estimating else None
     reading = np.zeros(n)
     modes = np.zeros(n, dtype=int)
     eps = s_val = np.zeros((n, 2))
@@ -291,8 +307,13 @@ def simulate(
             # A failed agent publishes nothing more: nobody hears it.
             heard = Heard.gather(policy.published(policy_state), neighbour_index,
                                  neighbour_mask & members.alive[neighbour_index])
+            if belief is not None:  # the estimate first: a policy may fly to it
+                belief = estimate_step(
+                    belief, sc.estimate, sc.method.infotaxis, t, x, detected, wind_meas,
+                    sensing_dt, heard_from(belief, neighbour_index,
+                                           neighbour_mask & members.alive[neighbour_index]))
             obs = Observation(t, x - offsets, reading, detected, wind_meas, sensing_dt, heard,
-                              offsets)
+                              offsets, None if belief is None else belief.declared)
             policy_state, plan = policy.step(policy_state, obs, plan_rng)
             reference, cruise, modes = plan.waypoints, plan.cruise, plan.modes
         if k % ctrl_every == 0:
@@ -314,7 +335,8 @@ def simulate(
                 eps = x - reference
             if any_dead:
                 u = np.where(dead[:, None], 0.0, u)
-        rec.maybe_add(k, t, x, reference, eps, s_val, u, reading, modes)
+        rec.maybe_add(k, t, x, reference, eps, s_val, u, reading, modes,
+                      None if belief is None else belief.declared)
         if progress is not None and k % report_every == 0:
             progress(t, sc.duration_s)
         if k < steps:

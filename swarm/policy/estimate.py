@@ -1,0 +1,352 @@
+"""Where the source is: each agent's particle posterior, and the swarm's declared estimate (pure).
+
+Every agent, whatever method it flies, keeps a belief over the source position
+r0 (north, east, m) and a multiplier m of the plume's emission rate (its
+strength: the release rate over the detection threshold, which no agent
+knows), as P weighted particles. At every ``EstimateParams.update_hz``
+instant it multiplies each particle's weight by the likelihood, to the power
+beta, of its own latest binary reading (detection or none) and of each fresh
+in-neighbour's latest reading, taken where that neighbour says it was taken
+(AgentState ``sampled_at``, ``detected``). The likelihood is infotaxis'
+(``swarm.policy.infotaxis``): the time-averaged advection-diffusion plume's
+encounter rate R(r | r0) in the agent's mean measured wind, times m, and
+p(detection) = eps + (p_max - eps) (1 - exp(-m R dt)) over one sensing
+interval dt. When the effective sample size falls below a fraction of P the
+particles are resampled (systematic) and moved by a normal draw scaled to the
+posterior's spread (a regularised particle filter), so the belief refines
+below any grid's cell wherever the readings pile up.
+
+Each agent's own estimate is the posterior mean, its covariance, and the
+credible radius: the radius around the mean that holds ``credible`` (95 %) of
+the weight. The swarm agrees on one estimate over the graph, with no central
+fusion: each agent declares the estimate of least credible radius among its
+own and the declared estimates its in-neighbours publish, each carried with
+its origin (the agent whose own estimate it is) and its origin's stamp; one
+older than ``max_age_s`` no longer counts, so an estimate echoed around a
+cycle dies with its origin's update. On a graph where every agent is heard
+by a path from every other, all agents declare the same estimate within a
+few hops' delay.
+
+The same functions step N agents at once (the batch simulator) or one alone
+(an agent process); each agent draws from its own generator, seeded from the
+scenario seed and its index, so the two shells agree for a seed. No I/O, no
+clock.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from swarm.core.methods import EstimateParams, InfotaxisParams
+from swarm.policy.geometry import unit_rows
+from swarm.policy.infotaxis import log_k0
+
+#: A symmetric 2 x 2 covariance travels as its three entries [nn, ne, ee].
+COVARIANCE_ENTRIES = 3
+
+
+@dataclass(frozen=True)
+class Declared:
+    """N agents' declared estimates: point (N, 2) m (NaN: none yet), covariance (N, 3)
+    m^2 [nn, ne, ee], radius (N,) m (inf: none), origin (N,) 0-based agent index whose
+    own estimate it is (-1: none), stamp (N,) sim s of that origin's update (NaN: none)."""
+
+    point: np.ndarray
+    covariance: np.ndarray
+    radius: np.ndarray
+    origin: np.ndarray
+    stamp: np.ndarray
+
+    @staticmethod
+    def none(shape: tuple[int, ...]) -> Declared:
+        """No estimate, for shape (N,) agents or (N, K) heard slots."""
+        return Declared(np.full((*shape, 2), np.nan), np.full((*shape, 3), np.nan),
+                        np.full(shape, np.inf), np.full(shape, -1, int),
+                        np.full(shape, np.nan))
+
+    def rows(self, index: np.ndarray) -> Declared:
+        """The declared estimates at index (any shape of row numbers)."""
+        return Declared(self.point[index], self.covariance[index], self.radius[index],
+                        self.origin[index], self.stamp[index])
+
+
+@dataclass(frozen=True)
+class EstimateHeard:
+    """What each agent's fresh in-neighbours published, padded to K: mask (N, K) bool,
+    ids (N, K) their 0-based indices (-1 padding), reading_position (N, K, 2) m (NaN: no
+    reading yet), detected (N, K) bool, declared: their declared estimates (N, K)."""
+
+    mask: np.ndarray
+    ids: np.ndarray
+    reading_position: np.ndarray
+    detected: np.ndarray
+    declared: Declared
+
+    @staticmethod
+    def nobody(n: int) -> EstimateHeard:
+        return EstimateHeard(np.zeros((n, 0), bool), np.zeros((n, 0), int),
+                             np.zeros((n, 0, 2)), np.zeros((n, 0), bool), Declared.none((n, 0)))
+
+
+@dataclass(frozen=True)
+class EstimateState:
+    """N agents' source beliefs.
+
+    index (N,) the agents' 0-based indices; laid (N,) whether the prior is laid (at
+    the first update); particles (N, P, 2) m; log_rate (N, P) log m; log_weight (N, P)
+    normalised log weights; wind (N, 2) m/s mean measured wind (NaN before the
+    first reading); instant: sensing instants stepped; reading_position (N, 2) m and
+    detected (N,) the latest own reading; heard_ids (N, K) and heard_positions
+    (N, K, 2) the neighbour readings counted at the last update (a repeat is skipped);
+    mean (N, 2), covariance (N, 3), radius (N,) each agent's own estimate (NaN / inf
+    before the first update); declared: what each declares; resamples (N,) count;
+    rngs: one generator per agent.
+    """
+
+    index: np.ndarray
+    laid: np.ndarray
+    particles: np.ndarray
+    log_rate: np.ndarray
+    log_weight: np.ndarray
+    wind: np.ndarray
+    instant: int
+    reading_position: np.ndarray
+    detected: np.ndarray
+    heard_ids: np.ndarray
+    heard_positions: np.ndarray
+    mean: np.ndarray
+    covariance: np.ndarray
+    radius: np.ndarray
+    declared: Declared
+    resamples: np.ndarray
+    rngs: tuple[np.random.Generator, ...]
+
+
+def agent_stream(seed: int, index: int) -> np.random.Generator:
+    """Agent index's (0-based) own generator for its estimate: the same in both shells."""
+    return np.random.default_rng([int(seed), 0xE57, int(index)])
+
+
+def estimate_initial(index: np.ndarray, params: EstimateParams, seed: int) -> EstimateState:
+    """Beliefs of the agents index (N,) (0-based) before their first reading."""
+    index = np.asarray(index, int).reshape(-1)
+    n, p = index.size, params.particles
+    return EstimateState(
+        index=index, laid=np.zeros(n, bool), particles=np.zeros((n, p, 2)),
+        log_rate=np.zeros((n, p)), log_weight=np.full((n, p), -math.log(p)),
+        wind=np.full((n, 2), np.nan), instant=0,
+        reading_position=np.full((n, 2), np.nan), detected=np.zeros(n, bool),
+        heard_ids=np.full((n, 0), -1), heard_positions=np.zeros((n, 0, 2)),
+        mean=np.full((n, 2), np.nan), covariance=np.full((n, 3), np.nan),
+        radius=np.full(n, np.inf), declared=Declared.none((n,)), resamples=np.zeros(n, int),
+        rngs=tuple(agent_stream(seed, i) for i in index))
+
+
+def log_detection_likelihood(model: InfotaxisParams, wind: np.ndarray, sensors: np.ndarray,
+                             sources: np.ndarray, log_rate: np.ndarray, dt: float
+                             ) -> tuple[np.ndarray, np.ndarray]:
+    """(log p(detection), log p(none)) (N, M, P) for N agents' sensors (N, M, 2) m and
+    particles: sources (N, P, 2) m with log emission multipliers log_rate (N, P), in
+    each agent's mean wind (N, 2) m/s, over one sensing interval dt s (float64)."""
+    measured = np.hypot(wind[:, 0], wind[:, 1])
+    speed = np.maximum(measured, model.min_wind)
+    unit = np.where((measured > 1e-9)[:, None], wind / np.maximum(measured, 1e-300)[:, None],
+                    np.array([1.0, 0.0]))
+    d_coef, tau = model.diffusivity, model.lifetime_s
+    lam = np.sqrt(d_coef * tau / (1.0 + speed * speed * tau / (4.0 * d_coef)))
+    norm = np.log(model.emission_rate / np.maximum(np.log(lam / model.sensor_radius_m), 0.1))
+    d = sensors[:, :, None, :] - sources[:, None, :, :]  # (N, M, P, 2): r - r0
+    along = d @ unit[:, None, :, None]  # (N, M, P, 1)
+    dist = np.sqrt(np.einsum("nmpk,nmpk->nmp", d, d))
+    z = np.maximum(dist, model.sensor_radius_m) / lam[:, None, None]
+    log_r = (along[..., 0] * (speed / (2.0 * d_coef))[:, None, None] + log_k0(z)
+             + (norm + math.log(dt))[:, None, None] + log_rate[:, None, :])
+    eps, top = model.false_alarm, model.saturation
+    p_hit = eps + (top - eps) * -np.expm1(-np.exp(np.minimum(log_r, 50.0)))
+    return np.log(p_hit), np.log1p(-p_hit)
+
+
+def _lay_prior(state: EstimateState, params: EstimateParams, x: np.ndarray,
+               wind: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Uniform particles for the agents at rows (their first update): a square of side
+    domain_m centred upwind_offset_m upwind of x, log m uniform over rate_range."""
+    particles, log_rate = state.particles.copy(), state.log_rate.copy()
+    centre = x - params.upwind_offset_m * unit_rows(wind)
+    low, high = (math.log(v) for v in params.rate_range)
+    for i in rows:
+        rng = state.rngs[i]
+        particles[i] = centre[i] + (rng.random((params.particles, 2)) - 0.5) * params.domain_m
+        log_rate[i] = rng.uniform(low, high, params.particles)
+    return particles, log_rate
+
+
+def _fresh_readings(state: EstimateState, heard: EstimateHeard
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """(counted (N, K) bool, ...) the heard readings to weigh: real, taken, and not the
+    one counted at the last update from the same neighbour at the same place."""
+    pos = heard.reading_position
+    ok = heard.mask & np.isfinite(pos).all(axis=-1)
+    if state.heard_ids.size and ok.any():
+        same = ((heard.ids[:, :, None] == state.heard_ids[:, None, :])
+                & (heard.ids[:, :, None] >= 0)
+                & np.all(pos[:, :, None, :] == state.heard_positions[:, None, :, :], axis=-1))
+        ok &= ~same.any(axis=2)
+    return ok, np.where(ok[..., None], pos, np.nan)
+
+
+def _summaries(particles: np.ndarray, log_weight: np.ndarray, credible: float
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(mean (N, 2), covariance (N, 3) [nn, ne, ee], credible radius (N,)) of weighted
+    particles: the radius around the mean holding `credible` of the weight."""
+    w = np.exp(log_weight)
+    mean = np.einsum("np,npk->nk", w, particles)
+    d = particles - mean[:, None, :]
+    cov = np.stack([np.einsum("np,np->n", w, d[..., 0] ** 2),
+                    np.einsum("np,np->n", w, d[..., 0] * d[..., 1]),
+                    np.einsum("np,np->n", w, d[..., 1] ** 2)], axis=-1)
+    dist = np.hypot(d[..., 0], d[..., 1])
+    order = np.argsort(dist, axis=1)
+    held = np.cumsum(np.take_along_axis(w, order, axis=1), axis=1)
+    at = np.minimum((held < credible).sum(axis=1), particles.shape[1] - 1)
+    radius = np.take_along_axis(np.take_along_axis(dist, order, axis=1), at[:, None], 1)[:, 0]
+    return mean, cov, radius
+
+
+def _resample(state: EstimateState, params: EstimateParams, particles: np.ndarray,
+              log_rate: np.ndarray, log_weight: np.ndarray, cov: np.ndarray
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Systematic resampling and a regularising move for the agents whose effective
+    sample size fell below resample_below * P; the others unchanged."""
+    p = params.particles
+    w = np.exp(log_weight)
+    ess = 1.0 / np.sum(w * w, axis=1)
+    resamples = state.resamples.copy()
+    low, high = (math.log(v) for v in params.rate_range)
+    for i in np.flatnonzero(ess < params.resample_below * p):
+        rng = state.rngs[i]
+        cdf = np.cumsum(w[i])
+        cdf[-1] = 1.0
+        pick = np.searchsorted(cdf, (rng.random() + np.arange(p)) / p)
+        spread = params.jitter ** 2 * np.array([[cov[i, 0], cov[i, 1]], [cov[i, 1], cov[i, 2]]])
+        spread += params.min_jitter_m ** 2 * np.eye(2)
+        particles[i] = particles[i, pick] + rng.multivariate_normal(np.zeros(2), spread, p)
+        rate_std = params.jitter * float(np.std(log_rate[i, pick])) + 0.01
+        log_rate[i] = np.clip(log_rate[i, pick] + rng.normal(0.0, rate_std, p), low, high)
+        log_weight[i] = -math.log(p)
+        resamples[i] += 1
+    return particles, log_rate, log_weight, resamples
+
+
+def declare(own: Declared, heard: Declared, mask: np.ndarray, t: float,
+            max_age_s: float) -> Declared:
+    """Each agent's declared estimate: the least credible radius among its own (N,) and
+    its fresh in-neighbours' declared ones (N, K) whose origin stamp is within max_age_s
+    of t (and not ahead of it by more). Ties keep the own estimate."""
+    age = t - heard.stamp
+    usable = mask & np.isfinite(heard.radius) & (np.abs(age) <= max_age_s)
+    radii = np.concatenate([own.radius[:, None], np.where(usable, heard.radius, np.inf)], 1)
+    pick = np.argmin(radii, axis=1)  # 0: own; k + 1: heard slot k
+
+    def choose(own_values: np.ndarray, heard_values: np.ndarray) -> np.ndarray:
+        stacked = np.concatenate([own_values[:, None], heard_values], axis=1)
+        return stacked[np.arange(stacked.shape[0]), pick]
+
+    return Declared(choose(own.point, heard.point), choose(own.covariance, heard.covariance),
+                    choose(own.radius, heard.radius), choose(own.origin, heard.origin),
+                    choose(own.stamp, heard.stamp))
+
+
+def estimate_step(state: EstimateState, params: EstimateParams, model: InfotaxisParams,
+                  t: float, x: np.ndarray, detected: np.ndarray, wind: np.ndarray,
+                  sensing_dt: float, heard: EstimateHeard) -> EstimateState:
+    """One sensing instant for N agents: x (N, 2) m field positions where the readings
+    detected (N,) bool were taken, measured wind (N, 2) m/s; the belief is weighed only
+    every 1 / update_hz (see the module docstring)."""
+    x = np.asarray(x, float)
+    detected = np.asarray(detected, bool)
+    every = max(1, round(1.0 / (params.update_hz * sensing_dt)))
+    alpha = -math.expm1(-sensing_dt / params.wind_tau_s)
+    mean_wind = np.where(np.isnan(state.wind), wind, state.wind + alpha * (wind - state.wind))
+    base = dict(wind=mean_wind, instant=state.instant + 1, reading_position=x.copy(),
+                detected=detected.copy())
+    if state.instant % every != 0:
+        return _replace(state, **base)
+    particles, log_rate = state.particles, state.log_rate
+    fresh = ~state.laid
+    if fresh.any():
+        particles, log_rate = _lay_prior(state, params, x, mean_wind, np.flatnonzero(fresh))
+    counted, heard_pos = _fresh_readings(state, heard)
+    sensors = np.concatenate([x[:, None, :], np.nan_to_num(heard_pos)], axis=1)
+    outcomes = np.concatenate([detected[:, None], np.asarray(heard.detected, bool)], axis=1)
+    weigh = np.concatenate([np.ones((x.shape[0], 1), bool), counted], axis=1)
+    hit, miss = log_detection_likelihood(model, mean_wind, sensors, particles, log_rate,
+                                         sensing_dt)
+    ll = np.where(outcomes[..., None], hit, miss)
+    log_weight = state.log_weight + params.likelihood_power * np.where(
+        weigh[..., None], ll, 0.0).sum(axis=1)
+    log_weight -= np.logaddexp.reduce(log_weight, axis=1)[:, None]
+    mean, cov, radius = _summaries(particles, log_weight, params.credible)
+    particles, log_rate, log_weight, resamples = _resample(
+        state, params, particles.copy(), log_rate.copy(), log_weight, cov)
+    own = Declared(mean, cov, radius, state.index.copy(), np.full(x.shape[0], float(t)))
+    return _replace(
+        state, **base, laid=np.ones(x.shape[0], bool), particles=particles, log_rate=log_rate,
+        log_weight=log_weight, heard_ids=np.where(counted, heard.ids, -1),
+        heard_positions=heard_pos, mean=mean, covariance=cov, radius=radius,
+        declared=declare(own, heard.declared, heard.mask, t, params.max_age_s),
+        resamples=resamples)
+
+
+def _replace(state: EstimateState, **fields) -> EstimateState:
+    values = {name: getattr(state, name) for name in EstimateState.__dataclass_fields__}
+    values.update(fields)
+    return EstimateState(**values)
+
+
+def heard_from(state: EstimateState, index: np.ndarray, mask: np.ndarray) -> EstimateHeard:
+    """The batch shell's view: agents' published rows at the padded in-neighbour index
+    (N, K), mask (N, K) False on padding and for silent neighbours."""
+    mask = np.asarray(mask, bool)
+    return EstimateHeard(mask, np.where(mask, index, -1), state.reading_position[index],
+                         state.detected[index], state.declared.rows(index))
+
+
+def swarm_estimate(declared: Declared, alive: np.ndarray | None = None) -> int:
+    """The row of the swarm's estimate among N agents' declared ones: the least credible
+    radius (what the graph's agreement converges to); -1 when nobody declares one."""
+    radius = np.where(np.isfinite(declared.radius), declared.radius, np.inf)
+    if alive is not None:
+        radius = np.where(alive, radius, np.inf)
+    if not np.isfinite(radius).any():
+        return -1
+    return int(np.argmin(radius))
+
+
+def ellipse_axes(covariance: np.ndarray, credible: float) -> tuple[float, float, float]:
+    """(semi-major m, semi-minor m, heading rad of the major axis from north toward east)
+    of the Gaussian `credible` ellipse of one covariance [nn, ne, ee]."""
+    nn, ne, ee = (float(v) for v in covariance)
+    scale = -2.0 * math.log(1.0 - credible)  # chi-square with 2 degrees of freedom
+    values, vectors = np.linalg.eigh(np.array([[nn, ne], [ne, ee]]))
+    major = vectors[:, 1]
+    return (math.sqrt(max(values[1], 0.0) * scale), math.sqrt(max(values[0], 0.0) * scale),
+            math.atan2(major[1], major[0]))
+
+
+__all__ = [
+    "COVARIANCE_ENTRIES",
+    "Declared",
+    "EstimateHeard",
+    "EstimateState",
+    "agent_stream",
+    "declare",
+    "ellipse_axes",
+    "estimate_initial",
+    "estimate_step",
+    "heard_from",
+    "log_detection_likelihood",
+    "swarm_estimate",
+]
