@@ -22,7 +22,11 @@ Channels, JSON encoding, schema encoding ``jsonschema`` (topic: schema, what):
   to be (reference + offset);
 - ``/foxglove/plume``: ``foxglove.PointCloud``, the plume's filaments;
 - ``/foxglove/graph``: ``foxglove.SceneUpdate``, the graph's edges as lines
-  between the agents, and the source as a sphere.
+  between the agents, and the source as a red sphere (entity ``graph``); the
+  swarm's declared source estimate (the least credible radius among the agents'
+  latest states, swarm.policy.estimate.swarm_estimate) as an amber sphere and its
+  ESTIMATE_CREDIBLE ellipse as a closed line (entity ``estimate``, deleted while
+  no agent declares one).
 
 The swarm's JSON schemas are the messages' own (``swarm.net.messages.json_schema``;
 the launcher's events: the pydantic models' ``model_json_schema``).
@@ -60,6 +64,7 @@ from swarm.net.messages import (
     encode,
     json_schema,
 )
+from swarm.policy.estimate import Declared, ellipse_axes, swarm_estimate
 
 TOPIC_STATE = "/swarm/state"
 TOPIC_SENSOR = "/swarm/sensor"
@@ -220,6 +225,75 @@ def graph_scene(positions: dict[int, np.ndarray], adjacency: np.ndarray,
     return {"deletions": [], "entities": [entity]}
 
 
+#: The probability mass the drawn estimate ellipse holds.
+ESTIMATE_CREDIBLE = 0.95
+#: Vertices of the drawn ellipse (a closed line: the last joins the first).
+ELLIPSE_POINTS = 48
+ESTIMATE_ENTITY = "estimate"
+
+
+def ellipse_points(centre: np.ndarray, covariance: np.ndarray, credible: float = ESTIMATE_CREDIBLE,
+                   k: int = ELLIPSE_POINTS) -> np.ndarray:
+    """(k, 2) [north, east] m on the Gaussian `credible` ellipse of covariance [nn, ne, ee]
+    m^2 about centre [n, e] m (swarm.policy.estimate.ellipse_axes), evenly in angle."""
+    major, minor, heading = ellipse_axes(covariance, credible)
+    angle = np.linspace(0.0, 2.0 * np.pi, k, endpoint=False)
+    along = np.array([np.cos(heading), np.sin(heading)])  # the major axis, [n, e]
+    across = np.array([-np.sin(heading), np.cos(heading)])
+    return (np.asarray(centre, float)[None, :] + major * np.cos(angle)[:, None] * along
+            + minor * np.sin(angle)[:, None] * across)
+
+
+def declared_estimate(states: dict[int, AgentState]) -> AgentState | None:
+    """Of the agents' latest states ({id: state}), the one whose declared estimate is the
+    swarm's (least credible radius, swarm.policy.estimate.swarm_estimate); None when no
+    state carries one."""
+    got = [states[i] for i in sorted(states)]
+    declared = Declared.none((len(got),))
+    for row, msg in enumerate(got):
+        if msg.estimate is not None and msg.credible_radius is not None:
+            declared.point[row] = msg.estimate
+            declared.radius[row] = msg.credible_radius
+    row = swarm_estimate(declared)
+    return None if row < 0 else got[row]
+
+
+def estimate_scene(point: np.ndarray, covariance: np.ndarray, log_ns: int) -> dict:
+    """The SceneEntity ``estimate``: a 0.6 m amber sphere at point [n, e] m and the
+    ESTIMATE_CREDIBLE ellipse of covariance [nn, ne, ee] m^2 about it, as a closed line
+    (LINE_LOOP) of ELLIPSE_POINTS vertices."""
+    ring = [world_point(p) for p in ellipse_points(point, covariance)]
+    amber = {"r": 1.0, "g": 0.7, "b": 0.0, "a": 1.0}
+    return {
+        "timestamp": foxglove_time(log_ns), "frame_id": FRAME, "id": ESTIMATE_ENTITY,
+        "frame_locked": False, "lifetime": {"sec": 0, "nsec": 0}, "metadata": [],
+        "arrows": [], "cubes": [], "cylinders": [], "models": [], "texts": [],
+        "triangles": [],
+        "spheres": [{"pose": {"position": world_point(point), "orientation": _IDENTITY},
+                     "size": {"x": 0.6, "y": 0.6, "z": 0.6}, "color": amber}],
+        "lines": [{"type": 1, "pose": {"position": {"x": 0.0, "y": 0.0, "z": 0.0},
+                                       "orientation": _IDENTITY},
+                   "thickness": 0.1, "scale_invariant": False, "points": ring,
+                   "color": {**amber, "a": 0.9}, "colors": [], "indices": []}],
+    }
+
+
+def swarm_scene(positions: dict[int, np.ndarray], adjacency: np.ndarray,
+                source: np.ndarray | None, estimate: AgentState | None, log_ns: int) -> dict:
+    """The /foxglove/graph SceneUpdate: graph_scene's entity and, when an agent declares
+    one (estimate: the state carrying the swarm's, declared_estimate), estimate_scene's;
+    without one, a deletion of that entity (so the last drawn does not linger)."""
+    scene = graph_scene(positions, adjacency, source, log_ns)
+    if estimate is None or estimate.estimate is None:
+        scene["deletions"] = [{"timestamp": foxglove_time(log_ns), "type": 0,
+                               "id": ESTIMATE_ENTITY}]
+    else:
+        scene["entities"].append(estimate_scene(np.asarray(estimate.estimate, float),
+                                                np.asarray(estimate.estimate_covariance, float),
+                                                log_ns))
+    return scene
+
+
 # -- sinks -----------------------------------------------------------------------------------
 
 
@@ -303,15 +377,21 @@ class FoxgloveSink:
 MODE_CODES = {"idle": 0, "surge": 1, "cast": 2, "search": 3, "hold": 0}
 
 #: Columns of a recorded state row (Recorder.arrays()): stamp sim s; position, reference,
-#: eps, s m; velocity m/s; concentration; the mode's code; altitude m.
+#: eps, s m; velocity m/s; concentration; the mode's code; altitude m; the declared
+#: source estimate m (NaN: none) and its credible radius m (inf: none).
 ROW_FIELDS = ("stamp", "x_n", "x_e", "ref_n", "ref_e", "eps_n", "eps_e", "s_n", "s_e",
-              "u_n", "u_e", "concentration", "mode", "altitude")
+              "u_n", "u_e", "concentration", "mode", "altitude", "est_n", "est_e",
+              "est_radius")
+
+_NO_ESTIMATE = (float("nan"), float("nan"), float("inf"))
 
 
 def state_row(msg: AgentState) -> tuple[float, ...]:
     """One AgentState as a row of ROW_FIELDS (about 10x smaller than the message)."""
+    estimate = (_NO_ESTIMATE if msg.estimate is None or msg.credible_radius is None
+                else (*msg.estimate, msg.credible_radius))
     return (msg.stamp, *msg.position, *msg.reference, *msg.eps, *msg.s, *msg.velocity,
-            msg.concentration, float(MODE_CODES.get(msg.mode, 0)), msg.altitude)
+            msg.concentration, float(MODE_CODES.get(msg.mode, 0)), msg.altitude, *estimate)
 
 
 #: The launcher's state rows while the run lasts (in the run directory, removed at its end).
@@ -322,7 +402,7 @@ class Recorder:
     """Keeps every AgentState heard on the wire as a compact row (callbacks only append).
 
     Rows, not messages: a launch records every state of every agent (200 per second
-    for 4 agents at 50 Hz). A row is (agent id, *ROW_FIELDS) in float64 (120 B), kept
+    for 4 agents at 50 Hz). A row is (agent id, *ROW_FIELDS) in float64 (144 B), kept
     in blocks of BLOCK_ROWS; with spill (a file path) each full block is appended to
     that file, so memory stays bounded however long the run (a tuple of Python floats
     per state grew the launcher by 6 MB a minute)."""
@@ -511,8 +591,9 @@ class SwarmRecorder:
             views = (
                 (TOPIC_AGENTS, poses_in_frame(pos, log_ns)),
                 (TOPIC_REFERENCES, poses_in_frame(ref + off, log_ns)),
-                (TOPIC_GRAPH, graph_scene(dict(zip(ids, pos, strict=True)), self.adjacency,
-                                          self.source, log_ns)),
+                (TOPIC_GRAPH, swarm_scene(dict(zip(ids, pos, strict=True)), self.adjacency,
+                                          self.source, declared_estimate(self.latest),
+                                          log_ns)),
             )
             for topic, view in views:
                 self._write(topic, json.dumps(view).encode(), log_ns, stamp)
@@ -682,7 +763,13 @@ __all__ = [
     "Recording",
     "Sink",
     "SwarmRecorder",
+    "ELLIPSE_POINTS",
+    "ESTIMATE_CREDIBLE",
+    "ESTIMATE_ENTITY",
+    "declared_estimate",
     "decode_point_cloud",
+    "ellipse_points",
+    "estimate_scene",
     "foxglove_sink",
     "foxglove_time",
     "graph_scene",
@@ -691,5 +778,6 @@ __all__ = [
     "read_recording",
     "state_row",
     "subscribe_recording",
+    "swarm_scene",
     "world_point",
 ]

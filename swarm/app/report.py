@@ -8,6 +8,8 @@ from typing import Any
 
 from tqdm import tqdm
 
+from swarm.core.metrics import ESTIMATE_WITHIN_M
+
 
 def _time(v: float | None) -> str:
     return "never" if v is None else f"{v:.2f} s"
@@ -39,6 +41,20 @@ def _landed(summary: dict) -> str:
             + (f" ({why})" if why else ""))
 
 
+def _estimate(summary: dict) -> str:
+    """The swarm's declared source estimate at the end: where, its error and credible
+    radius, and since when its error stayed within metrics.ESTIMATE_WITHIN_M."""
+    point = summary["source_estimate"]
+    if point is None:
+        return "none: no agent declared one"
+    covers = "covers the source" if summary["estimate_covers"] else "misses the source"
+    settled = summary["estimate_time_s"]
+    within = (f"never stayed within {ESTIMATE_WITHIN_M:g} m" if settled is None
+              else f"within {ESTIMATE_WITHIN_M:g} m from {settled:.2f} s to the end")
+    return (f"[{point[0]:.2f}, {point[1]:.2f}] m: error {summary['estimate_error_m']:.2f} m, "
+            f"credible radius {summary['credible_radius_m']:.2f} m ({covers}); {within}")
+
+
 def summary_lines(summary: dict, out: Path, figures: bool) -> list[str]:
     """Lines for a run directory's summary (swarm.app.rundir.summary_of's keys)."""
     wrote = "summary.json, timeseries.npz/.csv" + (", figures" if figures else "")
@@ -59,6 +75,8 @@ def summary_lines(summary: dict, out: Path, figures: bool) -> list[str]:
         f"  time_to_locate_s                {_time(summary['time_to_locate_s'])} "
         f"(all within {radius:g} m from then to the end)",
         f"  settled                         {_settled(summary)}",
+        *([f"  source_estimate                 {_estimate(summary)}"]
+          if "source_estimate" in summary else []),
         *([f"  vehicles at the end             {_landed(summary)}"]
           if "vehicles_landed_and_disarmed" in summary else []),
         *(["  failed agents                   " + ", ".join(

@@ -7,9 +7,12 @@ A launch's run is rebuilt from its recorded state rows (``run_result``: the rows
 Layout (documented in the README):
     timeseries.npz   arrays t (T,), x/ref/eps/s/u (T, N, 2), concentration (T, N),
                      mode (T, N) int8 (0 idle, 1 surge, 2 cast, 3 search), source (2,),
-                     offsets (N, 2)
+                     offsets (N, 2); when agents declared a source estimate,
+                     estimate (T, N, 2) m (NaN: none yet) and estimate_radius (T, N) m
+                     (inf: none)
     timeseries.csv   the same, long format: one row per (t, agent)
-    summary.json     metrics (swarm.core.metrics) + the scenario as run
+    summary.json     metrics (swarm.core.metrics, with the swarm's source estimate:
+                     metrics.estimate_summary) + the scenario as run
     *.png            figures (swarm.app.figures)
 """
 
@@ -23,7 +26,7 @@ import numpy as np
 
 from swarm.core.config import evaluation_target
 from swarm.core.errors import ConfigError
-from swarm.core.metrics import SETTLE_WINDOW_S, stayed_within, summarize
+from swarm.core.metrics import SETTLE_WINDOW_S, estimate_summary, stayed_within, summarize
 from swarm.core.planning import MODE_NAMES
 from swarm.net.messages import PlumeTruth
 from swarm.policy.registry import policy_of
@@ -71,23 +74,39 @@ def summary_of(result: RunResult, extra: dict | None = None) -> dict:
     summary["stayed_within_radius_s"] = stayed
     summary["settled"] = stayed is not None and stayed >= SETTLE_WINDOW_S
     summary["source"] = [float(v) for v in result.source]
+    summary.update(_estimate_figures(result))
     summary.update(extra or {})
     summary["scenario"] = sc.model_dump(mode="json")
     return summary
 
 
+def _estimate_figures(result: RunResult) -> dict:
+    """The swarm's source estimate at the end of the run (metrics.estimate_summary, over
+    the survivors); Nones when no agent declared one."""
+    times = result.times
+    if result.estimate is None or result.estimate_radius is None:
+        return estimate_summary(times, np.zeros((times.size, 0, 2)), np.zeros((times.size, 0)),
+                                result.source)
+    return estimate_summary(times, result.estimate, result.estimate_radius, result.source,
+                            result.survivors)
+
+
 def resample(states: dict[int, np.ndarray], n: int, times: np.ndarray) -> dict:
     """Latest-before values of each agent on a time grid.
 
-    states: {agent id: (K, 14) rows of recording.ROW_FIELDS sorted by stamp}
-    (Recorder.arrays()); n agents; times (T,) sim s. Returns x, ref, eps, s, u
+    states: {agent id: (K, len(ROW_FIELDS)) rows of recording.ROW_FIELDS sorted by
+    stamp} (Recorder.arrays()); n agents; times (T,) sim s. Returns x, ref, eps, s, u
     (T, n, 2) (NaN for an agent never heard; before its first row, its first), conc
-    (T, n), alt (T, n) m above home (NaN never heard) and modes (T, n) int8."""
-    out = {k: np.full((times.size, n, 2), np.nan) for k in ("x", "ref", "eps", "s", "u")}
+    (T, n), alt (T, n) m above home (NaN never heard), modes (T, n) int8, and the
+    declared source estimate est (T, n, 2) m (NaN: none) with its credible radius
+    est_radius (T, n) m (inf: none)."""
+    out = {k: np.full((times.size, n, 2), np.nan)
+           for k in ("x", "ref", "eps", "s", "u", "est")}
     conc = np.zeros((times.size, n))
     alt = np.full((times.size, n), np.nan)
+    est_radius = np.full((times.size, n), np.inf)
     modes = np.zeros((times.size, n), dtype=np.int8)
-    cols = {"x": 1, "ref": 3, "eps": 5, "s": 7, "u": 9}
+    cols = {"x": 1, "ref": 3, "eps": 5, "s": 7, "u": 9, "est": 14}
     for aid, rows in states.items():
         if not 1 <= aid <= n or rows.size == 0:
             continue
@@ -97,8 +116,9 @@ def resample(states: dict[int, np.ndarray], n: int, times: np.ndarray) -> dict:
             out[k][:, aid - 1] = picked[:, c:c + 2]
         conc[:, aid - 1] = picked[:, 11]
         alt[:, aid - 1] = picked[:, 13]
+        est_radius[:, aid - 1] = picked[:, 16]
         modes[:, aid - 1] = picked[:, 12].astype(np.int8)
-    return {**out, "conc": conc, "alt": alt, "modes": modes}
+    return {**out, "conc": conc, "alt": alt, "modes": modes, "est_radius": est_radius}
 
 
 def offsets_of(sc) -> np.ndarray:
@@ -112,7 +132,8 @@ def offsets_of(sc) -> np.ndarray:
 def run_result(sc, states: dict[int, np.ndarray], truth: PlumeTruth | None) -> RunResult:
     """The RunResult of a run over processes from its recorded state rows
     (Recorder.arrays()) and last plume truth: rows resampled latest-before on the
-    scenario's record grid, from the first state heard."""
+    scenario's record grid, from the first state heard. Its estimate series (the agents'
+    declared estimates) are None, as the batch simulator's, when no state carried one."""
     dt = 1.0 / sc.rates.record_hz
     times = np.arange(0.0, sc.duration_s + 1e-9, dt)
     first = min(float(rows[0, 0]) for rows in states.values())
@@ -121,11 +142,14 @@ def run_result(sc, states: dict[int, np.ndarray], truth: PlumeTruth | None) -> R
     filaments = (np.array(truth.filaments, float).reshape(-1, 2) if truth is not None
                  else np.zeros((0, 2)))
     source = evaluation_target(sc)
+    declared = bool(np.isfinite(rs["est_radius"]).any())
     return RunResult(
         scenario=sc, times=times, positions=rs["x"], references=rs["ref"], eps=rs["eps"],
         s=rs["s"], u=rs["u"], concentration=rs["conc"], modes=rs["modes"], source=source,
         offsets=offsets_of(sc), final_filaments=filaments,
         wind_direction=float(np.deg2rad(sc.wind.direction_deg)), altitude=rs["alt"],
+        estimate=rs["est"] if declared else None,
+        estimate_radius=rs["est_radius"] if declared else None,
     )
 
 
@@ -139,6 +163,8 @@ def write_run(result: RunResult, out_dir: Path, figures: bool = True,
         eps=result.eps, s=result.s, u=result.u, concentration=result.concentration,
         mode=result.modes, source=result.source, offsets=result.offsets,
         **({} if result.altitude is None else {"altitude": result.altitude}),
+        **({} if result.estimate is None or result.estimate_radius is None
+           else {"estimate": result.estimate, "estimate_radius": result.estimate_radius}),
     )
     with open(out_dir / "timeseries.csv", "w", newline="") as fh:
         w = csv.writer(fh)
