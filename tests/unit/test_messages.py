@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 
 import pytest
 from pydantic import ValidationError
@@ -232,6 +233,81 @@ def test_agent_id_must_be_the_sender():
     assert "agent_id: 4 does not match sender 2" in str(err)
     with pytest.raises(MessageError, match="agent_id: 2 does not match sender 4"):
         make_state(agent_id=2, sender=4)
+
+
+#: A declared source estimate's five fields (swarm.policy.estimate), as an agent sends them.
+ESTIMATE = dict(estimate=[-3.5, 1.25], estimate_covariance=[4.0, -1.5, 2.25],
+                credible_radius=6.5, estimate_origin=3, estimate_stamp=11.0)
+
+
+def test_a_state_carries_its_declared_estimate_and_the_schema_states_its_ranges():
+    state = make_state(**ESTIMATE)
+    assert decode(AgentState, encode(state), 2) == state
+    assert wire(state)["estimate_covariance"] == [4.0, -1.5, 2.25]
+    # a degenerate posterior (every particle in one place) is a covariance still
+    assert decode(AgentState, encode(make_state(**ESTIMATE | dict(
+        estimate_covariance=[0.0, 0.0, 0.0], credible_radius=0.0))), 2).credible_radius == 0.0
+    props = json_schema(AgentState)["properties"]
+    assert "estimate_covariance" in props and "credible_radius" in props
+
+
+@pytest.mark.parametrize(
+    ("change", "words"),
+    [
+        (dict(estimate_covariance=[1.0, 2.0, 1.0]), "is not a covariance"),  # ne^2 > nn ee
+        (dict(estimate_covariance=[-1.0, 0.0, 1.0]), "is not a covariance"),
+        (dict(estimate_covariance=[1.0, 0.0, -0.5]), "is not a covariance"),
+        (dict(estimate_covariance=[1.0, 0.0]), "estimate_covariance: "),
+        (dict(estimate=[1.0]), "estimate: "),
+        (dict(credible_radius=-1.0), "credible_radius: "),
+        (dict(estimate_origin=0), "estimate_origin: "),
+        (dict(estimate_stamp=None), "come together or not at all"),
+        (dict(estimate_covariance=None, credible_radius=None), "come together or not at all"),
+    ],
+    ids=["not-psd", "negative-nn", "negative-ee", "two-entries", "one-coordinate",
+         "negative-radius", "origin-0", "no-stamp", "partial"],
+)
+def test_a_malformed_estimate_is_refused_as_invalid(change, words):
+    data = wire(make_state(**ESTIMATE)) | change
+    err = reject(AgentState, data, 2)
+    assert drop_reason(err) == "invalid"
+    assert words in str(err)
+    with pytest.raises(MessageError, match=re.escape(words)):
+        make_state(**ESTIMATE | change)  # nor can an agent build one
+
+
+def test_only_the_estimate_alone_is_refused_too():
+    data = wire(make_state()) | {"estimate": [1.0, 2.0]}
+    assert drop_reason(reject(AgentState, data, 2)) == "invalid"
+
+
+@pytest.mark.parametrize("field", ["estimate", "estimate_covariance", "credible_radius",
+                                   "estimate_stamp"])
+@pytest.mark.parametrize("token", ["NaN", "Infinity"])
+def test_a_non_finite_estimate_is_refused_as_non_finite(field, token):
+    text = encode(make_state(**ESTIMATE)).decode()
+    value = json.dumps(ESTIMATE[field], separators=(",", ":"))
+    replaced = (value.replace("-3.5", token, 1) if field == "estimate"
+                else value.replace("4.0", token, 1) if field == "estimate_covariance"
+                else token)
+    mutated = text.replace(f'"{field}":{value}', f'"{field}":{replaced}')
+    assert mutated != text
+    err = reject(AgentState, mutated.encode(), 2)
+    assert drop_reason(err) == "non_finite" and token in str(err)
+
+
+def test_the_worst_case_state_with_an_estimate_fits_its_size_limit():
+    big = -1.2345678901234567e300  # the longest float repr
+    vec = [big, big]
+    state = make_state(
+        agent_id=2**31, seq=2**63, stamp=big, position=vec, velocity=vec, reference=vec,
+        tracking_error=vec, jacobi_term=vec, best_position=vec, best_value=-big,
+        neighbourhood_best_position=vec, neighbourhood_best_value=-big,
+        last_detection_time=big, concentration=-big, sampled_at=vec, eps=vec, s=vec,
+        mode="search", altitude=-big, estimate=vec, estimate_covariance=[-big, 0.0, -big],
+        credible_radius=-big, estimate_origin=2**31, estimate_stamp=big)
+    assert len(encode(state)) <= AgentState.max_bytes
+    assert decode(AgentState, encode(state), 2**31) == state
 
 
 def test_sensor_reading_checks_key_and_sender():
