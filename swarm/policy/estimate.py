@@ -14,7 +14,12 @@ p(detection) = eps + (p_max - eps) (1 - exp(-m R dt)) over one sensing
 interval dt. When the effective sample size falls below a fraction of P the
 particles are resampled (systematic) and moved by a normal draw scaled to the
 posterior's spread (a regularised particle filter), so the belief refines
-below any grid's cell wherever the readings pile up.
+below any grid's cell wherever the readings pile up. A fraction ``births`` of
+the resampled particles is drawn afresh instead, half about recent
+detections and half over the prior, and weighed on the agent's kept readings
+(the last ``history``) by importance (prior x likelihood / proposal): the
+uniform prior over 200 m puts one particle per ~27 m^2, so without births a
+source no particle lay near is found only by chance.
 
 Each agent's own estimate is the posterior mean, its covariance, and the
 credible radius: the radius around the mean that holds ``credible`` (95 %) of
@@ -123,6 +128,13 @@ class EstimateState:
     declared: Declared
     resamples: np.ndarray
     rngs: tuple[np.random.Generator, ...]
+    #: Per agent, the readings weighed so far (the last EstimateParams.history):
+    #: (positions (H, 2) m, detected (H,) bool, mean wind then (H, 2) m/s).
+    history: tuple[tuple[np.ndarray, np.ndarray, np.ndarray], ...] = ()
+    #: (N, 2) m the centre of each agent's prior square (NaN before it is laid).
+    prior_centre: np.ndarray | None = None
+    #: (N,) sim s of each agent's latest resampling (-inf: none yet).
+    resampled_at: np.ndarray | None = None
 
 
 def agent_stream(seed: int, index: int) -> np.random.Generator:
@@ -142,7 +154,9 @@ def estimate_initial(index: np.ndarray, params: EstimateParams, seed: int) -> Es
         heard_ids=np.full((n, 0), -1), heard_positions=np.zeros((n, 0, 2)),
         mean=np.full((n, 2), np.nan), covariance=np.full((n, 3), np.nan),
         radius=np.full(n, np.inf), declared=Declared.none((n,)), resamples=np.zeros(n, int),
-        rngs=tuple(agent_stream(seed, i) for i in index))
+        rngs=tuple(agent_stream(seed, i) for i in index),
+        history=tuple((np.zeros((0, 2)), np.zeros(0, bool), np.zeros((0, 2))) for _ in index),
+        prior_centre=np.full((n, 2), np.nan), resampled_at=np.full(n, -np.inf))
 
 
 def log_detection_likelihood(model: InfotaxisParams, wind: np.ndarray, sensors: np.ndarray,
@@ -170,17 +184,71 @@ def log_detection_likelihood(model: InfotaxisParams, wind: np.ndarray, sensors: 
 
 
 def _lay_prior(state: EstimateState, params: EstimateParams, x: np.ndarray,
-               wind: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+               wind: np.ndarray, rows: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Uniform particles for the agents at rows (their first update): a square of side
-    domain_m centred upwind_offset_m upwind of x, log m uniform over rate_range."""
+    domain_m centred upwind_offset_m upwind of x, log m uniform over rate_range.
+    Returns (particles, log_rate, prior_centre)."""
     particles, log_rate = state.particles.copy(), state.log_rate.copy()
+    centres = state.prior_centre.copy()
     centre = x - params.upwind_offset_m * unit_rows(wind)
     low, high = (math.log(v) for v in params.rate_range)
     for i in rows:
         rng = state.rngs[i]
         particles[i] = centre[i] + (rng.random((params.particles, 2)) - 0.5) * params.domain_m
         log_rate[i] = rng.uniform(low, high, params.particles)
-    return particles, log_rate
+        centres[i] = centre[i]
+    return particles, log_rate, centres
+
+
+def _kept(history: tuple[np.ndarray, np.ndarray, np.ndarray], positions: np.ndarray,
+          detected: np.ndarray, wind: np.ndarray, limit: int
+          ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One agent's history with this update's weighed readings (positions (M, 2),
+    detected (M,)) in wind (2,) appended, the oldest beyond limit dropped."""
+    pos, det, winds = history
+    pos = np.concatenate([pos, positions])[-limit:]
+    det = np.concatenate([det, detected])[-limit:]
+    winds = np.concatenate([winds, np.tile(wind, (positions.shape[0], 1))])[-limit:]
+    return pos, det, winds
+
+
+def _births(params: EstimateParams, model: InfotaxisParams, rng: np.random.Generator,
+            history: tuple[np.ndarray, np.ndarray, np.ndarray], centre: np.ndarray,
+            count: int, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """count fresh particles for one agent: (sources (count, 2), log m (count,), their
+    normalised log importance weights (count,)) on its kept readings."""
+    pos, det, winds = history
+    half = params.domain_m / 2.0
+    area = params.domain_m ** 2
+    near = pos[det][-50:]  # the latest detections
+    n_near = count // 2 if near.shape[0] else 0
+    sources = np.empty((count, 2))
+    sources[n_near:] = centre + (rng.random((count - n_near, 2)) - 0.5) * params.domain_m
+    if n_near:
+        picks = near[rng.integers(0, near.shape[0], n_near)]
+        sources[:n_near] = picks + rng.normal(0.0, params.birth_spread_m, (n_near, 2))
+    low, high = (math.log(v) for v in params.rate_range)
+    log_rate = rng.uniform(low, high, count)
+    inside = np.all(np.abs(sources - centre) <= half, axis=1)
+    # Proposal density: the uniform half and, with detections, the kernels about them.
+    log_q = np.full(count, -math.log(area))
+    if n_near:
+        sq = ((sources[:, None, :] - near[None, :, :]) ** 2).sum(-1)
+        kernel = np.exp(-sq / (2.0 * params.birth_spread_m ** 2)).mean(axis=1) / (
+            2.0 * math.pi * params.birth_spread_m ** 2)
+        share = (count - n_near) / count
+        log_q = np.log(share * inside / area + (1.0 - share) * kernel + 1e-300)
+    log_w = np.where(inside, -math.log(area) - log_q, -np.inf)
+    if pos.shape[0]:
+        hit, miss = log_detection_likelihood(
+            model, winds, pos[:, None, :], np.broadcast_to(sources, (pos.shape[0], count, 2)),
+            np.broadcast_to(log_rate, (pos.shape[0], count)), dt)
+        log_w = log_w + params.likelihood_power * np.where(det[:, None], hit[:, 0],
+                                                           miss[:, 0]).sum(axis=0)
+    if not np.isfinite(log_w).any():
+        return sources, log_rate, np.full(count, -math.log(count))
+    return sources, log_rate, log_w - np.logaddexp.reduce(log_w)
 
 
 def _fresh_readings(state: EstimateState, heard: EstimateHeard
@@ -215,29 +283,50 @@ def _summaries(particles: np.ndarray, log_weight: np.ndarray, credible: float
     return mean, cov, radius
 
 
-def _resample(state: EstimateState, params: EstimateParams, particles: np.ndarray,
-              log_rate: np.ndarray, log_weight: np.ndarray, cov: np.ndarray
-              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Systematic resampling and a regularising move for the agents whose effective
-    sample size fell below resample_below * P; the others unchanged."""
+def _resample(state: EstimateState, params: EstimateParams, model: InfotaxisParams,
+              particles: np.ndarray, log_rate: np.ndarray, log_weight: np.ndarray,
+              cov: np.ndarray, history: tuple, centres: np.ndarray, dt: float, t: float
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Systematic resampling, a regularising move and births for the agents whose
+    effective sample size fell below resample_below * P, or who last resampled
+    refresh_s ago; the others unchanged. Returns (..., resamples, resampled_at)."""
     p = params.particles
     w = np.exp(log_weight)
     ess = 1.0 / np.sum(w * w, axis=1)
-    resamples = state.resamples.copy()
+    resamples, resampled_at = state.resamples.copy(), state.resampled_at.copy()
     low, high = (math.log(v) for v in params.rate_range)
-    for i in np.flatnonzero(ess < params.resample_below * p):
+    due = (ess < params.resample_below * p) | (t - resampled_at >= params.refresh_s - 1e-9)
+    for i in np.flatnonzero(due):
         rng = state.rngs[i]
-        cdf = np.cumsum(w[i])
-        cdf[-1] = 1.0
-        pick = np.searchsorted(cdf, (rng.random() + np.arange(p)) / p)
+        pick = _systematic(w[i], p, rng)
         spread = params.jitter ** 2 * np.array([[cov[i, 0], cov[i, 1]], [cov[i, 1], cov[i, 2]]])
         spread += params.min_jitter_m ** 2 * np.eye(2)
         particles[i] = particles[i, pick] + rng.multivariate_normal(np.zeros(2), spread, p)
         rate_std = params.jitter * float(np.std(log_rate[i, pick])) + 0.01
         log_rate[i] = np.clip(log_rate[i, pick] + rng.normal(0.0, rate_std, p), low, high)
         log_weight[i] = -math.log(p)
+        born = int(round(params.births * p))
+        if born:
+            # The resampled keep (1 - births) of the mass; the newborn, drawn by their
+            # importance weights from four times as many candidates, the rest: every
+            # particle again weighs 1 / P.
+            src, rates, log_w = _births(params, model, rng, history[i], centres[i],
+                                        4 * born, dt)
+            chosen = _systematic(np.exp(log_w), born, rng)
+            particles[i, -born:], log_rate[i, -born:] = src[chosen], rates[chosen]
+        half = params.domain_m / 2.0
+        particles[i] = np.clip(particles[i], centres[i] - half, centres[i] + half)
         resamples[i] += 1
-    return particles, log_rate, log_weight, resamples
+        resampled_at[i] = t
+    return particles, log_rate, log_weight, resamples, resampled_at
+
+
+def _systematic(weights: np.ndarray, count: int, rng: np.random.Generator) -> np.ndarray:
+    """count indices drawn by systematic resampling from weights (M,) (summing to ~1)."""
+    cdf = np.cumsum(weights)
+    cdf /= cdf[-1]
+    return np.minimum(np.searchsorted(cdf, (rng.random() + np.arange(count)) / count),
+                      weights.size - 1)
 
 
 def declare(own: Declared, heard: Declared, mask: np.ndarray, t: float,
@@ -274,10 +363,13 @@ def estimate_step(state: EstimateState, params: EstimateParams, model: Infotaxis
                 detected=detected.copy())
     if state.instant % every != 0:
         return _replace(state, **base)
-    particles, log_rate = state.particles, state.log_rate
+    particles, log_rate, centres = state.particles, state.log_rate, state.prior_centre
     fresh = ~state.laid
     if fresh.any():
-        particles, log_rate = _lay_prior(state, params, x, mean_wind, np.flatnonzero(fresh))
+        particles, log_rate, centres = _lay_prior(state, params, x, mean_wind,
+                                                  np.flatnonzero(fresh))
+        # A prior just laid is fresh: the refresh clock starts there.
+        state = _replace(state, resampled_at=np.where(fresh, float(t), state.resampled_at))
     counted, heard_pos = _fresh_readings(state, heard)
     sensors = np.concatenate([x[:, None, :], np.nan_to_num(heard_pos)], axis=1)
     outcomes = np.concatenate([detected[:, None], np.asarray(heard.detected, bool)], axis=1)
@@ -288,16 +380,20 @@ def estimate_step(state: EstimateState, params: EstimateParams, model: Infotaxis
     log_weight = state.log_weight + params.likelihood_power * np.where(
         weigh[..., None], ll, 0.0).sum(axis=1)
     log_weight -= np.logaddexp.reduce(log_weight, axis=1)[:, None]
+    history = tuple(_kept(state.history[i], sensors[i][weigh[i]], outcomes[i][weigh[i]],
+                          mean_wind[i], params.history) for i in range(x.shape[0]))
     mean, cov, radius = _summaries(particles, log_weight, params.credible)
-    particles, log_rate, log_weight, resamples = _resample(
-        state, params, particles.copy(), log_rate.copy(), log_weight, cov)
+    particles, log_rate, log_weight, resamples, resampled_at = _resample(
+        state, params, model, particles.copy(), log_rate.copy(), log_weight, cov, history,
+        centres, sensing_dt, t)
     own = Declared(mean, cov, radius, state.index.copy(), np.full(x.shape[0], float(t)))
     return _replace(
         state, **base, laid=np.ones(x.shape[0], bool), particles=particles, log_rate=log_rate,
         log_weight=log_weight, heard_ids=np.where(counted, heard.ids, -1),
         heard_positions=heard_pos, mean=mean, covariance=cov, radius=radius,
         declared=declare(own, heard.declared, heard.mask, t, params.max_age_s),
-        resamples=resamples)
+        resamples=resamples, history=history, prior_centre=centres,
+        resampled_at=resampled_at)
 
 
 def _replace(state: EstimateState, **fields) -> EstimateState:
