@@ -14,6 +14,15 @@ the in-neighbours' AgentState messages carry (``heard_from``). Sliding-mode
 policies are flown by the distributed sliding-mode controller, follower
 policies (the baselines) by the waypoint follower.
 
+Whatever the method, the agent also keeps the source estimate of
+``swarm.policy.estimate`` (unless ``scenario.estimate.enabled`` is false, or in
+fixed mode): stepped first at each sensing instant, on its own reading and the
+decision neighbours' published ones (``estimate_heard``), with the generator the
+batch simulator gives the same agent, so that both shells keep the same belief
+for the same inputs. The policy is handed the declared estimate, and the agent
+publishes it (``AgentState.estimate`` and the fields that come with it), set at
+the sensing instant like the rest of ``AgentMemory.told``.
+
 Missing neighbours (stale or gone) are treated as on target: their e_j and v_j
 count as zero in eps_i and in the Jacobi sweep, and they add no best position.
 
@@ -42,6 +51,7 @@ the argument above is ours, and tests/unit/test_membership.py checks it
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -53,6 +63,13 @@ from swarm.core.errors import ConfigError
 from swarm.core.graph import Graph
 from swarm.net.messages import AgentState, encode_state
 from swarm.policy.base import Heard, Members, Observation, Policy, hears_both_ways
+from swarm.policy.estimate import (
+    Declared,
+    EstimateHeard,
+    EstimateState,
+    estimate_initial,
+    estimate_step,
+)
 from swarm.policy.registry import policy_of
 
 
@@ -188,6 +205,8 @@ class AgentMemory:
     jacobi_term: tuple[float, float]  # v_i, the last tick's (zeros before it)
     concentration: float
     last_output: agent_law.Command | None = None
+    #: The source estimate for N = 1 (``swarm.policy.estimate``); None when none is kept.
+    estimate: EstimateState | None = None
     reference_xy: tuple[float, float] = field(init=False, repr=False, compare=False)
     #: The published state's fields set at the sensing instant (``_told``).
     told: dict = field(init=False, repr=False, compare=False)
@@ -199,8 +218,10 @@ class AgentMemory:
 
 
 def _told(memory: AgentMemory) -> dict:
-    """The AgentState fields that change only when the policy steps: the reference, the
-    policy's published bests, reading and detection, the mode and the concentration."""
+    """The AgentState fields that change only at a sensing instant: the reference, the
+    policy's published bests, reading and detection (the estimate's own latest reading
+    when the policy publishes none, so that neighbours' estimates weigh it), the mode,
+    the concentration and the declared source estimate."""
     best, best_value = None, 0.0
     nbest, nbest_value, last_detection = None, 0.0, None
     sampled_at, detected = None, False
@@ -214,14 +235,45 @@ def _told(memory: AgentMemory) -> dict:
                                     told.neighbourhood_best_value)
         ldt = told.last_detection_time[0]
         last_detection = None if np.isnan(ldt) else float(ldt)
+    belief = memory.estimate
+    if sampled_at is None and belief is not None and np.isfinite(
+            belief.reading_position[0]).all():
+        sampled_at = belief.reading_position[0].tolist()
+        detected = bool(belief.detected[0])
     return dict(
         reference=list(memory.reference_xy),
         best_position=best, best_value=max(0.0, best_value),
         neighbourhood_best_position=nbest, neighbourhood_best_value=max(0.0, nbest_value),
         last_detection_time=last_detection, mode=planning.MODE_NAMES[memory.mode],
         concentration=max(0.0, float(memory.concentration)),
-        sampled_at=sampled_at, detected=detected,
+        sampled_at=sampled_at, detected=detected, **declared_fields(belief),
     )
+
+
+#: The AgentState fields of no declared estimate.
+_NO_ESTIMATE = dict(estimate=None, estimate_covariance=None, credible_radius=None,
+                    estimate_origin=None, estimate_stamp=None)
+
+
+def declared_fields(belief: EstimateState | None) -> dict:
+    """The AgentState estimate fields of one agent's declared estimate (m, m^2 [nn, ne,
+    ee], m, 1-based origin, sim s), or all None: no estimate kept, none yet (radius inf)
+    or one not finite. The covariance's ne is held within +-sqrt(nn ee), so that one
+    rounding off semi-definite is still a covariance that receivers accept."""
+    if belief is None:
+        return _NO_ESTIMATE
+    declared = belief.declared
+    point, cov = declared.point[0], declared.covariance[0]
+    radius, stamp, origin = float(declared.radius[0]), float(declared.stamp[0]), \
+        int(declared.origin[0])
+    if (origin < 0 or not (math.isfinite(radius) and math.isfinite(stamp))
+            or not (np.isfinite(point).all() and np.isfinite(cov).all())):
+        return _NO_ESTIMATE
+    nn, ne, ee = max(0.0, float(cov[0])), float(cov[1]), max(0.0, float(cov[2]))
+    bound = math.sqrt(nn * ee)
+    return dict(estimate=point.tolist(), estimate_covariance=[nn, min(max(ne, -bound), bound), ee],
+                credible_radius=max(0.0, radius), estimate_origin=origin + 1,
+                estimate_stamp=stamp)
 
 
 def _ticked(memory: AgentMemory, out: agent_law.Command, jacobi: tuple[float, float]
@@ -261,8 +313,12 @@ def initial_memory(scenario: Scenario, agent_id: int, position: np.ndarray,
     state = None if fixed else ctx.policy.initial(start[None], sensing_dt(scenario), rng,
                                                   ctx.members)
     reference = np.array(scenario.reference, float) if fixed else start
+    # The batch simulator's generator for the same agent (seed, index): both shells agree.
+    belief = (estimate_initial(np.array([agent_id - 1]), scenario.estimate, scenario.seed)
+              if not fixed and scenario.estimate.enabled else None)
     return AgentMemory(context=ctx, policy_state=state, reference=reference, cruise=np.inf,
-                       mode=planning.IDLE, jacobi_term=(0.0, 0.0), concentration=0.0)
+                       mode=planning.IDLE, jacobi_term=(0.0, 0.0), concentration=0.0,
+                       estimate=belief)
 
 
 def _vec(v) -> np.ndarray:
@@ -291,6 +347,41 @@ def heard_from(ids: list[int], neighbours: dict[int, AgentState]) -> Heard:
     )
 
 
+def _declared_of(states: list[AgentState]) -> Declared:
+    """The declared estimates states publish, as one agent's heard slots (1, K): none
+    (NaN point, radius inf, origin -1) where a state carries no estimate."""
+    k = len(states)
+    none = Declared.none((1, k))
+    point, cov = none.point.copy(), none.covariance.copy()
+    radius, origin, stamp = none.radius.copy(), none.origin.copy(), none.stamp.copy()
+    for slot, m in enumerate(states):
+        if m.credible_radius is not None:  # the five fields come together (messages)
+            point[0, slot] = m.estimate
+            cov[0, slot] = m.estimate_covariance
+            radius[0, slot] = m.credible_radius
+            origin[0, slot] = m.estimate_origin - 1
+            stamp[0, slot] = m.estimate_stamp
+    return Declared(point, cov, radius, origin, stamp)
+
+
+def estimate_heard(ids: list[int], neighbours: dict[int, AgentState]) -> EstimateHeard:
+    """What the fresh in-neighbours `ids` (1-based) published for the source estimate,
+    as one agent's EstimateHeard (1, K): 0-based ids, where their latest readings were
+    taken (``sampled_at``, m; NaN, so not weighed, when a state has none) and whether
+    each was a detection, and their declared estimates."""
+    k = len(ids)
+    states = [neighbours[j] for j in ids]
+    return EstimateHeard(
+        mask=np.ones((1, k), bool),
+        ids=np.array([j - 1 for j in ids], int).reshape(1, k),
+        reading_position=np.array([m.sampled_at if m.sampled_at is not None
+                                   else (math.nan, math.nan) for m in states],
+                                  float).reshape(1, k, 2),
+        detected=np.array([m.detected for m in states], bool).reshape(1, k),
+        declared=_declared_of(states),
+    )
+
+
 def sensing_step(
     scenario: Scenario,
     agent_id: int,
@@ -301,26 +392,36 @@ def sensing_step(
     neighbours: dict[int, AgentState],
     rng: np.random.Generator,
 ) -> AgentMemory:
-    """The policy's step at t_k. reading: (concentration, detected, wind (2,)) or None.
+    """The estimate's then the policy's step at t_k. position (2,) m: the field position
+    the reading was taken at; reading: (concentration, detected, wind (2,) m/s) or None.
 
-    Without a reading (plume server silent) the reference is kept. In fixed mode
-    the reference is the scenario's and nothing is decided.
+    Without a reading (plume server silent) the reference and the estimate are kept.
+    In fixed mode the reference is the scenario's and nothing is decided.
     """
     if scenario.mode == "fixed" or reading is None:
         return memory
     ctx = memory.context
     conc, detected, wind = reading
     ids = [j for j in ctx.decision_neighbours if j in neighbours]
+    field_position = np.asarray(position, float)
+    wind = np.asarray(wind, float)
+    dt = sensing_dt(scenario)
+    belief = memory.estimate
+    if belief is not None:  # the estimate first: the policy may fly to it
+        belief = estimate_step(belief, scenario.estimate, scenario.method.infotaxis, t,
+                               field_position[None], np.array([bool(detected)]), wind[None],
+                               dt, estimate_heard(ids, neighbours))
     obs = Observation(
-        t=t, positions=(np.asarray(position, float) - ctx.offset)[None],
+        t=t, positions=(field_position - ctx.offset)[None],
         readings=np.array([conc], float), detected=np.array([bool(detected)]),
-        wind=np.asarray(wind, float)[None], sensing_dt=sensing_dt(scenario),
+        wind=wind[None], sensing_dt=dt,
         heard=heard_from(ids, neighbours), offsets=ctx.offset[None],
+        estimate=None if belief is None else belief.declared,
     )
     state, plan = ctx.policy.step(memory.policy_state, obs, rng)
     return replace(memory, policy_state=state, reference=plan.waypoints[0],
                    cruise=float(plan.cruise[0]), mode=int(plan.modes[0]),
-                   concentration=float(conc))
+                   concentration=float(conc), estimate=belief)
 
 
 def tracking_error(scenario: Scenario, agent_id: int, memory: AgentMemory,
@@ -399,7 +500,8 @@ def state_fields(
 
 
 #: The vectors of ``AgentMemory.told``, shared by every tick's fields until copied.
-_SHARED_VECTORS = ("reference", "best_position", "neighbourhood_best_position", "sampled_at")
+_SHARED_VECTORS = ("reference", "best_position", "neighbourhood_best_position", "sampled_at",
+                   "estimate", "estimate_covariance")
 
 
 def _fields(agent_id: int, memory: AgentMemory, seq: int, t: float, position: Any,
@@ -468,6 +570,8 @@ __all__ = [
     "candidate_ids",
     "control_step",
     "control_tick",
+    "declared_fields",
+    "estimate_heard",
     "graph_of",
     "heard_from",
     "in_neighbour_ids",
