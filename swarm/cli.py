@@ -91,6 +91,10 @@ def _cmd_bench(ns: argparse.Namespace) -> int:
         from swarm.bench.chaos import main as chaos_main
 
         return chaos_main(ns.rest)
+    if ns.suite == "launch":
+        from swarm.bench.launches import main as launches_main
+
+        return launches_main(ns.rest)
     if ns.suite == "search":
         from swarm.bench.search import main_search
 
@@ -136,7 +140,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("scenarios", help="list the built-in scenarios")
     p.set_defaults(func=_cmd_scenarios)
     p = sub.add_parser(
-        "bench", help="benchmarks: core (default), search, system, scale, soak, chaos",
+        "bench", help="benchmarks: core (default), search, system, scale, soak, chaos, launch",
         description="core: plume step time per filament at 100/1000/10000 filaments, sample "
         "throughput, simulator agent-steps/s at 4/64/1024 agents, a vehicle fleet's MAVLink "
         "work per sim second (1 and 64 vehicles, no sockets), an agent tick's parts hot and "
@@ -147,13 +151,14 @@ def build_parser() -> argparse.ArgumentParser:
         "against the batch simulator on the same scenario (`swarm bench scale --help`). "
         "soak: each process's memory over a long secure launch (`swarm bench soak --help`). "
         "chaos: a secure launch under a seeded schedule of kills and stops of its members "
-        "(`swarm bench chaos --help`).")
+        "(`swarm bench chaos --help`). launch: how often N launches of the main job settle "
+        "on the source, and their source estimates (`swarm bench launch --help`).")
     p.add_argument("suite", nargs="?",
-                   choices=["core", "search", "system", "scale", "soak", "chaos"],
+                   choices=["core", "search", "system", "scale", "soak", "chaos", "launch"],
                    default="core",
                    help="which benchmark (default core)")
     p.add_argument("rest", nargs=argparse.REMAINDER,
-                   help="options of the search, system, scale, soak or chaos suite")
+                   help="options of the search, system, scale, soak, chaos or launch suite")
     p.set_defaults(func=_cmd_bench)
     for name, help_text in PROCESS_COMMANDS.items():
         sub.add_parser(name, help=help_text + f" (see `swarm {name} --help`)", add_help=False)

@@ -14,6 +14,10 @@ from swarm.core.errors import ConfigError
 _PACKAGE_DIR = "scenario_files"
 
 
+#: What `swarm launch` and `swarm simulate` fly when no scenario is named.
+DEFAULT_SCENARIO = "plume-consensus+"
+
+
 def builtin_names() -> list[str]:
     """Names of the scenarios shipped with the package, sorted."""
     root = resources.files("swarm") / _PACKAGE_DIR
