@@ -191,7 +191,7 @@ class EstimateParams(FrozenConfig):
                                   "detection")
     refresh_s: float = Field(5.0, gt=0.0, description="sim s: resample (and so give birth) "
                              "at least this often")
-    history: int = Field(800, ge=1, description="readings kept per agent to weigh births "
+    history: int = Field(400, ge=1, description="readings kept per agent to weigh births "
                          "(own and heard; the oldest are dropped)")
     credible: float = Field(0.95, gt=0.0, lt=1.0, description="mass of the credible region")
     wind_tau_s: float = Field(10.0, gt=0.0, description="s, time constant of the mean wind")

@@ -308,10 +308,10 @@ def _resample(state: EstimateState, params: EstimateParams, model: InfotaxisPara
         born = int(round(params.births * p))
         if born:
             # The resampled keep (1 - births) of the mass; the newborn, drawn by their
-            # importance weights from four times as many candidates, the rest: every
+            # importance weights from twice as many candidates, the rest: every
             # particle again weighs 1 / P.
             src, rates, log_w = _births(params, model, rng, history[i], centres[i],
-                                        4 * born, dt)
+                                        2 * born, dt)
             chosen = _systematic(np.exp(log_w), born, rng)
             particles[i, -born:], log_rate[i, -born:] = src[chosen], rates[chosen]
         half = params.domain_m / 2.0
@@ -336,7 +336,16 @@ def declare(own: Declared, heard: Declared, mask: np.ndarray, t: float,
     of t (and not ahead of it by more). Ties keep the own estimate."""
     age = t - heard.stamp
     usable = mask & np.isfinite(heard.radius) & (np.abs(age) <= max_age_s)
-    radii = np.concatenate([own.radius[:, None], np.where(usable, heard.radius, np.inf)], 1)
+    origins = np.concatenate([own.origin[:, None], heard.origin], axis=1)  # (N, 1 + K)
+    stamps = np.concatenate([own.stamp[:, None], heard.stamp], axis=1)
+    ok = np.concatenate([np.isfinite(own.radius)[:, None], usable], axis=1)
+    # Of one origin's estimates only its newest counts: an older, narrower one echoed
+    # back around a cycle of the graph must not beat what its origin says now.
+    same = (origins[:, :, None] == origins[:, None, :]) & ok[:, None, :]
+    newer = same & (stamps[:, None, :] > stamps[:, :, None])
+    ok &= ~newer.any(axis=2)
+    radii = np.where(ok, np.concatenate([own.radius[:, None], heard.radius], axis=1), np.inf)
+    radii[:, 0] = np.where(ok[:, 0], radii[:, 0], own.radius)  # own stays the fallback
     pick = np.argmin(radii, axis=1)  # 0: own; k + 1: heard slot k
 
     def choose(own_values: np.ndarray, heard_values: np.ndarray) -> np.ndarray:

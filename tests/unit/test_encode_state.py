@@ -24,7 +24,8 @@ FIELDS = dict(sender=3, seq=7, stamp=12.5, agent_id=3, position=[1.0, -2.0],
               neighbourhood_best_position=None, neighbourhood_best_value=0.0,
               last_detection_time=11.0, mode="surge", concentration=0.3,
               sampled_at=[1.0, -2.0], detected=True, eps=[0.1, -0.1], s=[0.2, 0.0],
-              altitude=5.0)
+              altitude=5.0, estimate=[0.5, 0.25], estimate_covariance=[0.04, 0.01, 0.09],
+              credible_radius=0.6, estimate_origin=2, estimate_stamp=11.0)
 VECTORS = ("position", "velocity", "reference", "tracking_error", "jacobi_term", "eps", "s")
 OPTIONAL_VECTORS = ("best_position", "neighbourhood_best_position", "sampled_at")
 FLOATS = ("stamp", "best_value", "neighbourhood_best_value", "concentration", "altitude")

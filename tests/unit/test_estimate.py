@@ -132,12 +132,12 @@ def test_heard_readings_count_once_and_sharpen_the_posterior():
     source = np.array([0.0, 0.0])
     rng = np.random.default_rng(5)
 
-    def run(hearing: bool) -> float:
-        state = estimate_initial(np.array([0]), params, 1)
-        for k in range(120):
-            angle = 2.0 * math.pi * k / 40.0
-            x = source + np.array([2.0 + math.cos(angle), math.sin(angle)])
-            others = source + np.array([[1.0, 1.5], [3.0, -1.0], [-1.0, 0.0]])
+    def run(hearing: bool, seed: int) -> float:
+        state = estimate_initial(np.array([0]), params, seed)
+        for k in range(200):
+            x = _path(source, k)
+            others = np.array([_path(source, k + lag) + shift for lag, shift in
+                               ((7, [0.0, 1.0]), (13, [0.0, -1.0]), (29, [1.0, 0.0]))])
             det = np.array([_draw(rng, p, source) for p in others])
             heard = EstimateHeard(np.full((1, 3), hearing), np.array([[1, 2, 3]]),
                                   others[None], det[None], Declared.none((1, 3)))
@@ -145,7 +145,9 @@ def test_heard_readings_count_once_and_sharpen_the_posterior():
                                   np.array([_draw(rng, x, source)]), WIND[None], DT, heard)
         return float(state.radius[0])
 
-    assert run(hearing=True) < run(hearing=False)
+    together = [run(True, seed) for seed in range(3)]
+    alone = [run(False, seed) for seed in range(3)]
+    assert sum(together) < sum(alone), (together, alone)
     # The same heard reading twice in a row is skipped the second time.
     state = estimate_initial(np.array([0]), params, 1)
     same = EstimateHeard(np.ones((1, 1), bool), np.array([[2]]), np.array([[[3.0, 0.0]]]),
@@ -199,3 +201,14 @@ def test_bad_estimate_parameters_are_refused_by_name():
         EstimateParams(rate_range=(2.0, 1.0))
     with pytest.raises(ValueError, match="particles"):
         EstimateParams(particles=3)
+
+
+def test_an_origins_older_estimate_echoed_back_does_not_beat_its_newer_one():
+    """Agent 0's own estimate now is 2 m wide; a 0.5 m one of its own, 3 s old, comes
+    back through a neighbour: the newer counts. So does agent 2's newer, wider one."""
+    own = _declared([[0.0, 0.0]], [2.0], [0], [10.0])
+    heard = Declared(np.array([[[1.0, 1.0], [2.0, 2.0], [3.0, 3.0]]]), np.zeros((1, 3, 3)),
+                     np.array([[0.5, 1.5, 0.8]]), np.array([[0, 2, 2]]),
+                     np.array([[7.0, 9.5, 8.0]]))
+    out = declare(own, heard, np.ones((1, 3), bool), t=10.0, max_age_s=5.0)
+    assert out.origin[0] == 2 and out.radius[0] == 1.5 and out.stamp[0] == 9.5
