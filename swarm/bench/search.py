@@ -671,14 +671,16 @@ RUN_COLUMNS = (
     "meander_std_deg", "sensor_threshold", "start_distance_m", "start_bearing_deg",
     "start_in_plume_fraction", "success", "time_to_locate_s", "final_error_m",
     "final_error_max_m", "final_spread_m", "centre_error_m", "path_length_m", "control_effort",
-    "false_convergence", "settled", "detected_fraction", "any_agent_within_s", "wall_s",
+    "false_convergence", "settled", "detected_fraction", "any_agent_within_s",
+    "estimate_error_m", "credible_radius_m", "estimate_covers", "estimate_time_s", "wall_s",
 )
 
 SUMMARY_COLUMNS = (
     "method", "runs", "successes", "success_rate", "success_ci95_low", "success_ci95_high",
     "time_to_locate_median_s", "time_to_locate_p90_s", "final_error_median_m",
     "final_error_p90_m", "path_length_median_m", "control_effort_median",
-    "false_convergence_rate", "any_agent_rate",
+    "false_convergence_rate", "any_agent_rate", "estimate_runs", "estimate_error_median_m",
+    "estimate_error_p90_m", "estimate_coverage", "credible_radius_median_m",
 )
 
 

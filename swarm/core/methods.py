@@ -183,16 +183,22 @@ class EstimateParams(FrozenConfig):
     jitter: float = Field(0.25, ge=0.0, description="after resampling, particles move by "
                           "a normal draw of this fraction of the posterior's spread")
     min_jitter_m: float = Field(0.05, ge=0.0, description="m, and at least this much")
-    births: float = Field(0.1, ge=0.0, lt=1.0, description="fraction of the particles drawn "
-                          "afresh at each resampling, half about recent detections and half "
-                          "over the prior, weighed on the kept readings (a source no particle "
-                          "was near is still found)")
+    max_jitter_m: float = Field(1.0, gt=0.0, description="m, and at most this much: a move "
+                                "scaled to a broad posterior's spread would scatter a narrow "
+                                "mode within it, and readings that say nothing new (no "
+                                "detection, far away) would not bring it back")
+    births: float = Field(0.1, ge=0.0, lt=1.0, description="fraction of the particles "
+                          "offered a fresh place at each resampling, half about recent "
+                          "detections and half over the prior, taken by a Metropolis-Hastings "
+                          "step on the kept readings (a source no particle was near is still "
+                          "found)")
     birth_spread_m: float = Field(3.0, gt=0.0, description="m, std of the births about a "
                                   "detection")
     refresh_s: float = Field(5.0, gt=0.0, description="sim s: resample (and so give birth) "
                              "at least this often")
-    history: int = Field(400, ge=1, description="readings kept per agent to weigh births "
-                         "(own and heard; the oldest are dropped)")
+    history: int = Field(400, ge=1, description="readings kept per agent to judge the fresh "
+                         "places (own and heard: the last this many, and the latest 200 "
+                         "detections before them)")
     credible: float = Field(0.95, gt=0.0, lt=1.0, description="mass of the credible region")
     wind_tau_s: float = Field(10.0, gt=0.0, description="s, time constant of the mean wind")
     max_age_s: float = Field(5.0, gt=0.0, description="sim s: a declared estimate heard from "

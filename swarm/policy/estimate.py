@@ -15,11 +15,13 @@ interval dt. When the effective sample size falls below a fraction of P the
 particles are resampled (systematic) and moved by a normal draw scaled to the
 posterior's spread (a regularised particle filter), so the belief refines
 below any grid's cell wherever the readings pile up. A fraction ``births`` of
-the resampled particles is drawn afresh instead, half about recent
-detections and half over the prior, and weighed on the agent's kept readings
-(the last ``history``) by importance (prior x likelihood / proposal): the
-uniform prior over 200 m puts one particle per ~27 m^2, so without births a
-source no particle lay near is found only by chance.
+the resampled particles is offered a fresh place, half about recent
+detections and half over the prior, and takes it by an independence
+Metropolis-Hastings step on the agent's kept readings (the last ``history``
+and the latest detections before them): the move leaves that posterior as
+it is, so a fresh place gains mass only where the readings give it. The
+uniform prior over 200 m puts one particle per ~27 m^2, so without these
+moves a source no particle lay near is found only by chance.
 
 Each agent's own estimate is the posterior mean, its covariance, and the
 credible radius: the radius around the mean that holds ``credible`` (95 %) of
@@ -201,54 +203,95 @@ def _lay_prior(state: EstimateState, params: EstimateParams, x: np.ndarray,
     return particles, log_rate, centres
 
 
+#: Detections older than the history window that are still kept (they are rare and say
+#: the most: a source must explain them).
+_OLD_DETECTIONS = 200
+
+
 def _kept(history: tuple[np.ndarray, np.ndarray, np.ndarray], positions: np.ndarray,
           detected: np.ndarray, wind: np.ndarray, limit: int
           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One agent's history with this update's weighed readings (positions (M, 2),
-    detected (M,)) in wind (2,) appended, the oldest beyond limit dropped."""
+    detected (M,)) in wind (2,) appended: the last `limit` readings, and before them
+    the latest _OLD_DETECTIONS detections."""
     pos, det, winds = history
-    pos = np.concatenate([pos, positions])[-limit:]
-    det = np.concatenate([det, detected])[-limit:]
-    winds = np.concatenate([winds, np.tile(wind, (positions.shape[0], 1))])[-limit:]
-    return pos, det, winds
+    pos = np.concatenate([pos, positions])
+    det = np.concatenate([det, detected])
+    winds = np.concatenate([winds, np.tile(wind, (positions.shape[0], 1))])
+    if pos.shape[0] <= limit:
+        return pos, det, winds
+    older = np.flatnonzero(det[:-limit])[-_OLD_DETECTIONS:]
+    keep = np.concatenate([older, np.arange(pos.shape[0] - limit, pos.shape[0])])
+    return pos[keep], det[keep], winds[keep]
 
 
-def _births(params: EstimateParams, model: InfotaxisParams, rng: np.random.Generator,
-            history: tuple[np.ndarray, np.ndarray, np.ndarray], centre: np.ndarray,
-            count: int, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """count fresh particles for one agent: (sources (count, 2), log m (count,), their
-    normalised log importance weights (count,)) on its kept readings."""
-    pos, det, winds = history
-    half = params.domain_m / 2.0
-    area = params.domain_m ** 2
-    near = pos[det][-50:]  # the latest detections
+def _propose(params: EstimateParams, rng: np.random.Generator, near: np.ndarray,
+             centre: np.ndarray, count: int) -> tuple[np.ndarray, np.ndarray]:
+    """count candidate sources (count, 2) m and log m (count,): half about the detections
+    `near` (D, 2) (when any), the rest uniform over the prior square."""
     n_near = count // 2 if near.shape[0] else 0
-    sources = np.empty((count, 2))
-    sources[n_near:] = centre + (rng.random((count - n_near, 2)) - 0.5) * params.domain_m
+    sources = centre + (rng.random((count, 2)) - 0.5) * params.domain_m
     if n_near:
         picks = near[rng.integers(0, near.shape[0], n_near)]
         sources[:n_near] = picks + rng.normal(0.0, params.birth_spread_m, (n_near, 2))
     low, high = (math.log(v) for v in params.rate_range)
-    log_rate = rng.uniform(low, high, count)
-    inside = np.all(np.abs(sources - centre) <= half, axis=1)
-    # Proposal density: the uniform half and, with detections, the kernels about them.
-    log_q = np.full(count, -math.log(area))
-    if n_near:
-        sq = ((sources[:, None, :] - near[None, :, :]) ** 2).sum(-1)
-        kernel = np.exp(-sq / (2.0 * params.birth_spread_m ** 2)).mean(axis=1) / (
-            2.0 * math.pi * params.birth_spread_m ** 2)
-        share = (count - n_near) / count
-        log_q = np.log(share * inside / area + (1.0 - share) * kernel + 1e-300)
-    log_w = np.where(inside, -math.log(area) - log_q, -np.inf)
+    return sources, rng.uniform(low, high, count)
+
+
+def _log_proposal(params: EstimateParams, points: np.ndarray, near: np.ndarray,
+                  centre: np.ndarray) -> np.ndarray:
+    """log density (M,) of `_propose`'s position draw at points (M, 2) m (inside the
+    prior square; the rate draw is the prior's and cancels)."""
+    area = params.domain_m ** 2
+    inside = np.all(np.abs(points - centre) <= params.domain_m / 2.0, axis=1)
+    if not near.shape[0]:
+        return np.full(points.shape[0], -math.log(area))
+    sq = ((points[:, None, :] - near[None, :, :]) ** 2).sum(-1)
+    var = params.birth_spread_m ** 2
+    kernel = np.exp(-sq / (2.0 * var)).mean(axis=1) / (2.0 * math.pi * var)
+    return np.log(0.5 * inside / area + 0.5 * kernel + 1e-300)
+
+
+def _log_target(params: EstimateParams, model: InfotaxisParams,
+                history: tuple[np.ndarray, np.ndarray, np.ndarray], sources: np.ndarray,
+                log_rate: np.ndarray, centre: np.ndarray, dt: float) -> np.ndarray:
+    """log (prior x likelihood^beta of the kept readings) (M,) of sources (M, 2), log m
+    (M,), up to a constant: -inf outside the prior square."""
+    pos, det, winds = history
+    inside = np.all(np.abs(sources - centre) <= params.domain_m / 2.0, axis=1)
+    out = np.where(inside, 0.0, -np.inf)
     if pos.shape[0]:
+        m = sources.shape[0]
         hit, miss = log_detection_likelihood(
-            model, winds, pos[:, None, :], np.broadcast_to(sources, (pos.shape[0], count, 2)),
-            np.broadcast_to(log_rate, (pos.shape[0], count)), dt)
-        log_w = log_w + params.likelihood_power * np.where(det[:, None], hit[:, 0],
-                                                           miss[:, 0]).sum(axis=0)
-    if not np.isfinite(log_w).any():
-        return sources, log_rate, np.full(count, -math.log(count))
-    return sources, log_rate, log_w - np.logaddexp.reduce(log_w)
+            model, winds, pos[:, None, :], np.broadcast_to(sources, (pos.shape[0], m, 2)),
+            np.broadcast_to(log_rate, (pos.shape[0], m)), dt)
+        out = out + params.likelihood_power * np.where(det[:, None], hit[:, 0],
+                                                       miss[:, 0]).sum(axis=0)
+    return out
+
+
+def _birth_moves(params: EstimateParams, model: InfotaxisParams, rng: np.random.Generator,
+                 history: tuple[np.ndarray, np.ndarray, np.ndarray], centre: np.ndarray,
+                 particles: np.ndarray, log_rate: np.ndarray, count: int, dt: float) -> int:
+    """Independence Metropolis-Hastings moves, in place, for `count` of one agent's
+    equally weighted particles (P, 2) / (P,): each picked particle is offered a fresh
+    candidate from `_propose`, taken with probability min(1, [target / proposal] of the
+    candidate over that of the particle). The move leaves the posterior on the kept
+    readings unchanged, so a candidate takes mass only where the readings give it.
+    Returns how many were taken."""
+    pos, det, _ = history
+    near = pos[det][-50:]  # the latest detections
+    sources, rates = _propose(params, rng, near, centre, count)
+    picked = rng.choice(particles.shape[0], count, replace=False)
+    both = np.concatenate([sources, particles[picked]])
+    both_rates = np.concatenate([rates, log_rate[picked]])
+    weight = (_log_target(params, model, history, both, both_rates, centre, dt)
+              - _log_proposal(params, both, near, centre))
+    with np.errstate(invalid="ignore"):
+        log_ratio = weight[:count] - weight[count:]
+    take = np.log(rng.random(count)) < np.nan_to_num(log_ratio, nan=-np.inf)
+    particles[picked[take]], log_rate[picked[take]] = sources[take], rates[take]
+    return int(take.sum())
 
 
 def _fresh_readings(state: EstimateState, heard: EstimateHeard
@@ -265,12 +308,32 @@ def _fresh_readings(state: EstimateState, heard: EstimateHeard
     return ok, np.where(ok[..., None], pos, np.nan)
 
 
+#: Mean shift toward the posterior's main mode: windows (m) of the successive means.
+_MODE_WINDOWS_M = (20.0, 8.0, 3.0)
+
+
+def _mode(particles: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """(N, 2) m: the weighted mean, moved to the weighted mean of the particles within each
+    of _MODE_WINDOWS_M of it in turn. A few per cent of the weight far out (the ridge of
+    sources upwind that explain a detection alike) would pull the plain mean metres off
+    the mode where the rest of it lies."""
+    point = np.einsum("np,npk->nk", w, particles)
+    for window in _MODE_WINDOWS_M:
+        near = np.sum((particles - point[:, None, :]) ** 2, axis=-1) <= window * window
+        wn = np.where(near, w, 0.0)
+        total = wn.sum(axis=1)
+        moved = np.einsum("np,npk->nk", wn, particles) / np.maximum(total, 1e-300)[:, None]
+        point = np.where((total > 0.0)[:, None], moved, point)
+    return point
+
+
 def _summaries(particles: np.ndarray, log_weight: np.ndarray, credible: float
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(mean (N, 2), covariance (N, 3) [nn, ne, ee], credible radius (N,)) of weighted
-    particles: the radius around the mean holding `credible` of the weight."""
+    """(estimate (N, 2), covariance (N, 3) [nn, ne, ee] about it, credible radius (N,)) of
+    weighted particles: the estimate is the main mode (`_mode`), the radius the one
+    about it holding `credible` of the weight."""
     w = np.exp(log_weight)
-    mean = np.einsum("np,npk->nk", w, particles)
+    mean = _mode(particles, w)
     d = particles - mean[:, None, :]
     cov = np.stack([np.einsum("np,np->n", w, d[..., 0] ** 2),
                     np.einsum("np,np->n", w, d[..., 0] * d[..., 1]),
@@ -300,22 +363,20 @@ def _resample(state: EstimateState, params: EstimateParams, model: InfotaxisPara
         rng = state.rngs[i]
         pick = _systematic(w[i], p, rng)
         spread = params.jitter ** 2 * np.array([[cov[i, 0], cov[i, 1]], [cov[i, 1], cov[i, 2]]])
+        largest = float(np.linalg.eigvalsh(spread)[-1])
+        if largest > params.max_jitter_m ** 2:
+            spread *= params.max_jitter_m ** 2 / largest
         spread += params.min_jitter_m ** 2 * np.eye(2)
         particles[i] = particles[i, pick] + rng.multivariate_normal(np.zeros(2), spread, p)
         rate_std = params.jitter * float(np.std(log_rate[i, pick])) + 0.01
         log_rate[i] = np.clip(log_rate[i, pick] + rng.normal(0.0, rate_std, p), low, high)
         log_weight[i] = -math.log(p)
-        born = int(round(params.births * p))
-        if born:
-            # The resampled keep (1 - births) of the mass; the newborn, drawn by their
-            # importance weights from twice as many candidates, the rest: every
-            # particle again weighs 1 / P.
-            src, rates, log_w = _births(params, model, rng, history[i], centres[i],
-                                        2 * born, dt)
-            chosen = _systematic(np.exp(log_w), born, rng)
-            particles[i, -born:], log_rate[i, -born:] = src[chosen], rates[chosen]
         half = params.domain_m / 2.0
         particles[i] = np.clip(particles[i], centres[i] - half, centres[i] + half)
+        born = int(round(params.births * p))
+        if born:
+            _birth_moves(params, model, rng, history[i], centres[i], particles[i],
+                         log_rate[i], born, dt)
         resamples[i] += 1
         resampled_at[i] = t
     return particles, log_rate, log_weight, resamples, resampled_at
