@@ -29,7 +29,7 @@
 #                whose setpoints stop for 1 sim s (COM_OF_LOSS_T) falls back to
 #                AUTO.LOITER until its agent re-enters OFFBOARD (every 5 s).
 #   SCENARIO     built-in name or a TOML path inside the image (default
-#                plume-consensus+, the best method); it must have 4 agents, as all
+#                plume-estimate, the best method); it must have 4 agents, as all
 #                built-ins do.
 #   ROUTER_PORT  the router's TCP port (default 7447, zenohd's); also published
 #                on the host's 127.0.0.1 so tools there can connect to the swarm.
@@ -87,7 +87,7 @@
 x-swarm-env: &swarm-env
   SWARM_EPOCH: ${SWARM_EPOCH:-}  # checked by the commands that need it (see the top)
   TIME_SCALE: ${TIME_SCALE:-1}
-  SCENARIO: ${SCENARIO:-plume-consensus+}
+  SCENARIO: ${SCENARIO:-plume-estimate}
   ROUTER_PORT: ${ROUTER_PORT:-7447}
   ROUTER2_PORT: ${ROUTER2_PORT:-7448}
   PORT_BASE: ${PORT_BASE:-14540}

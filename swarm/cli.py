@@ -126,9 +126,9 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Run every agent, vehicle and the plume in one process "
                        "(deterministic for a seed) and write a run directory. Bad input "
                        "(scenario, --seed, an unwritable --out) exits 2 before simulating.")
-    p.add_argument("scenario", nargs="?", default="plume-consensus+",
+    p.add_argument("scenario", nargs="?", default="plume-estimate",
                    help="built-in scenario name (see `swarm scenarios`) or a TOML file "
-                   "(default: plume-consensus+, the benchmark's best method)")
+                   "(default: plume-estimate, the benchmark's best method)")
     p.add_argument("--out", help="run directory (default: runs/NAME-seedN)")
     p.add_argument("--seed", type=int, help="override the scenario's seed (>= 0)")
     p.add_argument("--duration", type=float, help="override the duration, seconds")

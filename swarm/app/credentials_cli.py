@@ -79,7 +79,7 @@ def build_parser(prog: str = "swarm credentials") -> argparse.ArgumentParser:
         "are mode 0600. Exit 0 when written, 2 on bad input."))
     sub = p.add_subparsers(dest="action", required=True)
     make = sub.add_parser("make", help="make every credential of a scenario's swarm")
-    make.add_argument("--scenario", default="plume-consensus+",
+    make.add_argument("--scenario", default="plume-estimate",
                       help="built-in scenario or TOML file (its graph makes the ACL)")
     make.add_argument("--out", required=True, type=Path, metavar="DIR",
                       help="directory to write (created, mode 0700)")

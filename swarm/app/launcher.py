@@ -750,7 +750,7 @@ def agent_loop_stats(logs: Path, n: int) -> dict[int, dict]:
 class LaunchOptions(FrozenConfig):
     """The options of `swarm launch` (its command line, built by swarm.app.shell)."""
 
-    scenario: str = Field("plume-consensus+", description="built-in scenario or TOML file")
+    scenario: str = Field("plume-estimate", description="built-in scenario or TOML file")
     out: Path | None = Field(None, description="run directory (default: runs/NAME-launch)",
                              json_schema_extra={"metavar": "DIR"})
     time_scale: float = Field(2.0, gt=0.0, le=1000.0, description="sim seconds per wall "
@@ -832,7 +832,7 @@ def build_parser(prog: str = "swarm launch") -> tuple[argparse.ArgumentParser, l
         "Exit 0 when the run is written, 1 when a process or link fails, 2 on bad input "
         "(a bad scenario is refused before anything starts).")
     p.add_argument("scenario", nargs="?", default=argparse.SUPPRESS,
-                   help="built-in scenario or TOML file (default: plume-consensus+, the "
+                   help="built-in scenario or TOML file (default: plume-estimate, the "
                    "benchmark's best method)")
     specs = shell.add_model_options(p, LaunchOptions, skip=("scenario", "foxglove"))
     specs.append(foxglove_option(p, LaunchOptions.model_fields["foxglove"].description))

@@ -15,7 +15,7 @@ _PACKAGE_DIR = "scenario_files"
 
 
 #: What `swarm launch` and `swarm simulate` fly when no scenario is named.
-DEFAULT_SCENARIO = "plume-consensus+"
+DEFAULT_SCENARIO = "plume-estimate"
 
 
 def builtin_names() -> list[str]:

@@ -43,7 +43,7 @@ def build_parser(prog: str = "swarm view") -> argparse.ArgumentParser:
     p.add_argument("--swarm", default="swarm", metavar="NAME", help="key prefix (default swarm)")
     p.add_argument("--scenario", default=None,
                    help="the swarm's scenario, for the graph's edges, the offsets and the "
-                   "summary (default: SCENARIO from the environment, else plume-consensus+)")
+                   "summary (default: SCENARIO from the environment, else plume-estimate)")
     p.add_argument("--foxglove", default=FOXGLOVE_DEFAULT, metavar="HOST:PORT",
                    help=f"where to serve the Foxglove WebSocket (default {FOXGLOVE_DEFAULT})")
     p.add_argument("--no-foxglove", action="store_true", help="serve no live view")
@@ -71,7 +71,7 @@ def _options(ns: argparse.Namespace, environ) -> argparse.Namespace:
         raise ConfigError("--credentials: required (the swarm's credentials directory, e.g. "
                           "from `swarm credentials make`), or --insecure for a plain swarm")
     ns.connect = ns.connect or [f"{'tcp' if ns.insecure else 'tls'}/127.0.0.1:7447"]
-    ns.scenario = ns.scenario or environ.get("SCENARIO") or "plume-consensus+"
+    ns.scenario = ns.scenario or environ.get("SCENARIO") or "plume-estimate"
     for name, env in (("epoch", "SWARM_EPOCH"), ("time_scale", "TIME_SCALE")):
         if getattr(ns, name) is None and environ.get(env):
             try:

@@ -1,6 +1,6 @@
 """`swarm bench soak`: each process's memory over a long secure launch (a benchmark).
 
-Runs ``swarm launch`` (default plume-consensus+, real time) on a thread for
+Runs ``swarm launch`` (default plume-estimate, real time) on a thread for
 ``--minutes`` and samples the resident set size (VmRSS, /proc) of every child
 process and of the launcher itself every ``--every`` seconds. Prints, per
 process, the RSS after the warm-up (the first sample after ``--warmup`` s), at the
@@ -71,7 +71,7 @@ def soak(scenario: str, minutes: float, every_s: float, warmup_s: float,
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="swarm bench soak", description=__doc__.split("\n\n")[1])
-    p.add_argument("--scenario", default="plume-consensus+")
+    p.add_argument("--scenario", default="plume-estimate")
     p.add_argument("--minutes", type=float, default=10.0, help="soak length, wall minutes")
     p.add_argument("--every", type=float, default=30.0, help="sampling period, s")
     p.add_argument("--warmup", type=float, default=60.0, help="s before the first counted sample")
