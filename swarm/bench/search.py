@@ -472,11 +472,13 @@ def run_over_processes(index: int, method: str, sc: Scenario, bench: BenchSet, w
 
 
 def shells_table(batch: Sequence[dict], processes: Sequence[dict]) -> str:
-    """Markdown: per method, success (Wilson 95 % CI) and median final error in each
-    shell on the same scenarios, and whether the intervals overlap."""
+    """Markdown: per method, success (Wilson 95 % CI), median final error and median
+    source-estimate error in each shell on the same scenarios, and whether the success
+    intervals overlap."""
     lines = ["| method | runs | batch success (95 % CI) | processes success (95 % CI) | "
              "agree (CIs overlap) | settled batch / processes | final error median batch / "
-             "processes (m) | overruns (ticks) |", "|" + "---|" * 8]
+             "processes (m) | estimate error median batch / processes (m) | "
+             "overruns (ticks) |", "|" + "---|" * 9]
     for method in dict.fromkeys(r["method"] for r in processes):
         b = [r for r in batch if r["method"] == method]
         q = [r for r in processes if r["method"] == method]
@@ -487,10 +489,13 @@ def shells_table(batch: Sequence[dict], processes: Sequence[dict]) -> str:
         err_b = _fmt(_quantile([r["final_error_m"] for r in b], 50), ".2f")
         err_p = _fmt(_quantile([r["final_error_m"] for r in q], 50), ".2f")
         settled = " / ".join(f"{sum(r['settled'] for r in rows)}/{len(rows)}" for rows in (b, q))
+        est_b, est_p = (_fmt(_quantile([r["estimate_error_m"] for r in rows
+                                        if r.get("estimate_error_m") is not None], 50), ".2f")
+                        for rows in (b, q))
         lines.append(
             f"| {method} | {len(q)} | {rate_b:.2f} [{bl:.2f}, {bh:.2f}] | {rate_p:.2f} "
             f"[{pl:.2f}, {ph:.2f}] | {'yes' if bl <= ph and pl <= bh else 'no'} | {settled} | "
-            f"{err_b} / {err_p} | {sum(r.get('overruns', 0) for r in q)} |")
+            f"{err_b} / {err_p} | {est_b} / {est_p} | {sum(r.get('overruns', 0) for r in q)} |")
     return "\n".join(lines)
 
 
