@@ -165,7 +165,7 @@ class EstimateParams(FrozenConfig):
     """
 
     enabled: bool = Field(True, description="keep and publish an estimate")
-    particles: int = Field(1500, ge=50, le=100_000, description="particles per agent")
+    particles: int = Field(1000, ge=50, le=100_000, description="particles per agent")
     update_hz: float = Field(1.0, gt=0.0, description="sim Hz: readings (own and heard) are "
                              "weighed at this rate, the sensing instants between are skipped "
                              "(readings a sensing interval apart are nearly the same)")
@@ -196,7 +196,7 @@ class EstimateParams(FrozenConfig):
                                   "detection")
     refresh_s: float = Field(5.0, gt=0.0, description="sim s: resample (and so give birth) "
                              "at least this often")
-    history: int = Field(400, ge=1, description="readings kept per agent to judge the fresh "
+    history: int = Field(300, ge=1, description="readings kept per agent to judge the fresh "
                          "places (own and heard: the last this many, and the latest 200 "
                          "detections before them)")
     credible: float = Field(0.95, gt=0.0, lt=1.0, description="mass of the credible region")
