@@ -319,8 +319,8 @@ class MethodConfig(MethodParams):
                   "random-walk", "infotaxis", "infotaxis-coop", "surge-cast-coop"] = Field(
         "paper", description="paper: the paper's hierarchy, exactly; paper-consensus+: the "
         "variant (PaperPlusParams); paper-consensus+estimate: the variant, gathering on the "
-        "swarm's declared source estimate once it is sure (EstimateGatherParams); pso / moth / random-walk / infotaxis / infotaxis-coop / "
-        "surge-cast-coop: the baselines (follower)")
+        "swarm's declared source estimate once it is sure (EstimateGatherParams); pso / moth / "
+        "random-walk / infotaxis / infotaxis-coop / surge-cast-coop: the baselines (follower)")
 
 
 __all__ = [

@@ -80,7 +80,7 @@ def test_readings_are_weighed_only_at_the_update_rate():
         state = estimate_step(state, params, MODEL, k * DT, np.array([[5.0, 0.0]]),
                               np.array([True]), WIND[None], DT, EstimateHeard.nobody(1))
         weights.append(np.concatenate([state.log_weight.ravel(), state.particles.ravel()]))
-    changed = [not np.array_equal(a, b) for a, b in zip(weights, weights[1:])]
+    changed = [not np.array_equal(a, b) for a, b in zip(weights, weights[1:], strict=False)]
     assert changed == [False, False, False, True, False, False, False]
 
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from test_agent_loop import VehicleClock  # the in-memory vehicle's time as the loop's clock
 
 from swarm.app.scenarios import load_scenario
 from swarm.mavlink.fake import InMemoryVehicleLink
@@ -21,26 +22,6 @@ from swarm.runtime.agent_loop import AgentLoop, AgentLoopOptions
 
 T0 = -20.0  # sim s the vehicle boots at: the mission's t = 0 comes after its take-off
 WIND = [1.0, 0.0]  # m/s, toward north
-
-
-class VehicleClock:
-    """The in-memory vehicle's sim time as the loop's clock; on_time(t) after each sleep."""
-
-    time_scale = 1.0
-
-    def __init__(self, link: InMemoryVehicleLink, on_time) -> None:
-        self.link, self.on_time = link, on_time
-
-    def now(self) -> float:
-        return self.link.now()
-
-    def wall_seconds(self, sim_seconds: float) -> float:
-        return sim_seconds
-
-    def sleep_until(self, sim_t: float) -> None:
-        if sim_t > self.link.now():
-            self.link.advance_to(sim_t)
-        self.on_time(self.link.now())
 
 
 class PlumeServer:
