@@ -20,12 +20,13 @@ detections and half over the prior, and takes it by an independence
 Metropolis-Hastings step on the agent's kept readings (the last ``history``
 and the latest detections before them): the move leaves that posterior as
 it is, so a fresh place gains mass only where the readings give it. The
-uniform prior over 200 m puts one particle per ~27 m^2, so without these
+uniform prior over 200 m puts one particle per 40 m^2, so without these
 moves a source no particle lay near is found only by chance.
 
-Each agent's own estimate is the posterior mean, its covariance, and the
-credible radius: the radius around the mean that holds ``credible`` (95 %) of
-the weight. The swarm agrees on one estimate over the graph, with no central
+Each agent's own estimate is the posterior's main mode (``_mode``), the
+covariance about it, and the credible radius: the radius around it that holds
+``credible`` (95 %) of the weight. Moves after resampling are capped at
+``max_jitter_m``. The swarm agrees on one estimate over the graph, with no central
 fusion: each agent declares the estimate of least credible radius among its
 own and the declared estimates its in-neighbours publish, each carried with
 its origin (the agent whose own estimate it is) and its origin's stamp; one
