@@ -1,6 +1,6 @@
 """The ci benchmark set end to end through main_search, on two spawned worker processes.
 
-The ci set is tiny (2 scenarios x 9 methods, 40 s each: a pipeline check, not a
+The ci set is tiny (2 scenarios x 10 methods, 40 s each: a pipeline check, not a
 result), but it is seeded, so its numbers are fixed: the tests below check that a
 second run reproduces them row for row, and the ordering the full benchmark shows
 (docs/benchmarks.md: paper-consensus+ beats random-walk, whose success is 0).
@@ -46,7 +46,7 @@ def pooled(tmp_path_factory):
 
 def test_ci_set_runs_every_method_and_writes_every_output(pooled):
     out, stdout, stderr = pooled
-    assert "2 scenarios x 9 methods = 18 runs" in stderr
+    assert "2 scenarios x 10 methods = 20 runs" in stderr
     assert not (out / "runs.partial.csv").exists()  # removed once runs.csv is written
     for name in ("runs.csv", "summary.csv", "summary.json", "table.md", "success_time.png",
                  "final_error.png"):
@@ -91,7 +91,7 @@ def test_a_second_run_in_one_process_gives_the_same_rows(pooled, tmp_path):
         return [{k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in runs_csv(out)]
 
     first, second = results(pooled[0]), results(tmp_path / "serial")
-    assert len(first) == 18
+    assert len(first) == 20
     assert second == first
 
 
