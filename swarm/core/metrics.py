@@ -87,21 +87,32 @@ def summarize(
 ESTIMATE_WITHIN_M = 1.0
 
 
+def swarm_rows(radius: np.ndarray, alive: np.ndarray | None = None) -> np.ndarray:
+    """Whose declared estimate is the swarm's at each of T instants: (T,) the agent
+    index of least credible radius among radius (T, N) (inf: none), leaving out agents
+    not alive (N,) bool; -1 where nobody declares one."""
+    radius = np.where(np.isfinite(radius), radius, np.inf)
+    if alive is not None:
+        radius = np.where(np.asarray(alive, bool)[None, :], radius, np.inf)
+    if radius.shape[1] == 0:
+        return np.full(radius.shape[0], -1)
+    pick = np.argmin(radius, axis=1)
+    return np.where(np.isfinite(radius[np.arange(radius.shape[0]), pick]), pick, -1)
+
+
 def swarm_estimates(estimate: np.ndarray, radius: np.ndarray,
                     alive: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The swarm's estimate at each of T instants: (points (T, 2) m, radii (T,) m) from
     the agents' declared ones, estimate (T, N, 2) and radius (T, N) (inf: none); alive
     (N,) bool leaves out agents that failed. NaN / inf where nobody declares one."""
-    radius = np.where(np.isfinite(radius), radius, np.inf)
-    if alive is not None:
-        radius = np.where(np.asarray(alive, bool)[None, :], radius, np.inf)
+    pick = swarm_rows(radius, alive)
+    rows = np.arange(pick.size)
+    known = pick >= 0
+    at = np.maximum(pick, 0)
     if radius.shape[1] == 0:
-        return np.full((radius.shape[0], 2), np.nan), np.full(radius.shape[0], np.inf)
-    pick = np.argmin(radius, axis=1)
-    rows = np.arange(radius.shape[0])
-    best = radius[rows, pick]
-    points = np.where(np.isfinite(best)[:, None], estimate[rows, pick], np.nan)
-    return points, best
+        return np.full((pick.size, 2), np.nan), np.full(pick.size, np.inf)
+    points = np.where(known[:, None], estimate[rows, at], np.nan)
+    return points, np.where(known, radius[rows, at], np.inf)
 
 
 def estimate_summary(times: np.ndarray, estimate: np.ndarray, radius: np.ndarray,
@@ -126,6 +137,7 @@ __all__ = [
     "SETTLE_WINDOW_S",
     "estimate_summary",
     "swarm_estimates",
+    "swarm_rows",
     "settle_time",
     "stayed_within",
     "summarize",

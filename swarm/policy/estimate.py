@@ -49,11 +49,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from swarm.core.methods import EstimateParams, InfotaxisParams
+from swarm.core.metrics import swarm_rows
 from swarm.policy.geometry import unit_rows
 from swarm.policy.infotaxis import log_k0
-
-#: A symmetric 2 x 2 covariance travels as its three entries [nn, ne, ee].
-COVARIANCE_ENTRIES = 3
 
 
 @dataclass(frozen=True)
@@ -484,12 +482,7 @@ def heard_from(state: EstimateState, index: np.ndarray, mask: np.ndarray) -> Est
 def swarm_estimate(declared: Declared, alive: np.ndarray | None = None) -> int:
     """The row of the swarm's estimate among N agents' declared ones: the least credible
     radius (what the graph's agreement converges to); -1 when nobody declares one."""
-    radius = np.where(np.isfinite(declared.radius), declared.radius, np.inf)
-    if alive is not None:
-        radius = np.where(alive, radius, np.inf)
-    if not np.isfinite(radius).any():
-        return -1
-    return int(np.argmin(radius))
+    return int(swarm_rows(np.asarray(declared.radius, float)[None, :], alive)[0])
 
 
 def ellipse_axes(covariance: np.ndarray, credible: float) -> tuple[float, float, float]:
@@ -504,7 +497,6 @@ def ellipse_axes(covariance: np.ndarray, credible: float) -> tuple[float, float,
 
 
 __all__ = [
-    "COVARIANCE_ENTRIES",
     "Declared",
     "EstimateHeard",
     "EstimateState",
